@@ -1,0 +1,217 @@
+"""Plan densification, the trajectory tracker, and the kinematic bicycle it drives -- vectorised over plans.
+
+The same code drives the real ego in the environment (K = 1, one control per 0.1 s sub-step, integrated by
+highway-env's own ``Vehicle.step``) and simulates every candidate for the metrics (K = 97, integrated by
+:func:`bicycle_step`, which is highway-env's ``Vehicle.step`` formula written for arrays).
+
+Everything here is in highway-env's world frame. A *state* is ``(x, y, heading, speed)`` in [m, m, rad, m/s].
+
+Plans are time-indexed: pose ``j`` of an ``(8, 3)`` plan is where the ego should be at ``0.5 (j + 1)`` s.
+:func:`densify_plan` turns plan + current pose into a reference at 10 Hz (41 states, 0 .. 4 s): the path is the
+polyline through the poses, and the distance along it follows a monotone cubic (PCHIP) in time, starting at the
+ego's current speed -- so a plan that stops never makes the reference roll backwards.
+
+Tracker: speed by feed-forward acceleration + PI-free proportional terms on speed and along-track position error,
+steering by pure pursuit on the reference path; both clipped to :class:`TrackerConfig`'s limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "TrackerConfig",
+    "DensePlan",
+    "densify_plan",
+    "control",
+    "bicycle_step",
+    "rollout",
+    "PLAN_DT",
+    "SIM_DT",
+    "PLAN_STEPS",
+    "DENSE_STEPS",
+]
+
+PLAN_DT = 0.5  # [s] between plan poses
+SIM_DT = 0.1  # [s] simulation sub-step
+PLAN_STEPS = 8  # poses per plan (4 s)
+DENSE_STEPS = 41  # 10 Hz states over 0 .. 4 s, including t = 0
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker gains and the physical limits of the ego vehicle."""
+
+    lookahead_time: float = 0.5
+    """Pure-pursuit look-ahead distance per unit speed [s]."""
+    min_lookahead: float = 2.5
+    """Minimum pure-pursuit look-ahead distance [m]."""
+    k_speed: float = 1.5
+    """Proportional gain on speed error [1/s]."""
+    k_position: float = 0.6
+    """Proportional gain on along-track position error [1/s^2]."""
+    max_accel: float = 4.0
+    """Largest acceleration the ego can command [m/s^2]."""
+    min_accel: float = -9.0
+    """Hardest braking the ego can command [m/s^2]."""
+    max_steer: float = np.pi / 4
+    """Largest front-wheel steering angle [rad]."""
+    length: float = 5.0
+    """Vehicle length used by highway-env's bicycle model (heading rate = v sin(beta) / (length / 2)) [m]."""
+    max_speed: float = 40.0
+    """highway-env's Vehicle.MAX_SPEED [m/s]."""
+
+
+@dataclass(frozen=True)
+class DensePlan:
+    """A plan resampled at 10 Hz. Shapes: ``xy (K, 41, 2)``, the rest ``(K, 41)``; index ``i`` is ``t = 0.1 i`` s."""
+
+    xy: np.ndarray  # [m]
+    heading: np.ndarray  # [rad]
+    speed: np.ndarray  # [m/s]
+    accel: np.ndarray  # [m/s^2]
+    s: np.ndarray  # [m] distance along the path from the current position
+
+
+def _pchip_slopes(t: np.ndarray, y: np.ndarray, m0: np.ndarray) -> np.ndarray:
+    """Monotone cubic slopes. ``t (n,)``, ``y (K, n)`` non-decreasing, ``m0 (K,)`` wanted start slope."""
+    h = np.diff(t)  # (n-1,)
+    delta = np.diff(y, axis=1) / h  # (K, n-1)
+    m = np.zeros_like(y)
+    # interior: the three-point derivative (exact for constant acceleration), zero at flat spots, then limited
+    # to 3x the neighbouring secants -- Fritsch-Carlson's sufficient condition for a monotone cubic
+    d0, d1 = delta[:, :-1], delta[:, 1:]
+    m3 = (d0 * h[1:] + d1 * h[:-1]) / (h[1:] + h[:-1])
+    m[:, 1:-1] = np.where((d0 > 0) & (d1 > 0), np.minimum(m3, 3.0 * np.minimum(d0, d1)), 0.0)
+    m[:, 0] = np.clip(m0, 0.0, 3.0 * delta[:, 0])
+    # end: quadratic extrapolation of the last two secants (exact for constant acceleration)
+    m_end = delta[:, -1] + (delta[:, -1] - delta[:, -2]) * h[-1] / (h[-1] + h[-2])
+    m[:, -1] = np.clip(m_end, 0.0, 3.0 * delta[:, -1])
+    return m
+
+
+def densify_plan(plan_world: np.ndarray, pose: np.ndarray, speed: np.ndarray) -> DensePlan:
+    """Resample plans to 10 Hz.
+
+    Args:
+        plan_world: (K, 8, 3) world poses (x, y, heading) at 0.5 .. 4.0 s.
+        pose: (K, 3) or (3,) current world pose.
+        speed: (K,) or scalar current speed [m/s].
+
+    Returns:
+        :class:`DensePlan` with K plans of 41 states.
+    """
+    plan_world = np.asarray(plan_world, dtype=np.float64)
+    K = plan_world.shape[0]
+    pose = np.broadcast_to(np.asarray(pose, dtype=np.float64), (K, 3))
+    speed = np.broadcast_to(np.asarray(speed, dtype=np.float64), (K,))
+    pts = np.concatenate([pose[:, None, :], plan_world], axis=1)  # (K, 9, 3)
+    seg = np.linalg.norm(np.diff(pts[:, :, :2], axis=1), axis=-1)  # (K, 8)
+    S = np.concatenate([np.zeros((K, 1)), np.cumsum(seg, axis=1)], axis=1)  # (K, 9)
+    t_knot = np.arange(PLAN_STEPS + 1) * PLAN_DT  # (9,)
+    m = _pchip_slopes(t_knot, S, speed)  # (K, 9)
+
+    t = np.arange(DENSE_STEPS) * SIM_DT  # (41,)
+    j = np.minimum((t / PLAN_DT).astype(int), PLAN_STEPS - 1)  # knot interval of each dense time
+    h = PLAN_DT
+    u = (t - t_knot[j]) / h  # (41,)
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    s = h00 * S[:, j] + h10 * h * m[:, j] + h01 * S[:, j + 1] + h11 * h * m[:, j + 1]  # (K, 41)
+    d00, d10, d01, d11 = (6 * u**2 - 6 * u) / h, 3 * u**2 - 4 * u + 1, (-6 * u**2 + 6 * u) / h, 3 * u**2 - 2 * u
+    v = d00 * S[:, j] + d10 * m[:, j] + d01 * S[:, j + 1] + d11 * m[:, j + 1]  # (K, 41)
+    e00, e10, e01, e11 = (12 * u - 6) / h**2, (6 * u - 4) / h, (-12 * u + 6) / h**2, (6 * u - 2) / h
+    a = e00 * S[:, j] + e10 * m[:, j] + e01 * S[:, j + 1] + e11 * m[:, j + 1]  # (K, 41)
+    s = np.maximum.accumulate(np.maximum(s, 0.0), axis=1)
+    v = np.maximum(v, 0.0)
+
+    xy, heading = _along_polyline(pts, S, s)
+    return DensePlan(xy=xy, heading=heading, speed=v, accel=a, s=s)
+
+
+def _along_polyline(pts: np.ndarray, S: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points at arc lengths ``s (K, T)`` on polylines ``pts (K, n, 3)`` with cumulative lengths ``S (K, n)``;
+    beyond the end the polyline is extended straight along its last pose heading."""
+    K, n = S.shape
+    idx = np.clip(np.sum(S[:, None, :] <= s[:, :, None], axis=-1) - 1, 0, n - 2)  # (K, T)
+    rows = np.arange(K)[:, None]
+    s0, s1 = S[rows, idx], S[rows, idx + 1]
+    p0, p1 = pts[rows, idx, :2], pts[rows, idx + 1, :2]
+    h0, h1 = pts[rows, idx, 2], pts[rows, idx + 1, 2]
+    length = s1 - s0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(length > 1e-9, np.clip((s - s0) / length, 0.0, 1.0), 1.0)
+    xy = p0 + w[..., None] * (p1 - p0)
+    dh = (h1 - h0 + np.pi) % (2 * np.pi) - np.pi
+    heading = h0 + w * dh
+    beyond = np.maximum(s - S[:, -1:], 0.0)  # (K, T)
+    last_h = pts[:, -1, 2][:, None]
+    xy = xy + beyond[..., None] * np.stack([np.cos(last_h), np.sin(last_h)], axis=-1) * (s > S[:, -1:])[..., None]
+    return xy, heading
+
+
+def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration [m/s^2] and steering [rad] commands, each (K,), for states (K, 4) at reference index ``step``
+    (t = 0.1 step s). The command is held for one sub-step."""
+    x, y, h, v = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+    nxt = min(step + 1, DENSE_STEPS - 1)
+    # -- longitudinal: feed-forward + speed error + along-track position error against the reference now
+    dx = ref.xy[:, step, 0] - x
+    dy = ref.xy[:, step, 1] - y
+    hr = ref.heading[:, step]
+    along = dx * np.cos(hr) + dy * np.sin(hr)
+    accel = ref.accel[:, step] + cfg.k_speed * (ref.speed[:, nxt] - v) + cfg.k_position * along
+    accel = np.clip(accel, cfg.min_accel, cfg.max_accel)
+
+    # -- lateral: pure pursuit on the reference path
+    K = state.shape[0]
+    rows = np.arange(K)
+    d2 = (ref.xy[:, :, 0] - x[:, None]) ** 2 + (ref.xy[:, :, 1] - y[:, None]) ** 2  # (K, 41)
+    i = np.argmin(d2, axis=1)
+    lookahead = np.maximum(cfg.min_lookahead, cfg.lookahead_time * np.maximum(v, 0.0))
+    s_target = ref.s[rows, i] + lookahead  # (K,)
+    # target point: interpolate the dense path at s_target (extend straight beyond its end)
+    pts = np.concatenate([ref.xy, ref.heading[..., None]], axis=-1)  # (K, 41, 3)
+    S = ref.s
+    target, _ = _along_polyline(pts, S + np.arange(DENSE_STEPS) * 1e-9, s_target[:, None])
+    tx, ty = target[:, 0, 0] - x, target[:, 0, 1] - y
+    dist = np.maximum(np.hypot(tx, ty), 1e-3)
+    alpha = np.arctan2(ty, tx) - h
+    curvature = 2.0 * np.sin(alpha) / dist
+    sin_beta = np.clip(curvature * cfg.length / 2.0, -0.99, 0.99)
+    beta = np.arcsin(sin_beta)
+    steer = np.clip(np.arctan(2.0 * np.tan(beta)), -cfg.max_steer, cfg.max_steer)
+    return accel, steer
+
+
+def bicycle_step(cfg: TrackerConfig, state: np.ndarray, accel: np.ndarray, steer: np.ndarray, dt: float) -> np.ndarray:
+    """highway-env's ``Vehicle.step`` for arrays, with the ego's no-reversing floor. (K, 4) -> (K, 4)."""
+    x, y, h, v = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+    a = np.where(v > cfg.max_speed, np.minimum(accel, cfg.max_speed - v), accel)
+    beta = np.arctan(0.5 * np.tan(steer))
+    x2 = x + v * np.cos(h + beta) * dt
+    y2 = y + v * np.sin(h + beta) * dt
+    h2 = h + v * np.sin(beta) / (cfg.length / 2) * dt
+    v2 = np.maximum(v + a * dt, 0.0)
+    return np.stack([x2, y2, h2, v2], axis=1)
+
+
+def rollout(
+    cfg: TrackerConfig, state0: np.ndarray, ref: DensePlan, n_steps: int = DENSE_STEPS - 1, dt: float = SIM_DT
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Track ``ref`` from ``state0 (K, 4)`` for ``n_steps`` sub-steps.
+
+    Returns:
+        states (K, n_steps + 1, 4) including the start, accel (K, n_steps) and steer (K, n_steps) commands.
+    """
+    K = state0.shape[0]
+    states = np.empty((K, n_steps + 1, 4))
+    accels = np.empty((K, n_steps))
+    steers = np.empty((K, n_steps))
+    states[:, 0] = state0
+    for k in range(n_steps):
+        a, d = control(cfg, states[:, k], ref, k)
+        accels[:, k], steers[:, k] = a, d
+        states[:, k + 1] = bicycle_step(cfg, states[:, k], a, d, dt)
+    return states, accels, steers
