@@ -1,0 +1,211 @@
+"""Typed, frozen configuration of the environment, and its conversion from user dicts.
+
+``gym.make("EditWM/Highway-v0", config={...})`` takes a dict with the fields of :class:`EnvConfig`; nested
+sections (``scene``, ``camera``, ``tracker``, ``candidates``, ``metrics``) take dicts of their own fields. An
+unknown key raises :class:`ConfigError` naming it and listing the valid keys.
+
+highway-env itself is configured with an untyped dict; :func:`highway_config` is the one place that builds it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from editwm_env.cameras import CameraConfig
+from editwm_env.tracker import TrackerConfig
+
+__all__ = [
+    "ConfigError",
+    "SceneConfig",
+    "CandidateConfig",
+    "EnvConfig",
+    "from_dict",
+    "to_dict",
+    "highway_config",
+    "SCENARIOS",
+]
+
+SCENARIOS = ("highway", "merge", "two_way")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is not what the environment expects."""
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The highway-env scene: road, traffic and timing."""
+
+    scenario: str = "highway"
+    """One of ``SCENARIOS``: 'highway' (straight multi-lane), 'merge' (on-ramp), 'two_way' (oncoming traffic)."""
+    lanes: int = 3
+    """Same-direction lanes (highway, merge; two_way always has 1 + an overtaking lane on the oncoming one)."""
+    vehicles: int = 20
+    """Other vehicles in the scene."""
+    behind_fraction: float = 0.3
+    """Share of the same-direction traffic spawned behind the ego."""
+    spawn_behind: float = 80.0
+    """Traffic spawns up to this far behind the ego [m]."""
+    spawn_ahead: float = 220.0
+    """Traffic spawns up to this far ahead of the ego [m]."""
+    min_gap: float = 12.0
+    """Smallest spawn distance between two vehicles of one lane, centre to centre [m]."""
+    ego_speed: tuple[float, float] = (22.0, 27.0)
+    """Initial ego speed range [m/s]."""
+    traffic_speed: tuple[float, float] = (19.0, 27.0)
+    """Initial (and desired) speed range of other vehicles [m/s]."""
+    speed_limit: float = 30.0
+    """Lane speed limit; IDM drivers never aim above it [m/s]."""
+    duration: float = 30.0
+    """Episode length after warm-up [s]; the episode truncates after ``duration * policy_frequency`` decisions."""
+    warmup: float = 1.5
+    """Real history simulated (expert driving) before the first decision [s]; must cover the camera history."""
+    simulation_frequency: int = 10
+    """Sub-steps per second [Hz]. The metrics and tracker assume 10."""
+    policy_frequency: int = 2
+    """Decisions per second [Hz]. Plans have 0.5 s spacing, so this is 2."""
+    expert_target_speed: float = 30.0
+    """Desired speed of the IDM expert [m/s]."""
+    expert_lane_change: bool | None = None
+    """Let the expert change lanes (MOBIL). None: yes, except on 'two_way' (no overtaking into oncoming traffic)."""
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ConfigError(f"scene.scenario must be one of {SCENARIOS}, got {self.scenario!r}")
+        if self.simulation_frequency != 10 or self.policy_frequency != 2:
+            raise ConfigError(
+                "scene.simulation_frequency must be 10 and scene.policy_frequency 2 (plans are 8 poses at 0.5 s, "
+                f"metrics run at 10 Hz); got {self.simulation_frequency} and {self.policy_frequency}"
+            )
+        if not 1 <= self.lanes <= 6:
+            raise ConfigError(f"scene.lanes must be in 1..6, got {self.lanes}")
+        if self.vehicles < 0:
+            raise ConfigError(f"scene.vehicles must be >= 0, got {self.vehicles}")
+        if not 0.0 <= self.behind_fraction <= 1.0:
+            raise ConfigError(f"scene.behind_fraction must be in [0, 1], got {self.behind_fraction}")
+        if self.duration <= 0:
+            raise ConfigError(f"scene.duration must be > 0 s, got {self.duration}")
+        if self.warmup < 1.5:
+            raise ConfigError(f"scene.warmup must be >= 1.5 s (camera and comfort history), got {self.warmup}")
+        for name in ("ego_speed", "traffic_speed"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ConfigError(f"scene.{name} must be (low, high) with 0 <= low <= high, got {(lo, hi)}")
+
+    @property
+    def decisions(self) -> int:
+        """Decisions per episode."""
+        return int(round(self.duration * self.policy_frequency))
+
+    @property
+    def lane_change_expert(self) -> bool:
+        return self.scenario != "two_way" if self.expert_lane_change is None else self.expert_lane_change
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """The road-aware lattice of 96 candidate plans (6 lateral modes x 16 longitudinal profiles)."""
+
+    lane_change_time: tuple[float, float] = (3.0, 4.5)
+    """Fast and slow lane-change durations at the current speed [s]; the lateral move spans the distance driven."""
+    min_lane_change_length: float = 12.0
+    """Shortest lateral-move length, so slow plans do not swerve [m]."""
+    nudge: float = 0.8
+    """Lateral offset used inside the lane where an adjacent lane does not exist [m]."""
+    stop_decels: tuple[float, ...] = (8.0, 5.0, 3.0, 1.5)
+    """Decelerations of the brake-to-stop profiles [m/s^2]."""
+    speed_deltas: tuple[float, ...] = (-8.0, -5.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 5.0, 8.0)
+    """Target speed changes of the speed-keeping profiles [m/s]."""
+    accel: float = 2.5
+    """Acceleration used to reach a higher target speed [m/s^2]."""
+    decel: float = 3.5
+    """Deceleration used to reach a lower target speed [m/s^2]."""
+    max_speed: float = 35.0
+    """No profile exceeds this speed [m/s]."""
+
+    def __post_init__(self) -> None:
+        n = len(self.stop_decels) + len(self.speed_deltas) + 1
+        if n != 16:
+            raise ConfigError(
+                f"candidates: stop_decels + speed_deltas + 1 follow profile must make 16 profiles, got {n}"
+            )
+        if any(d <= 0 for d in self.stop_decels) or self.accel <= 0 or self.decel <= 0:
+            raise ConfigError("candidates: decelerations and accelerations must be > 0 [m/s^2]")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an EditWM environment."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    action_mode: str = "candidate"
+    """'candidate': action = index into this step's 96 candidates (Discrete(96)).
+    'trajectory': action = an (8, 3) float plan in the ego frame (x fwd, y left, heading CCW) at 0.5 .. 4 s."""
+    privileged_info: bool = False
+    """Put every candidate's and the expert's scores into ``info`` (for labels, oracles and analysis)."""
+    reward: str = "epdms"
+    """'epdms': reward = the executed plan's EPDMS; 'none': reward 0 (pure evaluation)."""
+    render_cameras: bool = True
+    """Render the four camera views (False gives black images; for fast metric-only runs)."""
+
+    def __post_init__(self) -> None:
+        if self.action_mode not in ("candidate", "trajectory"):
+            raise ConfigError(f"action_mode must be 'candidate' or 'trajectory', got {self.action_mode!r}")
+        if self.reward not in ("epdms", "none"):
+            raise ConfigError(f"reward must be 'epdms' or 'none', got {self.reward!r}")
+
+
+def from_dict(cls, data: dict[str, Any] | None, base=None, path: str = ""):
+    """Build dataclass ``cls`` from ``data`` (nested dicts for nested dataclasses), starting from ``base``.
+
+    Raises:
+        ConfigError: on an unknown key (naming it and the valid keys) or a wrong type of section.
+    """
+    base = base if base is not None else cls()
+    if data is None:
+        return base
+    if dataclasses.is_dataclass(data):
+        data = to_dict(data)
+    if not isinstance(data, dict):
+        raise ConfigError(f"config{path or ''} must be a dict, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    changes = {}
+    for key, value in data.items():
+        if key not in fields:
+            where = f" in section '{path.lstrip('.')}'" if path else ""
+            raise ConfigError(f"unknown config key {key!r}{where}; valid keys: {', '.join(sorted(fields))}")
+        current = getattr(base, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = from_dict(type(current), value, current, f"{path}.{key}")
+        else:
+            if isinstance(current, tuple) and isinstance(value, list):
+                value = tuple(value)
+            changes[key] = value
+    return dataclasses.replace(base, **changes)
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    """A JSON-friendly nested dict of a config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def highway_config(scene: SceneConfig) -> dict[str, Any]:
+    """The untyped dict highway-env's ``AbstractEnv`` wants. The only place it is built."""
+    return {
+        "simulation_frequency": scene.simulation_frequency,
+        "policy_frequency": scene.policy_frequency,
+        "duration": scene.duration,
+        "lanes_count": scene.lanes,
+        "vehicles_count": scene.vehicles,
+        "other_vehicles_type": "highway_env.vehicle.behavior.IDMVehicle",
+        "offscreen_rendering": True,
+        "show_trajectories": False,
+        # our observation/actions replace highway-env's; keep its own as cheap as possible
+        "observation": {"type": "Kinematics", "vehicles_count": 1},
+        "action": {"type": "ContinuousAction"},
+    }

@@ -1,0 +1,356 @@
+"""The EditWM closed-loop environment: highway-env traffic presented the way NAVSIM presents real logs.
+
+One decision step (0.5 s = 5 simulation sub-steps at 10 Hz), see DESIGN.md section 2::
+
+    step(action) -> plan -> tracker x 5 sub-steps (highway-env road.act / road.step) -> cameras
+                 -> forecast (expert look-ahead) -> 96 candidates -> proxy EPDMS of every candidate
+                 -> obs {cameras, ego, candidates}, reward, terminated, truncated, info
+
+The reward of a step is the EPDMS of the plan executed in it, scored at decision time against the forecast made
+then (as NAVSIM scores a plan against the logged future). Nothing privileged is in the observation; the expert
+plan and, with ``privileged_info=True``, every candidate's scores are in ``info``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from editwm_env.cameras import VIEW_NAMES, CameraRig
+from editwm_env.candidates import NUM_CANDIDATES, generate_candidates
+from editwm_env.config import ConfigError, EnvConfig, from_dict
+from editwm_env.forecast import ExpertIntent, run_forecast
+from editwm_env.frames import pose_ego_to_world, wrap_angle
+from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
+from editwm_env.roadmap import RoadMap
+from editwm_env.scenarios import SceneWorld
+from editwm_env.scene import boxes_from_road, ego_state_of
+from editwm_env.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
+
+__all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "SCENARIO_DEFAULTS", "validate_plan"]
+
+HISTORY_FRAMES = 4  # camera frames in the observation: t - 1.5 s ... t at 2 Hz
+HISTORY_STATES = 16  # ego states kept for comfort: t - 1.5 s ... t at 10 Hz
+SUBSTEPS = 5  # simulation sub-steps per decision
+
+EGO_FIELDS = (
+    "speed",  # [m/s]
+    "accel_lon",  # [m/s^2] over the last sub-step
+    "accel_lat",  # [m/s^2] speed x yaw rate
+    "yaw_rate",  # [rad/s] counter-clockwise positive (ego frame)
+    "cmd_left",  # driving command, one-hot (NAVSIM order: left, straight, right, unknown)
+    "cmd_straight",
+    "cmd_right",
+    "cmd_unknown",
+)
+
+SCENARIO_DEFAULTS: dict[str, dict[str, Any]] = {
+    "highway": {"scenario": "highway", "lanes": 3},
+    "merge": {"scenario": "merge", "lanes": 2},
+    "two_way": {"scenario": "two_way", "lanes": 1},
+}
+
+# what a plan may physically ask for (ego frame): anything beyond is rejected
+_MAX_PLAN_SPEED = 50.0  # [m/s] between successive poses
+_MAX_BACKWARD = 0.5  # [m] backwards per 0.5 s (numerical slack; the tracker never reverses)
+_MAX_LATERAL = 30.0  # [m]
+_MAX_HEADING = np.pi / 2  # [rad] relative to the current heading
+
+
+class InvalidActionError(ValueError):
+    """The action is not an index into the current candidates, or not a physically possible (8, 3) plan."""
+
+
+def validate_plan(plan: Any) -> np.ndarray:
+    """Check an ego-frame plan and return it as float64 (8, 3). Raises :class:`InvalidActionError`."""
+    arr = np.asarray(plan)
+    if arr.shape != (PLAN_STEPS, 3):
+        raise InvalidActionError(
+            f"a trajectory action must have shape ({PLAN_STEPS}, 3) = poses (x fwd [m], y left [m], heading [rad]) "
+            f"at 0.5 .. 4.0 s in the ego frame; got shape {arr.shape}"
+        )
+    if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
+        raise InvalidActionError(f"a trajectory action must be numeric; got dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise InvalidActionError(f"the plan has a non-finite value at pose {bad[0]}, field {bad[1]}: {arr[tuple(bad)]}")
+    pts = np.concatenate([np.zeros((1, 2)), arr[:, :2]])
+    step = np.diff(pts, axis=0)
+    speed = np.linalg.norm(step, axis=1) / 0.5
+    if speed.max() > _MAX_PLAN_SPEED:
+        j = int(speed.argmax())
+        raise InvalidActionError(
+            f"the plan asks for {speed[j]:.1f} m/s between poses {j - 1} and {j} (limit {_MAX_PLAN_SPEED} m/s)"
+        )
+    heading_prev = np.concatenate([[0.0], arr[:-1, 2]])
+    along = step[:, 0] * np.cos(heading_prev) + step[:, 1] * np.sin(heading_prev)
+    if along.min() < -_MAX_BACKWARD:
+        j = int(along.argmin())
+        raise InvalidActionError(f"the plan reverses {-along[j]:.2f} m at pose {j}; the ego does not drive backwards")
+    if np.abs(arr[:, 1]).max() > _MAX_LATERAL:
+        raise InvalidActionError(f"the plan moves {np.abs(arr[:, 1]).max():.1f} m sideways (limit {_MAX_LATERAL} m)")
+    if np.abs(wrap_angle(arr[:, 2])).max() > _MAX_HEADING:
+        raise InvalidActionError("the plan turns more than 90 degrees from the current heading within 4 s")
+    return arr
+
+
+def classify_collision(ego_state: np.ndarray, boxes, roadmap: RoadMap, cfg) -> tuple[bool, int]:
+    """At-fault decision for a real collision: the touching object is the nearest one; the ego is not at fault
+    when stopped or when the object is behind it (rear-ended). Returns (at_fault, object index)."""
+    if len(boxes) == 0:
+        return True, -1
+    d = np.linalg.norm(boxes.xy - ego_state[:2], axis=1)
+    j = int(d.argmin())
+    if ego_state[3] <= 0.05:
+        return False, j
+    rel = boxes.xy[j] - ego_state[:2]
+    along = rel[0] * np.cos(ego_state[2]) + rel[1] * np.sin(ego_state[2])
+    if along < -2.5 and boxes.kind[j] == 0:
+        return False, j
+    return True, j
+
+
+class EditWMEnv(gym.Env):
+    """Closed-loop driving on highway-env with multi-view cameras, 96 candidate plans and proxy-EPDMS rewards.
+
+    Args:
+        scenario: 'highway', 'merge' or 'two_way' (the registered ids fix it).
+        config: a dict (or :class:`EnvConfig`) overriding the scenario's defaults; see :mod:`editwm_env.config`.
+        render_mode: None or 'rgb_array' (a top-down view with the candidates beside the four camera images).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(self, scenario: str = "highway", config: dict | EnvConfig | None = None,
+                 render_mode: str | None = None):
+        if scenario not in SCENARIO_DEFAULTS:
+            raise ConfigError(f"scenario must be one of {tuple(SCENARIO_DEFAULTS)}, got {scenario!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        base = from_dict(EnvConfig, {"scene": SCENARIO_DEFAULTS[scenario]})
+        self.config: EnvConfig = from_dict(EnvConfig, config, base)
+        self.render_mode = render_mode
+        self.metric_config = MetricConfig()
+        cam = self.config.camera
+        self.observation_space = spaces.Dict(
+            {
+                "cameras": spaces.Box(0, 255, (HISTORY_FRAMES, len(VIEW_NAMES), cam.height, cam.width, 3), np.uint8),
+                "ego": spaces.Box(-np.inf, np.inf, (len(EGO_FIELDS),), np.float32),
+                "candidates": spaces.Box(-np.inf, np.inf, (NUM_CANDIDATES, PLAN_STEPS, 3), np.float32),
+            }
+        )
+        if self.config.action_mode == "candidate":
+            self.action_space = spaces.Discrete(NUM_CANDIDATES)
+        else:
+            low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING], np.float32), (PLAN_STEPS, 1))
+            high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING], np.float32), (PLAN_STEPS, 1))
+            self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self.world = SceneWorld(self.config.scene)
+        self._reset_state()
+
+    # -- Gymnasium API --------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.world.reset(seed=int(self.np_random.integers(2**31 - 1)))
+        self._reset_state()
+        self.roadmap = RoadMap.from_network(self.world.road.network)
+        self.rig = CameraRig(self.config.camera, self.roadmap) if self.config.render_cameras else None
+        self._record_state()
+        self._frames.append(self._render_cameras())
+        for _ in range(int(round(self.config.scene.warmup * self.config.scene.policy_frequency))):
+            self._decide(score=False)
+            plan = self._forecast.expert_plan_ego()
+            self._simulate(plan)
+            self._frames.append(self._render_cameras())
+        self._prev_states = None  # the first scored decision has no previous plan (EC = 1)
+        self._decide()
+        return self._observation(), self._info(reset=True)
+
+    def step(self, action):
+        if self._ego is None:
+            raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("the episode has ended (terminated or truncated); call reset()")
+        plan, row = self._resolve(action)
+        executed = self._score_executed(plan, row)
+        self._prev_states = executed["states"]
+        self._chosen_plan = plan
+        collision = self._simulate(plan)
+        self._frames.append(self._render_cameras())
+        self._t += 1
+        self._decide()
+        terminated = collision is not None
+        truncated = (not terminated) and self._t >= self.config.scene.decisions
+        self._done = terminated or truncated
+        reward = float(executed["epdms"]) if self.config.reward == "epdms" else 0.0
+        info = self._info()
+        info["executed_plan"] = plan.astype(np.float32)
+        info["metrics"] = executed["metrics"]
+        info["metrics_raw"] = executed["metrics_raw"]
+        info["collision"] = collision
+        info["termination"] = (
+            ("collision_at_fault" if collision["at_fault"] else "collision_not_at_fault") if terminated
+            else ("time_limit" if truncated else None)
+        )
+        return self._observation(), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from editwm_env.topdown import compose, render_topdown
+
+        ego = ego_state_of(self._ego)
+        top = render_topdown(
+            self.roadmap, ego[:3], boxes_from_road(self.world.road, exclude=self._ego),
+            plans_ego=self._candidates, scores=self._scores.epdms,
+            chosen=self._chosen_plan, expert=self._forecast.expert_plan_ego(),
+        )
+        return compose(top, self._frames[-1], title=f"t = {self._t * 0.5:.1f} s")
+
+    def close(self):
+        self.world.close()
+
+    # -- the step, in named pieces --------------------------------------------------------------------------------
+    def _reset_state(self) -> None:
+        self._ego = self.world.ego
+        self._t = 0
+        self._done = False
+        self._frames: deque = deque(maxlen=HISTORY_FRAMES)
+        self._history: deque = deque(maxlen=HISTORY_STATES)
+        self._intent: ExpertIntent | None = None
+        self._prev_states = None
+        self._chosen_plan = None
+        self._forecast = None
+        self._candidates = None
+        self._scores = None
+
+    def _record_state(self) -> None:
+        self._history.append(ego_state_of(self._ego))
+
+    def _resolve(self, action) -> tuple[np.ndarray, int | None]:
+        """The (8, 3) ego-frame plan an action stands for, and its candidate row (None for a free trajectory)."""
+        if self.config.action_mode == "candidate":
+            if isinstance(action, (bool, np.bool_)) or not np.issubdtype(np.asarray(action).dtype, np.integer) \
+                    or np.ndim(action) != 0:
+                raise InvalidActionError(
+                    f"action must be an integer index in [0, {NUM_CANDIDATES}) into obs['candidates']; got "
+                    f"{action!r} (use action_mode='trajectory' to pass an (8, 3) plan)"
+                )
+            i = int(action)
+            if not 0 <= i < NUM_CANDIDATES:
+                raise InvalidActionError(f"candidate index must be in [0, {NUM_CANDIDATES}), got {i}")
+            return self._candidates[i].astype(np.float64), i
+        return validate_plan(action), None
+
+    def _score_all(self, extra: np.ndarray | None = None):
+        return score_plans(
+            self._candidates, ego_state_of(self._ego), self._history_array(), self._forecast, self.roadmap,
+            cfg=self.metric_config, tracker_cfg=self.config.tracker, prev_states=self._prev_states,
+            extra_plans_ego=extra,
+        )
+
+    def _score_executed(self, plan: np.ndarray, row: int | None) -> dict:
+        if row is not None:
+            s = self._scores
+            filtered, raw, epdms, states = s.filtered[row], s.raw[row], s.epdms[row], s.states[row]
+        else:
+            s = self._score_all(extra=plan[None])
+            filtered, raw, epdms, states = s.extra_filtered[0], s.extra_raw[0], s.extra_epdms[0], s.extra_states[0]
+        metrics = {name: float(v) for name, v in zip(COMPONENTS, filtered)}
+        metrics["EPDMS"] = float(epdms)
+        metrics_raw = {name: float(v) for name, v in zip(COMPONENTS, raw)}
+        return {"metrics": metrics, "metrics_raw": metrics_raw, "epdms": float(epdms), "states": states}
+
+    def _decide(self, score: bool = True) -> None:
+        """Everything the next decision needs: forecast (and expert plan), candidates, and their scores."""
+        world, ego = self.world, self._ego
+        sc = self.config.scene
+        self._forecast, self._intent = run_forecast(world, ego, sc.expert_target_speed, sc.lane_change_expert,
+                                                    self._intent)
+        lane_index = world.road.network.get_closest_lane_index(ego.position, ego.heading)
+        side = world.road.network.side_lanes(lane_index)
+        self._lane_index = lane_index
+        if not score:  # warm-up: the expert drives; nothing is chosen or scored
+            return
+        self._candidates = generate_candidates(
+            self.config.candidates, self.roadmap, lane_index, side, ego_state_of(ego),
+            boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
+        )
+        self._scores = self._score_all()
+
+    def _simulate(self, plan_ego: np.ndarray) -> dict | None:
+        """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None."""
+        ego, road = self._ego, self.world.road
+        state = ego_state_of(ego)
+        plan_world = pose_ego_to_world(plan_ego, state[:2], state[2])
+        ref = densify_plan(plan_world[None], state[:3], state[3])
+        for k in range(SUBSTEPS):
+            a, d = control(self.config.tracker, ego_state_of(ego)[None], ref, k)
+            ego.act({"acceleration": float(a[0]), "steering": float(d[0])})
+            road.act()
+            road.step(SIM_DT)
+            self.world.steps += 1
+            self.world.time += SIM_DT
+            self._record_state()
+            if ego.crashed:
+                return self._collision_record(k)
+        return None
+
+    def _collision_record(self, substep: int) -> dict:
+        """Who the ego hit in the real world, and whether it was at fault (NAVSIM's rules, on the actual state)."""
+        ego = self._ego
+        boxes = boxes_from_road(self.world.road, exclude=ego)
+        at_fault, other = classify_collision(ego_state_of(ego), boxes, self.roadmap, self.metric_config)
+        return {"time": self._t * 0.5 + (substep + 1) * SIM_DT, "at_fault": bool(at_fault), "object": other}
+
+    def _history_array(self) -> np.ndarray:
+        h = np.array(self._history)
+        if len(h) < HISTORY_STATES:
+            h = np.concatenate([np.repeat(h[:1], HISTORY_STATES - len(h), axis=0), h])
+        return h
+
+    def _render_cameras(self) -> np.ndarray:
+        cam = self.config.camera
+        if self.rig is None:
+            return np.zeros((len(VIEW_NAMES), cam.height, cam.width, 3), np.uint8)
+        ego = ego_state_of(self._ego)
+        return self.rig.render(ego[:3], boxes_from_road(self.world.road, exclude=self._ego))
+
+    def _ego_vector(self) -> np.ndarray:
+        h = self._history_array()
+        v = h[-1, 3]
+        accel = (h[-1, 3] - h[-2, 3]) / SIM_DT
+        yaw_rate = -wrap_angle(h[-1, 2] - h[-2, 2]) / SIM_DT  # world heading is clockwise; ego frame is CCW
+        lane = self.roadmap.lane(self._lane_index)
+        cmd = np.array([1.0, 0.0, 0.0, 0.0]) if lane.forbidden else np.array([0.0, 1.0, 0.0, 0.0])
+        return np.concatenate([[v, accel, v * yaw_rate, yaw_rate], cmd]).astype(np.float32)
+
+    def _observation(self) -> dict:
+        return {
+            "cameras": np.stack(list(self._frames)),
+            "ego": self._ego_vector(),
+            "candidates": self._candidates.copy(),
+        }
+
+    def _info(self, reset: bool = False) -> dict:
+        s = self._scores
+        info: dict[str, Any] = {
+            "time": self._t * 0.5,  # [s] since the first decision
+            "decision": self._t,
+            "expert_plan": self._forecast.expert_plan_ego().astype(np.float32),
+            "ego_state_world": ego_state_of(self._ego),
+            "speed": float(self._ego.speed),
+            "lane_index": self._lane_index,
+        }
+        if self.config.privileged_info:
+            info["candidate_scores"] = s.filtered.astype(np.float32)
+            info["candidate_scores_raw"] = s.raw.astype(np.float32)
+            info["candidate_epdms"] = s.epdms.astype(np.float32)
+            info["expert_scores"] = s.expert_raw.astype(np.float32)
+            info["expert_epdms"] = float(s.expert_epdms)
+        return info
