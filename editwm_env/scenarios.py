@@ -18,7 +18,7 @@ from highway_env.vehicle.objects import Obstacle
 
 from editwm_env.config import SceneConfig, highway_config
 
-__all__ = ["EgoVehicle", "SceneWorld", "make_world"]
+__all__ = ["EgoVehicle", "TrafficVehicle", "SceneWorld", "make_world"]
 
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # [m]
 
@@ -30,6 +30,30 @@ class EgoVehicle(Vehicle):
         super().step(dt)
         if self.speed < 0.0:  # highway-env's Vehicle allows reversing down to -40 m/s; a car on a highway does not
             self.speed = 0.0
+
+
+class TrafficVehicle(IDMVehicle):
+    """highway-env's IDM + MOBIL driver with two safety fixes that its merges need:
+
+    * it never reverses (plain IDM backs into the car behind when stopped close to a leader, e.g. at a ramp end);
+    * a lane change already under way is aborted when MOBIL's own safety criterion fails for the new follower
+      (highway-env checks it only when deciding, so a fast car arriving from behind hits the lane changer).
+    """
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.speed < 0.0:
+            self.speed = 0.0
+
+    def change_lane_policy(self) -> None:
+        if self.lane_index != self.target_lane_index and self.lane_index[:2] == self.target_lane_index[:2]:
+            _, new_following = self.road.neighbour_vehicles(self, self.target_lane_index)
+            if new_following is not None:
+                braking = self.acceleration(ego_vehicle=new_following, front_vehicle=self)
+                if braking < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+                    self.target_lane_index = self.lane_index
+                    return
+        super().change_lane_policy()
 
 
 class SceneWorld(AbstractEnv):
@@ -64,13 +88,16 @@ class SceneWorld(AbstractEnv):
         lane = self.road.network.get_lane(lane_index)
         lo, hi = self.scene.ego_speed
         ego = EgoVehicle(self.road, lane.position(s, 0.0), lane.heading_at(s), float(self.np_random.uniform(lo, hi)))
+        # what other drivers' IDM/MOBIL assume the ego wants (highway-env reads `target_speed` off any vehicle)
+        ego.target_speed = self.scene.expert_target_speed
         self.road.vehicles.append(ego)
         self.ego = ego
         self.vehicle = ego
 
-    def _traffic(self, lane_index, s: float, speed: float, enable_lane_change: bool = True) -> IDMVehicle:
+    def _traffic(self, lane_index, s: float, speed: float, enable_lane_change: bool = True) -> TrafficVehicle:
+        """An IDM/MOBIL vehicle at (lane, s) that wants to keep its initial speed."""
         lane = self.road.network.get_lane(lane_index)
-        v = IDMVehicle(
+        v = TrafficVehicle(
             self.road,
             lane.position(s, 0.0),
             heading=lane.heading_at(s),
@@ -101,13 +128,36 @@ class SceneWorld(AbstractEnv):
         lo, hi = self.scene.traffic_speed
         return float(self.np_random.uniform(lo, hi))
 
+    def _populate_range(self, lanes: list, count: int, lo: float, hi: float, lane_change: bool = True) -> None:
+        """``count`` vehicles over ``lanes`` with s in [lo, hi], no ego among them."""
+        spots = self._spawn_positions(lanes, count, lo, hi, {})
+        self._add_traffic(lanes, spots, None, None, lane_change)
+
     def _populate(self, lanes: list, ego_lane, ego_s: float, count: int, lane_change: bool = True) -> None:
+        """``count`` vehicles over ``lanes``, ``behind_fraction`` of them behind the ego."""
         taken = {ego_lane: [ego_s]}
         n_behind = int(round(count * self.scene.behind_fraction))
         spots = self._spawn_positions(lanes, n_behind, max(ego_s - self.scene.spawn_behind, 0.0), ego_s, taken)
         spots += self._spawn_positions(lanes, count - n_behind, ego_s, ego_s + self.scene.spawn_ahead, taken)
+        self._add_traffic(lanes, spots, ego_lane, ego_s, lane_change)
+
+    def _add_traffic(self, lanes: list, spots: list, ego_lane, ego_s, lane_change: bool) -> None:
+        speeds = {spot: self._speed() for spot in spots}
+        # no spawn in a state IDM cannot brake out of: a follower starts at most (gap - 10 m) / 2 s faster than
+        # its leader (the ego included)
+        for lane in lanes:
+            chain = sorted([(s, spot) for spot in spots if spot[0] == lane for s in [spot[1]]], reverse=True)
+            lead_s, lead_v = (ego_s, self.ego.speed) if ego_lane is not None and lane == ego_lane else (None, None)
+            ahead = [(s, spot) for s, spot in chain if lead_s is None or s > lead_s]
+            behind = [(s, spot) for s, spot in chain if lead_s is not None and s <= lead_s]
+            for group, start in ((ahead, (None, None)), (behind, (lead_s, lead_v))):
+                ls, lv = start
+                for s, spot in group:
+                    if ls is not None:
+                        speeds[spot] = float(min(speeds[spot], lv + max(ls - s - 10.0, 0.0) / 2.0))
+                    ls, lv = s, speeds[spot]
         for lane_index, s in sorted(spots, key=lambda p: (p[1], p[0])):
-            self._traffic(lane_index, s, self._speed(), lane_change)
+            self._traffic(lane_index, s, speeds[(lane_index, s)], lane_change)
 
     # -- scenes ---------------------------------------------------------------------------------------------------
     def _build_highway(self) -> None:
@@ -178,12 +228,9 @@ class SceneWorld(AbstractEnv):
         self._place_ego(ego_lane, ego_s)
         n_same = sc.vehicles // 2
         self._populate([ego_lane], ego_lane, ego_s, n_same, lane_change=False)
-        # oncoming traffic: spread far ahead so that it keeps coming for the whole episode
-        taken: dict = {}
+        # oncoming traffic, spread far ahead so that it keeps coming for the whole episode (s runs against x)
         far = ego_s + sc.spawn_ahead + 2.0 * sc.duration * sc.traffic_speed[1]
-        for _, x in self._spawn_positions([("b", "a", 0)], sc.vehicles - n_same, ego_s, far, taken):
-            v = self._traffic(("b", "a", 0), length - x, self._speed(), enable_lane_change=False)
-            v.target_lane_index = ("b", "a", 0)
+        self._populate_range([("b", "a", 0)], sc.vehicles - n_same, length - far, length - ego_s, lane_change=False)
 
 
 def make_world(scene: SceneConfig) -> SceneWorld:
