@@ -205,6 +205,7 @@ def highway_config(scene: SceneConfig) -> dict[str, Any]:
         "other_vehicles_type": "highway_env.vehicle.behavior.IDMVehicle",
         "offscreen_rendering": True,
         "show_trajectories": False,
+        "neighbour_vehicles_connected_lanes": True,
         # our observation/actions replace highway-env's; keep its own as cheap as possible
         "observation": {"type": "Kinematics", "vehicles_count": 1},
         "action": {"type": "ContinuousAction"},

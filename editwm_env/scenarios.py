@@ -82,7 +82,10 @@ class SceneWorld(AbstractEnv):
 
     # -- helpers --------------------------------------------------------------------------------------------------
     def _road(self, net: RoadNetwork) -> Road:
-        return Road(network=net, np_random=self.np_random, record_history=False)
+        # connected-lane neighbour search (highway-env >= 1.12): without it, drivers are blind to vehicles on the
+        # next / previous segment of their lane, which makes MOBIL cut in unsafely at the merge's segment joints
+        return Road(network=net, np_random=self.np_random, record_history=False,
+                    neighbour_vehicles_connected_lanes=True)
 
     def _place_ego(self, lane_index, s: float) -> None:
         lane = self.road.network.get_lane(lane_index)
