@@ -26,6 +26,7 @@ from editwm_env.config import ConfigError, EnvConfig, from_dict
 from editwm_env.forecast import ExpertIntent, run_forecast
 from editwm_env.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
+from editwm_env.outcomes import substep_outcome
 from editwm_env.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
 from editwm_env.scene import boxes_from_road, ego_state_of
@@ -193,6 +194,7 @@ class EditWMEnv(gym.Env):
         info["metrics"] = executed["metrics"]
         info["metrics_raw"] = executed["metrics_raw"]
         info["collision"] = collision
+        info["realised"] = self._realised
         info["termination"] = (
             ("collision_at_fault" if collision["at_fault"] else "collision_not_at_fault") if terminated
             else ("time_limit" if truncated else None)
@@ -228,6 +230,7 @@ class EditWMEnv(gym.Env):
         self._forecast = None
         self._candidates = None
         self._scores = None
+        self._realised = None
 
     def _record_state(self) -> None:
         self._history.append(ego_state_of(self._ego))
@@ -284,22 +287,37 @@ class EditWMEnv(gym.Env):
         self._scores = self._score_all()
 
     def _simulate(self, plan_ego: np.ndarray) -> dict | None:
-        """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None."""
+        """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None; the realised
+        sub-step states and outcomes go to ``self._realised``."""
         ego, road = self._ego, self.world.road
         state = ego_state_of(ego)
         plan_world = pose_ego_to_world(plan_ego, state[:2], state[2])
         ref = densify_plan(plan_world[None], state[:3], state[3])
+        states, outcomes = [], []
+        collision = None
         for k in range(SUBSTEPS):
-            a, d = control(self.config.tracker, ego_state_of(ego)[None], ref, k)
+            prev = ego_state_of(ego)
+            a, d = control(self.config.tracker, prev[None], ref, k)
             ego.act({"acceleration": float(a[0]), "steering": float(d[0])})
             road.act()
             road.step(SIM_DT)
             self.world.steps += 1
             self.world.time += SIM_DT
             self._record_state()
+            now = ego_state_of(ego)
+            states.append(now)
+            outcomes.append(substep_outcome(prev, now, boxes_from_road(road, exclude=ego), self.roadmap))
             if ego.crashed:
-                return self._collision_record(k)
-        return None
+                collision = self._collision_record(k)
+                break
+        self._realised = {
+            "states": np.array(states),
+            "offroad_time": SIM_DT * sum(o.offroad for o in outcomes),  # [s]
+            "oncoming_distance": sum(o.oncoming_distance for o in outcomes),  # [m]
+            "progress": sum(o.progress for o in outcomes),  # [m]
+            "min_ttc": min(o.ttc for o in outcomes),  # [s]
+        }
+        return collision
 
     def _collision_record(self, substep: int) -> dict:
         """Who the ego hit in the real world, and whether it was at fault (NAVSIM's rules, on the actual state)."""

@@ -151,50 +151,114 @@ def _along_polyline(pts: np.ndarray, S: np.ndarray, s: np.ndarray) -> tuple[np.n
     return xy, heading
 
 
-def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """Acceleration [m/s^2] and steering [rad] commands, each (K,), for states (K, 4) at reference index ``step``
-    (t = 0.1 step s). The command is held for one sub-step."""
-    x, y, h, v = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+class _Reference:
+    """Per-rollout invariants of a :class:`DensePlan`, laid out time-major ``(41, K)`` so that each sub-step reads
+    contiguous rows, plus flat ``(K * 41,)`` copies for gathers. Pure speed-up: the values are the ones
+    :func:`control` used to recompute at every call."""
+
+    def __init__(self, ref: DensePlan):
+        K = ref.xy.shape[0]
+        self.K = K
+        self.rows41 = np.arange(K) * DENSE_STEPS  # (K,) flat offset of each row
+        self.rx = np.ascontiguousarray(ref.xy[:, :, 0])  # (K, 41)
+        self.ry = np.ascontiguousarray(ref.xy[:, :, 1])  # (K, 41)
+        self.rx_flat, self.ry_flat = self.rx.ravel(), self.ry.ravel()
+        self.s_flat = np.ascontiguousarray(ref.s).ravel()  # (K * 41,)
+        # the pure-pursuit path's arc lengths, made strictly increasing exactly as before
+        self.S = ref.s + np.arange(DENSE_STEPS) * 1e-9  # (K, 41)
+        self.S_flat = self.S.ravel()
+        self.S_end = self.S[:, -1].copy()  # (K,)
+        last_h = ref.heading[:, -1]
+        self.end_dir = np.stack([np.cos(last_h), np.sin(last_h)])  # (2, K)
+        self.rxy_flat = np.stack([self.rx_flat, self.ry_flat])  # (2, K * 41)
+        hT = np.ascontiguousarray(ref.heading.T)  # (41, K)
+        self.cos_hT, self.sin_hT = np.cos(hT), np.sin(hT)
+        self.xT = np.ascontiguousarray(ref.xy[:, :, 0].T)  # (41, K)
+        self.yT = np.ascontiguousarray(ref.xy[:, :, 1].T)
+        self.accelT = np.ascontiguousarray(ref.accel.T)
+        self.speedT = np.ascontiguousarray(ref.speed.T)
+        self.buf_a = np.empty((K, DENSE_STEPS))
+        self.buf_b = np.empty((K, DENSE_STEPS))
+        self.buf_gt = np.empty((K, DENSE_STEPS), dtype=bool)
+        self.gt_flat = self.buf_gt.ravel()
+
+
+def _control(
+    cfg: TrackerConfig, x: np.ndarray, y: np.ndarray, h: np.ndarray, v: np.ndarray, ref: _Reference, step: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`control` on a prepared reference; ``x, y, h, v`` each (K,)."""
     nxt = min(step + 1, DENSE_STEPS - 1)
     # -- longitudinal: feed-forward + speed error + along-track position error against the reference now
-    dx = ref.xy[:, step, 0] - x
-    dy = ref.xy[:, step, 1] - y
-    hr = ref.heading[:, step]
-    along = dx * np.cos(hr) + dy * np.sin(hr)
-    accel = ref.accel[:, step] + cfg.k_speed * (ref.speed[:, nxt] - v) + cfg.k_position * along
-    accel = np.clip(accel, cfg.min_accel, cfg.max_accel)
+    dx = ref.xT[step] - x
+    dy = ref.yT[step] - y
+    along = dx * ref.cos_hT[step] + dy * ref.sin_hT[step]
+    accel = ref.accelT[step] + cfg.k_speed * (ref.speedT[nxt] - v) + cfg.k_position * along
+    accel = np.minimum(np.maximum(accel, cfg.min_accel), cfg.max_accel)
 
     # -- lateral: pure pursuit on the reference path
-    K = state.shape[0]
-    rows = np.arange(K)
-    d2 = (ref.xy[:, :, 0] - x[:, None]) ** 2 + (ref.xy[:, :, 1] - y[:, None]) ** 2  # (K, 41)
-    i = np.argmin(d2, axis=1)
+    a, b = ref.buf_a, ref.buf_b
+    np.subtract(ref.rx, x[:, None], out=a)
+    np.multiply(a, a, out=a)
+    np.subtract(ref.ry, y[:, None], out=b)
+    np.multiply(b, b, out=b)
+    np.add(a, b, out=a)  # (K, 41) squared distances to the reference points
+    i = np.argmin(a, axis=1)
     lookahead = np.maximum(cfg.min_lookahead, cfg.lookahead_time * np.maximum(v, 0.0))
-    s_target = ref.s[rows, i] + lookahead  # (K,)
+    s_target = ref.s_flat.take(ref.rows41 + i) + lookahead  # (K,)
     # target point: interpolate the dense path at s_target (extend straight beyond its end)
-    pts = np.concatenate([ref.xy, ref.heading[..., None]], axis=-1)  # (K, 41, 3)
-    S = ref.s
-    target, _ = _along_polyline(pts, S + np.arange(DENSE_STEPS) * 1e-9, s_target[:, None])
-    tx, ty = target[:, 0, 0] - x, target[:, 0, 1] - y
+    gt = np.greater(ref.S, s_target[:, None], out=ref.buf_gt)  # (K, 41)
+    j = np.argmax(gt, axis=1)  # first knot beyond s_target (0 if none)
+    count = np.where(ref.gt_flat.take(ref.rows41 + j), j, DENSE_STEPS)  # knots at or before s_target
+    fi = ref.rows41 + np.minimum(np.maximum(count - 1, 0), DENSE_STEPS - 2)  # (K,) flat index of the segment
+    s01 = ref.S_flat.take(np.stack([fi, fi + 1]))  # (2, K) arc length at the segment's ends
+    s0 = s01[0]
+    length = s01[1] - s0
+    valid = length > 1e-9
+    w = np.where(valid, np.minimum(np.maximum((s_target - s0) / np.where(valid, length, 1.0), 0.0), 1.0), 1.0)
+    beyond = np.maximum(s_target - ref.S_end, 0.0)
+    p0 = ref.rxy_flat.take(fi, axis=1)  # (2, K)
+    txy = p0 + w * (ref.rxy_flat.take(fi + 1, axis=1) - p0) + beyond * ref.end_dir - np.stack([x, y])  # (2, K)
+    tx, ty = txy[0], txy[1]
     dist = np.maximum(np.hypot(tx, ty), 1e-3)
     alpha = np.arctan2(ty, tx) - h
     curvature = 2.0 * np.sin(alpha) / dist
-    sin_beta = np.clip(curvature * cfg.length / 2.0, -0.99, 0.99)
+    sin_beta = np.minimum(np.maximum(curvature * cfg.length / 2.0, -0.99), 0.99)
     beta = np.arcsin(sin_beta)
-    steer = np.clip(np.arctan(2.0 * np.tan(beta)), -cfg.max_steer, cfg.max_steer)
+    steer = np.minimum(np.maximum(np.arctan(2.0 * np.tan(beta)), -cfg.max_steer), cfg.max_steer)
     return accel, steer
+
+
+def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration [m/s^2] and steering [rad] commands, each (K,), for states (K, 4) at reference index ``step``
+    (t = 0.1 step s). The command is held for one sub-step."""
+    state = np.asarray(state, dtype=np.float64)
+    return _control(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], _Reference(ref), step)
 
 
 def bicycle_step(cfg: TrackerConfig, state: np.ndarray, accel: np.ndarray, steer: np.ndarray, dt: float) -> np.ndarray:
     """highway-env's ``Vehicle.step`` for arrays, with the ego's no-reversing floor. (K, 4) -> (K, 4)."""
-    x, y, h, v = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+    return np.stack(_bicycle(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], accel, steer, dt), axis=1)
+
+
+def _bicycle(
+    cfg: TrackerConfig,
+    x: np.ndarray,
+    y: np.ndarray,
+    h: np.ndarray,
+    v: np.ndarray,
+    accel: np.ndarray,
+    steer: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`bicycle_step` on separate (K,) state components."""
     a = np.where(v > cfg.max_speed, np.minimum(accel, cfg.max_speed - v), accel)
     beta = np.arctan(0.5 * np.tan(steer))
-    x2 = x + v * np.cos(h + beta) * dt
-    y2 = y + v * np.sin(h + beta) * dt
+    hb = h + beta
+    x2 = x + v * np.cos(hb) * dt
+    y2 = y + v * np.sin(hb) * dt
     h2 = h + v * np.sin(beta) / (cfg.length / 2) * dt
     v2 = np.maximum(v + a * dt, 0.0)
-    return np.stack([x2, y2, h2, v2], axis=1)
+    return x2, y2, h2, v2
 
 
 def rollout(
@@ -205,13 +269,18 @@ def rollout(
     Returns:
         states (K, n_steps + 1, 4) including the start, accel (K, n_steps) and steer (K, n_steps) commands.
     """
+    state0 = np.asarray(state0, dtype=np.float64)
     K = state0.shape[0]
-    states = np.empty((K, n_steps + 1, 4))
-    accels = np.empty((K, n_steps))
-    steers = np.empty((K, n_steps))
-    states[:, 0] = state0
+    prep = _Reference(ref)
+    statesT = np.empty((n_steps + 1, 4, K))  # time-major while integrating
+    accels = np.empty((n_steps, K))
+    steers = np.empty((n_steps, K))
+    statesT[0] = state0.T
+    x, y, h, v = statesT[0]
     for k in range(n_steps):
-        a, d = control(cfg, states[:, k], ref, k)
-        accels[:, k], steers[:, k] = a, d
-        states[:, k + 1] = bicycle_step(cfg, states[:, k], a, d, dt)
-    return states, accels, steers
+        a, d = _control(cfg, x, y, h, v, prep, k)
+        accels[k], steers[k] = a, d
+        x, y, h, v = _bicycle(cfg, x, y, h, v, a, d, dt)
+        statesT[k + 1, 0], statesT[k + 1, 1], statesT[k + 1, 2], statesT[k + 1, 3] = x, y, h, v
+    states = np.ascontiguousarray(statesT.transpose(2, 0, 1))  # (K, n_steps + 1, 4)
+    return states, np.ascontiguousarray(accels.T), np.ascontiguousarray(steers.T)

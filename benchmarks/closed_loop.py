@@ -1,0 +1,228 @@
+"""Closed-loop evaluation: agents x scenarios x seeds, the same seeds for every agent.
+
+    python -m benchmarks.closed_loop --agents expert,oracle,constant_velocity,random --num-seeds 20
+
+Writes one row per episode to ``<out>/episodes.jsonl`` as each episode ends (a rerun with the same ``--out``
+skips episodes already there), then ``episodes.csv``, ``episodes.json`` and ``summary.json``, and prints a table
+per scenario and agent: the NAVSIM-style means of the nine components and EPDMS (after the human filter), and
+the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
+expert is run for every seed where it is not among the agents).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import editwm_env  # noqa: F401  (registers the environments)
+from agents import BASELINES, Agent, make_agent
+from editwm_env.metrics import COMPONENTS, METRIC_VERSION
+from editwm_env.wrappers import RecordEpisodeMetrics
+
+SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+OUTCOMES = ("collision", "collision_at_fault", "offroad_time", "oncoming_distance", "progress", "progress_ratio",
+            "comfort_violation_time", "min_ttc")
+
+
+@dataclass
+class Args:
+    """Closed-loop evaluation of agents on the same episodes."""
+
+    agents: str = "expert,oracle,constant_velocity,keep_lane,random"
+    """Comma-separated agent names (see agents.BASELINES)."""
+    scenarios: str = "highway,merge,two_way"
+    """Comma-separated scenarios: highway, merge, two_way."""
+    num_seeds: int = 20
+    """Episodes per scenario and agent."""
+    seed_start: int = 10_000
+    """First episode seed (held-out range: training data uses seeds below 10 000)."""
+    out: str = "runs/closed_loop"
+    """Output directory; rows already in its episodes.jsonl are not run again."""
+    config: str = "{}"
+    """JSON overrides of the environment config, e.g. '{"scene": {"duration": 10}}'."""
+    cameras: bool = True
+    """Render the cameras (baselines do not look at them; turning them off changes no score)."""
+    fresh: bool = False
+    """Ignore rows already in the output directory."""
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(description=Args.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = _field_docs(Args)
+    for f in dataclasses.fields(Args):
+        name = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
+        else:
+            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
+    return Args(**vars(p.parse_args(argv)))
+
+
+def _field_docs(cls) -> dict:
+    """Field docstrings (the string literal under each field) of a dataclass, for --help."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            docs[a.target.id] = b.value.value
+    return docs
+
+
+def episode(env: gym.Env, agent: Agent, seed: int) -> dict:
+    """Run one episode; returns the wrapper's episode metrics plus wall time."""
+    t0 = time.perf_counter()
+    agent.reset(seed)
+    obs, info = env.reset(seed=seed)
+    while True:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        if terminated or truncated:
+            break
+    row = dict(info["episode_metrics"])
+    row["wall_time"] = time.perf_counter() - t0
+    return row
+
+
+def make_env(scenario: str, agent: Agent, overrides: dict, cameras: bool) -> gym.Env:
+    cfg = json.loads(json.dumps(overrides))
+    cfg["action_mode"] = agent.action_mode
+    cfg["privileged_info"] = bool(agent.privileged)
+    cfg.setdefault("render_cameras", cameras)
+    return RecordEpisodeMetrics(gym.make(SCENARIO_IDS[scenario], config=cfg))
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """Mean of every component / outcome per (scenario, agent); rates for booleans; median min TTC."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["agent"]), []).append(r)
+    out = []
+    for (scenario, agent), rs in sorted(groups.items()):
+        s = {"scenario": scenario, "agent": agent, "episodes": len(rs)}
+        for k in (*COMPONENTS, "EPDMS", "raw_EPDMS", *OUTCOMES):
+            vals = np.array([float(r[k]) for r in rs if r.get(k) is not None], dtype=float)
+            if k == "min_ttc":
+                s[k] = float(np.median(vals)) if len(vals) else float("nan")
+            else:
+                s[k] = float(np.nanmean(vals)) if len(vals) else float("nan")
+        out.append(s)
+    return out
+
+
+def print_table(summary: list[dict]) -> None:
+    cols = [("EPDMS", "EPDMS", 6), *[(c, c, 5) for c in COMPONENTS], ("coll", "collision_at_fault", 5),
+            ("offrd[s]", "offroad_time", 8), ("wrong[m]", "oncoming_distance", 8), ("prog%", "progress_ratio", 6),
+            ("cmf[s]", "comfort_violation_time", 6), ("ttc[s]", "min_ttc", 6)]
+    print("\nClosed loop (per-step scores after the human filter, averaged per episode, then over episodes;"
+          " coll = at-fault collision rate; prog% = progress / expert's on the same seed; ttc = median of"
+          " per-episode minimum)")
+    head = f"{'scenario':9s} {'agent':18s} {'n':>3s} " + " ".join(f"{h:>{w}s}" for h, _, w in cols)
+    print(head)
+    print("-" * len(head))
+    for s in summary:
+        cells = []
+        for _, k, w in cols:
+            v = s[k]
+            cells.append(f"{v * 100 if k == 'progress_ratio' else v:>{w}.{1 if k in ('progress_ratio',) or w >= 8 else 3}f}"
+                         if np.isfinite(v) else f"{'inf' if v > 0 else 'nan':>{w}s}")
+        print(f"{s['scenario']:9s} {s['agent']:18s} {s['episodes']:>3d} " + " ".join(cells))
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> list[dict]:
+    args = parse_args(argv)
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    for a in agents:
+        if a not in BASELINES:
+            raise SystemExit(f"unknown agent {a!r}; available: {', '.join(BASELINES)}")
+    for s in scenarios:
+        if s not in SCENARIO_IDS:
+            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIO_IDS)}")
+    if args.num_seeds < 1:
+        raise SystemExit("--num-seeds must be >= 1")
+    try:
+        overrides = json.loads(args.config)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--config must be a JSON object: {e}") from e
+    seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "episodes.jsonl"
+    config_key = json.dumps(overrides, sort_keys=True)
+    done = {}
+    if log.exists() and not args.fresh:
+        for line in log.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                if r.get("config") == config_key and r.get("metric_version") == METRIC_VERSION:
+                    done[(r["scenario"], r["agent"], r["seed"])] = r
+    elif args.fresh and log.exists():
+        log.unlink()
+
+    run_agents = agents if "expert" in agents else ["expert", *agents]
+    jobs = [(s, a, seed) for s in scenarios for a in run_agents for seed in seeds]
+    todo = [j for j in jobs if j not in done]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
+    envs: dict = {}
+    instances = {a: make_agent(a) for a in run_agents}
+    with log.open("a") as fh:
+        for scenario, name, seed in todo:
+            agent = instances[name]
+            key = (scenario, name)
+            if key not in envs:
+                envs[key] = make_env(scenario, agent, overrides, args.cameras)
+            row = episode(envs[key], agent, seed)
+            row.update(scenario=scenario, agent=name, seed=seed, config=config_key, metric_version=METRIC_VERSION)
+            done[(scenario, name, seed)] = row
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            bar.set_postfix(agent=name, scenario=scenario, EPDMS=f"{row['EPDMS']:.3f}")
+            bar.update(1)
+    bar.close()
+    for env in envs.values():
+        env.close()
+
+    rows = []
+    for scenario, name, seed in jobs:
+        r = dict(done[(scenario, name, seed)])
+        expert = done[(scenario, "expert", seed)]
+        r["progress_ratio"] = r["progress"] / expert["progress"] if expert["progress"] > 1e-6 else float("nan")
+        if name in agents:
+            rows.append(r)
+    summary = summarise(rows)
+    keys = list(rows[0].keys())
+    tmp = out / "episodes.csv.tmp"
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, out / "episodes.csv")
+    _write_atomic(out / "episodes.json", json.dumps(rows, indent=1))
+    _write_atomic(out / "summary.json", json.dumps({"metric_version": METRIC_VERSION, "seeds": seeds,
+                                                    "config": overrides, "summary": summary}, indent=1))
+    print_table(summary)
+    print(f"\nrows: {out / 'episodes.csv'}  summary: {out / 'summary.json'}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,262 @@
+"""Box geometry shared by the metrics: ego corners, where the ego box sits on the map, and oriented-box overlap.
+
+World frame throughout (see :mod:`editwm_env.frames`). A *state* is ``(x, y, heading, speed)``; boxes are centred
+on their position, as in highway-env.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from editwm_env.frames import wrap_angle
+from editwm_env.roadmap import RoadMap
+
+__all__ = [
+    "box_corners",
+    "boxes_overlap",
+    "overlap_triples",
+    "pairwise_overlaps",
+    "first_per_pair",
+    "first_per_row",
+    "relative_bearing",
+    "lane_frames",
+    "EgoAreas",
+    "ego_areas",
+    "CentreOnMap",
+    "centre_on_map",
+]
+
+_STRAIGHT, _SINE = 0, 1  # LaneGeometry.kind
+
+
+def box_corners(xy: np.ndarray, heading: np.ndarray, length: float, width: float) -> np.ndarray:
+    """Corners of centred boxes: front-left, front-right, rear-right, rear-left ("left" = the driver's left).
+
+    Args:
+        xy: (..., 2) centres [m]; heading: (...) [rad]; length, width: box size [m].
+
+    Returns:
+        (..., 4, 2) corners [m].
+    """
+    c, s = np.cos(heading), np.sin(heading)
+    fwd = np.stack([c, s], axis=-1) * (length / 2)  # (..., 2)
+    right = np.stack([-s, c], axis=-1) * (width / 2)  # world y is the driver's right
+    xy = np.asarray(xy, dtype=np.float64)
+    return np.stack([xy + fwd - right, xy + fwd + right, xy - fwd + right, xy - fwd - right], axis=-2)
+
+
+def boxes_overlap(
+    d: np.ndarray,
+    heading_a: np.ndarray,
+    half_length_a: np.ndarray | float,
+    half_width_a: np.ndarray | float,
+    heading_b: np.ndarray,
+    half_length_b: np.ndarray | float,
+    half_width_b: np.ndarray | float,
+) -> np.ndarray:
+    """Separating-axis test of two oriented rectangles; touching counts as overlapping (like shapely's
+    ``intersects``). A half length of 0 makes box A a segment across its heading (e.g. the ego's front edge).
+
+    Args:
+        d: (..., 2) centre of B minus centre of A [m]. Every other argument broadcasts against ``d[..., 0]``.
+
+    Returns:
+        (...) bool.
+    """
+    ca, sa, cb, sb = np.cos(heading_a), np.sin(heading_a), np.cos(heading_b), np.sin(heading_b)
+    cos_ab = np.abs(ca * cb + sa * sb)  # |cos(ha - hb)|
+    sin_ab = np.abs(sa * cb - ca * sb)  # |sin(ha - hb)|
+    dx, dy = d[..., 0], d[..., 1]
+    return (
+        (np.abs(dx * ca + dy * sa) <= half_length_a + half_length_b * cos_ab + half_width_b * sin_ab)
+        & (np.abs(dy * ca - dx * sa) <= half_width_a + half_length_b * sin_ab + half_width_b * cos_ab)
+        & (np.abs(dx * cb + dy * sb) <= half_length_b + half_length_a * cos_ab + half_width_a * sin_ab)
+        & (np.abs(dy * cb - dx * sb) <= half_width_b + half_length_a * sin_ab + half_width_a * cos_ab)
+    )
+
+
+def overlap_triples(
+    ego_xy: np.ndarray,
+    ego_heading: np.ndarray,
+    ego_length: float,
+    ego_width: float,
+    obj_xy: np.ndarray,
+    obj_heading: np.ndarray,
+    obj_length: np.ndarray,
+    obj_width: np.ndarray,
+    active: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Overlap of every ego box with every object box at the same time slot, vectorised with two culls.
+
+    The boxes that can touch are found first per (slot, object) against the bounding box of all K ego positions
+    at that slot, then per (plan, slot, object) by circumscribed circles; the exact test runs on the survivors.
+
+    Args:
+        ego_xy: (K, N, 2) ego centres; ego_heading: (K, N); ego_length, ego_width: ego box [m].
+        obj_xy: (N, M, 2) object centres at the same N slots; obj_heading: (N, M).
+        obj_length, obj_width: (M,) object boxes [m].
+        active: optional (N, M) bool; objects outside it are never reported.
+
+    Returns:
+        k, n, m: (Q,) int indices of the overlapping (plan, slot, object) triples, in no particular order.
+    """
+    K, N = ego_heading.shape
+    M = obj_length.shape[0]
+    none = (np.zeros(0, dtype=np.intp),) * 3
+    if K == 0 or N == 0 or M == 0:
+        return none
+    reach = np.hypot(ego_length, ego_width) / 2 + np.hypot(obj_length, obj_width) / 2 + 1e-6  # (M,)
+    lo, hi = ego_xy.min(axis=0), ego_xy.max(axis=0)  # (N, 2)
+    near = np.all(
+        (obj_xy >= lo[:, None, :] - reach[None, :, None]) & (obj_xy <= hi[:, None, :] + reach[None, :, None]), axis=-1
+    )  # (N, M)
+    if active is not None:
+        near &= active
+    n_idx, m_idx = np.nonzero(near)  # (P,)
+    if n_idx.size == 0:
+        return none
+    d = obj_xy[n_idx, m_idx][None] - ego_xy[:, n_idx]  # (K, P, 2)
+    close = d[..., 0] ** 2 + d[..., 1] ** 2 <= reach[m_idx] ** 2  # (K, P)
+    kk, pp = np.nonzero(close)  # (Q,)
+    if kk.size == 0:
+        return none
+    n_q, m_q = n_idx[pp], m_idx[pp]
+    hit = boxes_overlap(
+        d[kk, pp],
+        ego_heading[kk, n_q],
+        ego_length / 2,
+        ego_width / 2,
+        obj_heading[n_q, m_q],
+        obj_length[m_q] / 2,
+        obj_width[m_q] / 2,
+    )
+    return kk[hit], n_q[hit], m_q[hit]
+
+
+def pairwise_overlaps(
+    ego_xy: np.ndarray,
+    ego_heading: np.ndarray,
+    ego_length: float,
+    ego_width: float,
+    obj_xy: np.ndarray,
+    obj_heading: np.ndarray,
+    obj_length: np.ndarray,
+    obj_width: np.ndarray,
+    active: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`overlap_triples` as a dense ``(K, N, M)`` bool array (same arguments)."""
+    out = np.zeros((ego_heading.shape[0], ego_heading.shape[1], obj_length.shape[0]), dtype=bool)
+    k, n, m = overlap_triples(
+        ego_xy, ego_heading, ego_length, ego_width, obj_xy, obj_heading, obj_length, obj_width, active
+    )
+    out[k, n, m] = True
+    return out
+
+
+def first_per_pair(k: np.ndarray, n: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keep, for every (k, m) pair, the triple with the smallest n. (Q,) each -> (P,) each, sorted by (k, m)."""
+    order = np.lexsort((n, m, k))
+    k, n, m = k[order], n[order], m[order]
+    first = np.ones(k.size, dtype=bool)
+    first[1:] = (k[1:] != k[:-1]) | (m[1:] != m[:-1])
+    return k[first], n[first], m[first]
+
+
+def first_per_row(k: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every distinct k, the smallest n and its position in the input. (Q,) each -> (P,) each."""
+    order = np.lexsort((n, k))
+    ks, ns = k[order], n[order]
+    first = np.ones(ks.size, dtype=bool)
+    first[1:] = ks[1:] != ks[:-1]
+    return ks[first], ns[first], order[first]
+
+
+def relative_bearing(ego_xy: np.ndarray, ego_heading: np.ndarray, obj_xy: np.ndarray) -> np.ndarray:
+    """|Angle| between the ego heading and the direction from the ego centre to an object centre [deg], in
+    [0, 180] (nuPlan's ``is_agent_ahead`` / ``is_agent_behind`` measure). ``(..., 2), (...), (..., 2) -> (...)``."""
+    d = obj_xy - ego_xy
+    ang = np.arctan2(d[..., 1], d[..., 0]) - ego_heading
+    return np.degrees(np.abs((ang + np.pi) % (2 * np.pi) - np.pi))
+
+
+@dataclass(frozen=True)
+class EgoAreas:
+    """Where the ego box lies on the map at every state. All fields ``(K, T)`` bool.
+
+    ``off_road``: some corner is outside every lane strip (NAVSIM's NON_DRIVABLE_AREA).
+    ``straddling``: no single lane strip holds all four corners -- the ego spans lanes or is partly off-road
+    (equal to NAVSIM's ``MULTIPLE_LANES or NON_DRIVABLE_AREA``, the only way NAVSIM uses it).
+    """
+
+    off_road: np.ndarray
+    straddling: np.ndarray
+
+
+def lane_frames(roadmap: RoadMap, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lane coordinates of points in every lane: :meth:`RoadMap.local_all` with the straight and sine lanes'
+    formulas written on separate x / y arrays (several times faster on large batches; same formulas).
+
+    Args:
+        xy: (..., 2) world positions [m].
+
+    Returns:
+        s, r: each (L, ...) [m], L = number of lanes.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    x, y = np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1])
+    s_all = np.empty((len(roadmap.lanes),) + x.shape)
+    r_all = np.empty_like(s_all)
+    for i, lane in enumerate(roadmap.lanes):
+        if lane.kind in (_STRAIGHT, _SINE):
+            dx, dy = x - lane.start[0], y - lane.start[1]
+            s = dx * lane.direction[0] + dy * lane.direction[1]
+            r = dx * lane.direction_lateral[0] + dy * lane.direction_lateral[1]
+            if lane.kind == _SINE:
+                r = r - lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        else:
+            s, r = lane.local_coordinates(xy)
+        s_all[i], r_all[i] = s, r
+    return s_all, r_all
+
+
+def _lane_column(roadmap: RoadMap, attr: str, ndim: int) -> np.ndarray:
+    return np.array([getattr(lane, attr) for lane in roadmap.lanes]).reshape((-1,) + (1,) * ndim)
+
+
+def _inside(roadmap: RoadMap, s: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(L, ...) lane coordinates -> (L, ...) bool, strictly inside each strip (:meth:`RoadMap.inside_mask`)."""
+    width = _lane_column(roadmap, "width", s.ndim - 1)
+    length = _lane_column(roadmap, "length", s.ndim - 1)
+    return (np.abs(r) <= width / 2) & (s >= 0.0) & (s <= length)
+
+
+def ego_areas(corners: np.ndarray, roadmap: RoadMap) -> EgoAreas:
+    """``corners (K, T, 4, 2)`` -> :class:`EgoAreas`; ``~off_road`` equals ``RoadMap.drivable`` of every corner."""
+    inside = _inside(roadmap, *lane_frames(roadmap, corners))  # (L, K, T, 4)
+    return EgoAreas(off_road=~inside.any(axis=0).all(axis=-1), straddling=~inside.all(axis=-1).any(axis=0))
+
+
+@dataclass(frozen=True)
+class CentreOnMap:
+    """Map facts about the ego centre at every state; fields ``(K, T)``.
+
+    ``oncoming``: in a lane whose direction is opposed to the ego heading (:meth:`RoadMap.opposite_direction_cover`).
+    ``centreline_distance``: to the nearest lane centreline whose range holds the point, inf if none
+    (:meth:`RoadMap.centreline_distance`) [m].
+    """
+
+    oncoming: np.ndarray
+    centreline_distance: np.ndarray
+
+
+def centre_on_map(states: np.ndarray, roadmap: RoadMap) -> CentreOnMap:
+    """``states (K, T, 4)`` -> :class:`CentreOnMap`, from one pass of lane coordinates."""
+    s, r = lane_frames(roadmap, states[..., :2])  # (L, K, T)
+    inside = _inside(roadmap, s, r)
+    heading = np.stack([lane.heading_at(s[i]) for i, lane in enumerate(roadmap.lanes)])  # (L, K, T)
+    opposed = np.abs(wrap_angle(heading - states[None, ..., 2])) >= np.pi / 2
+    length = _lane_column(roadmap, "length", s.ndim - 1)
+    dist = np.where((s >= 0.0) & (s <= length), np.abs(r), np.inf).min(axis=0)
+    return CentreOnMap(oncoming=(inside & opposed).any(axis=0), centreline_distance=dist)

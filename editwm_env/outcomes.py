@@ -1,0 +1,74 @@
+"""What actually happened in closed loop, sub-step by sub-step (as opposed to what a plan was *scored* to do).
+
+The environment calls :func:`substep_outcome` after every 0.1 s sub-step; :mod:`editwm_env.wrappers` adds the
+results up over an episode. World frame throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from editwm_env.metrics.geometry import box_corners
+from editwm_env.roadmap import RoadMap
+from editwm_env.scene import Boxes
+
+__all__ = ["SubstepOutcome", "substep_outcome", "time_to_collision_ahead"]
+
+
+@dataclass(frozen=True)
+class SubstepOutcome:
+    """One realised 0.1 s sub-step."""
+
+    offroad: bool  # some ego corner outside every lane strip
+    oncoming_distance: float  # [m] driven with the centre in a lane of opposite direction
+    progress: float  # [m] displacement along the local lane direction
+    ttc: float  # [s] time to collision with the nearest closing vehicle ahead in the ego's corridor (inf: none)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def time_to_collision_ahead(ego: np.ndarray, boxes: Boxes, ego_length: float = 5.0, ego_width: float = 2.0) -> float:
+    """Constant-velocity time to collision [s] with vehicles ahead whose box overlaps the ego's lateral corridor.
+
+    Args:
+        ego: (4,) world (x, y, heading, speed).
+        boxes: other road users now.
+    """
+    if len(boxes) == 0:
+        return float("inf")
+    c, s = np.cos(ego[2]), np.sin(ego[2])
+    d = boxes.xy - ego[:2]
+    along = d[:, 0] * c + d[:, 1] * s  # (M,)
+    lateral = -d[:, 0] * s + d[:, 1] * c
+    rel_heading = boxes.heading - ego[2]
+    other_along_speed = boxes.speed * np.cos(rel_heading)
+    half_extent = 0.5 * (np.abs(boxes.length * np.sin(rel_heading)) + np.abs(boxes.width * np.cos(rel_heading)))
+    in_corridor = np.abs(lateral) < ego_width / 2 + half_extent
+    gap = along - ego_length / 2 - 0.5 * (np.abs(boxes.length * np.cos(rel_heading))
+                                          + np.abs(boxes.width * np.sin(rel_heading)))
+    closing = ego[3] - other_along_speed
+    ok = in_corridor & (along > 0) & (closing > 1e-6)
+    if not ok.any():
+        return float("inf")
+    return float(np.min(np.maximum(gap[ok], 0.0) / closing[ok]))
+
+
+def substep_outcome(prev: np.ndarray, ego: np.ndarray, boxes: Boxes, roadmap: RoadMap,
+                    ego_length: float = 5.0, ego_width: float = 2.0) -> SubstepOutcome:
+    """Outcome of the sub-step that took the ego from state ``prev`` to ``ego`` (both (4,) world)."""
+    corners = box_corners(ego[:2], ego[2], ego_length, ego_width)  # (4, 2)
+    offroad = not bool(roadmap.drivable(corners).all())
+    step = ego[:2] - prev[:2]
+    dist = float(np.hypot(*step))
+    oncoming = bool(roadmap.opposite_direction_cover(ego[:2], np.asarray(ego[2])))
+    # local lane direction: a same-direction lane under the ego, else the ego's own heading
+    inside = roadmap.inside_mask(ego[:2])
+    headings = roadmap.lane_headings(ego[:2])
+    same = inside & (np.cos(headings - ego[2]) > 0)
+    h = float(headings[np.flatnonzero(same)[0]]) if same.any() else float(ego[2])
+    progress = float(step[0] * np.cos(h) + step[1] * np.sin(h))
+    return SubstepOutcome(offroad, dist if oncoming else 0.0, progress,
+                          time_to_collision_ahead(ego, boxes, ego_length, ego_width))
