@@ -8,8 +8,9 @@
   driven, from the current offset and heading to the target offset with zero slope, so a stopping plan never moves
   sideways on the spot.
 * longitudinal profiles: brake to stop at each of ``stop_decels``; reach ``v0 + delta`` for each of
-  ``speed_deltas`` (clipped to [0, max_speed]) at ``accel`` / ``decel``; and follow the leader of the target lane
-  (IDM against a constant-speed prediction of that leader).
+  ``speed_deltas`` (clipped to [0, max_speed]) within ``accel`` / ``decel``; and follow the leader of the target
+  lane (IDM against a constant-speed prediction of that leader). All start from the current acceleration and
+  change it at a bounded jerk.
 
 Plans are deterministic functions of the state, never reverse, and are returned in the ego frame.
 """
@@ -35,11 +36,15 @@ _IDM_A, _IDM_B, _IDM_D0, _IDM_T, _IDM_DELTA = 3.0, 5.0, 10.0, 1.5, 4.0
 
 
 def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, leader_speed: np.ndarray,
-                   target_speed: float) -> np.ndarray:
+                   target_speed: float, a0: float = 0.0) -> np.ndarray:
     """Distance driven at 0.5 .. 4 s for every (lateral mode, profile).
 
+    Every profile is integrated at 10 Hz from the current speed *and acceleration*, with the acceleration moving
+    towards the profile's wish at a bounded jerk (``cfg.jerk``; ``cfg.emergency_jerk`` for stops at >= 5 m/s^2),
+    so the pool continues the ego's motion smoothly, as a real trajectory generator's proposals do.
+
     Args:
-        v0: current speed [m/s].
+        v0: current speed [m/s]; a0: current longitudinal acceleration [m/s^2].
         leader_gap: (6,) bumper-to-bumper gap to the leader in each mode's target lane [m] (inf: none).
         leader_speed: (6,) its speed [m/s].
         target_speed: desired speed of the follow profile [m/s].
@@ -49,40 +54,34 @@ def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, lead
     """
     dt = 0.1
     n = int(round(PLAN_STEPS * PLAN_DT / dt))
-    t = np.arange(1, n + 1) * dt  # (40,)
-    profiles = []
-    for d in cfg.stop_decels:  # brake to stop
-        tt = np.minimum(t, v0 / d)
-        profiles.append(v0 * tt - 0.5 * d * tt**2)
-    for delta in cfg.speed_deltas:  # reach a target speed
-        vt = float(np.clip(v0 + delta, 0.0, cfg.max_speed))
-        rate = cfg.accel if vt >= v0 else -cfg.decel
-        t_reach = abs(vt - v0) / abs(rate)
-        tt = np.minimum(t, t_reach)
-        profiles.append(v0 * tt + 0.5 * rate * tt**2 + vt * (t - tt))
-    base = np.repeat(np.stack(profiles)[None], 6, axis=0)  # (6, 15, 40)
-
-    # follow: IDM against the target lane's leader, integrated at 10 Hz (vectorised over the 6 modes)
-    v = np.full(6, v0, dtype=np.float64)
-    s = np.zeros(6)
-    gap = np.asarray(leader_gap, dtype=np.float64).copy()
+    n_stop, n_speed = len(cfg.stop_decels), len(cfg.speed_deltas)
+    stop_d = np.asarray(cfg.stop_decels, dtype=np.float64)  # (4,)
+    v_goal = np.clip(v0 + np.asarray(cfg.speed_deltas, dtype=np.float64), 0.0, cfg.max_speed)  # (11,)
+    jerk = np.concatenate([np.where(stop_d >= 5.0, cfg.emergency_jerk, cfg.jerk), np.full(n_speed + 1, cfg.jerk)])
+    v = np.full((6, NUM_PROFILES), max(v0, 0.0))
+    a = np.full((6, NUM_PROFILES), float(np.clip(a0, -stop_d.max(), cfg.accel)))
+    s = np.zeros((6, NUM_PROFILES))
+    gap = np.asarray(leader_gap, dtype=np.float64).copy()  # (6,)
     lv = np.asarray(leader_speed, dtype=np.float64)
-    follow = np.empty((6, n))
     v_des = max(min(target_speed, cfg.max_speed), 0.1)
+    out = np.empty((6, NUM_PROFILES, n))
     for k in range(n):
-        d_star = _IDM_D0 + v * _IDM_T + v * (v - lv) / (2 * np.sqrt(_IDM_A * _IDM_B))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inter = np.where(np.isfinite(gap), (np.maximum(d_star, 0.0) / np.maximum(gap, 0.5)) ** 2, 0.0)
-        a = _IDM_A * (1.0 - (v / v_des) ** _IDM_DELTA - inter)
-        a = np.clip(a, -8.0, _IDM_A)
+        want = np.empty((6, NUM_PROFILES))
+        want[:, :n_stop] = -stop_d
+        want[:, n_stop:n_stop + n_speed] = np.clip(cfg.speed_gain * (v_goal - v[:, n_stop:n_stop + n_speed]),
+                                                   -cfg.decel, cfg.accel)
+        vf = v[:, -1]  # follow: IDM against a constant-speed leader
+        d_star = _IDM_D0 + vf * _IDM_T + vf * (vf - lv) / (2 * np.sqrt(_IDM_A * _IDM_B))
+        inter = np.where(np.isfinite(gap), (np.maximum(d_star, 0.0) / np.maximum(gap, 0.5)) ** 2, 0.0)
+        want[:, -1] = np.clip(_IDM_A * (1.0 - (vf / v_des) ** _IDM_DELTA - inter), -8.0, _IDM_A)
+        a = a + np.clip(want - a, -jerk * dt, jerk * dt)
         v_new = np.clip(v + a * dt, 0.0, cfg.max_speed)
+        a = np.where(v_new <= 0.0, np.maximum(a, 0.0), a)  # stopped: no braking into reverse
         s = s + 0.5 * (v + v_new) * dt
-        gap = gap + (lv - 0.5 * (v + v_new)) * dt
+        gap = gap + (lv - 0.5 * (vf + v_new[:, -1])) * dt
         v = v_new
-        follow[:, k] = s
-    dist = np.concatenate([base, follow[:, None, :]], axis=1)  # (6, 16, 40)
-    dist = np.maximum.accumulate(np.maximum(dist, 0.0), axis=-1)
-    return dist[..., 4::5]  # (6, 16, 8) at 0.5 .. 4 s
+        out[..., k] = s
+    return np.maximum.accumulate(out, axis=-1)[..., 4::5]  # (6, 16, 8) at 0.5 .. 4 s
 
 
 def _quintic(x: np.ndarray, length: np.ndarray, r0: np.ndarray, slope0: np.ndarray, r1: np.ndarray):
@@ -109,6 +108,7 @@ def generate_candidates(
     ego_state: np.ndarray,
     boxes: Boxes,
     target_speed: float,
+    accel: float = 0.0,
 ) -> np.ndarray:
     """The 96 candidate plans of one decision.
 
@@ -118,6 +118,7 @@ def generate_candidates(
         ego_state: (4,) world (x, y, heading, speed).
         boxes: other road users now (for the follow profile's leaders).
         target_speed: desired speed of the follow profile [m/s].
+        accel: current longitudinal acceleration [m/s^2] (profiles start from it).
 
     Returns:
         (96, 8, 3) float32 plans in the ego frame.
@@ -158,7 +159,7 @@ def generate_candidates(
                 gaps[m] = float(s_b[j] - s_e - 0.5 * (boxes.length[j] + 5.0))
                 speeds[m] = float(boxes.speed[j]) * float(np.cos(boxes.heading[j] - tl.heading_at(s_b[j])))
 
-    dist = speed_profiles(cfg, v0, gaps, speeds, target_speed)  # (6, 16, 8)
+    dist = speed_profiles(cfg, v0, gaps, speeds, target_speed, accel)  # (6, 16, 8)
     r, dr = _quintic(dist, lc_length[:, None, None], r0, slope0, targets[:, None, None])
     s = s0 + dist
     # the hold mode keeps its offset exactly

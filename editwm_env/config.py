@@ -118,12 +118,18 @@ class CandidateConfig:
     """Decelerations of the brake-to-stop profiles [m/s^2]."""
     speed_deltas: tuple[float, ...] = (-8.0, -5.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 5.0, 8.0)
     """Target speed changes of the speed-keeping profiles [m/s]."""
-    accel: float = 2.5
-    """Acceleration used to reach a higher target speed [m/s^2]."""
+    accel: float = 2.0
+    """Largest acceleration of the speed profiles [m/s^2] (inside nuPlan's 2.40 comfort bound)."""
     decel: float = 3.5
-    """Deceleration used to reach a lower target speed [m/s^2]."""
+    """Largest deceleration of the speed profiles [m/s^2] (inside nuPlan's 4.05 comfort bound)."""
     max_speed: float = 35.0
     """No profile exceeds this speed [m/s]."""
+    speed_gain: float = 1.0
+    """Speed profiles ask for speed_gain x (target - v), clipped to [-decel, accel] [1/s]."""
+    jerk: float = 4.0
+    """Largest rate of change of a profile's acceleration [m/s^3] (nuPlan's comfort bound is 4.13)."""
+    emergency_jerk: float = 20.0
+    """Jerk of the hard brake-to-stop profiles (decel >= 5 m/s^2) [m/s^3]."""
 
     def __post_init__(self) -> None:
         n = len(self.stop_decels) + len(self.speed_deltas) + 1

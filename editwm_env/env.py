@@ -26,6 +26,7 @@ from editwm_env.config import ConfigError, EnvConfig, from_dict
 from editwm_env.forecast import ExpertIntent, run_forecast
 from editwm_env.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
+from editwm_env.metrics.score import current_accel
 from editwm_env.outcomes import substep_outcome
 from editwm_env.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
@@ -280,9 +281,11 @@ class EditWMEnv(gym.Env):
         self._lane_index = lane_index
         if not score:  # warm-up: the expert drives; nothing is chosen or scored
             return
+        h = self._history_array()
         self._candidates = generate_candidates(
             self.config.candidates, self.roadmap, lane_index, side, ego_state_of(ego),
             boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
+            accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)),
         )
         self._scores = self._score_all()
 
@@ -295,10 +298,12 @@ class EditWMEnv(gym.Env):
         ref = densify_plan(plan_world[None], state[:3], state[3])
         states, outcomes = [], []
         collision = None
+        # the command in force, exactly as the metrics' rollout sees it (jerk limiting continues from it)
+        accel = np.array([current_accel(self._history_array(), SIM_DT)])
         for k in range(SUBSTEPS):
             prev = ego_state_of(ego)
-            a, d = control(self.config.tracker, prev[None], ref, k)
-            ego.act({"acceleration": float(a[0]), "steering": float(d[0])})
+            accel, d = control(self.config.tracker, prev[None], ref, k, prev_accel=accel)
+            ego.act({"acceleration": float(accel[0]), "steering": float(d[0])})
             road.act()
             road.step(SIM_DT)
             self.world.steps += 1

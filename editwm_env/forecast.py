@@ -12,7 +12,9 @@ import copy
 from dataclasses import dataclass
 
 import numpy as np
+from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.objects import Landmark
 
 from editwm_env.frames import pose_world_to_ego
 from editwm_env.scene import Boxes, boxes_from_road, ego_state_of, road_users
@@ -87,7 +89,10 @@ class ExpertIntent:
 
 class ExpertVehicle(IDMVehicle):
     """highway-env's IDM + MOBIL driver, with the ego's no-reversing floor (plain IDM backs away when stopped
-    too close to a leader)."""
+    too close to a leader) and a comfortable free-road acceleration: highway-env's 3 m/s^2 breaks nuPlan's
+    2.40 m/s^2 comfort bound, which would fail history comfort (HC) of every plan after the expert's warm-up."""
+
+    COMFORT_ACC_MAX = 2.0  # [m/s^2]
 
     def step(self, dt: float) -> None:
         super().step(dt)
@@ -117,21 +122,194 @@ def make_expert(ego, road, target_speed: float, enable_lane_change: bool, intent
     return expert
 
 
+
+# -- a faster road for the copy -------------------------------------------------------------------------------------
+class _Frame:
+    """What ``Road.neighbour_vehicles`` reads during one ``road.act()``: positions do not change while vehicles
+    decide (they only store actions), so every lane's coordinates of every road user are computed once."""
+
+    def __init__(self, users: list):
+        self.users = users  # vehicles + objects (no landmarks), in highway-env's search order
+        self.index = {id(u): k for k, u in enumerate(users)}
+        self.coords: dict[int, list] = {}  # id(lane) -> per user (s, on lane with 1 m margin)
+        self.entries: dict[tuple, list] = {}  # lane index -> [(s in that lane's frame, user)] of users on it
+
+    def on_lane(self, lane) -> list:
+        c = self.coords.get(id(lane))
+        if c is None:
+            c = []
+            for u in self.users:
+                s_v, lat_v = lane.local_coordinates(u.position)
+                c.append((s_v, lane.on_lane(u.position, s_v, lat_v, margin=1)))
+            self.coords[id(lane)] = c
+        return c
+
+
+class _ForecastRoad(Road):
+    """highway-env's ``Road`` with the same results, bit for bit, and less work per sub-step.
+
+    * ``neighbour_vehicles`` reuses lane coordinates within a sub-step's ``act()`` (``_Frame``) instead of
+      recomputing every user's coordinates for every query (highway-env: O(n) ``local_coordinates`` per query);
+    * ``step`` runs highway-env's own ``handle_collisions`` only on pairs that a vectorised copy of its spherical
+      pre-check, loosened by 1 um, cannot rule out; every skipped pair is one that the pre-check returns from.
+    * vehicles in ``_ghosts`` (pruned, see :func:`run_forecast`) neither decide nor collide: they drive straight
+      on at constant speed and stay visible to the others' neighbour search.
+
+    Only ever the class of a *copy* of a plain ``Road``; highway-env's classes are not touched.
+    """
+
+    _frame: _Frame | None = None
+    _ghosts: frozenset = frozenset()
+
+    def act(self) -> None:
+        users = [u for u in self.vehicles + self.objects if not isinstance(u, Landmark)]
+        self._frame = _Frame(users)
+        try:
+            for vehicle in self.vehicles:
+                if id(vehicle) not in self._ghosts:
+                    vehicle.act()
+        finally:
+            self._frame = None
+
+    def step(self, dt: float) -> None:
+        for vehicle in self.vehicles:
+            if id(vehicle) in self._ghosts:
+                vehicle.position = vehicle.position + (vehicle.speed * dt) * vehicle.direction
+            else:
+                vehicle.step(dt)
+        vehicles, objects = self.vehicles, self.objects
+        n = len(vehicles)
+        if n == 0:
+            return
+        users = vehicles + objects
+        pos = np.array([u.position for u in users], dtype=np.float64)  # (n + o, 2)
+        diag = np.array([u.diagonal for u in users], dtype=np.float64)
+        speed = np.array([v.speed for v in vehicles], dtype=np.float64)
+        dist = np.sqrt(((pos[None, :, :] - pos[:n, None, :]) ** 2).sum(-1))  # (n, n + o)
+        reach = (diag[:n, None] + diag[None, :]) / 2 + speed[:, None] * dt
+        cols = np.arange(len(users))
+        maybe = ~(dist > reach + 1e-6) & ((cols[None, :] > np.arange(n)[:, None]) | (cols[None, :] >= n))
+        if self._ghosts:
+            ghost = np.array([id(u) in self._ghosts for u in users])
+            maybe &= ~ghost[None, :] & ~ghost[:n, None]
+        for i, j in zip(*np.nonzero(maybe)):  # row-major: highway-env's order (i, then vehicles j > i, then objects)
+            vehicles[i].handle_collisions(users[j], dt)
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        frame = self._frame
+        if frame is None:
+            return super().neighbour_vehicles(vehicle, lane_index)
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
+        entries = frame.entries.get(lane_index)
+        if entries is None:
+            entries = frame.entries[lane_index] = self._lane_entries(frame, lane_index, lane)
+        me = frame.index.get(id(vehicle), -1)
+        s_front = s_rear = v_front = v_rear = None
+        for s_v, k in entries:  # the comparisons of highway-env's loop, in its order (ties resolve the same way)
+            if k == me:
+                continue
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front, v_front = s_v, frame.users[k]
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear, v_rear = s_v, frame.users[k]
+        return v_front, v_rear
+
+    def _lane_entries(self, frame: _Frame, lane_index: tuple, lane) -> list:
+        """Users on ``lane_index`` or a connected segment, with s in its frame (highway-env 1.12.1's rule)."""
+        lanes_offsets = [(lane, 0)]
+        if self.neighbour_vehicles_connected_lanes:
+            _from, _to, _id = lane_index
+            for next_lanes in self.network.graph.get(_to, {}).values():
+                if _id < len(next_lanes):
+                    lanes_offsets.append((next_lanes[_id], lane.length))
+                elif next_lanes:
+                    lanes_offsets.append((next_lanes[0], lane.length))
+            for to_dict in self.network.graph.values():
+                if _from in to_dict:
+                    prev_lanes = to_dict[_from]
+                    if _id < len(prev_lanes):
+                        prev_lane = prev_lanes[_id]
+                    elif prev_lanes:
+                        prev_lane = prev_lanes[0]
+                    else:
+                        continue
+                    lanes_offsets.append((prev_lane, -prev_lane.length))
+        tables = [(frame.on_lane(search_lane), offset) for search_lane, offset in lanes_offsets]
+        entries = []
+        for k in range(len(frame.users)):
+            for table, offset in tables:
+                s_v, on = table[k]
+                if on:
+                    s_v += offset
+                    entries.append((s_v, k))
+                    break
+        return entries
+
+
+# -- pruning --------------------------------------------------------------------------------------------------------
+HORIZON = (DENSE_STEPS - 1) * SIM_DT  # [s] forecast length
+PRUNE_MARGIN = 100.0
+"""Default chain margin of :func:`prune_radius` [m] (see ``benchmarks/speed.py`` for its measured fidelity)."""
+
+
+def prune_radius(ego, vehicles, margin: float) -> float:
+    """Distance from the ego beyond which a vehicle is pruned [m]: ``HORIZON x (ego speed + fastest speed) + margin``.
+
+    Nothing beyond ``HORIZON x (ego speed + fastest speed)`` can reach the ego's position, nor be reached by it,
+    within the horizon ("fastest" counts every vehicle's speed and desired speed); ``margin`` covers the chains of
+    drivers through which a pruned vehicle still acts on the ego's neighbours (a follower's IDM reacts to its
+    leader however far it is).
+    """
+    fastest = max([0.0] + [max(float(v.speed), float(getattr(v, "target_speed", 0.0))) for v in vehicles])
+    return HORIZON * (max(float(ego.speed), 0.0) + fastest) + float(margin)
+
+
 def run_forecast(
-    world, ego, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None = None
+    world, ego, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None = None, *,
+    prune_margin: float | None = PRUNE_MARGIN, accelerated: bool = True,
 ) -> tuple[Forecast, ExpertIntent]:
     """Roll a deep copy of ``world`` (a highway-env ``AbstractEnv``) 4 s with the expert driving the ego.
 
-    Returns the forecast and the expert's intent after the first 0.5 s (what it would carry to the next decision).
-    The real world is not touched.
+    Args:
+        world, ego: the real world and its ego vehicle (neither is modified).
+        target_speed, enable_lane_change: the expert's IDM desired speed [m/s] and MOBIL switch.
+        intent: what the expert carried over from the previous decision.
+        prune_margin: vehicles farther from the ego than :func:`prune_radius` with this margin [m] become ghosts:
+            they drive straight on at constant speed, visible to the others but deciding nothing (their forecast
+            boxes are that straight line). None: no pruning, the exact look-ahead.
+        accelerated: use the cheaper copy (the road only, sharing the read-only road network) and the faster road
+            (:class:`_ForecastRoad`); with ``prune_margin=None`` the result is bit-for-bit that of highway-env's own
+            loop on a deep copy of the whole env, which ``accelerated=False`` runs (for tests and benchmarks).
+
+    Returns:
+        The forecast and the expert's intent after the first 0.5 s (what it would carry to the next decision).
     """
-    sim = copy.deepcopy(world)
-    road = sim.road
+    accelerated = accelerated and type(world.road) is Road  # another Road subclass keeps its own step / search
+    if accelerated:
+        network = world.road.network
+        road = copy.deepcopy(world.road, {id(network): network})
+        road.__class__ = _ForecastRoad
+    else:
+        if prune_margin is not None:
+            raise ValueError("pruning needs the accelerated road; pass prune_margin=None with accelerated=False "
+                             f"(or a plain highway-env Road; got {type(world.road).__name__})")
+        sim = copy.deepcopy(world)
+        road = sim.road
     idx = next(i for i, v in enumerate(world.road.vehicles) if v is ego)
     expert = make_expert(road.vehicles[idx], road, target_speed, enable_lane_change, intent)
     road.vehicles[idx] = expert
-    if sim.controlled_vehicles:
+    if not accelerated and sim.controlled_vehicles:
         sim.controlled_vehicles = [expert]
+    if prune_margin is not None:
+        radius = prune_radius(expert, road.vehicles, prune_margin)
+        ghosts = [v for v in road.vehicles if v is not expert and np.hypot(*(v.position - expert.position)) > radius]
+        for v in ghosts:
+            v.collidable = False
+        road._ghosts = frozenset(id(v) for v in ghosts)
     others = road_users(road, exclude=expert)
     T, M = DENSE_STEPS, len(others)
     xy = np.empty((T, M, 2))
@@ -141,10 +319,10 @@ def run_forecast(
     next_intent = ExpertIntent()
 
     def record(i: int) -> None:
-        for m, o in enumerate(others):
-            xy[i, m] = o.position
-            heading[i, m] = o.heading
-            speed[i, m] = o.speed
+        if M:
+            xy[i] = [o.position for o in others]
+            heading[i] = [o.heading for o in others]
+            speed[i] = [o.speed for o in others]
         states[i] = ego_state_of(expert)
 
     record(0)

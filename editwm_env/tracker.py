@@ -28,6 +28,7 @@ __all__ = [
     "control",
     "bicycle_step",
     "rollout",
+    "limit_jerk",
     "PLAN_DT",
     "SIM_DT",
     "PLAN_STEPS",
@@ -62,6 +63,13 @@ class TrackerConfig:
     """Vehicle length used by highway-env's bicycle model (heading rate = v sin(beta) / (length / 2)) [m]."""
     max_speed: float = 40.0
     """highway-env's Vehicle.MAX_SPEED [m/s]."""
+    max_jerk: float = 4.0
+    """Largest change of the acceleration command per second [m/s^3] (a drivetrain is not a step function;
+    nuPlan's comfort bound on longitudinal jerk is 4.13)."""
+    emergency_jerk: float = 20.0
+    """Jerk allowed when the command brakes harder than ``emergency_accel`` [m/s^3]."""
+    emergency_accel: float = -4.05
+    """Below this command [m/s^2] braking is an emergency and may build up at ``emergency_jerk``."""
 
 
 @dataclass(frozen=True)
@@ -228,11 +236,21 @@ def _control(
     return accel, steer
 
 
-def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int) -> tuple[np.ndarray, np.ndarray]:
+def limit_jerk(cfg: TrackerConfig, accel: np.ndarray, prev_accel: np.ndarray | None, dt: float = SIM_DT) -> np.ndarray:
+    """Rate-limit acceleration commands (K,) against the previous ones (K,) or None (no limit)."""
+    if prev_accel is None:
+        return accel
+    rate = np.where(accel < cfg.emergency_accel, cfg.emergency_jerk, cfg.max_jerk) * dt
+    return prev_accel + np.clip(accel - prev_accel, -rate, rate)
+
+
+def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int,
+            prev_accel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Acceleration [m/s^2] and steering [rad] commands, each (K,), for states (K, 4) at reference index ``step``
-    (t = 0.1 step s). The command is held for one sub-step."""
+    (t = 0.1 step s). The command is held for one sub-step; with ``prev_accel`` (K,) it is jerk-limited."""
     state = np.asarray(state, dtype=np.float64)
-    return _control(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], _Reference(ref), step)
+    a, d = _control(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], _Reference(ref), step)
+    return limit_jerk(cfg, a, prev_accel), d
 
 
 def bicycle_step(cfg: TrackerConfig, state: np.ndarray, accel: np.ndarray, steer: np.ndarray, dt: float) -> np.ndarray:
@@ -262,9 +280,11 @@ def _bicycle(
 
 
 def rollout(
-    cfg: TrackerConfig, state0: np.ndarray, ref: DensePlan, n_steps: int = DENSE_STEPS - 1, dt: float = SIM_DT
+    cfg: TrackerConfig, state0: np.ndarray, ref: DensePlan, n_steps: int = DENSE_STEPS - 1, dt: float = SIM_DT,
+    accel0: np.ndarray | float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Track ``ref`` from ``state0 (K, 4)`` for ``n_steps`` sub-steps.
+    """Track ``ref`` from ``state0 (K, 4)`` for ``n_steps`` sub-steps. ``accel0`` is the acceleration command
+    in force before the first step (scalar or (K,)); None leaves the first command unlimited.
 
     Returns:
         states (K, n_steps + 1, 4) including the start, accel (K, n_steps) and steer (K, n_steps) commands.
@@ -277,8 +297,11 @@ def rollout(
     steers = np.empty((n_steps, K))
     statesT[0] = state0.T
     x, y, h, v = statesT[0]
+    prev = None if accel0 is None else np.broadcast_to(np.asarray(accel0, dtype=np.float64), (K,))
     for k in range(n_steps):
         a, d = _control(cfg, x, y, h, v, prep, k)
+        a = limit_jerk(cfg, a, prev, dt)
+        prev = a
         accels[k], steers[k] = a, d
         x, y, h, v = _bicycle(cfg, x, y, h, v, a, d, dt)
         statesT[k + 1, 0], statesT[k + 1, 1], statesT[k + 1, 2], statesT[k + 1, 3] = x, y, h, v

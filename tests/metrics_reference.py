@@ -375,7 +375,8 @@ def reference_scores(
     subs, progress, all_states = [], [], []
     for plan in rows:
         ref = densify_plan(plan[None], ego_state[:3], ego_state[3])
-        states = rollout(tracker_cfg, np.array(ego_state, dtype=np.float64)[None], ref)[0][0]
+        accel0 = (history[-1][3] - history[-2][3]) / cfg.dt  # the command in force (jerk-limited tracker)
+        states = rollout(tracker_cfg, np.array(ego_state, dtype=np.float64)[None], ref, accel0=accel0)[0][0]
         comp = reference_row(states, forecast, network, history, prev_states, cfg)
         s0, _ = lane.local_coordinates(states[0, :2])
         s1, _ = lane.local_coordinates(states[-1, :2])
@@ -479,13 +480,14 @@ def expert_states_from_plan(ego_state: np.ndarray, plan_ego: np.ndarray) -> np.n
     return out
 
 
-def reference_rollout(cfg: TrackerConfig, state0: np.ndarray, ref) -> np.ndarray:
+def reference_rollout(cfg: TrackerConfig, state0: np.ndarray, ref, accel0: float | None = None) -> np.ndarray:
     """The tracker as first written (before its vectorised fast path): the same control law evaluated with
     plain per-plan Python, one sub-step at a time. ``state0 (K, 4)`` -> states ``(K, 41, 4)``."""
     K = state0.shape[0]
     out = np.empty((K, DENSE_STEPS, 4))
     for k in range(K):
         x, y, h, v = state0[k]
+        prev = accel0
         out[k, 0] = state0[k]
         S = ref.s[k] + np.arange(DENSE_STEPS) * 1e-9
         for step in range(DENSE_STEPS - 1):
@@ -494,6 +496,10 @@ def reference_rollout(cfg: TrackerConfig, state0: np.ndarray, ref) -> np.ndarray
             along = (rx - x) * math.cos(hr) + (ry - y) * math.sin(hr)
             accel = ref.accel[k, step] + cfg.k_speed * (ref.speed[k, nxt] - v) + cfg.k_position * along
             accel = min(max(accel, cfg.min_accel), cfg.max_accel)
+            if prev is not None:  # jerk limit: braking harder than emergency_accel may build up faster
+                rate = (cfg.emergency_jerk if accel < cfg.emergency_accel else cfg.max_jerk) * SIM_DT
+                accel = prev + min(max(accel - prev, -rate), rate)
+            prev = accel
             d2 = [(ref.xy[k, j, 0] - x) ** 2 + (ref.xy[k, j, 1] - y) ** 2 for j in range(DENSE_STEPS)]
             i = int(np.argmin(d2))
             s_t = ref.s[k, i] + max(cfg.min_lookahead, cfg.lookahead_time * max(v, 0.0))

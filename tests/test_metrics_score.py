@@ -42,8 +42,9 @@ def test_invariants_on_random_scenes(seed, num_plans):
     )
     for sub in (out.raw, out.filtered, out.expert_raw[None], out.extra_raw, out.extra_filtered):
         _check_domains(sub)
-    np.testing.assert_array_equal(out.epdms, epdms(out.filtered, CFG))
-    np.testing.assert_array_equal(out.epdms_raw, epdms(out.raw, CFG))
+    # recombined terms equal the score (to a last-bit difference: score_plans combines all rows in one batch)
+    np.testing.assert_allclose(out.epdms, epdms(out.filtered, CFG), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.epdms_raw, epdms(out.raw, CFG), rtol=0, atol=1e-12)
     assert np.all(out.epdms[multiplier_product(out.filtered) == 0] == 0)
     flt = [INDEX[n] for n in FILTERED]
     assert np.all(out.filtered[:, flt] >= out.raw[:, flt])  # the filter never lowers a filtered component

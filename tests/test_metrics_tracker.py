@@ -24,11 +24,12 @@ def test_rollout_matches_the_plain_control_law(seed):
     plans[:, :, :2] += rng.normal(0, 0.3, (K, 8, 2))
     ref = densify_plan(pose_ego_to_world(plans, ego[:2], ego[2]), ego[:3], ego[3])
     cfg = TrackerConfig()
-    states, accel, steer = rollout(cfg, np.tile(ego, (K, 1)), ref)
+    accel0 = float(rng.uniform(-3.0, 2.0)) if seed % 2 else None
+    states, accel, steer = rollout(cfg, np.tile(ego, (K, 1)), ref, accel0=accel0)
     assert states.shape == (K, 41, 4) and accel.shape == steer.shape == (K, 40)
-    np.testing.assert_allclose(states, reference_rollout(cfg, np.tile(ego, (K, 1)), ref), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(states, reference_rollout(cfg, np.tile(ego, (K, 1)), ref, accel0), rtol=0, atol=1e-9)
     # the public one-step functions give the same commands and states as the rollout
-    a, d = control(cfg, states[:, 7], ref, 7)
+    a, d = control(cfg, states[:, 7], ref, 7, prev_accel=accel[:, 6])
     np.testing.assert_allclose(a, accel[:, 7], rtol=0, atol=1e-12)
     np.testing.assert_allclose(d, steer[:, 7], rtol=0, atol=1e-12)
     np.testing.assert_allclose(bicycle_step(cfg, states[:, 7], a, d, 0.1), states[:, 8], rtol=0, atol=1e-12)

@@ -28,7 +28,7 @@ from editwm_env.metrics.ttc import time_to_collision
 from editwm_env.roadmap import RoadMap
 from editwm_env.tracker import DENSE_STEPS, PLAN_STEPS, TrackerConfig, densify_plan, rollout
 
-__all__ = ["RowDetails", "PlanScores", "score_plans", "simulate_plans", "raw_components"]
+__all__ = ["RowDetails", "PlanScores", "score_plans", "simulate_plans", "current_accel", "raw_components"]
 
 _NC = len(COMPONENTS)
 
@@ -120,12 +120,20 @@ def _validate_history(history: np.ndarray, ego_state: np.ndarray, cfg: MetricCon
 
 
 # -- the pipeline ---------------------------------------------------------------------------------------------------
-def simulate_plans(plans_world: np.ndarray, ego_state: np.ndarray, tracker_cfg: TrackerConfig) -> np.ndarray:
-    """Densify and track ``plans_world (R, 8, 3)`` from ``ego_state (4,)`` -> ``(R, 41, 4)`` simulated states."""
+def simulate_plans(plans_world: np.ndarray, ego_state: np.ndarray, tracker_cfg: TrackerConfig,
+                   accel0: float | None = None) -> np.ndarray:
+    """Densify and track ``plans_world (R, 8, 3)`` from ``ego_state (4,)`` -> ``(R, 41, 4)`` simulated states.
+    ``accel0`` is the acceleration command in force now (the tracker is jerk-limited against it)."""
     R = plans_world.shape[0]
     ref = densify_plan(plans_world, ego_state[:3], ego_state[3])
-    states, _, _ = rollout(tracker_cfg, np.broadcast_to(ego_state, (R, 4)).copy(), ref)
+    states, _, _ = rollout(tracker_cfg, np.broadcast_to(ego_state, (R, 4)).copy(), ref, accel0=accel0)
     return states
+
+
+def current_accel(history: np.ndarray, dt: float) -> float:
+    """The acceleration command of the last sub-step, from the last two history states (R, 4) [m/s^2]: the
+    bicycle integrates v += a dt exactly, so this is the command itself (while the speed is above 0)."""
+    return float((history[-1, 3] - history[-2, 3]) / dt)
 
 
 def raw_components(
@@ -231,7 +239,7 @@ def score_plans(
     # -- all rows: candidates, expert, extras -> world -> one vectorised simulation
     to_world = lambda p: pose_ego_to_world(p, ego_state[:2], ego_state[2])  # noqa: E731
     plans_world = np.concatenate([to_world(plans_ego), expert_world[None], to_world(extra)], axis=0)  # (R, 8, 3)
-    states = simulate_plans(plans_world, ego_state, tracker_cfg)  # (R, 41, 4)
+    states = simulate_plans(plans_world, ego_state, tracker_cfg, current_accel(history, cfg.dt))  # (R, 41, 4)
 
     sub, det = raw_components(states, forecast, roadmap, history, prev_states, ego_state, cfg)
     e = K  # the expert's row
