@@ -74,7 +74,9 @@ def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, lead
         d_star = _IDM_D0 + vf * _IDM_T + vf * (vf - lv) / (2 * np.sqrt(_IDM_A * _IDM_B))
         inter = np.where(np.isfinite(gap), (np.maximum(d_star, 0.0) / np.maximum(gap, 0.5)) ** 2, 0.0)
         want[:, -1] = np.clip(_IDM_A * (1.0 - (vf / v_des) ** _IDM_DELTA - inter), -8.0, _IDM_A)
-        a = a + np.clip(want - a, -jerk * dt, jerk * dt)
+        # IDM braking hard behind a slow leader is an emergency too
+        j = np.where((np.arange(NUM_PROFILES) == NUM_PROFILES - 1) & (want < -5.0), cfg.emergency_jerk, jerk)
+        a = a + np.clip(want - a, -j * dt, j * dt)
         v_new = np.clip(v + a * dt, 0.0, cfg.max_speed)
         a = np.where(v_new <= 0.0, np.maximum(a, 0.0), a)  # stopped: no braking into reverse
         s = s + 0.5 * (v + v_new) * dt
@@ -166,5 +168,7 @@ def generate_candidates(
     r[1], dr[1] = r0, 0.0
     xy = lane.position(s, r)  # (6, 16, 8, 2)
     heading = lane.heading_at(s) + np.arctan(dr)
+    # a plan that has not moved keeps the current heading (no turning on the spot)
+    heading = np.where(dist > 0.0, heading, h0)
     world = np.concatenate([xy, heading[..., None]], axis=-1).reshape(NUM_CANDIDATES, PLAN_STEPS, 3)
     return pose_world_to_ego(world, xy0, h0).astype(np.float32)

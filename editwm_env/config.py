@@ -1,7 +1,8 @@
 """Typed, frozen configuration of the environment, and its conversion from user dicts.
 
 ``gym.make("EditWM/Highway-v0", config={...})`` takes a dict with the fields of :class:`EnvConfig`; nested
-sections (``scene``, ``camera``, ``tracker``, ``candidates``, ``metrics``) take dicts of their own fields. An
+sections (``scene``, ``camera``, ``tracker``, ``candidates``) take dicts of their own fields. The metric
+thresholds are not configurable per environment: they are NAVSIM's, versioned by ``METRIC_VERSION``. An
 unknown key raises :class:`ConfigError` naming it and listing the valid keys.
 
 highway-env itself is configured with an untyped dict; :func:`highway_config` is the one place that builds it.
@@ -189,10 +190,13 @@ def from_dict(cls, data: dict[str, Any] | None, base=None, path: str = ""):
         if dataclasses.is_dataclass(current):
             changes[key] = from_dict(type(current), value, current, f"{path}.{key}")
         else:
-            if isinstance(current, tuple) and isinstance(value, list):
-                value = tuple(value)
-            changes[key] = value
+            changes[key] = _tuples(value) if isinstance(current, tuple) else value
     return dataclasses.replace(base, **changes)
+
+
+def _tuples(value):
+    """Lists (e.g. from JSON) -> tuples, recursively, for tuple-typed fields."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
 def to_dict(cfg) -> dict[str, Any]:

@@ -149,11 +149,19 @@ class EditWMEnv(gym.Env):
         if self.config.action_mode == "candidate":
             self.action_space = spaces.Discrete(NUM_CANDIDATES)
         else:
+            # a Box cannot express "no reversing" between poses: action_space.sample() may give plans that
+            # validate_plan rejects; sample from obs["candidates"] instead
             low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING], np.float32), (PLAN_STEPS, 1))
             high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING], np.float32), (PLAN_STEPS, 1))
             self.action_space = spaces.Box(low, high, dtype=np.float32)
+        if self.config.scene.scenario != SCENARIO_DEFAULTS[scenario]["scenario"]:
+            raise ConfigError(
+                f"scene.scenario {self.config.scene.scenario!r} contradicts the environment's scenario {scenario!r}; "
+                "make the id of the scenario you want instead"
+            )
         self.world = SceneWorld(self.config.scene)
         self._reset_state()
+        self._ego = None  # highway-env builds a scene on construction; ours starts at reset()
 
     # -- Gymnasium API --------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

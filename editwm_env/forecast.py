@@ -152,14 +152,22 @@ class _ForecastRoad(Road):
       recomputing every user's coordinates for every query (highway-env: O(n) ``local_coordinates`` per query);
     * ``step`` runs highway-env's own ``handle_collisions`` only on pairs that a vectorised copy of its spherical
       pre-check, loosened by 1 um, cannot rule out; every skipped pair is one that the pre-check returns from.
-    * vehicles in ``_ghosts`` (pruned, see :func:`run_forecast`) neither decide nor collide: they drive straight
-      on at constant speed and stay visible to the others' neighbour search.
+    * vehicles in ``_ghosts`` (pruned, see :func:`run_forecast`) neither decide nor collide: they keep their speed
+      and their offset from their lane's centreline, and stay visible to the others' neighbour search.
 
     Only ever the class of a *copy* of a plain ``Road``; highway-env's classes are not touched.
     """
 
     _frame: _Frame | None = None
-    _ghosts: frozenset = frozenset()
+    _ghosts: dict = {}  # id(vehicle) -> [lane, s, r]: where a ghost is on the lane it follows
+
+    def make_ghosts(self, vehicles: list) -> None:
+        """Turn ``vehicles`` (of this road) into ghosts."""
+        self._ghosts = {}
+        for v in vehicles:
+            s, r = v.lane.local_coordinates(v.position)
+            self._ghosts[id(v)] = [v.lane, s, r]
+            v.collidable = False
 
     def act(self) -> None:
         users = [u for u in self.vehicles + self.objects if not isinstance(u, Landmark)]
@@ -173,8 +181,12 @@ class _ForecastRoad(Road):
 
     def step(self, dt: float) -> None:
         for vehicle in self.vehicles:
-            if id(vehicle) in self._ghosts:
-                vehicle.position = vehicle.position + (vehicle.speed * dt) * vehicle.direction
+            ghost = self._ghosts.get(id(vehicle))
+            if ghost is not None:
+                lane = ghost[0]
+                ghost[1] += vehicle.speed * dt
+                vehicle.position = np.asarray(lane.position(ghost[1], ghost[2]), dtype=np.float64)
+                vehicle.heading = float(lane.heading_at(ghost[1]))
             else:
                 vehicle.step(dt)
         vehicles, objects = self.vehicles, self.objects
@@ -279,8 +291,8 @@ def run_forecast(
         target_speed, enable_lane_change: the expert's IDM desired speed [m/s] and MOBIL switch.
         intent: what the expert carried over from the previous decision.
         prune_margin: vehicles farther from the ego than :func:`prune_radius` with this margin [m] become ghosts:
-            they drive straight on at constant speed, visible to the others but deciding nothing (their forecast
-            boxes are that straight line). None: no pruning, the exact look-ahead.
+            they keep their speed and lane offset, visible to the others but deciding nothing (their forecast boxes
+            follow that path). None: no pruning, the exact look-ahead.
         accelerated: use the cheaper copy (the road only, sharing the read-only road network) and the faster road
             (:class:`_ForecastRoad`); with ``prune_margin=None`` the result is bit-for-bit that of highway-env's own
             loop on a deep copy of the whole env, which ``accelerated=False`` runs (for tests and benchmarks).
@@ -306,10 +318,8 @@ def run_forecast(
         sim.controlled_vehicles = [expert]
     if prune_margin is not None:
         radius = prune_radius(expert, road.vehicles, prune_margin)
-        ghosts = [v for v in road.vehicles if v is not expert and np.hypot(*(v.position - expert.position)) > radius]
-        for v in ghosts:
-            v.collidable = False
-        road._ghosts = frozenset(id(v) for v in ghosts)
+        road.make_ghosts([v for v in road.vehicles
+                          if v is not expert and np.hypot(*(v.position - expert.position)) > radius])
     others = road_users(road, exclude=expert)
     T, M = DENSE_STEPS, len(others)
     xy = np.empty((T, M, 2))

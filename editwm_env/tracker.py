@@ -51,7 +51,7 @@ class TrackerConfig:
     """Minimum pure-pursuit look-ahead distance [m]."""
     k_speed: float = 1.5
     """Proportional gain on speed error [1/s]."""
-    k_position: float = 0.6
+    k_position: float = 1.5
     """Proportional gain on along-track position error [1/s^2]."""
     max_accel: float = 4.0
     """Largest acceleration the ego can command [m/s^2]."""
