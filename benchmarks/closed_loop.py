@@ -54,6 +54,8 @@ class Args:
     """Render the cameras (baselines do not look at them; turning them off changes no score)."""
     fresh: bool = False
     """Ignore rows already in the output directory."""
+    workers: int = 1
+    """Parallel worker processes (episodes are independent: the rows do not depend on this number)."""
 
 
 def parse_args(argv=None) -> Args:
@@ -102,6 +104,43 @@ def make_env(scenario: str, agent: Agent, overrides: dict, cameras: bool) -> gym
     cfg["privileged_info"] = bool(agent.privileged)
     cfg.setdefault("render_cameras", cameras)
     return RecordEpisodeMetrics(gym.make(SCENARIO_IDS[scenario], config=cfg))
+
+
+_WORKER_ENVS: dict = {}
+
+
+def run_job(job: tuple, overrides: dict, cameras: bool) -> dict:
+    """One (scenario, agent, seed) episode; envs are cached per process. Also the worker-process entry point."""
+    scenario, name, seed = job
+    key = (scenario, name)
+    if key not in _WORKER_ENVS:
+        agent = make_agent(name)
+        _WORKER_ENVS[key] = (make_env(scenario, agent, overrides, cameras), agent)
+    env, agent = _WORKER_ENVS[key]
+    row = episode(env, agent, seed)
+    row.update(scenario=scenario, agent=name, seed=seed)
+    return row
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core per worker
+
+
+def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int):
+    """Yield finished rows, in completion order, from ``workers`` processes (or this one)."""
+    if workers <= 1:
+        for job in todo:
+            yield run_job(job, overrides, cameras)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+        futures = [pool.submit(run_job, job, overrides, cameras) for job in todo]
+        for fut in as_completed(futures):
+            yield fut.result()
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -159,6 +198,8 @@ def main(argv=None) -> list[dict]:
             raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIO_IDS)}")
     if args.num_seeds < 1:
         raise SystemExit("--num-seeds must be >= 1")
+    if args.workers < 1:
+        raise SystemExit("--workers must be >= 1")
     try:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
@@ -182,24 +223,15 @@ def main(argv=None) -> list[dict]:
     jobs = [(s, a, seed) for s in scenarios for a in run_agents for seed in seeds]
     todo = [j for j in jobs if j not in done]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
-    envs: dict = {}
-    instances = {a: make_agent(a) for a in run_agents}
     with log.open("a") as fh:
-        for scenario, name, seed in todo:
-            agent = instances[name]
-            key = (scenario, name)
-            if key not in envs:
-                envs[key] = make_env(scenario, agent, overrides, args.cameras)
-            row = episode(envs[key], agent, seed)
-            row.update(scenario=scenario, agent=name, seed=seed, config=config_key, metric_version=METRIC_VERSION)
-            done[(scenario, name, seed)] = row
+        for row in run_jobs(todo, overrides, args.cameras, args.workers):
+            row.update(config=config_key, metric_version=METRIC_VERSION)
+            done[(row["scenario"], row["agent"], row["seed"])] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()
-            bar.set_postfix(agent=name, scenario=scenario, EPDMS=f"{row['EPDMS']:.3f}")
+            bar.set_postfix(agent=row["agent"], scenario=row["scenario"], EPDMS=f"{row['EPDMS']:.3f}")
             bar.update(1)
     bar.close()
-    for env in envs.values():
-        env.close()
 
     rows = []
     for scenario, name, seed in jobs:

@@ -1,0 +1,48 @@
+"""The closed-loop runner: the same rows whatever the worker count, resumable, clear errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks import closed_loop
+
+TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}})
+
+
+def _rows(path):
+    rows = json.loads((path / "episodes.json").read_text())
+    for r in rows:
+        r.pop("wall_time")
+    return rows
+
+
+def test_rows_independent_of_workers_and_resumable(tmp_path):
+    common = ["--agents", "keep_lane,random", "--scenarios", "highway", "--num-seeds", "2", "--config", TINY]
+    one = closed_loop.main([*common, "--out", str(tmp_path / "one"), "--workers", "1"])
+    two = closed_loop.main([*common, "--out", str(tmp_path / "two"), "--workers", "2"])
+    assert len(one) == 4  # 2 agents x 2 seeds (the expert runs too, for the progress ratio, but is not reported)
+    assert _rows(tmp_path / "one") == _rows(tmp_path / "two")
+    lines = (tmp_path / "one" / "episodes.jsonl").read_text().splitlines()
+    closed_loop.main([*common, "--out", str(tmp_path / "one")])  # a rerun finds every episode done
+    assert (tmp_path / "one" / "episodes.jsonl").read_text().splitlines() == lines
+    summary = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert summary["metric_version"] and {s["agent"] for s in summary["summary"]} == {"keep_lane", "random"}
+    assert all(r["progress_ratio"] > 0 for r in one)
+
+
+def test_bad_arguments_are_clear():
+    with pytest.raises(SystemExit, match="unknown agent"):
+        closed_loop.main(["--agents", "nope"])
+    with pytest.raises(SystemExit, match="unknown scenario"):
+        closed_loop.main(["--scenarios", "moon"])
+    with pytest.raises(SystemExit, match="JSON"):
+        closed_loop.main(["--config", "{not json"])
+
+
+def test_help():
+    out = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--num-seeds" in out.stdout and "--workers" in out.stdout
