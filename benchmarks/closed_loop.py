@@ -26,7 +26,9 @@ from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import BASELINES, Agent, make_agent
+from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
+from editwm_env.provenance import provenance
 from editwm_env.wrappers import RecordEpisodeMetrics
 
 SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
@@ -249,8 +251,11 @@ def main(argv=None) -> list[dict]:
         w.writerows(rows)
     os.replace(tmp, out / "episodes.csv")
     _write_atomic(out / "episodes.json", json.dumps(rows, indent=1))
-    _write_atomic(out / "summary.json", json.dumps({"metric_version": METRIC_VERSION, "seeds": seeds,
-                                                    "config": overrides, "summary": summary}, indent=1))
+    resolved = {s: to_dict(make_env(s, make_agent("expert"), overrides, args.cameras).unwrapped.config)
+                for s in scenarios}
+    record = provenance(config={"overrides": overrides, "resolved": resolved, "args": dataclasses.asdict(args)},
+                        seeds=seeds)
+    _write_atomic(out / "summary.json", json.dumps({**record, "summary": summary}, indent=1))
     print_table(summary)
     print(f"\nrows: {out / 'episodes.csv'}  summary: {out / 'summary.json'}")
     return rows

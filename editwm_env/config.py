@@ -47,12 +47,8 @@ class SceneConfig:
     """Other vehicles in the scene."""
     behind_fraction: float = 0.3
     """Share of the same-direction traffic spawned behind the ego."""
-    spawn_behind: float = 80.0
-    """Traffic spawns up to this far behind the ego [m]."""
-    spawn_ahead: float = 220.0
-    """Traffic spawns up to this far ahead of the ego [m]."""
-    min_gap: float = 12.0
-    """Smallest spawn distance between two vehicles of one lane, centre to centre [m]."""
+    ego_start: float = 300.0
+    """Where the ego starts along its road [m] (room for the traffic behind it)."""
     ego_speed: tuple[float, float] = (22.0, 27.0)
     """Initial ego speed range [m/s]."""
     traffic_speed: tuple[float, float] = (19.0, 27.0)
@@ -61,8 +57,9 @@ class SceneConfig:
     """Lane speed limit; IDM drivers never aim above it [m/s]."""
     duration: float = 30.0
     """Episode length after warm-up [s]; the episode truncates after ``duration * policy_frequency`` decisions."""
-    warmup: float = 1.5
-    """Real history simulated (expert driving) before the first decision [s]; must cover the camera history."""
+    warmup: float = 3.0
+    """Real history simulated (expert driving) before the first decision [s]; must cover the 1.5 s of camera and
+    comfort history, and a little more lets spawn transients (a driver settling behind its leader) pass."""
     simulation_frequency: int = 10
     """Sub-steps per second [Hz]. The metrics and tracker assume 10."""
     policy_frequency: int = 2

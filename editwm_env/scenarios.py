@@ -23,6 +23,11 @@ __all__ = ["EgoVehicle", "TrafficVehicle", "SceneWorld", "make_world"]
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # [m]
 
 
+def _safe_speed_margin(gap: float, braking: float = 2.0, jam: float = 10.0) -> float:
+    """How much faster than its leader a vehicle ``gap`` m behind (centre to centre) may start [m/s]."""
+    return float(np.sqrt(2.0 * braking * max(gap - jam, 0.0)))
+
+
 class EgoVehicle(Vehicle):
     """The ego: highway-env's kinematic bicycle, commanded every sub-step by the tracker; never reverses."""
 
@@ -113,54 +118,62 @@ class SceneWorld(AbstractEnv):
         self.road.vehicles.append(v)
         return v
 
-    def _spawn_positions(self, lanes: list, count: int, lo: float, hi: float, taken: dict) -> list:
-        """Up to ``count`` (lane_index, s) with s in [lo, hi], at least ``min_gap`` from anything in that lane."""
-        out = []
-        gap = self.scene.min_gap
-        for _ in range(count):
-            for _try in range(30):
-                lane = lanes[int(self.np_random.integers(len(lanes)))]
-                s = float(self.np_random.uniform(lo, hi))
-                if all(abs(s - t) >= gap for t in taken.setdefault(lane, [])):
-                    taken[lane].append(s)
-                    out.append((lane, s))
-                    break
-        return out
-
     def _speed(self) -> float:
         lo, hi = self.scene.traffic_speed
         return float(self.np_random.uniform(lo, hi))
 
-    def _populate_range(self, lanes: list, count: int, lo: float, hi: float, lane_change: bool = True) -> None:
-        """``count`` vehicles over ``lanes`` with s in [lo, hi], no ego among them."""
-        spots = self._spawn_positions(lanes, count, lo, hi, {})
-        self._add_traffic(lanes, spots, None, None, lane_change)
+    def _spacing(self, v_follower: float, v_leader: float, slack: tuple[float, float] = (1.2, 2.0)) -> float:
+        """Centre-to-centre spawn distance of a follower behind a leader: IDM's desired gap
+        s* = s0 + v T + v dv / (2 sqrt(a b)) (highway-env's IDMVehicle constants) times a random slack, plus a
+        vehicle length -- so nobody starts in a state IDM has to brake out of."""
+        s0, T, a, b = IDMVehicle.DISTANCE_WANTED, IDMVehicle.TIME_WANTED, IDMVehicle.COMFORT_ACC_MAX, \
+            -IDMVehicle.COMFORT_ACC_MIN
+        s_star = s0 + v_follower * T + v_follower * max(v_follower - v_leader, 0.0) / (2.0 * np.sqrt(a * b))
+        return s_star * float(self.np_random.uniform(*slack)) + Vehicle.LENGTH
+
+    def _platoon(self, anchor_s: float, anchor_v: float, n_ahead: int, n_behind: int,
+                 slack: tuple[float, float] = (1.2, 2.0), min_s: float = 10.0) -> list[tuple[float, float]]:
+        """(s, speed) of ``n_ahead`` vehicles ahead of and ``n_behind`` behind an anchor at (anchor_s, anchor_v),
+        each at an IDM-consistent distance from its neighbour. Vehicles that would start before ``min_s`` (off the
+        start of the road) join the front of the platoon instead, so the count is always met."""
+        behind = []
+        s, v = anchor_s, anchor_v
+        for _ in range(n_behind):
+            v_follow = self._speed()
+            s_follow = s - self._spacing(v_follow, v, slack)
+            if s_follow < min_s:
+                n_ahead += n_behind - len(behind)
+                break
+            s, v = s_follow, v_follow
+            behind.append((s, v))
+        ahead = []
+        s, v = anchor_s, anchor_v
+        for _ in range(n_ahead):
+            v_lead = self._speed()
+            s, v = s + self._spacing(v, v_lead, slack), v_lead
+            ahead.append((s, v))
+        return ahead + behind
 
     def _populate(self, lanes: list, ego_lane, ego_s: float, count: int, lane_change: bool = True) -> None:
-        """``count`` vehicles over ``lanes``, ``behind_fraction`` of them behind the ego."""
-        taken = {ego_lane: [ego_s]}
-        n_behind = int(round(count * self.scene.behind_fraction))
-        spots = self._spawn_positions(lanes, n_behind, max(ego_s - self.scene.spawn_behind, 0.0), ego_s, taken)
-        spots += self._spawn_positions(lanes, count - n_behind, ego_s, ego_s + self.scene.spawn_ahead, taken)
-        self._add_traffic(lanes, spots, ego_lane, ego_s, lane_change)
-
-    def _add_traffic(self, lanes: list, spots: list, ego_lane, ego_s, lane_change: bool) -> None:
-        speeds = {spot: self._speed() for spot in spots}
-        # no spawn in a state IDM cannot brake out of: a follower starts at most (gap - 10 m) / 2 s faster than
-        # its leader (the ego included)
+        """``count`` vehicles over ``lanes``, about ``behind_fraction`` of them behind the ego, in platoons with
+        IDM-consistent spacing (the ego is part of its lane's platoon)."""
+        per_lane = {lane: [0, 0] for lane in lanes}  # [ahead, behind]
+        for _ in range(count):
+            lane = lanes[int(self.np_random.integers(len(lanes)))]
+            per_lane[lane][int(self.np_random.random() < self.scene.behind_fraction)] += 1
         for lane in lanes:
-            chain = sorted([(s, spot) for spot in spots if spot[0] == lane for s in [spot[1]]], reverse=True)
-            lead_s, lead_v = (ego_s, self.ego.speed) if ego_lane is not None and lane == ego_lane else (None, None)
-            ahead = [(s, spot) for s, spot in chain if lead_s is None or s > lead_s]
-            behind = [(s, spot) for s, spot in chain if lead_s is not None and s <= lead_s]
-            for group, start in ((ahead, (None, None)), (behind, (lead_s, lead_v))):
-                ls, lv = start
-                for s, spot in group:
-                    if ls is not None:
-                        speeds[spot] = float(min(speeds[spot], lv + max(ls - s - 10.0, 0.0) / 2.0))
-                    ls, lv = s, speeds[spot]
-        for lane_index, s in sorted(spots, key=lambda p: (p[1], p[0])):
-            self._traffic(lane_index, s, speeds[(lane_index, s)], lane_change)
+            n_ahead, n_behind = per_lane[lane]
+            if lane == ego_lane:
+                spots = self._platoon(ego_s, self.ego.speed, n_ahead, n_behind)
+            elif n_ahead + n_behind:
+                first = (max(ego_s + float(self.np_random.uniform(-30.0, 30.0)), 10.0), self._speed())
+                n_ahead, first_is_ahead = (n_ahead - 1, True) if n_ahead else (n_ahead, False)
+                n_behind -= 0 if first_is_ahead else 1
+                spots = [first] + self._platoon(*first, n_ahead, n_behind)
+            else:
+                spots = []
+            for s, v in spots:
+                self._traffic(lane, s, v, lane_change)
 
     # -- scenes ---------------------------------------------------------------------------------------------------
     def _build_highway(self) -> None:
@@ -168,14 +181,14 @@ class SceneWorld(AbstractEnv):
         self.road = self._road(RoadNetwork.straight_road_network(sc.lanes, length=10000.0, speed_limit=sc.speed_limit))
         lanes = [("0", "1", i) for i in range(sc.lanes)]
         ego_lane = lanes[int(self.np_random.integers(sc.lanes))]
-        ego_s = sc.spawn_behind + 20.0
+        ego_s = sc.ego_start
         self._place_ego(ego_lane, ego_s)
         self._populate(lanes, ego_lane, ego_s, sc.vehicles)
 
     def _build_merge(self) -> None:
         """A straight highway with an on-ramp joining from the right; the ramp ends at an obstacle."""
         sc = self.scene
-        pre, converge, parallel, after = 150.0, 80.0, 80.0, 2000.0
+        pre, converge, parallel, after = 350.0, 80.0, 80.0, 2000.0
         net = RoadNetwork()
         for a, b, start, length in (("a", "b", 0.0, pre + converge), ("b", "c", pre + converge, parallel),
                                     ("c", "d", pre + converge + parallel, after)):
@@ -203,13 +216,13 @@ class SceneWorld(AbstractEnv):
 
         lanes = [("a", "b", i) for i in range(sc.lanes)]
         ego_lane = lanes[-1]
-        ego_s = float(self.np_random.uniform(60.0, 110.0))
+        ego_s = float(self.np_random.uniform(pre - 150.0, pre - 90.0))  # reaches the merge after ~6-9 s
         self._place_ego(ego_lane, ego_s)
         n_ramp = min(max(sc.vehicles // 5, 1), sc.vehicles)
         self._populate(lanes, ego_lane, ego_s, sc.vehicles - n_ramp)
-        taken: dict = {}
-        for lane_index, s in self._spawn_positions([("j", "k", 0)], n_ramp, 10.0, pre - 10.0, taken):
-            v = self._traffic(lane_index, s, float(self.np_random.uniform(15.0, 22.0)))
+        first = (float(self.np_random.uniform(pre - 60.0, pre - 10.0)), float(self.np_random.uniform(15.0, 22.0)))
+        for s, speed in [first] + self._platoon(*first, 0, n_ramp - 1):
+            v = self._traffic(("j", "k", 0), min(s, pre - 10.0), speed)
             v.target_speed = sc.speed_limit
 
     def _build_two_way(self) -> None:
@@ -227,13 +240,18 @@ class SceneWorld(AbstractEnv):
                                             speed_limit=sc.speed_limit))
         self.road = self._road(net)
         ego_lane = ("a", "b", 1)
-        ego_s = sc.spawn_behind + 20.0
+        ego_s = sc.ego_start
         self._place_ego(ego_lane, ego_s)
         n_same = sc.vehicles // 2
         self._populate([ego_lane], ego_lane, ego_s, n_same, lane_change=False)
-        # oncoming traffic, spread far ahead so that it keeps coming for the whole episode (s runs against x)
-        far = ego_s + sc.spawn_ahead + 2.0 * sc.duration * sc.traffic_speed[1]
-        self._populate_range([("b", "a", 0)], sc.vehicles - n_same, length - far, length - ego_s, lane_change=False)
+        # oncoming traffic, loosely spaced from just ahead of the ego towards the far end so that it keeps coming
+        # for the whole episode (s runs against world x)
+        n_oncoming = sc.vehicles - n_same
+        if n_oncoming:
+            first = (length - ego_s - float(self.np_random.uniform(40.0, 120.0)), self._speed())
+            for s, speed in [first] + self._platoon(*first, 0, n_oncoming - 1, slack=(1.5, 4.0)):
+                v = self._traffic(("b", "a", 0), s, speed, enable_lane_change=False)
+                v.target_lane_index = ("b", "a", 0)
 
 
 def make_world(scene: SceneConfig) -> SceneWorld:

@@ -1,0 +1,55 @@
+"""Where a number came from: metric version, code version, library versions, machine.
+
+Every results file the project writes carries :func:`provenance` so that numbers from different metric versions,
+commits or library versions are never silently put side by side.
+"""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+__all__ = ["provenance", "git_state"]
+
+_PACKAGES = ("numpy", "torch", "gymnasium", "highway-env")
+_REPO = Path(__file__).resolve().parent.parent
+
+
+def git_state(repo: Path = _REPO) -> dict[str, Any]:
+    """The commit of ``repo`` and whether its tracked files differ from it (None where git is unavailable)."""
+    def run(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = run("rev-parse", "HEAD")
+    status = run("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
+def _version(name: str) -> str | None:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def provenance(config: Any = None, seeds: Any = None) -> dict[str, Any]:
+    """A JSON-friendly record: metric version, resolved config, seeds, git commit / dirty flag, versions."""
+    from editwm_env.metrics import METRIC_VERSION
+
+    return {
+        "metric_version": METRIC_VERSION,
+        "config": config,
+        "seeds": seeds,
+        "git": git_state(),
+        "python": sys.version.split()[0],
+        "versions": {name: _version(name) for name in _PACKAGES},
+        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine()},
+    }
