@@ -1,0 +1,403 @@
+"""Collect the training data: expert-driven episodes, their camera frames, and one labelled scene per decision.
+
+    python -m agents.collect --preset debug --out data/debug
+    python -m agents.collect --preset default --out data/default --workers 2
+
+The expert (IDM/MOBIL, :class:`agents.ExpertAgent`) drives every episode in trajectory mode with
+``privileged_info=True``. Episodes are split by seed into world-model **fit** (seeds 0 ..), **val** (5000 ..) and a
+held-out **test** set (9000 ..); the closed-loop benchmark uses seeds >= 10 000, which are never collected. Splits
+share no episode, hence no frame.
+
+Layout of ``--out`` (one shard = one episode)::
+
+    manifest.json                          counts, sizes, exact env config, args, metric version, checksums
+    collect_stats.json                     wall time and throughput of the last run (not part of the data)
+    <split>/<scenario>-<seed:05d>.safetensors
+
+A shard stores the episode's frames once and the scenes as arrays indexing into them (S scenes, T frames,
+V = 4 views, K = 96 candidates)::
+
+    frames         uint8   (T, V, H, W, 3)  2 Hz, from the oldest warm-up history frame (index 0) on
+    hist_index     int64   (S,)  index of the newest history frame of the scene (history = hist_index-3 .. hist_index)
+    future_index   int64   (S,)  index of the frame 4 s later (= hist_index + 8): the world model's target
+    ego            float32 (S, 8)        obs["ego"] (EGO_FIELDS)
+    expert_future  float32 (S, 8, 3)     the expert's *realised* next 4 s, ego frame at the scene's decision
+    expert_plan    float32 (S, 8, 3)     the expert's forecast plan (info["expert_plan"]), ego frame
+    candidates     float32 (S, K, 8, 3)  obs["candidates"]
+    labels         float32 (S, K, 9)     sub-scores after the human filter, order NC, DAC, DDC, TL, EP, TTC, LK, HC, EC
+    labels_raw     float32 (S, K, 9)     sub-scores before the filter
+    epdms          float32 (S, K)
+    expert_scores  float32 (S, 9)        the expert plan's raw sub-scores
+    expert_epdms   float32 (S,)
+    ego_state_world float64 (S, 4)       world (x, y, heading, speed) at the decision
+    scenario, seed, step  int64 (S,)     scenario id (index in SCENARIOS), episode seed, decision index
+
+A scene is a decision t whose 8 following steps completed (so its realised 4 s and its frame 4 s later exist): an
+episode of D decisions gives D - 7 scenes (53 for 30 s), fewer when a collision ends it early.
+
+Resumable: a shard is written to a temporary name and renamed, so it is either complete or absent; a rerun skips
+the shards that exist (after checking they were collected with the same config), and the manifest is rebuilt from
+the shards. An interrupted-then-resumed collection is byte-identical to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import save_file
+from tqdm import tqdm
+
+from agents.presets import HISTORY_FRAMES, get_preset
+
+__all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
+           "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "main"]
+
+FORMAT = "editwm-scenes-1"
+SCENARIOS = ("highway", "merge", "two_way")  # scenario id = index
+ENV_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+SPLIT_SEED_START = {"fit": 0, "val": 5000, "test": 9000}
+BENCHMARK_SEED_START = 10_000  # benchmarks.closed_loop's seeds; never collected
+FUTURE_STEPS = 8  # decisions in 4 s: the world-model target and the realised expert future
+SUBSTEPS = 5
+META_KEY = "editwm"  # the safetensors metadata key of a shard's JSON metadata
+
+
+@dataclass
+class Args:
+    """Collect expert-driven episodes into sharded, resumable training data (see agents/collect.py)."""
+
+    preset: str = "debug"
+    """Preset (agents.presets): camera size, episode duration and episodes per scenario."""
+    out: str = ""
+    """Output directory (default: data/<preset>). Rerunning with the same directory resumes."""
+    scenarios: str = "highway,merge,two_way"
+    """Comma-separated scenarios: highway, merge, two_way."""
+    fit_episodes: int = 0
+    """Fit episodes per scenario (seeds 0 ..); 0: the preset's episodes_per_scenario."""
+    val_episodes: int = -1
+    """Validation episodes per scenario (seeds 5000 ..); -1: max(1, fit_episodes // 10)."""
+    test_episodes: int = -1
+    """Held-out test episodes per scenario (seeds 9000 ..); -1: max(1, fit_episodes // 10)."""
+    config: str = "{}"
+    """JSON overrides of the environment config, e.g. '{"scene": {"vehicles": 10}}' (camera size and
+    scene.duration default to the preset's)."""
+    workers: int = 1
+    """Parallel worker processes (one episode each at a time). Does not change the data."""
+    max_shards: int = 0
+    """Stop after writing this many new shards (0: no limit), e.g. for time-boxed runs; rerun to continue."""
+
+
+def dataclass_cli(cls, argv=None):
+    """Parse ``argv`` into dataclass ``cls``: one ``--flag`` per field, its docstring as help (bools get
+    ``--x/--no-x``)."""
+    import ast
+    import inspect
+
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    docs = {a.target.id: b.value.value for a, b in zip(body, body[1:])
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
+    p = argparse.ArgumentParser(description=cls.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    for f in dataclasses.fields(cls):
+        name = "--" + f.name.replace("_", "-")
+        if isinstance(f.default, bool):
+            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
+        else:
+            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
+    return cls(**vars(p.parse_args(argv)))
+
+
+def shard_name(scenario: str, seed: int) -> str:
+    return f"{scenario}-{seed:05d}.safetensors"
+
+
+def env_config(preset_name: str, overrides: dict) -> dict:
+    """The env config dict of a collection: trajectory mode, privileged info, the preset's camera and duration,
+    then ``overrides`` (one level of nested sections deep)."""
+    preset = get_preset(preset_name)
+    cfg = {"action_mode": "trajectory", "privileged_info": True, "render_cameras": True,
+           "camera": {"height": preset.image_height, "width": preset.image_width},
+           "scene": {"duration": preset.episode_duration}}
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(cfg.get(key), dict):
+            cfg[key] = {**cfg[key], **value}
+        else:
+            cfg[key] = value
+    if cfg["action_mode"] != "trajectory" or not cfg["privileged_info"] or not cfg["render_cameras"]:
+        raise SystemExit("--config may not change action_mode, privileged_info or render_cameras (the expert "
+                         "drives in trajectory mode; labels need privileged info; scenes need camera frames)")
+    return cfg
+
+
+def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
+    """All (split, scenario, seed) episodes of a collection, in a fixed order."""
+    preset = get_preset(args.preset)
+    fit = args.fit_episodes or preset.episodes_per_scenario
+    counts = {"fit": fit,
+              "val": args.val_episodes if args.val_episodes >= 0 else max(1, fit // 10),
+              "test": args.test_episodes if args.test_episodes >= 0 else max(1, fit // 10)}
+    starts = sorted(SPLIT_SEED_START.values()) + [BENCHMARK_SEED_START]
+    jobs = []
+    for split, n in counts.items():
+        start = SPLIT_SEED_START[split]
+        room = starts[starts.index(start) + 1] - start
+        if n > room:
+            raise SystemExit(f"{split}: {n} episodes per scenario would overlap the next seed range "
+                             f"(at most {room} from seed {start})")
+        jobs += [(split, s, start + i) for s in _scenarios(args.scenarios) for i in range(n)]
+    return jobs
+
+
+def _scenarios(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    for s in names:
+        if s not in SCENARIOS:
+            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIOS)}")
+    return names
+
+
+def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
+    """Drive one expert episode and return the shard arrays (see the module docstring for names and shapes)."""
+    from editwm_env.frames import pose_world_to_ego
+
+    obs, info = env.reset(seed=seed)
+    if obs["cameras"].shape[0] != HISTORY_FRAMES:
+        raise RuntimeError(f"expected {HISTORY_FRAMES} history frames after reset, got {obs['cameras'].shape[0]}")
+    frames = list(obs["cameras"])
+    decisions, realised = [], []  # per decision: its obs/info; per step: the final realised world state or None
+    while True:
+        t = len(decisions)
+        if not np.array_equal(obs["cameras"], np.stack(frames[t:t + HISTORY_FRAMES])):
+            raise RuntimeError(f"camera history of decision {t} is not frames {t}..{t + 3} (seed {seed})")
+        decisions.append({
+            "ego": obs["ego"], "candidates": obs["candidates"], "labels": info["candidate_scores"],
+            "labels_raw": info["candidate_scores_raw"], "epdms": info["candidate_epdms"],
+            "expert_scores": info["expert_scores"], "expert_epdms": np.float32(info["expert_epdms"]),
+            "expert_plan": info["expert_plan"], "ego_state_world": info["ego_state_world"],
+        })
+        obs, _, terminated, truncated, info = env.step(info["expert_plan"])
+        frames.append(obs["cameras"][-1])
+        states = info["realised"]["states"]
+        realised.append(states[-1] if len(states) == SUBSTEPS else None)
+        if terminated or truncated:
+            break
+    complete = [r is not None for r in realised]
+    scenes = [t for t in range(len(decisions) - FUTURE_STEPS + 1) if all(complete[t:t + FUTURE_STEPS])]
+    out: dict[str, np.ndarray] = {"frames": np.ascontiguousarray(np.stack(frames))}
+    for key, dtype in (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
+                       ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
+                       ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64)):
+        shape = np.shape(decisions[0][key])
+        vals = [decisions[t][key] for t in scenes]
+        out[key] = np.stack(vals).astype(dtype) if vals else np.zeros((0, *shape), dtype)
+    futures = []
+    for t in scenes:
+        e = decisions[t]["ego_state_world"]
+        world = np.stack([realised[t + k][:3] for k in range(FUTURE_STEPS)])  # (8, 3) poses at t + 0.5 .. 4 s
+        futures.append(pose_world_to_ego(world, e[:2], e[2]))
+    out["expert_future"] = np.array(futures, np.float32).reshape(len(scenes), FUTURE_STEPS, 3)
+    idx = np.array(scenes, np.int64)
+    out["hist_index"] = idx + HISTORY_FRAMES - 1
+    out["future_index"] = out["hist_index"] + FUTURE_STEPS
+    out["scenario"] = np.full(len(scenes), SCENARIOS.index(scenario), np.int64)
+    out["seed"] = np.full(len(scenes), seed, np.int64)
+    out["step"] = idx
+    return out
+
+
+# -- workers ------------------------------------------------------------------------------------------------------
+_ENVS: dict = {}
+
+
+def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
+             source: str) -> tuple[str, int, float]:
+    """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds)."""
+    import gymnasium as gym
+
+    import editwm_env  # noqa: F401  (registers the ids)
+
+    split, scenario, seed = job
+    t0 = time.process_time()
+    if scenario not in _ENVS:
+        _ENVS[scenario] = gym.make(ENV_IDS[scenario], config=cfg)
+    arrays = collect_episode(_ENVS[scenario], scenario, seed)
+    rel = f"{split}/{shard_name(scenario, seed)}"
+    path = Path(root) / rel
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    meta = {"format": FORMAT, "config_hash": config_hash, "env_source_sha256": source, "split": split,
+            "scenario": scenario, "seed": seed, "scenes": len(arrays["step"]), "frames": len(arrays["frames"])}
+    # one metadata key holding sorted JSON: safetensors writes several keys in a random order
+    save_file(arrays, str(tmp), metadata={META_KEY: json.dumps(meta, sort_keys=True)})
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+    return rel, len(arrays["step"]), time.process_time() - t0
+
+
+def shard_meta(path: Path) -> dict:
+    """Header metadata of a shard (cheap: the tensors are not read); {} if it has none."""
+    with safe_open(str(path), framework="np") as f:
+        return json.loads((f.metadata() or {}).get(META_KEY, "{}"))
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def env_source_hash() -> str:
+    """SHA-256 of the environment's Python sources (editwm_env/**/*.py): data collected by different simulator
+    code must not be mixed in one collection."""
+    import editwm_env
+
+    base = Path(editwm_env.__file__).parent
+    h = hashlib.sha256()
+    for p in sorted(base.rglob("*.py")):
+        h.update(str(p.relative_to(base)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str, source: str) -> dict:
+    """The manifest of a complete collection, from its shards (deterministic: no times, no paths outside root)."""
+    from editwm_env.metrics import METRIC_VERSION
+
+    shards, splits = [], {}
+    for split, scenario, seed in jobs:
+        rel = f"{split}/{shard_name(scenario, seed)}"
+        meta = shard_meta(root / rel)
+        n, size = int(meta["scenes"]), (root / rel).stat().st_size
+        shards.append({"path": rel, "split": split, "scenario": scenario, "seed": seed, "scenes": n,
+                       "frames": int(meta["frames"]), "bytes": size, "sha256": _sha256(root / rel)})
+        s = splits.setdefault(split, {"episodes": 0, "scenes": 0, "frames": 0, "bytes": 0, "per_scenario": {}})
+        s["episodes"] += 1
+        s["scenes"] += n
+        s["frames"] += int(meta["frames"])
+        s["bytes"] += size
+        ps = s["per_scenario"].setdefault(scenario, {"episodes": 0, "scenes": 0})
+        ps["episodes"] += 1
+        ps["scenes"] += n
+    for split, s in splits.items():
+        seeds = sorted({sh["seed"] for sh in shards if sh["split"] == split})
+        s["seeds"] = [seeds[0], seeds[-1]]
+    scenes = sum(s["scenes"] for s in splits.values())
+    total = sum(s["bytes"] for s in splits.values())
+    data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("workers", "max_shards", "out")}
+    data_args["config"] = json.loads(args.config)
+    return {"format": FORMAT, "metric_version": METRIC_VERSION, "config_hash": config_hash,
+            "env_source_sha256": source, "args": data_args,
+            "env_config": configs, "splits": splits, "scenes": scenes, "bytes": total,
+            "mb_per_1000_scenes": total / 1e6 / max(scenes, 1) * 1000, "shards": shards}
+
+
+def _full_configs(cfg: dict, scenarios: list[str]) -> dict:
+    """The exact, complete env config of every scenario (every field, after the scenario's defaults)."""
+    from editwm_env.config import EnvConfig, from_dict, to_dict
+    from editwm_env.env import SCENARIO_DEFAULTS
+
+    out = {}
+    for s in scenarios:
+        base = from_dict(EnvConfig, {"scene": SCENARIO_DEFAULTS[s]})
+        out[s] = json.loads(json.dumps(to_dict(from_dict(EnvConfig, cfg, base))))
+    return out
+
+
+def main(argv=None) -> dict | None:
+    args = dataclass_cli(Args, argv)
+    if not args.out:
+        args.out = f"data/{args.preset}"
+    try:
+        overrides = json.loads(args.config)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--config must be a JSON object: {e}") from e
+    if args.workers < 1:
+        raise SystemExit("--workers must be >= 1")
+    cfg = env_config(args.preset, overrides)
+    jobs = episode_jobs(args)
+    configs = _full_configs(cfg, _scenarios(args.scenarios))
+    from editwm_env.metrics import METRIC_VERSION
+
+    config_hash = hashlib.sha256(json.dumps([FORMAT, METRIC_VERSION, configs], sort_keys=True).encode()).hexdigest()
+    root, source = Path(args.out), env_source_hash()
+    for split in SPLIT_SEED_START:
+        (root / split).mkdir(parents=True, exist_ok=True)
+        for stale in (root / split).glob("*.safetensors.tmp*"):  # left by an interrupted run
+            stale.unlink()
+    todo = []
+    for job in jobs:
+        path = root / job[0] / shard_name(job[1], job[2])
+        if not path.exists():
+            todo.append(job)
+            continue
+        try:
+            meta = shard_meta(path)
+        except Exception as e:
+            raise SystemExit(f"existing shard {path} is unreadable ({e}); delete it and rerun") from e
+        if meta.get("config_hash") != config_hash:
+            raise SystemExit(f"existing shard {path} was collected with a different env config or metric version; "
+                             f"use another --out or delete {root}")
+        if meta.get("env_source_sha256") != source:
+            raise SystemExit(f"existing shard {path} was collected by different editwm_env code (its source hash "
+                             f"differs); the data would mix simulator versions: use another --out or delete {root}")
+    if args.max_shards > 0:
+        todo = todo[:args.max_shards]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
+    t0, scenes, busy = time.perf_counter(), 0, 0.0
+
+    def done(result):
+        nonlocal scenes, busy
+        _, n, sec = result
+        scenes += n
+        busy += sec
+        bar.set_postfix(scenes=scenes, scenes_per_s=f"{scenes / (time.perf_counter() - t0):.2f}", refresh=False)
+        bar.update(1)
+
+    if args.workers == 1:
+        for job in todo:
+            done(_run_job(job, str(root), cfg, config_hash, source))
+    elif todo:
+        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source) for job in todo]
+            for fut in as_completed(futures):
+                done(fut.result())
+    bar.close()
+    wall = time.perf_counter() - t0
+    stats = {"new_shards": len(todo), "new_scenes": scenes, "wall_s": wall, "workers": args.workers,
+             "scenes_per_s": scenes / wall if wall > 0 else None,
+             "cpu_s": busy, "scenes_per_cpu_s": scenes / busy if busy > 0 else None,
+             "episode_cpu_s_mean": busy / len(todo) if todo else None}
+    if todo:  # a rerun that had nothing to do keeps the last run's figures
+        _write_json(root / "collect_stats.json", stats)
+    missing = [j for j in jobs if not (root / j[0] / shard_name(j[1], j[2])).exists()]
+    if missing:
+        print(f"stopped with {len(missing)} of {len(jobs)} episodes left; rerun the same command to continue")
+        return None
+    manifest = build_manifest(root, jobs, args, configs, config_hash, source)
+    _write_json(root / "manifest.json", manifest)
+    print(f"{manifest['scenes']} scenes in {len(jobs)} shards, {manifest['bytes'] / 1e6:.1f} MB "
+          f"({manifest['mb_per_1000_scenes']:.1f} MB per 1000 scenes); this run: {scenes} scenes in {wall:.1f} s "
+          f"= {stats['scenes_per_s'] or 0:.2f} scenes/s ({stats['scenes_per_cpu_s'] or 0:.2f} per CPU s) -> "
+          f"{root / 'manifest.json'}")
+    return manifest
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,242 @@
+"""PyTorch datasets over the shards written by :mod:`agents.collect` (and the encoder features of
+:mod:`agents.train_encoder`), memory-mapped: a shard is opened lazily with ``safetensors.safe_open`` and only the
+rows an item needs are read, so the default dataset (~10 GB of frames) trains in a few GB of RAM.
+
+    ds = SceneDataset("data/debug", "fit")                                   # images + labels
+    ds = SceneDataset("data/debug", "fit", features="checkpoints/debug/encoder/features", load_images=False)
+    loader = torch.utils.data.DataLoader(ds, batch_size=32, shuffle=True)   # the default collate works
+
+One item of :class:`SceneDataset` (L = 4 history frames, V = 4 views, K = 96 candidates, N = 64 tokens, d width;
+a DataLoader batch adds a leading B)::
+
+    images         uint8   (L, V, H, W, 3)  frames t-1.5 s .. t        (load_images=True)
+    future_images  uint8   (V, H, W, 3)     frame t+4 s                (load_images=True)
+    ego            float32 (8,)             obs["ego"]
+    expert_future  float32 (8, 3)           the expert's realised next 4 s, ego frame at t
+    candidates     float32 (K, 8, 3)
+    labels         float32 (K, 9)           filtered sub-scores NC, DAC, DDC, TL, EP, TTC, LK, HC, EC
+    labels_raw     float32 (K, 9)
+    epdms          float32 (K,)
+    expert_epdms   float32 ()               (extra: the expert plan's EPDMS)
+    scenario, seed, step  int               scenario id (agents.collect.SCENARIOS index), episode seed, decision
+    z_hist         float32 (L, N, d)        encoder features of the history frames   (features=...)
+    z_future       float32 (N, d)           encoder features of the frame 4 s later  (features=...)
+
+:func:`frames_dataset` gives every frame once (encoder pretraining): ``images`` uint8 (V, H, W, 3), ``shard``,
+``frame``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from torch.utils.data import Dataset
+
+from agents.presets import HISTORY_FRAMES
+
+__all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
+           "verify_shards", "SCENE_KEYS"]
+
+SCENE_KEYS = ("ego", "expert_future", "candidates", "labels", "labels_raw", "epdms", "expert_epdms")
+SPLITS = ("fit", "val", "test")
+
+
+class ShardError(RuntimeError):
+    """A shard (or feature shard) is missing, truncated, corrupt, or does not match the manifest."""
+
+
+def read_manifest(root: str | os.PathLike) -> dict:
+    """The ``manifest.json`` of a collection directory."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: {root} is not a complete collection "
+                                f"(run `python -m agents.collect --out {root}` until it writes the manifest)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ShardError(f"{path} is corrupt: {e}") from e
+
+
+def split_shards(root: str | os.PathLike, split: str) -> list[dict]:
+    """Manifest entries (path, scenes, frames, bytes, sha256, ...) of one split, checked against the files on disk
+    (existence and size, so a truncated shard is caught here)."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    root = Path(root)
+    shards = [s for s in read_manifest(root)["shards"] if s["split"] == split]
+    for s in shards:
+        p = root / s["path"]
+        if not p.is_file():
+            raise ShardError(f"shard {p} is listed in {root / 'manifest.json'} but missing; rerun agents.collect")
+        if p.stat().st_size != s["bytes"]:
+            raise ShardError(f"shard {p} is {p.stat().st_size} bytes, the manifest says {s['bytes']}: truncated or "
+                             "overwritten; delete it and rerun agents.collect to rewrite it")
+    return shards
+
+
+def verify_shards(root: str | os.PathLike, split: str) -> None:
+    """Check every shard of ``split`` against its manifest SHA-256 (reads all bytes). Raises :class:`ShardError`."""
+    root = Path(root)
+    for s in split_shards(root, split):
+        h = hashlib.sha256()
+        with open(root / s["path"], "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 22), b""):
+                h.update(block)
+        if h.hexdigest() != s["sha256"]:
+            raise ShardError(f"shard {root / s['path']} does not match its manifest checksum: corrupt; delete it "
+                             "and rerun agents.collect")
+
+
+class _Shards:
+    """Lazy, per-process safetensors handles of a list of files; every error names the file."""
+
+    def __init__(self, paths: list[Path]):
+        self.paths = paths
+        self._handles: dict[int, object] = {}
+        self._pid = os.getpid()
+
+    def __getstate__(self):  # DataLoader workers open their own handles
+        return {"paths": self.paths, "_handles": {}, "_pid": None}
+
+    def handle(self, i: int):
+        if self._pid != os.getpid():
+            self._handles, self._pid = {}, os.getpid()
+        if i not in self._handles:
+            path = self.paths[i]
+            if not path.is_file():
+                raise ShardError(f"{path} does not exist")
+            try:
+                self._handles[i] = safe_open(str(path), framework="pt")
+            except Exception as e:
+                raise ShardError(f"{path} is corrupt or truncated ({type(e).__name__}: {e}); delete it and "
+                                 "rewrite it (agents.collect / agents.train_encoder --cache-only)") from e
+        return self._handles[i]
+
+    def read(self, i: int, key: str, rows: slice | int | None = None) -> torch.Tensor:
+        """Tensor ``key`` of file ``i`` (only ``rows`` of its first axis, when given)."""
+        f = self.handle(i)
+        try:
+            if rows is None:
+                return f.get_tensor(key)
+            return f.get_slice(key)[rows]
+        except Exception as e:
+            raise ShardError(f"{self.paths[i]}: cannot read {key!r} rows {rows} ({type(e).__name__}: {e})") from e
+
+    def meta(self, i: int) -> dict:
+        """The JSON metadata of file ``i`` (agents.collect / agents.train_encoder write it under 'editwm')."""
+        raw = (self.handle(i).metadata() or {}).get("editwm", "{}")
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError as e:
+            raise ShardError(f"{self.paths[i]}: unreadable metadata ({e})") from e
+
+
+class SceneDataset(Dataset):
+    """Labelled scenes of one split (see the module docstring for the item's keys and shapes).
+
+    Args:
+        root: a collection directory (with manifest.json).
+        split: 'fit', 'val' or 'test'.
+        features: a feature directory written by agents.train_encoder (``<dir>/<split>/<shard name>``), adding
+            ``z_hist`` and ``z_future``; None for no features.
+        load_images: read the camera frames (``images``, ``future_images``); False for fast feature-only training.
+        verify: check every shard's SHA-256 against the manifest first (reads every byte once).
+    """
+
+    def __init__(self, root: str | os.PathLike, split: str, features: str | os.PathLike | None = None,
+                 load_images: bool = True, verify: bool = False):
+        self.root, self.split, self.load_images = Path(root), split, load_images
+        if verify:
+            verify_shards(root, split)
+        self.entries = split_shards(root, split)
+        self.shards = _Shards([self.root / e["path"] for e in self.entries])
+        self.features = None
+        if features is not None:
+            fdir = Path(features) / split
+            if not fdir.is_dir():
+                raise FileNotFoundError(f"feature directory {fdir} not found (run `python -m agents.train_encoder "
+                                        f"--data {root} --cache-only` to cache features)")
+            self.features = _Shards([fdir / Path(e["path"]).name for e in self.entries])
+        counts = [e["scenes"] for e in self.entries]
+        self._offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._checked: set[int] = set()
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def __repr__(self) -> str:
+        return (f"SceneDataset({str(self.root)!r}, {self.split!r}: {len(self)} scenes in {len(self.entries)} shards"
+                f", images={self.load_images}, features={self.features is not None})")
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(shard, row) of a scene."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"scene index {index} out of range for {len(self)} scenes")
+        index %= len(self)
+        s = bisect.bisect_right(self._offsets, index) - 1
+        return s, index - int(self._offsets[s])
+
+    def _check(self, s: int) -> None:
+        """Once per shard: the file holds what the manifest says, and the features cover its frames."""
+        if s in self._checked:
+            return
+        e, path = self.entries[s], self.shards.paths[s]
+        meta = self.shards.meta(s)
+        if int(meta.get("scenes", -1)) != e["scenes"] or int(meta.get("frames", -1)) != e["frames"]:
+            raise ShardError(f"{path} holds {meta.get('scenes')} scenes / {meta.get('frames')} frames, the manifest "
+                             f"says {e['scenes']} / {e['frames']}")
+        if self.features is not None:
+            shape = self.features.handle(s).get_slice("z").get_shape()
+            if shape[0] != e["frames"]:
+                raise ShardError(f"feature shard {self.features.paths[s]} has {shape[0]} frames, its data shard "
+                                 f"{path} has {e['frames']}: stale features; rerun agents.train_encoder --cache-only")
+        self._checked.add(s)
+
+    def __getitem__(self, index: int) -> dict:
+        s, r = self.locate(index)
+        self._check(s)
+        read = self.shards.read
+        item = {k: read(s, k, slice(r, r + 1))[0] for k in SCENE_KEYS}
+        hist, fut = int(read(s, "hist_index", slice(r, r + 1))[0]), int(read(s, "future_index", slice(r, r + 1))[0])
+        for k in ("scenario", "seed", "step"):
+            item[k] = int(read(s, k, slice(r, r + 1))[0])
+        lo = hist - HISTORY_FRAMES + 1
+        if self.load_images:
+            item["images"] = read(s, "frames", slice(lo, hist + 1))  # (L, V, H, W, 3)
+            item["future_images"] = read(s, "frames", slice(fut, fut + 1))[0]  # (V, H, W, 3)
+        if self.features is not None:
+            item["z_hist"] = self.features.read(s, "z", slice(lo, hist + 1)).float()  # (L, N, d)
+            item["z_future"] = self.features.read(s, "z", slice(fut, fut + 1))[0].float()  # (N, d)
+        return item
+
+
+class FrameDataset(Dataset):
+    """Every frame of one split once: ``images`` uint8 (V, H, W, 3), ``shard`` and ``frame`` indices."""
+
+    def __init__(self, root: str | os.PathLike, split: str):
+        self.root, self.split = Path(root), split
+        self.entries = split_shards(root, split)
+        self.shards = _Shards([self.root / e["path"] for e in self.entries])
+        self._offsets = np.concatenate([[0], np.cumsum([e["frames"] for e in self.entries])]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self):
+            raise IndexError(f"frame index {index} out of range for {len(self)} frames")
+        s = bisect.bisect_right(self._offsets, index) - 1
+        f = index - int(self._offsets[s])
+        return {"images": self.shards.read(s, "frames", slice(f, f + 1))[0], "shard": s, "frame": f}
+
+
+def frames_dataset(root: str | os.PathLike, split: str) -> FrameDataset:
+    """Every camera frame of ``split`` (V views each), for encoder pretraining."""
+    return FrameDataset(root, split)

@@ -1,0 +1,355 @@
+"""Stage 0: pretrain the visual encoder as a slot autoencoder, freeze it, and cache its features for every frame.
+
+    python -m agents.train_encoder --data data/debug --preset debug --out checkpoints/debug/encoder
+    python -m agents.train_encoder --data data/debug --preset debug --out checkpoints/debug/encoder --cache-only
+
+Self-supervised on the fit split's frames: each view is reconstructed from its own 16 slots (MSE on normalised
+pixels, AdamW, cosine schedule). The batch of step k depends only on (seed, k), and the model and optimizer state
+are saved together, so an interrupted run resumes to the same weights. Writes to ``--out``::
+
+    encoder.safetensors      weights (encoder.* and decoder.*) + config {encoder, preset, args, step, metrics}
+    train_state.safetensors  weights + AdamW state + step, for resuming
+    metrics.json             validation MSE / PSNR, and the feature-change scale the world model must predict
+    loss.png, recon.png      loss curve; originals vs reconstructions of validation frames
+    features/<split>/<shard name>  z float16 (T, N, d): tokens of every frame of every shard (metadata: encoder hash)
+
+Feature scale (in metrics.json): ``delta_sq_per_token`` = mean over scenes and tokens of ||Z(t+4 s) - Z(t)||^2
+(summed over the d channels), against ``var_per_token`` = the features' own variance per token (summed over
+channels, mean over tokens). Two independent frames would give a ratio of 2.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+from tqdm import tqdm
+
+from agents import checkpoint
+from agents.collect import dataclass_cli
+from agents.dataset import frames_dataset, read_manifest, split_shards
+from agents.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
+                            encoder_config, from_pixels)
+from agents.presets import get_preset
+
+__all__ = ["Args", "main", "cache_features", "feature_stats", "encoder_hash"]
+
+DEFAULT_STEPS = {"debug": 800, "default": 4000, "paper": 20000}
+
+
+@dataclass
+class Args:
+    """Stage 0: slot-autoencoder pretraining of the frozen visual encoder, then feature caching."""
+
+    data: str = "data/debug"
+    """Collection directory written by agents.collect."""
+    preset: str = "debug"
+    """Preset (agents.presets): d, encoder layers, heads, image size."""
+    out: str = ""
+    """Output directory (default: checkpoints/<preset>/encoder). Rerunning resumes training."""
+    steps: int = 0
+    """Optimisation steps (0: the preset's default, debug 800 / default 4000)."""
+    batch_size: int = 16
+    """Frames per step (each frame gives 4 view images)."""
+    lr: float = 2e-3
+    """Peak AdamW learning rate (linear warm-up, cosine decay to 10 %)."""
+    weight_decay: float = 0.05
+    """AdamW weight decay."""
+    warmup: int = 50
+    """Warm-up steps."""
+    seed: int = 0
+    """Seed of the initialisation and of the batch order."""
+    eval_every: int = 100
+    """Validation loss every this many steps."""
+    save_every: int = 100
+    """Resumable checkpoint every this many steps."""
+    val_frames: int = 256
+    """Validation frames used for the MSE / PSNR figures (spread evenly over the val split)."""
+    cache_only: bool = False
+    """Skip training: cache features (and recompute metrics) with the existing encoder.safetensors."""
+    dinov2_dir: str = ""
+    """Local Hugging Face DINOv2 directory: use it as a frozen backbone (only the pooling head trains)."""
+    recon_png: str = ""
+    """Where to save the reconstruction figure (default: <out>/recon.png)."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)."""
+    fresh: bool = False
+    """Ignore an existing train_state.safetensors and start from scratch."""
+    stop_after: int = 0
+    """Stop this run after this many steps (0: no limit), e.g. for time-boxed runs; rerun to continue."""
+
+
+def encoder_hash(encoder: SlotEncoder) -> str:
+    """SHA-256 of the encoder's weights (names and bytes): tags cached features."""
+    h = hashlib.sha256()
+    for k, v in sorted(encoder.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _batch(frames, idx) -> torch.Tensor:
+    return torch.stack([frames[int(i)]["images"] for i in idx])  # (B, V, H, W, 3)
+
+
+def _lr(args: Args, step: int, total: int) -> float:
+    if step < args.warmup:
+        return args.lr * (step + 1) / args.warmup
+    p = (step - args.warmup) / max(1, total - args.warmup)
+    return args.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(p, 1.0))))
+
+
+@torch.no_grad()
+def evaluate(model: SlotAutoencoder, frames, idx, batch: int = 32) -> dict:
+    """Mean MSE (normalised pixels) and PSNR (dB, [0, 1] pixels, mean over view images) on frames ``idx``."""
+    model.eval()
+    mse, psnr = [], []
+    for i in range(0, len(idx), batch):
+        images = _batch(frames, idx[i:i + batch])
+        loss, recon = model(images)
+        rec = from_pixels(recon.flatten(0, 1))  # (B V, H, W, 3)
+        org = images.flatten(0, 1).float() / 255.0
+        err = ((rec - org) ** 2).mean(dim=(1, 2, 3)).clamp_min(1e-10)
+        mse.append(float(loss) * len(images))
+        psnr += (10 * torch.log10(1.0 / err)).tolist()
+    model.train()
+    return {"mse": sum(mse) / len(idx), "psnr": float(np.mean(psnr))}
+
+
+def baseline_psnr(fit, val, idx) -> float:
+    """PSNR of predicting every validation view by the mean fit image of that view (context for the PSNR)."""
+    fit_idx = np.linspace(0, len(fit) - 1, min(len(fit), 256)).astype(int)
+    mean = _batch(fit, fit_idx).float().mean(0) / 255.0  # (V, H, W, 3)
+    org = _batch(val, idx).float() / 255.0
+    err = ((org - mean) ** 2).mean(dim=(2, 3, 4)).clamp_min(1e-10)
+    return float((10 * torch.log10(1.0 / err)).mean())
+
+
+def save_recon_png(model: SlotAutoencoder, frames, idx, path: Path, title: str) -> None:
+    from matplotlib.figure import Figure
+
+    with torch.no_grad():
+        model.eval()
+        images = _batch(frames, idx)
+        _, recon = model(images)
+        model.train()
+    rec = from_pixels(recon.flatten(0, 1)).reshape(*images.shape).numpy()
+    views = ("front", "left", "right", "rear")
+    B, V = images.shape[:2]
+    fig = Figure(figsize=(2.2 * V, 1.3 * 2 * B + 0.5))
+    for b in range(B):
+        for v in range(V):
+            for r, (img, name) in enumerate(((images[b, v].numpy(), "original"), (rec[b, v], "reconstruction"))):
+                ax = fig.add_subplot(2 * B, V, (2 * b + r) * V + v + 1)
+                ax.imshow(img)
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if v == 0:
+                    ax.set_ylabel(f"frame {int(idx[b])}\n{name}", fontsize=7)
+                if b == 0 and r == 0:
+                    ax.set_title(views[v], fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def save_loss_png(history: list, evals: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.add_subplot(1, 1, 1)
+    if history:
+        s, l = zip(*history)
+        ax.plot(s, l, lw=0.8, label="fit (batch)")
+    if evals:
+        ax.plot([e["step"] for e in evals], [e["mse"] for e in evals], "o-", label="validation")
+    ax.set_xlabel("step")
+    ax.set_ylabel("reconstruction MSE (normalised pixels)")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def train(args: Args, out: Path) -> bool:
+    """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``."""
+    preset = get_preset(args.preset)
+    steps = args.steps or DEFAULT_STEPS.get(preset.name, 1000)
+    torch.manual_seed(args.seed)
+    enc = DinoV2Encoder(args.dinov2_dir, preset) if args.dinov2_dir else SlotEncoder(encoder_config(preset))
+    model = SlotAutoencoder(enc)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+    fit, val = frames_dataset(args.data, "fit"), frames_dataset(args.data, "val")
+    val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
+    start, history, evals = 0, [], []
+    state_path = out / "train_state.safetensors"
+    if state_path.exists() and not args.fresh:
+        tensors, cfg = checkpoint.load(state_path)
+        if cfg["encoder"]["kind"] != enc.config["kind"] or cfg["encoder"]["d"] != enc.config["d"]:
+            raise SystemExit(f"{state_path} is a different encoder ({cfg['encoder']}); use --fresh or another --out")
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        opt.load_state_dict(checkpoint.unflatten_state(
+            {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}, cfg["optim"]))
+        start, history, evals = cfg["step"], [tuple(h) for h in cfg["history"]], cfg["evals"]
+        print(f"resuming from step {start} ({state_path})")
+
+    def snapshot(step):
+        ot, skeleton = checkpoint.flatten_state(opt.state_dict())
+        tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+        tensors.update({f"optim.{k}": v for k, v in ot.items()})
+        meta = {"encoder": enc.config, "preset": preset.name, "args": asdict(args), "step": step, "steps": steps,
+                "history": history, "evals": evals, "optim": skeleton}
+        checkpoint.save(state_path, tensors, meta)
+        checkpoint.save(out / "encoder.safetensors", model.state_dict(), {k: meta[k] for k in meta if k != "optim"})
+
+    bar = tqdm(range(start, steps), initial=start, total=steps, desc="encoder", unit="step")
+    model.train()
+    for step in bar:
+        for g in opt.param_groups:
+            g["lr"] = _lr(args, step, steps)
+        gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
+        idx = torch.randint(len(fit), (args.batch_size,), generator=gen)
+        loss, _ = model(_batch(fit, idx))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        history.append((step, loss.item()))
+        if (step + 1) % args.eval_every == 0 or step + 1 == steps:
+            evals.append({"step": step + 1, **evaluate(model, val, val_idx)})
+            bar.set_postfix(loss=f"{history[-1][1]:.4f}", val_psnr=f"{evals[-1]['psnr']:.2f}")
+        stop = args.stop_after > 0 and step + 1 - start >= args.stop_after
+        if (step + 1) % args.save_every == 0 or step + 1 == steps or stop:
+            snapshot(step + 1)
+        if stop:
+            break
+    bar.close()
+    if start >= steps and not (out / "encoder.safetensors").exists():
+        snapshot(steps)
+    return step + 1 >= steps if start < steps else True
+
+
+def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    save_file(tensors, str(tmp), metadata={"editwm": json.dumps(meta, sort_keys=True)})
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: int = 32) -> int:
+    """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d)); shards
+    whose feature file already carries this encoder's hash are skipped. Returns the number of files written."""
+    data, tag = Path(data), encoder_hash(encoder.encoder)
+    todo = []
+    for split in ("fit", "val", "test"):
+        (out / split).mkdir(parents=True, exist_ok=True)
+        for e in split_shards(data, split):
+            dst = out / split / Path(e["path"]).name
+            if dst.exists():
+                try:
+                    with safe_open(str(dst), framework="pt") as f:
+                        if json.loads((f.metadata() or {}).get("editwm", "{}")).get("encoder_hash") == tag:
+                            continue
+                except Exception:
+                    pass  # unreadable: rewrite it
+            todo.append((e, dst))
+    for e, dst in tqdm(todo, desc="features", unit="shard"):
+        with safe_open(str(data / e["path"]), framework="pt") as f:
+            frames = f.get_tensor("frames")  # (T, V, H, W, 3)
+        z = torch.cat([encoder.encode(frames[i:i + chunk]) for i in range(0, len(frames), chunk)])  # (T, N, d)
+        _write_atomic(dst, {"z": z.half().contiguous()},
+                      {"encoder_hash": tag, "frames": len(frames), "source": e["path"], "sha256": e["sha256"]})
+    return len(todo)
+
+
+def feature_stats(data: str | Path, features: Path, split: str) -> dict:
+    """Scale of the world model's target on ``split``: mean ||Z(t+4 s) - Z(t)||^2 per token vs the features'
+    variance per token (both summed over channels; ``*_per_channel`` divide by d)."""
+    data = Path(data)
+    delta, n_scenes, frames = 0.0, 0, 0
+    acc, acc_sq = 0.0, 0.0  # running sums of z and z^2 per (token, channel), float64
+    for e in split_shards(data, split):
+        with safe_open(str(features / split / Path(e["path"]).name), framework="pt") as f:
+            z = f.get_tensor("z").double()  # (T, N, d)
+        with safe_open(str(data / e["path"]), framework="pt") as f:
+            hist, fut = f.get_tensor("hist_index"), f.get_tensor("future_index")
+        acc, acc_sq, frames = acc + z.sum(0), acc_sq + (z ** 2).sum(0), frames + len(z)
+        if len(hist):
+            delta += float(((z[fut] - z[hist]) ** 2).sum(-1).mean(-1).sum())  # sum over scenes of per-token mean
+            n_scenes += len(hist)
+    mean = acc / frames  # (N, d)
+    var = float((acc_sq / frames - mean ** 2).clamp_min(0).sum(-1).mean())  # per token: sum_c Var over frames
+    d = mean.shape[-1]
+    dsq = delta / max(n_scenes, 1)
+    return {"scenes": n_scenes, "frames": frames, "delta_sq_per_token": dsq, "var_per_token": var,
+            "ratio": dsq / var if var > 0 else float("nan"), "delta_sq_per_channel": dsq / d,
+            "var_per_channel": var / d, "mean_sq_per_token": float(acc_sq.sum(-1).mean() / frames)}
+
+
+def main(argv=None) -> dict:
+    args = dataclass_cli(Args, argv)
+    threads = torch.get_num_threads()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(threads)  # callers (tests) keep their own setting
+
+
+def _run(args: Args) -> dict:
+    preset = get_preset(args.preset)
+    out = Path(args.out or f"checkpoints/{preset.name}/encoder")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(args.data)
+    cam = next(iter(manifest["env_config"].values()))["camera"]
+    if (cam["height"], cam["width"]) != (preset.image_height, preset.image_width):
+        raise SystemExit(f"{args.data} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "
+                         f"{preset.image_height} x {preset.image_width} (collect with --preset {preset.name})")
+    t0 = time.perf_counter()
+    if not args.cache_only and not train(args, out):
+        print(f"stopped after --stop-after {args.stop_after} steps; rerun the same command to continue")
+        return {}
+    ckpt = out / "encoder.safetensors"
+    state, cfg = checkpoint.load(ckpt)
+    frozen = FrozenEncoder.load(ckpt)
+    model = SlotAutoencoder(build_encoder(cfg["encoder"]))
+    model.load_state_dict(state)
+    val = frames_dataset(args.data, "val")
+    val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
+    metrics = {"val": evaluate(model, val, val_idx), "val_frames": len(val_idx),
+               "psnr_mean_image_baseline": baseline_psnr(frames_dataset(args.data, "fit"), val, val_idx)}
+    pick = np.linspace(0, len(val) - 1, 3).astype(int)
+    recon_png = Path(args.recon_png) if args.recon_png else out / "recon.png"
+    save_recon_png(model, val, pick, recon_png,
+                   f"{preset.name} encoder, validation frames: PSNR {metrics['val']['psnr']:.2f} dB "
+                   f"(mean-image baseline {metrics['psnr_mean_image_baseline']:.2f} dB)")
+    save_loss_png(cfg.get("history", []), cfg.get("evals", []), out / "loss.png")
+    written = cache_features(frozen, args.data, out / "features")
+    metrics["features"] = {s: feature_stats(args.data, out / "features", s) for s in ("fit", "val", "test")}
+    metrics.update(step=cfg.get("step"), encoder_hash=encoder_hash(frozen.encoder), feature_files_written=written,
+                   wall_s=time.perf_counter() - t0)
+    checkpoint.save(ckpt, state, {**cfg, "metrics": metrics})
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    os.replace(tmp, out / "metrics.json")
+    f = metrics["features"]["val"]
+    print(f"val PSNR {metrics['val']['psnr']:.2f} dB (mean-image baseline {metrics['psnr_mean_image_baseline']:.2f}); "
+          f"val ||Z(t+4s)-Z(t)||^2 per token {f['delta_sq_per_token']:.4g} vs variance per token "
+          f"{f['var_per_token']:.4g} (ratio {f['ratio']:.3f}); features -> {out / 'features'}")
+    return metrics
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""Training data: collection -> shards -> SceneDataset round trip, resumability, corruption errors, splits.
+
+A tiny collection (highway only, 8 vehicles, 6 s episodes = 12 decisions = 5 scenes, 32 x 64 cameras; 2 fit, 1 val
+and 1 test episode) is built once per session and shared with tests/test_encoder.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import editwm_env  # noqa: F401  (registers the ids)
+from agents import ExpertAgent
+from agents.collect import BENCHMARK_SEED_START, env_config
+from agents.collect import main as collect
+from agents.dataset import SceneDataset, ShardError, frames_dataset, read_manifest, verify_shards
+from editwm_env.frames import pose_world_to_ego
+
+TINY_CONFIG = {"scene": {"vehicles": 8, "duration": 6.0}}
+TINY_ARGS = ["--preset", "debug", "--scenarios", "highway", "--fit-episodes", "2", "--val-episodes", "1",
+             "--test-episodes", "1", "--config", json.dumps(TINY_CONFIG)]
+
+
+def tiny_collection(base: Path) -> Path:
+    """The session's tiny collection under ``base`` (collected on first use)."""
+    root = base / "editwm_tiny_data"
+    if not (root / "manifest.json").exists():
+        collect([*TINY_ARGS, "--out", str(root)])
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory) -> Path:
+    return tiny_collection(tmp_path_factory.getbasetemp())
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    """Every data file of a collection (shards and manifest; not the timing stats)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != "collect_stats.json"}
+
+
+def _rollout(seed: int) -> tuple[list, list]:
+    """Drive the expert with the collection's env config; every (obs, info) of the episode, captured directly."""
+    env = gym.make("EditWM/Highway-v0", config=env_config("debug", TINY_CONFIG))
+    obs, info = env.reset(seed=seed)
+    obs_list, info_list = [obs], [info]
+    agent = ExpertAgent()
+    while True:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        obs_list.append(obs)
+        info_list.append(info)
+        if terminated or truncated:
+            break
+    env.close()
+    return obs_list, info_list
+
+
+def test_round_trip_matches_the_env_exactly(tiny_data):
+    obs, info = _rollout(seed=0)
+    ds = SceneDataset(tiny_data, "fit")
+    items = [ds[i] for i in range(len(ds)) if ds[i]["seed"] == 0]
+    assert len(items) == len(obs) - 1 - 7 == 5, "12 decisions give 12 - 7 = 5 scenes"
+    for it in items:
+        t = it["step"]
+        assert it["scenario"] == 0
+        np.testing.assert_array_equal(it["images"].numpy(), obs[t]["cameras"])
+        np.testing.assert_array_equal(it["future_images"].numpy(), obs[t + 8]["cameras"][-1])
+        np.testing.assert_array_equal(it["ego"].numpy(), obs[t]["ego"])
+        np.testing.assert_array_equal(it["candidates"].numpy(), obs[t]["candidates"])
+        np.testing.assert_array_equal(it["labels"].numpy(), info[t]["candidate_scores"])
+        np.testing.assert_array_equal(it["labels_raw"].numpy(), info[t]["candidate_scores_raw"])
+        np.testing.assert_array_equal(it["epdms"].numpy(), info[t]["candidate_epdms"])
+        assert float(it["expert_epdms"]) == np.float32(info[t]["expert_epdms"])
+        # the realised future: the final sub-step state of each of the next 8 steps, in the ego frame at t
+        e = info[t]["ego_state_world"]
+        realised = np.stack([info[t + k + 1]["realised"]["states"][-1, :3] for k in range(8)])
+        np.testing.assert_array_equal(it["expert_future"].numpy(),
+                                      pose_world_to_ego(realised, e[:2], e[2]).astype(np.float32))
+        # ... which is where the ego actually was at t + 0.5 .. 4 s
+        actual = np.stack([info[t + k + 1]["ego_state_world"][:3] for k in range(8)])
+        np.testing.assert_allclose(it["expert_future"].numpy(), pose_world_to_ego(actual, e[:2], e[2]), atol=1e-5)
+        assert it["expert_future"][-1, 0] > 20.0, "4 s of highway driving cover well over 20 m"
+
+
+def test_batches_have_the_documented_shapes(tiny_data):
+    ds = SceneDataset(tiny_data, "val")
+    b = next(iter(torch.utils.data.DataLoader(ds, batch_size=3, shuffle=True, num_workers=2)))
+    expect = {"images": ((3, 4, 4, 32, 64, 3), torch.uint8), "future_images": ((3, 4, 32, 64, 3), torch.uint8),
+              "ego": ((3, 8), torch.float32), "expert_future": ((3, 8, 3), torch.float32),
+              "candidates": ((3, 96, 8, 3), torch.float32), "labels": ((3, 96, 9), torch.float32),
+              "labels_raw": ((3, 96, 9), torch.float32), "epdms": ((3, 96), torch.float32),
+              "scenario": ((3,), torch.int64), "seed": ((3,), torch.int64), "step": ((3,), torch.int64)}
+    for k, (shape, dtype) in expect.items():
+        assert tuple(b[k].shape) == shape and b[k].dtype == dtype, (k, b[k].shape, b[k].dtype)
+    assert ((b["labels"] >= 0) & (b["labels"] <= 1)).all() and ((b["epdms"] >= 0) & (b["epdms"] <= 1)).all()
+    light = SceneDataset(tiny_data, "val", load_images=False)[0]
+    assert "images" not in light and "future_images" not in light
+    assert len(frames_dataset(tiny_data, "val")) == read_manifest(tiny_data)["splits"]["val"]["frames"] == 16
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+
+
+def test_interrupted_collection_resumes_byte_identical(tiny_data, tmp_path):
+    out = tmp_path / "resumed"
+    assert collect([*TINY_ARGS, "--out", str(out), "--max-shards", "1"]) is None  # "interrupted" after one shard
+    assert not (out / "manifest.json").exists() and len(list(out.rglob("*.safetensors"))) == 1
+    (out / "val" / "highway-05000.safetensors.tmp123").write_bytes(b"half-written")  # a crashed write
+    collect([*TINY_ARGS, "--out", str(out), "--workers", "2"])
+    reference = _files(tiny_data)
+    assert _files(out) == reference
+    # losing the last shard (and its manifest entry) and rerunning also restores the same bytes
+    (out / "test" / "highway-09000.safetensors").unlink()
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["shards"] = manifest["shards"][:-1]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    collect([*TINY_ARGS, "--out", str(out)])
+    assert _files(out) == reference
+
+
+def test_rerun_with_another_config_or_simulator_is_refused(tiny_data, tmp_path, monkeypatch):
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_data, out)
+    other = [*TINY_ARGS[:-1], json.dumps({"scene": {"vehicles": 9, "duration": 6.0}})]
+    with pytest.raises(SystemExit, match="different env config"):
+        collect([*other, "--out", str(out)])
+    monkeypatch.setattr("agents.collect.env_source_hash", lambda: "edited simulator")
+    with pytest.raises(SystemExit, match="different editwm_env code"):
+        collect([*TINY_ARGS, "--out", str(out)])
+
+
+def test_truncated_or_corrupt_shard_names_the_file(tiny_data, tmp_path):
+    root = tmp_path / "broken"
+    shutil.copytree(tiny_data, root)
+    shard = root / "fit" / "highway-00001.safetensors"
+    data = shard.read_bytes()
+    shard.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(ShardError, match="highway-00001.safetensors.*truncated"):
+        SceneDataset(root, "fit")
+    shard.write_bytes(b"\xff" * len(data))  # same size, garbage header
+    ds = SceneDataset(root, "fit")
+    with pytest.raises(ShardError, match="highway-00001.safetensors.*corrupt"):
+        ds[len(ds) - 1]
+    flipped = bytearray(data)
+    flipped[-1000] ^= 0xFF  # one byte of frame data: only the checksum sees it
+    shard.write_bytes(bytes(flipped))
+    SceneDataset(root, "fit")[len(ds) - 1]
+    with pytest.raises(ShardError, match="highway-00001.safetensors.*checksum"):
+        verify_shards(root, "fit")
+    (root / "manifest.json").unlink()
+    with pytest.raises(FileNotFoundError, match="manifest.json"):
+        SceneDataset(root, "fit")
+
+
+def test_splits_are_disjoint_in_seeds_and_frames(tiny_data):
+    manifest = read_manifest(tiny_data)
+    seeds = {s: {sh["seed"] for sh in manifest["shards"] if sh["split"] == s} for s in ("fit", "val", "test")}
+    assert seeds == {"fit": {0, 1}, "val": {5000}, "test": {9000}}
+    assert all(seed < BENCHMARK_SEED_START for ss in seeds.values() for seed in ss)
+    frames = {}
+    for split in seeds:
+        fd = frames_dataset(tiny_data, split)
+        frames[split] = {hashlib.sha256(fd[i]["images"].numpy().tobytes()).hexdigest() for i in range(len(fd))}
+    for a, b in (("fit", "val"), ("fit", "test"), ("val", "test")):
+        assert not frames[a] & frames[b], f"{a} and {b} share frames"
+    for split in seeds:
+        ds = SceneDataset(tiny_data, split, load_images=False)
+        assert {ds[i]["seed"] for i in range(len(ds))} == seeds[split]
+
+
+def test_manifest_records_config_counts_and_checksums(tiny_data):
+    from editwm_env.metrics import METRIC_VERSION
+
+    m = read_manifest(tiny_data)
+    assert m["metric_version"] == METRIC_VERSION
+    cfg = m["env_config"]["highway"]
+    assert cfg["action_mode"] == "trajectory" and cfg["privileged_info"] is True
+    assert (cfg["camera"]["height"], cfg["camera"]["width"], cfg["scene"]["duration"]) == (32, 64, 6.0)
+    assert m["splits"]["fit"]["per_scenario"]["highway"] == {"episodes": 2, "scenes": 10}
+    assert m["scenes"] == 20 and m["bytes"] == sum(sh["bytes"] for sh in m["shards"])
+    for sh in m["shards"]:
+        assert hashlib.sha256((tiny_data / sh["path"]).read_bytes()).hexdigest() == sh["sha256"]
+
+
+def test_collect_help_explains(capsys):
+    with pytest.raises(SystemExit) as e:
+        collect(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "--workers" in text and "resumes" in text and "seeds 5000" in text

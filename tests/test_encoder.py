@@ -1,0 +1,171 @@
+"""Stage 0: the slot-autoencoder encoder learns, resumes exactly, is frozen afterwards, and its cached features
+equal fresh encoding; checkpoints round-trip; the DINOv2 path loads a tiny local model."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors import safe_open
+from test_data import tiny_collection
+
+from agents import checkpoint
+from agents.dataset import SceneDataset
+from agents.encoder import DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, encoder_config
+from agents.presets import get_preset
+from agents.train_encoder import main as train_encoder
+
+DEBUG = get_preset("debug")
+TRAIN = ["--preset", "debug", "--batch-size", "4", "--lr", "3e-3", "--warmup", "2", "--eval-every", "10",
+         "--save-every", "10", "--seed", "3", "--threads", "1"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    return tiny_collection(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("encoder")
+    train_encoder(["--data", str(data), "--out", str(out), "--steps", "30", *TRAIN])
+    return out
+
+
+def test_pretraining_lowers_the_reconstruction_loss(trained):
+    _, cfg = checkpoint.load(trained / "encoder.safetensors")
+    losses = [loss for _, loss in cfg["history"]]
+    assert len(losses) == 30
+    assert sum(losses[-5:]) / 5 < 0.6 * sum(losses[:3]) / 3, losses
+    assert cfg["evals"][-1]["mse"] < cfg["evals"][0]["mse"]
+    metrics = json.loads((trained / "metrics.json").read_text())
+    assert metrics["val"]["psnr"] > 10 and (trained / "loss.png").exists() and (trained / "recon.png").exists()
+    f = metrics["features"]["val"]
+    assert f["scenes"] == 5 and f["frames"] == 16 and f["delta_sq_per_token"] > 0 and f["var_per_token"] > 0
+
+
+def test_interrupted_training_resumes_to_the_same_weights(data, trained, tmp_path):
+    out = tmp_path / "resumed"
+    args = ["--data", str(data), "--out", str(out), "--steps", "30", *TRAIN]
+    assert train_encoder([*args, "--stop-after", "13"]) == {}  # interrupted mid-way (not at a save point)
+    _, cfg = checkpoint.load(out / "train_state.safetensors")
+    assert cfg["step"] == 13
+    train_encoder(args)
+    a, _ = checkpoint.load(out / "encoder.safetensors")
+    b, _ = checkpoint.load(trained / "encoder.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_frozen_encoder_never_changes(trained):
+    enc = FrozenEncoder.load(trained / "encoder.safetensors")
+    before = copy.deepcopy(enc.state_dict())
+    head = torch.nn.Linear(enc.d, 1)
+    model = torch.nn.Sequential(enc, head)
+    model.train()  # a parent switching to training mode does not unfreeze it
+    assert all(not m.training for m in enc.modules())
+    assert all(not p.requires_grad for p in enc.parameters())
+    images = torch.randint(0, 256, (2, 4, 32, 64, 3), dtype=torch.uint8)
+    z = enc.encode(images)
+    assert z.shape == (2, 64, DEBUG.d) and not z.requires_grad
+    opt = torch.optim.SGD(model.parameters(), lr=1.0)
+    loss = model(images).pow(2).mean()
+    loss.backward()
+    opt.step()
+    assert all(p.grad is None for p in enc.parameters())
+    assert head.weight.grad is not None
+    for k, v in enc.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_cached_features_equal_fresh_encoding(data, trained):
+    enc = FrozenEncoder.load(trained / "encoder.safetensors")
+    ds = SceneDataset(data, "val", features=trained / "features")
+    with safe_open(str(data / ds.entries[0]["path"]), framework="pt") as f:
+        frames = f.get_tensor("frames")
+    with safe_open(str(trained / "features" / "val" / Path(ds.entries[0]["path"]).name), framework="pt") as f:
+        z = f.get_tensor("z")
+    assert z.dtype == torch.float16 and z.shape == (16, 64, DEBUG.d)
+    torch.testing.assert_close(z.float(), enc.encode(frames), atol=4e-3, rtol=2e-3)
+    item = ds[2]
+    assert item["z_hist"].shape == (4, 64, DEBUG.d) and item["z_future"].shape == (64, DEBUG.d)
+    torch.testing.assert_close(item["z_hist"], enc.encode(item["images"]), atol=4e-3, rtol=2e-3)
+    torch.testing.assert_close(item["z_future"], enc.encode(item["future_images"]), atol=4e-3, rtol=2e-3)
+
+
+def test_encoder_shapes_and_input_errors():
+    enc = SlotEncoder(encoder_config(DEBUG))
+    z = enc(torch.zeros(2, 3, 4, 32, 64, 3, dtype=torch.uint8))
+    assert z.shape == (2, 3, 64, DEBUG.d)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 32, 64, 3\)"):
+        enc(torch.zeros(2, 4, 64, 128, 3, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="uint8"):
+        enc(torch.zeros(2, 4, 32, 64, 3))
+    loss, recon = SlotAutoencoder(enc)(torch.zeros(2, 4, 32, 64, 3, dtype=torch.uint8))
+    assert recon.shape == (2, 4, 3, 32, 64) and loss.ndim == 0
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.AdamW(model.parameters())
+    model(torch.ones(4, 3)).sum().backward()
+    opt.step()
+    tensors, skeleton = checkpoint.flatten_state(opt.state_dict())
+    path = checkpoint.save(tmp_path / "ck.safetensors", {**model.state_dict(), **tensors},
+                           {"skeleton": skeleton, "lr": 1e-3, "name": "x"})
+    state, cfg = checkpoint.load(path)
+    assert cfg["lr"] == 1e-3 and cfg["name"] == "x" and not list(tmp_path.glob("*.tmp*"))
+    assert torch.equal(state["weight"], model.weight) and torch.equal(state["bias"], model.bias)
+    restored = checkpoint.unflatten_state({k: v for k, v in state.items() if k in tensors}, cfg["skeleton"])
+    opt2 = torch.optim.AdamW(torch.nn.Linear(3, 2).parameters())
+    opt2.load_state_dict(restored)
+    assert torch.equal(opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+    assert opt2.state_dict()["param_groups"] == opt.state_dict()["param_groups"]
+    with pytest.raises(checkpoint.CheckpointError, match="missing.safetensors does not exist"):
+        checkpoint.load(tmp_path / "missing.safetensors")
+    data = path.read_bytes()
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(data[:-7])
+    with pytest.raises(checkpoint.CheckpointError, match="bad.safetensors is corrupt or truncated"):
+        checkpoint.load(bad)
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(checkpoint.CheckpointError, match="bad.safetensors"):
+        checkpoint.load(bad)
+    with pytest.raises(TypeError, match="JSON"):
+        checkpoint.save(tmp_path / "x.safetensors", {}, {"bad": object()})
+
+
+def test_dinov2_backbone_from_a_local_directory(data, tmp_path):
+    transformers = pytest.importorskip("transformers", reason="the DINOv2 path needs `pip install transformers`")
+    cfg = transformers.Dinov2Config(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
+                                    patch_size=4, image_size=32)
+    model_dir = tmp_path / "tiny_dinov2"
+    transformers.Dinov2Model(cfg).save_pretrained(model_dir)
+    enc = DinoV2Encoder(model_dir, DEBUG)
+    images = torch.randint(0, 256, (2, 4, 32, 64, 3), dtype=torch.uint8)
+    z = enc(images)
+    assert z.shape == (2, 64, DEBUG.d)
+    assert all(not p.requires_grad for p in enc.backbone.model.parameters())
+    # stage 0 with the DINOv2 backbone: only the projection and pooling head train; the frozen copy reloads
+    # from the checkpoint alone (architecture from the stored config, weights from the file)
+    out = tmp_path / "enc"
+    train_encoder(["--data", str(data), "--out", str(out), "--steps", "2", "--dinov2-dir", str(model_dir), *TRAIN])
+    frozen = FrozenEncoder.load(out / "encoder.safetensors")
+    assert frozen.encoder.config["kind"] == "dinov2"
+    state, _ = checkpoint.load(out / "encoder.safetensors")
+    key = next(k for k in state if "backbone.model." in k and k.endswith("weight"))
+    assert torch.equal(state[key], enc.backbone.model.state_dict()[key.split("backbone.model.")[1]])
+    assert frozen.encode(images).shape == (2, 64, DEBUG.d)
+    with pytest.raises(FileNotFoundError, match="no_such_dir"):
+        DinoV2Encoder(tmp_path / "no_such_dir", DEBUG)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="empty has no config.json"):
+        DinoV2Encoder(tmp_path / "empty", DEBUG)
+    (tmp_path / "bert").mkdir()
+    (tmp_path / "bert" / "config.json").write_text(json.dumps({"model_type": "bert"}))
+    with pytest.raises(ValueError, match="bert.*not a DINOv2"):
+        DinoV2Encoder(tmp_path / "bert", DEBUG)
