@@ -1,0 +1,400 @@
+"""Stages 1 and 2 of DESIGN.md's staged learning: Normal predictor, calibration, EditWM correction and alpha.
+
+    python -m agents.train_world_model normal    --data data/default --features checkpoints/default/encoder/features \
+        --preset default --out checkpoints/default/world_model
+    python -m agents.train_world_model calibrate --data ... --features ... --out checkpoints/default/world_model
+    python -m agents.train_world_model editwm    --data ... --features ... --out checkpoints/default/world_model
+
+Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint):
+
+* ``normal.safetensors``      best-validation Normal (expert trajectories, MSE + 0.1 cosine distance, AdamW);
+* ``calibrated.safetensors``  the same + kappa (N,) and B_Delta (N, d) from the fitting split's residuals;
+* ``editwm.safetensors``      + the best-validation correction (Normal frozen, alpha = 1) and the alpha chosen on
+  validation over 0, 0.1, ..., 1: the world model the planner uses;
+* ``<stage>_last.safetensors`` weights + AdamW state + epoch + curves: rerunning a stage continues from it;
+* ``<stage>_loss.png``, ``editwm_alpha.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import inspect
+import math
+import random
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Subset
+from tqdm import tqdm
+
+from agents.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
+                                load_world_model, save_world_model)
+
+__all__ = ["Args", "train_normal", "run_calibration", "train_editwm", "main", "seed_everything", "STAGES"]
+
+
+@dataclass
+class Args:
+    """Train one stage of the world model."""
+
+    stage: str = "normal"
+    """normal | calibrate | editwm."""
+    data: str = "data/default"
+    """Collection directory (agents.collect)."""
+    features: str = "checkpoints/default/encoder/features"
+    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    preset: str = "default"
+    """Model sizes (agents.presets): debug | default | paper."""
+    out: str = "checkpoints/default/world_model"
+    """Output directory of every stage's checkpoints and plots."""
+    epochs: int = 30
+    """Training epochs (normal, editwm); a rerun with more epochs continues."""
+    batch_size: int = 32
+    """Scenes per step."""
+    lr: float = 2e-4
+    """AdamW learning rate."""
+    weight_decay: float = 0.01
+    """AdamW weight decay (matrices only; biases, norms and buffers undecayed)."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip."""
+    seed: int = 0
+    """Seeds model init and the shuffling (epoch e uses seed + e)."""
+    fit_split: str = "fit"
+    val_split: str = "val"
+    num_workers: int = 0
+    """DataLoader workers."""
+    device: str = "cpu"
+    threads: int = 0
+    """torch intra-op threads (0: torch's default, one per core)."""
+    max_batches: int = 0
+    """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
+    fresh: bool = False
+    """Ignore a ``<stage>_last`` checkpoint and start the stage over."""
+
+
+STAGE_FILES = {"normal": "normal.safetensors", "calibrate": "calibrated.safetensors", "editwm": "editwm.safetensors"}
+ALPHA_GRID = [round(0.1 * i, 1) for i in range(11)]
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
+    from agents.dataset import SceneDataset
+
+    return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+
+
+def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
+    """Batches of (z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) on args.device."""
+    gen = torch.Generator().manual_seed(args.seed + epoch)
+    loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
+    total = len(loader) if not args.max_batches else min(len(loader), args.max_batches)
+    for i, b in enumerate(loader):
+        if i == total:
+            break
+        yield tuple(t.to(args.device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
+
+
+def n_batches(ds: Dataset, args: Args) -> int:
+    n = math.ceil(len(ds) / args.batch_size)
+    return min(n, args.max_batches) if args.max_batches else n
+
+
+def input_stats(ds: Dataset, max_scenes: int = 4096, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Mean and std of the ego state (8,) and trajectories (H, 3) (candidates where present, else the expert's)."""
+    idx = torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:max_scenes].tolist()
+    ego, traj = [], []
+    for b in DataLoader(Subset(ds, idx), batch_size=256):
+        ego.append(b["ego"])
+        traj.append(b["candidates"].flatten(0, 1) if "candidates" in b else b["expert_future"])
+    ego, traj = torch.cat(ego), torch.cat(traj)  # (S, 8), (S', H, 3)
+    return {"ego_mean": ego.mean(0), "ego_std": ego.std(0), "traj_mean": traj.mean(0), "traj_std": traj.std(0)}
+
+
+def make_optimizer(module: torch.nn.Module, args: Args) -> torch.optim.AdamW:
+    params = [p for p in module.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": args.weight_decay},
+              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=args.lr)
+
+
+def fingerprint(module: torch.nn.Module) -> str:
+    """Short SHA-256 of a module's weights: ties a calibration and a correction to the Normal they were fit on."""
+    h = hashlib.sha256()
+    for k, v in sorted(module.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def save_resume(path: Path, model: WorldModel, opt, state: dict, args: Args) -> None:
+    from agents.checkpoint import flatten_state
+
+    tensors, skeleton = flatten_state(opt.state_dict(), prefix="optim")
+    save_world_model(path, model, {**state, "normal_fingerprint": fingerprint(model.normal), "optim": skeleton,
+                                   "args": dataclasses.asdict(args)}, tensors)
+
+
+def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
+    """Restores model weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
+    from agents.checkpoint import unflatten_state
+
+    if args.fresh or not path.is_file():
+        return None
+    saved, config, extra = load_world_model(path)
+    if config["model"] != dataclasses.asdict(model.cfg):
+        raise ValueError(f"{path} was trained with {config['model']}, not {dataclasses.asdict(model.cfg)}; "
+                         "use another --out or --fresh")
+    if path.name.startswith("editwm") and config.get("normal_fingerprint") != fingerprint(model.normal):
+        raise ValueError(f"{path} continues a correction of another Normal than the calibrated one; rerun with "
+                         "--fresh")
+    model.load_state_dict(saved.state_dict())
+    opt.load_state_dict(unflatten_state(extra, config["optim"]))
+    print(f"resuming {path} at epoch {config['epoch']}")
+    return {k: config[k] for k in ("epoch", "best", "history")}
+
+
+def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, values in history.items():
+        ax.plot(range(1, len(values) + 1), values, marker="o", label=name)
+    ax.set(xlabel="epoch", ylabel="loss", title=title, yscale="log")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Dataset, stage: str, step, validate,
+               best_path: Path, extra: dict) -> dict:
+    """Epochs of ``step(batch) -> (loss, terms)`` on ``module``'s parameters; after each epoch ``validate() ->
+    dict`` (key 'score': lower is better) decides the best checkpoint; the last state is saved for resuming."""
+    out = Path(args.out)
+    last = out / f"{stage}_last.safetensors"
+    opt = make_optimizer(module, args)
+    state = try_resume(last, model, opt, args) or {"epoch": 0, "best": math.inf, "history": {}}
+    for epoch in range(state["epoch"], args.epochs):
+        module.train()
+        total, count = 0.0, 0
+        bar = tqdm(batches(fit, args, shuffle=True, epoch=epoch), total=n_batches(fit, args),
+                   desc=f"{stage} {epoch + 1}/{args.epochs}", leave=False)
+        for batch in bar:
+            loss, terms = step(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(module.parameters(), args.grad_clip)
+            opt.step()
+            total, count = total + loss.item(), count + 1
+            bar.set_postfix(loss=f"{total / count:.4f}", **{k: f"{v:.4f}" for k, v in terms.items()})
+        module.eval()
+        metrics = {"train/loss": total / max(count, 1), **validate()}
+        for k, v in metrics.items():
+            state["history"].setdefault(k, []).append(v)
+        state["epoch"] = epoch + 1
+        if metrics["val/score"] < state["best"]:
+            state["best"] = metrics["val/score"]
+            save_world_model(best_path, model, {**extra, "epoch": epoch + 1, "metrics": metrics,
+                                                "args": dataclasses.asdict(args)})
+        save_resume(last, model, opt, state, args)
+        print(f"{stage} epoch {epoch + 1}: " + ", ".join(f"{k} {v:.5f}" for k, v in metrics.items()))
+    plot_curves({k: v for k, v in state["history"].items() if "loss" in k}, out / f"{stage}_loss.png",
+                f"{stage}: {args.preset}")
+    return state
+
+
+@torch.no_grad()
+def evaluate_normal(model: WorldModel, ds: Dataset, args: Args) -> dict[str, float]:
+    sums, n = np.zeros(3), 0
+    for z_hist, ego, expert, z_plus in batches(ds, args, shuffle=False):
+        z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
+        se, cos = feature_errors(z_N, z_plus)  # (B, N) each
+        b = z_hist.shape[0]
+        sums += b * np.array([feature_loss(z_N, z_plus).item(), se.mean().item(), cos.mean().item()])
+        n += b
+    loss, mse, cos = sums / n
+    return {"val/loss": loss, "val/mse": mse, "val/cos": cos, "val/score": loss}
+
+
+def train_normal(args: Args, fit: Dataset, val: Dataset) -> Path:
+    """Stage 1: the Normal predictor under the expert trajectory."""
+    seed_everything(args.seed)
+    model = WorldModel(WorldModelConfig.from_preset(args.preset)).to(args.device)
+    model.set_input_stats(**{k: v.to(args.device) for k, v in input_stats(fit, seed=args.seed).items()})
+
+    def step(batch):
+        z_hist, ego, expert, z_plus = batch
+        z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
+        return feature_loss(z_N, z_plus), {}
+
+    best = Path(args.out) / STAGE_FILES["normal"]
+    train_loop(args, model, model.normal, fit, "normal", step, lambda: evaluate_normal(model, val, args), best,
+               {"stage": "normal", "preset": args.preset})
+    return best
+
+
+@torch.no_grad()
+def run_calibration(args: Args, fit: Dataset) -> Path:
+    """kappa and B_Delta from the residuals R = Z^+ - Z^N of the frozen Normal on the fitting split."""
+    model, config, _ = load_world_model(Path(args.out) / STAGE_FILES["normal"], args.device)
+    model.eval()
+    cal = Calibrator()
+    for z_hist, ego, expert, z_plus in tqdm(batches(fit, args, shuffle=False), total=n_batches(fit, args),
+                                            desc="calibrate"):
+        cal.update(z_plus - model.normal.rollout(z_hist, ego, expert)[0][:, 0])  # (B, N, d)
+    kappa, B_Delta = cal.result()
+    model.correction.set_calibration(kappa.to(args.device), B_Delta.to(args.device))
+    summary = {"normal_fingerprint": fingerprint(model.normal), "scenes": cal.count, "kappa_mean": kappa.mean().item(),
+               "kappa_min": kappa.min().item(), "kappa_max": kappa.max().item(), "B_Delta_mean": B_Delta.mean().item()}
+    print("calibration: " + ", ".join(f"{k} {v:.5g}" for k, v in summary.items() if k != "normal_fingerprint"))
+    path = Path(args.out) / STAGE_FILES["calibrate"]
+    save_world_model(path, model, {"stage": "calibrate", "preset": config.get("preset"),
+                                   "normal_metrics": config.get("metrics"), "calibration": summary})
+    return path
+
+
+@torch.no_grad()
+def correction_outputs(model: WorldModel, ds: Dataset, args: Args):
+    """Per batch: Z^N (B, N, d), g (B, N), dZ (B, N, d), Z^+ (B, N, d) under the expert trajectory."""
+    for z_hist, ego, expert, z_plus in batches(ds, args, shuffle=False):
+        z_N, s_M = model.normal.rollout(z_hist, ego, expert)
+        _, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, 1.0)
+        yield z_N[:, 0], g[:, 0], dZ[:, 0], z_plus
+
+
+def alpha_sweep(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> dict[float, float]:
+    """Validation MSE of Z^N + alpha g dZ for every alpha in the grid (one pass)."""
+    se, n = torch.zeros(len(grid), dtype=torch.float64), 0
+    a = torch.tensor(grid, device=args.device)[:, None, None, None]  # (A, 1, 1, 1)
+    for z_N, g, dZ, z_plus in correction_outputs(model, ds, args):
+        z_E = z_N + a * (g[..., None] * dZ)  # (A, B, N, d)
+        se += (z_E - z_plus).pow(2).mean((2, 3)).sum(1).double().cpu()
+        n += z_N.shape[0]
+    return {alpha: (s / n).item() for alpha, s in zip(grid, se)}
+
+
+def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
+    """Stage 2: the correction on the frozen, calibrated Normal at alpha = 1, then alpha on validation."""
+    seed_everything(args.seed)
+    out = Path(args.out)
+    model, config, _ = load_world_model(out / STAGE_FILES["calibrate"], args.device)
+    if not bool(model.correction.calibrated):
+        raise ValueError(f"{out / STAGE_FILES['calibrate']} holds no calibration; run the calibrate stage first")
+    if fingerprint(model.normal) != fingerprint(load_world_model(out / STAGE_FILES["normal"])[0].normal):
+        raise ValueError(f"{out / STAGE_FILES['calibrate']} was calibrated on an older {STAGE_FILES['normal']}; "
+                         "rerun the calibrate stage")
+    model.normal.requires_grad_(False).eval()
+    kappa = model.kappa
+
+    def step(batch):
+        z_hist, ego, expert, z_plus = batch
+        with torch.no_grad():
+            z_N, s_M = model.normal.rollout(z_hist, ego, expert)  # frozen
+        _, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, 1.0)
+        return editwm_loss(z_N[:, 0], g[:, 0], dZ[:, 0], z_plus, kappa)
+
+    def validate():
+        loss = se = se_N = n = 0.0
+        for z_N, g, dZ, z_plus in correction_outputs(model, val, args):
+            b = z_N.shape[0]
+            loss += editwm_loss(z_N, g, dZ, z_plus, kappa)[0].item() * b
+            se += (z_N + g[..., None] * dZ - z_plus).pow(2).mean().item() * b
+            se_N += (z_N - z_plus).pow(2).mean().item() * b
+            n += b
+        return {"val/loss": loss / n, "val/mse": se / n, "val/mse_normal": se_N / n, "val/score": se / n}
+
+    best = out / "editwm_best.safetensors"
+    extra = {"stage": "editwm_alpha1", "preset": config.get("preset", args.preset), "calibration":
+             config.get("calibration"), "normal_metrics": config.get("normal_metrics")}
+    train_loop(args, model, model.correction, fit, "editwm", step, validate, best, extra)
+
+    model, best_config, _ = load_world_model(best, args.device)
+    model.eval()
+    sweep = alpha_sweep(model, val, args)
+    alpha = min(sweep, key=sweep.get)
+    model.alpha.fill_(alpha)
+    print("alpha sweep (validation MSE): " + ", ".join(f"{a:.1f}: {v:.5f}" for a, v in sweep.items())
+          + f" -> alpha = {alpha:.1f}")
+    _plot_alpha(sweep, alpha, out / "editwm_alpha.png")
+    path = out / STAGE_FILES["editwm"]
+    save_world_model(path, model, {**best_config, "stage": "editwm", "alpha": alpha,
+                                   "alpha_sweep": {f"{a:.1f}": v for a, v in sweep.items()}})
+    return path
+
+
+def _plot_alpha(sweep: dict[float, float], alpha: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(list(sweep), list(sweep.values()), marker="o")
+    ax.axvline(alpha, color="k", ls="--", lw=1)
+    ax.set(xlabel="alpha", ylabel="validation MSE", title=f"EditWM correction strength (chosen {alpha:.1f})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+STAGES = {
+    "normal": lambda a, ds: train_normal(a, ds[a.fit_split], ds[a.val_split]),
+    "calibrate": lambda a, ds: run_calibration(a, ds[a.fit_split]),
+    "editwm": lambda a, ds: train_editwm(a, ds[a.fit_split], ds[a.val_split]),
+}
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (CleanRL-style argument help)."""
+    lines, docs = inspect.getsource(cls).splitlines(), {}
+    for i, line in enumerate(lines[:-1]):
+        m = re.match(r"\s+(\w+): .*=", line)
+        if m and lines[i + 1].strip().startswith('"""'):
+            docs[m.group(1)] = lines[i + 1].strip().strip('"')
+    return docs
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("stage", choices=list(STAGES))
+    docs = field_docs(Args)
+    for f in dataclasses.fields(Args):
+        if f.name == "stage":
+            continue
+        flag, text = "--" + f.name.replace("_", "-"), f"{docs.get(f.name, '')} (default: {f.default})"
+        if f.type == "bool":
+            p.add_argument(flag, action="store_true", help=text)
+        else:
+            p.add_argument(flag, type={"int": int, "float": float}.get(f.type, str), default=f.default, help=text)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> Path:
+    args = parse_args(argv)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    seed_everything(args.seed)
+    splits = [args.fit_split] + ([args.val_split] if args.stage != "calibrate" else [])
+    path = STAGES[args.stage](args, open_datasets(args, splits))
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    main()

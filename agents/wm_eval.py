@@ -1,0 +1,238 @@
+"""World-model evaluation under the expert trajectory: the paper's Table 3 and Figure 3.
+
+    python -m agents.wm_eval --data data/default --features checkpoints/default/encoder/features \
+        --checkpoint checkpoints/default/world_model --splits val,test --out runs/wm_eval
+
+For every split: future-feature MSE and cosine of copy-current-frame (Z^N = Z_t), Normal (Z^N) and EditWM (Z^E) against
+the encoder's features of the real frame 4 s later; the per-scene relative MSE reduction of EditWM over Normal (its
+histogram and the share of scenes improved); five equal groups (quintiles) of scenes by Normal's MSE with each
+group's mean MSE and relative reduction; per-camera MSE and reduction (tokens 16c .. 16c+15 are camera c). Writes
+``wm_eval.json`` (every number) and ``figure3_<split>.png``, and prints the tables with the targets (on the last
+split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes improved, Normal below copy.
+``--bf16`` also measures how much bfloat16 autocast changes the MSE (allowed where < 1 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agents.train_world_model import STAGE_FILES, batches, field_docs, n_batches
+from agents.world_model import WorldModel, feature_errors, load_world_model
+
+__all__ = ["Args", "scene_errors", "summarise", "evaluate", "main", "CAMERAS", "TARGETS"]
+
+CAMERAS = ("front", "left", "right", "rear")
+TARGETS = {"mse_ratio": 0.9465, "improved_share": 0.835, "bf16_change": 0.01}  # paper: -5.35 % MSE, 83.54 %
+
+
+@dataclass
+class Args:
+    """Evaluate a trained world model (Table 3 / Figure 3 of the paper)."""
+
+    data: str = "data/default"
+    """Collection directory (agents.collect)."""
+    features: str = "checkpoints/default/encoder/features"
+    """Encoder feature directory."""
+    checkpoint: str = "checkpoints/default/world_model"
+    """editwm.safetensors (or its directory; a normal.safetensors evaluates copy vs Normal only)."""
+    splits: str = "val,test"
+    """Comma-separated splits; the targets are checked on the last."""
+    out: str = "runs/wm_eval"
+    """Output directory (wm_eval.json, figure3_<split>.png)."""
+    batch_size: int = 64
+    device: str = "cpu"
+    bf16: bool = False
+    """Also run Normal and EditWM under bfloat16 autocast and report the MSE change."""
+    max_batches: int = 0
+    """Cap on batches per split (0: all)."""
+    num_workers: int = 0
+    seed: int = 0
+
+
+def _errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, np.ndarray]:
+    """Per scene: mse (B,), cos (B,), cam (B, 4) for (B, N, d) tokens."""
+    se, cos = feature_errors(pred.float(), target)  # (B, N) each
+    return {"mse": se.mean(-1).numpy(), "cos": cos.mean(-1).numpy(),
+            "cam": se.unflatten(-1, (len(CAMERAS), -1)).mean(-1).numpy()}
+
+
+@torch.no_grad()
+def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True) -> dict[str, np.ndarray]:
+    """Per-scene errors of copy / normal / editwm (and *_bf16 with ``args.bf16``): '<model>.mse' (S,),
+    '<model>.cos' (S,), '<model>.cam' (S, 4)."""
+    out: dict[str, list] = {}
+    alpha = model.alpha.item()
+    for z_hist, ego, expert, z_plus in tqdm(batches(ds, args, shuffle=False), total=n_batches(ds, args),
+                                            desc="wm_eval", leave=False):
+        preds = {"copy": z_hist[:, -1]}
+        for tag, bf16 in [("", False)] + ([("_bf16", True)] if args.bf16 else []):
+            with torch.autocast("cpu" if args.device == "cpu" else "cuda", torch.bfloat16, enabled=bf16):
+                z_N, s_M = model.normal.rollout(z_hist, ego, expert)
+                preds["normal" + tag] = z_N[:, 0]
+                if corrected:
+                    preds["editwm" + tag] = model.correction.correct(z_hist, ego, expert, z_N, s_M, alpha)[0][:, 0]
+        for name, pred in preds.items():
+            for k, v in _errors(pred.cpu(), z_plus.cpu()).items():
+                out.setdefault(f"{name}.{k}", []).append(v)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def summarise(err: dict[str, np.ndarray]) -> dict:
+    """Every reported number of one split from :func:`scene_errors`'s arrays."""
+    names = [m for m in ("copy", "normal", "editwm", "normal_bf16", "editwm_bf16") if f"{m}.mse" in err]
+    s: dict = {"scenes": int(len(err["copy.mse"]))}
+    for m in names:
+        s[m] = {"mse": float(err[f"{m}.mse"].mean()), "cos": float(err[f"{m}.cos"].mean()),
+                "camera_mse": dict(zip(CAMERAS, map(float, err[f"{m}.cam"].mean(0))))}
+    s["normal_vs_copy_ratio"] = s["normal"]["mse"] / s["copy"]["mse"]
+    for m in ("normal", "editwm"):
+        if f"{m}_bf16" in s:
+            s[f"{m}_bf16"]["relative_change"] = s[f"{m}_bf16"]["mse"] / s[m]["mse"] - 1.0
+    if "editwm" not in s:
+        return s
+    mse_N, mse_E = err["normal.mse"], err["editwm.mse"]
+    per_scene = 1.0 - mse_E / mse_N  # (S,) relative reduction of each scene
+    counts, edges = np.histogram(100 * per_scene, bins=40)
+    s["mse_ratio"] = s["editwm"]["mse"] / s["normal"]["mse"]
+    s["reduction"] = 1.0 - s["mse_ratio"]
+    s["cos_gain"] = s["editwm"]["cos"] - s["normal"]["cos"]
+    s["improved_share"] = float((mse_E < mse_N).mean())
+    s["per_scene_reduction"] = {"mean": float(per_scene.mean()), "median": float(np.median(per_scene)),
+                                "hist_percent": {"edges": edges.tolist(), "counts": counts.tolist()}}
+    order = np.argsort(mse_N, kind="stable")
+    s["quintiles"] = [{"group": q + 1, "scenes": int(len(g)), "normal_mse_range": [float(mse_N[g].min()),
+                       float(mse_N[g].max())], "normal_mse": float(mse_N[g].mean()), "editwm_mse":
+                       float(mse_E[g].mean()), "reduction": float(1 - mse_E[g].mean() / mse_N[g].mean())}
+                      for q, g in enumerate(np.array_split(order, 5))]
+    cam_N, cam_E = s["normal"]["camera_mse"], s["editwm"]["camera_mse"]
+    s["cameras"] = [{"camera": c, "normal_mse": cam_N[c], "editwm_mse": cam_E[c], "reduction": 1 - cam_E[c] / cam_N[c]}
+                    for c in CAMERAS]
+    return s
+
+
+def plot_split(s: dict, err: dict[str, np.ndarray], split: str, path: Path) -> None:
+    """Figure 3 of one split: per-scene reduction histogram, quintiles, per-camera MSE."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
+    red = 100 * (1 - err["editwm.mse"] / err["normal.mse"])
+    a.hist(red, bins=40, color="tab:blue")
+    a.axvline(0, color="k", lw=1)
+    a.set(xlabel="MSE reduction of EditWM over Normal per scene [%]", ylabel="scenes",
+          title=f"{split}: {100 * s['improved_share']:.1f} % of {s['scenes']} scenes improved")
+    w = 0.38
+    for ax, rows, labels, title in ((b, s["quintiles"], [f"Q{r['group']}" for r in s["quintiles"]],
+                                     "quintiles of Normal's MSE"),
+                                    (c, s["cameras"], list(CAMERAS), "per camera")):
+        x = np.arange(len(rows))
+        ax.bar(x - w / 2, [r["normal_mse"] for r in rows], w, label="Normal")
+        ax.bar(x + w / 2, [r["editwm_mse"] for r in rows], w, label="EditWM")
+        for i, r in enumerate(rows):
+            ax.annotate(f"{100 * r['reduction']:+.1f}%", (x[i], max(r["normal_mse"], r["editwm_mse"])),
+                        ha="center", va="bottom", fontsize=8)
+        ax.set_xticks(x, labels)
+        ax.set(ylabel="future-feature MSE", title=f"{split}: {title}")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def target_rows(s: dict) -> list[tuple[str, str, str, bool, str]]:
+    """(what, value, goal, passed, margin) on one split's summary."""
+    rows = [("Normal MSE / copy MSE", f"{s['normal_vs_copy_ratio']:.4f}", "< 1", s["normal_vs_copy_ratio"] < 1,
+             f"{s['normal_vs_copy_ratio'] - 1:+.4f}")]
+    if "mse_ratio" in s:
+        r, share = s["mse_ratio"], s["improved_share"]
+        rows += [("EditWM MSE / Normal MSE", f"{r:.4f}", f"<= {TARGETS['mse_ratio']}", r <= TARGETS["mse_ratio"],
+                  f"{r - TARGETS['mse_ratio']:+.4f}"),
+                 ("scenes improved", f"{100 * share:.2f} %", f">= {100 * TARGETS['improved_share']:.1f} %",
+                  share >= TARGETS["improved_share"], f"{100 * (share - TARGETS['improved_share']):+.2f} pp")]
+    for m in ("normal", "editwm"):
+        if f"{m}_bf16" in s:
+            ch = s[f"{m}_bf16"]["relative_change"]
+            rows.append((f"bf16 autocast MSE change, {m}", f"{100 * ch:+.3f} %", "|.| < 1 %",
+                         abs(ch) < TARGETS["bf16_change"], f"{100 * (abs(ch) - TARGETS['bf16_change']):+.3f} pp"))
+    return rows
+
+
+def print_tables(results: dict[str, dict], target_split: str) -> None:
+    print(f"\n{'split':6} {'model':8} {'MSE':>9} {'cosine':>8} " + " ".join(f"{c:>7}" for c in CAMERAS))
+    for split, s in results.items():
+        for m in ("copy", "normal", "editwm"):
+            if m in s:
+                cams = " ".join(f"{s[m]['camera_mse'][c]:7.4f}" for c in CAMERAS)
+                print(f"{split:6} {m:8} {s[m]['mse']:9.5f} {s[m]['cos']:8.5f} {cams}")
+        for q in s.get("quintiles", []):
+            print(f"{split:6} Q{q['group']}  Normal {q['normal_mse']:.5f}  EditWM {q['editwm_mse']:.5f}  "
+                  f"reduction {100 * q['reduction']:+.2f} %")
+    s = results[target_split]
+    print(f"\ntargets on {target_split} ({s['scenes']} scenes)")
+    print(f"{'':32} {'value':>12} {'goal':>12}  status  margin")
+    for what, value, goal, ok, margin in target_rows(s):
+        print(f"{what:32} {value:>12} {goal:>12}  {'PASS' if ok else 'MISS':6}  {margin}")
+
+
+def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = True) -> dict[str, dict]:
+    """Summaries by split (and the figures, when ``args.out`` is set)."""
+    model.eval()
+    results = {}
+    for split, ds in datasets.items():
+        err = scene_errors(model, ds, args, corrected)
+        results[split] = summarise(err)
+        if args.out and corrected:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            plot_split(results[split], err, split, Path(args.out) / f"figure3_{split}.png")
+    return results
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    docs = field_docs(Args)
+    for f in dataclasses.fields(Args):
+        flag, text = "--" + f.name.replace("_", "-"), f"{docs.get(f.name, '')} (default: {f.default})"
+        if f.type == "bool":
+            p.add_argument(flag, action="store_true", help=text)
+        else:
+            p.add_argument(flag, type={"int": int}.get(f.type, str), default=f.default, help=text)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    torch.manual_seed(args.seed)
+    path = Path(args.checkpoint)
+    if path.is_dir():
+        path = path / STAGE_FILES["editwm"]
+    model, config, _ = load_world_model(path, args.device)
+    corrected = config.get("stage") == "editwm"
+    from agents.dataset import SceneDataset
+
+    splits = [s for s in args.splits.split(",") if s]
+    datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+    results = evaluate(model, datasets, args, corrected)
+    print_tables(results, splits[-1])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"checkpoint": str(path), "stage": config.get("stage"), "alpha": model.alpha.item(),
+              "targets": TARGETS, "args": dataclasses.asdict(args), "splits": results,
+              "target_check": {"split": splits[-1], "rows": [dict(zip(("what", "value", "goal", "passed", "margin"),
+                                                                      r)) for r in target_rows(results[splits[-1]])]}}
+    (out / "wm_eval.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / 'wm_eval.json'}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
