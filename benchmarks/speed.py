@@ -1,0 +1,439 @@
+"""Speed: one EditWM ``env.step`` broken into its phases, against raw highway-env on the same scene, in one run.
+
+    python -m benchmarks.speed --scenario highway --steps 30 --seed 0 --json runs/speed.json
+    python -m benchmarks.speed --sweep --seed 100 --json runs/prune_fidelity.json   # the pruning margin's evidence
+
+Per decision step, on the same world:
+
+* **raw highway-env**: 0.5 s of simulation (5 sub-steps of ``road.act(); road.step(0.1)``) on a deep copy of the
+  env's world with the same vehicles, on highway-env's own ``Road``;
+* **EditWM env.step**, timed by wrapping the env's own pieces (in this process only; env.py is not changed):
+  simulate (the 5 tracked sub-steps), cameras, forecast (``run_forecast``), candidates (``generate_candidates``),
+  scoring (``score_plans``), and the rest ("other": action checks, observation, info);
+* **the forecast before / after**: highway-env's loop on a deep copy of the whole env (``accelerated=False``, what
+  the forecast was) against the default (accelerated road, pruning), on the same states, plus the accelerated
+  road without pruning, which must agree with highway-env bit for bit;
+* **pruning fidelity**: the largest position error, against the unpruned forecast, of the vehicles that come
+  within 30 m of the (expert-driven) ego during the 4 s, and of the expert's own states;
+* ``score_plans`` alone for the 96 candidates + the expert plan.
+
+``--sweep`` instead measures the pruning fidelity over every scenario, two drivers (the expert, the keep-lane
+candidate) and many states, for several margins: the evidence behind ``editwm_env.forecast.PRUNE_MARGIN``.
+
+Prints a table of every figure with its target and PASS / MISS (with the factor it misses by), and writes the
+figures and the machine (CPU model, cores, numpy / torch / highway-env versions) to ``--json``.
+Timings are wall-clock on a possibly shared machine: compare ratios from one run, not ms across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import dataclasses
+import importlib.metadata
+import inspect
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+from highway_env.road.road import Road
+from tqdm import tqdm
+
+import editwm_env  # noqa: F401  (registers the environments)
+import editwm_env.env as env_module
+from editwm_env import forecast as forecast_module
+from editwm_env.forecast import PRUNE_MARGIN, max_position_error
+
+SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+PHASES = ("simulate", "cameras", "forecast", "candidates", "scoring")
+FIDELITY_NEAR = 30.0  # [m] vehicles that come this close to the ego during the forecast are the ones compared
+FIDELITY_TOLERANCE = 1e-3  # [m] the bound tests/test_forecast.py holds the pruned forecast to
+KEEP_LANE = 9  # candidate index: keep lane, speed delta 0 (16 x mode 'keep' + 4 brake profiles + delta index 5)
+
+
+@dataclass
+class Args:
+    """Speed of the EditWM env step, phase by phase, against raw highway-env on the same scene."""
+
+    scenario: str = "highway"
+    """highway, merge, two_way, or a registered id such as EditWM/Highway-v0."""
+    steps: int = 30
+    """Decision steps to time (after reset); the episode is reset if it ends earlier."""
+    seed: int = 0
+    """Episode seed."""
+    json: str = ""
+    """Write the figures and the machine info to this JSON file (empty: do not)."""
+    config: str = "{}"
+    """JSON overrides of the environment config, e.g. '{"scene": {"vehicles": 30}}'."""
+    score_repeats: int = 20
+    """Repetitions of the standalone score_plans timing."""
+    progress: bool = True
+    """Show a progress bar."""
+    sweep: bool = False
+    """Instead of timing one scene: measure pruning fidelity over every scenario, two drivers and --sweep-seeds
+    episodes each, for every margin in --sweep-margins (slow: minutes)."""
+    sweep_margins: str = "150,250,350"
+    """Comma-separated pruning margins [m] for --sweep."""
+    sweep_seeds: int = 8
+    """Episodes per scenario and driver for --sweep (seeds --seed ... --seed + N - 1)."""
+    sweep_every: int = 5
+    """--sweep compares the forecasts at every this many decisions."""
+
+
+def _field_docs(cls) -> dict:
+    """Field docstrings (the string literal under each field) of a dataclass, for --help."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    return {a.target.id: b.value.value for a, b in zip(body, body[1:])
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(description=Args.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = _field_docs(Args)
+    for f in dataclasses.fields(Args):
+        name = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
+        else:
+            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
+    args = Args(**vars(p.parse_args(argv)))
+    try:
+        [float(m) for m in args.sweep_margins.split(",")]
+    except ValueError:
+        p.error(f"--sweep-margins must be comma-separated numbers, got {args.sweep_margins!r}")
+    if args.scenario not in SCENARIO_IDS and args.scenario not in SCENARIO_IDS.values():
+        p.error(f"--scenario must be one of {', '.join(SCENARIO_IDS)} or their ids, got {args.scenario!r}")
+    if args.steps < 1:
+        p.error(f"--steps must be >= 1, got {args.steps}")
+    try:
+        json.loads(args.config)
+    except json.JSONDecodeError as e:
+        p.error(f"--config must be a JSON object: {e}")
+    return args
+
+
+# -- timers ---------------------------------------------------------------------------------------------------------
+class Timers:
+    """Wall time of named calls within the current step ([s], summed over calls)."""
+
+    def __init__(self):
+        self.now: dict[str, float] = {}
+
+    def wrap(self, name: str, fn):
+        def timed(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                self.now[name] = self.now.get(name, 0.0) + time.perf_counter() - t0
+        return timed
+
+
+def instrument(env, timers: Timers) -> Callable[[], None]:
+    """Wrap the env's phases with timers (this env instance and env.py's module globals); returns an undo."""
+    u = env.unwrapped
+    saved = {name: getattr(env_module, name) for name in ("run_forecast", "generate_candidates", "score_plans")}
+    env_module.run_forecast = timers.wrap("forecast", saved["run_forecast"])
+    env_module.generate_candidates = timers.wrap("candidates", saved["generate_candidates"])
+    env_module.score_plans = timers.wrap("scoring", saved["score_plans"])
+    u._simulate = timers.wrap("simulate", u._simulate)
+    u._render_cameras = timers.wrap("cameras", u._render_cameras)
+
+    def undo() -> None:
+        for name, fn in saved.items():
+            setattr(env_module, name, fn)
+        del u._simulate, u._render_cameras
+    return undo
+
+
+def raw_step_ms(world, substeps: int = 5, dt: float = 0.1) -> float:
+    """highway-env alone: ``substeps`` of road.act(); road.step(dt) on a deep copy of ``world``'s road [ms]."""
+    sim = copy.deepcopy(world)
+    road = sim.road
+    if type(road) is not Road and issubclass(type(road), Road) and type(road).__module__.startswith("editwm_env"):
+        road.__class__ = Road  # measure highway-env's own loop even if the scene adopts a faster road
+    t0 = time.perf_counter()
+    for _ in range(substeps):
+        road.act()
+        road.step(dt)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def forecast_args(u) -> tuple:
+    sc = u.config.scene
+    return (u.world, u._ego, sc.expert_target_speed, sc.lane_change_expert, u._intent)
+
+
+def time_ms(fn, *a, **kw):
+    t0 = time.perf_counter()
+    out = fn(*a, **kw)
+    return (time.perf_counter() - t0) * 1e3, out
+
+
+def bitwise_equal(a, b) -> bool:
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("xy", "heading", "speed", "expert_states"))
+
+
+def machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+
+    def version(dist: str) -> str | None:
+        try:
+            return importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+            "numpy": np.__version__, "torch": version("torch"), "highway_env": version("highway-env"),
+            "gymnasium": version("gymnasium")}
+
+
+def stats(values) -> dict:
+    a = np.asarray(values, dtype=np.float64)
+    return {"median": float(np.median(a)), "mean": float(a.mean()), "n": int(a.size)}
+
+
+# -- the run --------------------------------------------------------------------------------------------------------
+def run(args: Args) -> dict:
+    env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
+    cfg = json.loads(args.config)
+    cfg.setdefault("privileged_info", True)  # the oracle's choice needs every candidate's score (scored anyway)
+    env = gym.make(env_id, config=cfg)
+    u = env.unwrapped
+    obs, info = env.reset(seed=args.seed)
+
+    timers = Timers()
+    rows: dict[str, list] = {k: [] for k in ("raw", "step", *PHASES, "other", "forecast_reference",
+                                             "forecast_unpruned", "forecast_default")}
+    fidelity, expert_fidelity, pruned_counts, bitwise = [], [], [], True
+    undo = instrument(env, timers)
+    try:
+        for _ in tqdm(range(args.steps), desc=f"speed {env_id}", disable=not args.progress):
+            # the same state, three ways: highway-env's loop on a full deep copy, accelerated unpruned, default
+            fa = forecast_args(u)
+            t_ref, (f_ref, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None, accelerated=False)
+            t_acc, (f_acc, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None)
+            t_def, (f_def, _) = time_ms(forecast_module.run_forecast, *fa)
+            rows["forecast_reference"].append(t_ref)
+            rows["forecast_unpruned"].append(t_acc)
+            rows["forecast_default"].append(t_def)
+            bitwise &= bitwise_equal(f_ref, f_acc)
+            err, err_expert = max_position_error(f_acc, f_def, near=FIDELITY_NEAR)
+            fidelity.append(err)
+            expert_fidelity.append(err_expert)
+            pruned_counts.append(int(f_def.pruned.sum()) if f_def.pruned is not None else 0)
+            rows["raw"].append(raw_step_ms(u.world))
+
+            action = int(np.argmax(info["candidate_epdms"]))  # the oracle keeps the episode going
+            timers.now = {}
+            t0 = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(action)
+            total = (time.perf_counter() - t0) * 1e3
+            phase = {k: timers.now.get(k, 0.0) * 1e3 for k in PHASES}
+            rows["step"].append(total)
+            for k in PHASES:
+                rows[k].append(phase[k])
+            rows["other"].append(total - sum(phase.values()))
+            if terminated or truncated:
+                obs, info = env.reset(seed=args.seed + 1000 + len(rows["step"]))
+    finally:
+        undo()
+
+    # score_plans alone, 96 candidates + the expert, on the last state, called exactly as the env calls it
+    u._score_all()  # warm
+    score_ms = [time_ms(u._score_all)[0] for _ in range(args.score_repeats)]
+    n_vehicles = len(u.world.road.vehicles) - 1
+    env.close()
+
+    s = {k: stats(v) for k, v in rows.items()}
+    without = np.asarray(rows["step"]) - np.asarray(rows["forecast"]) - np.asarray(rows["scoring"])
+    s["step_without_forecast_scoring"] = stats(without)
+    s["score_plans_alone"] = stats(score_ms)
+    raw = s["raw"]["median"]
+    result = {
+        "env_id": env_id,
+        "seed": args.seed,
+        "steps": args.steps,
+        "config": cfg,
+        "other_vehicles": n_vehicles,
+        "candidates": int(u._candidates.shape[0]),
+        "prune_margin": PRUNE_MARGIN,
+        "ms": s,
+        "steps_per_s": 1e3 / s["step"]["median"],
+        "steps_per_s_without_forecast_scoring": 1e3 / s["step_without_forecast_scoring"]["median"],
+        "raw_steps_per_s": 1e3 / raw,
+        "ratio_without_forecast_scoring_vs_raw": s["step_without_forecast_scoring"]["median"] / raw,
+        "ratio_full_vs_raw": s["step"]["median"] / raw,
+        "forecast_speedup": s["forecast_reference"]["median"] / s["forecast_default"]["median"],
+        "forecast_unpruned_bitwise_equal_to_highway_env": bool(bitwise),
+        "fidelity_max_error_m": float(max(fidelity)),
+        "fidelity_expert_max_error_m": float(max(expert_fidelity)),
+        "fidelity_near_m": FIDELITY_NEAR,
+        "pruned_vehicles_mean": float(np.mean(pruned_counts)),
+        "machine": machine(),
+    }
+    return result
+
+
+# -- pruning fidelity over many states ------------------------------------------------------------------------------
+def sweep(args: Args) -> dict:
+    """Largest pruned-vs-full error (near vehicles, expert) per scenario, driver and margin; forecast ms."""
+    margins = [float(m) for m in args.sweep_margins.split(",")]
+    overrides = json.loads(args.config)
+    rows = []
+    for name, env_id in SCENARIO_IDS.items():
+        for driver in ("expert", "keep_lane"):
+            cfg = {**overrides, "render_cameras": False, "action_mode": "trajectory" if driver == "expert" else
+                   "candidate"}
+            near = {m: [] for m in margins}
+            expert = {m: [] for m in margins}
+            ms = {m: [] for m in [None, *margins]}
+            pruned = {m: [] for m in margins}
+            seeds = range(args.seed, args.seed + args.sweep_seeds)
+            for seed in tqdm(seeds, desc=f"sweep {name} {driver}", disable=not args.progress):
+                env = gym.make(env_id, config=cfg)
+                u = env.unwrapped
+                _, info = env.reset(seed=seed)
+                for t in range(u.config.scene.decisions):
+                    if t % args.sweep_every == 0:
+                        fa = forecast_args(u)
+                        t_full, (full, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None)
+                        ms[None].append(t_full)
+                        for m in margins:
+                            t_m, (f, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=m)
+                            e_near, e_expert = max_position_error(full, f, near=FIDELITY_NEAR)
+                            near[m].append(e_near)
+                            expert[m].append(e_expert)
+                            ms[m].append(t_m)
+                            pruned[m].append(int(f.pruned.sum()))
+                    action = info["expert_plan"] if driver == "expert" else KEEP_LANE
+                    _, _, terminated, truncated, info = env.step(action)
+                    if terminated or truncated:
+                        break
+                env.close()
+            for m in margins:
+                rows.append({"scenario": name, "driver": driver, "margin": m, "states": len(near[m]),
+                             "near_max": max(near[m]), "expert_max": max(expert[m]),
+                             "pruned_mean": float(np.mean(pruned[m])), "ms_mean": float(np.mean(ms[m])),
+                             "ms_unpruned_mean": float(np.mean(ms[None]))})
+    summary = {m: {"near_max": max(r["near_max"] for r in rows if r["margin"] == m),
+                   "expert_max": max(r["expert_max"] for r in rows if r["margin"] == m),
+                   "states": sum(r["states"] for r in rows if r["margin"] == m)} for m in margins}
+    return {"rows": rows, "summary": summary, "default_margin": PRUNE_MARGIN, "near_m": FIDELITY_NEAR,
+            "seeds": list(range(args.seed, args.seed + args.sweep_seeds)), "every": args.sweep_every,
+            "machine": machine()}
+
+
+def sweep_table(r: dict) -> str:
+    lines = [f"pruning fidelity: largest error vs the unpruned forecast, vehicles within {r['near_m']:g} m of the ego "
+             f"and the expert's states; seeds {r['seeds'][0]}..{r['seeds'][-1]}, every {r['every']}th decision",
+             f"{'scenario':<9}{'driver':<11}{'margin':>7}{'states':>7}{'pruned':>8}{'near err':>11}{'expert err':>12}"
+             f"{'ms':>8}{'ms full':>9}", "-" * 82]
+    for row in r["rows"]:
+        lines.append(f"{row['scenario']:<9}{row['driver']:<11}{row['margin']:>6g} {row['states']:>7}"
+                     f"{row['pruned_mean']:>8.1f}{row['near_max']:>11.2g}{row['expert_max']:>12.2g}"
+                     f"{row['ms_mean']:>8.1f}{row['ms_unpruned_mean']:>9.1f}")
+    lines.append("-" * 82)
+    for m, v in r["summary"].items():
+        mark = "  <- default" if m == r["default_margin"] else ""
+        lines.append(f"margin {m:g} m: {v['states']} states, near err max {v['near_max']:.2g} m, expert err max "
+                     f"{v['expert_max']:.2g} m, tolerance {FIDELITY_TOLERANCE:g} m: "
+                     f"{verdict(max(v['near_max'], v['expert_max']), FIDELITY_TOLERANCE)}{mark}")
+    return "\n".join(lines)
+
+
+# -- the table ------------------------------------------------------------------------------------------------------
+def verdict(value: float, target: float | None) -> str:
+    if target is None:
+        return ""
+    if value <= target:
+        return "PASS"
+    return f"MISS (x{value / target:.2f})"
+
+
+def table(r: dict) -> str:
+    s = r["ms"]
+    lines = [f"EditWM speed, {r['env_id']}, seed {r['seed']}, {r['steps']} steps, {r['other_vehicles']} other "
+             f"vehicles, {r['candidates']} candidates; {r['machine']['cpu']} ({r['machine']['cores']} cores)",
+             f"{'figure':<50}{'median':>11}{'mean':>11}{'target':>11}  status"]
+    rule = "-" * 96
+    lines.append(rule)
+
+    def row(name, key, unit="ms", target=None, value=None):
+        med = s[key]["median"] if value is None else value
+        mean = s[key]["mean"] if value is None else float("nan")
+        fmt = (lambda x: f"{x:.2f} {unit}") if unit else (lambda x: f"{x:.2f}")
+        mean_s = "" if np.isnan(mean) else fmt(mean)
+        tgt = "" if target is None else f"<= {target:g} {unit}".rstrip()
+        lines.append(f"{name:<50}{fmt(med):>11}{mean_s:>11}{tgt:>11}  {verdict(med, target)}")
+
+    row("raw highway-env, 0.5 s (5 sub-steps)", "raw")
+    row("env.step: simulate (5 tracked sub-steps)", "simulate")
+    row("env.step: cameras (4 views)", "cameras")
+    row("env.step: forecast (4 s look-ahead)", "forecast")
+    row("env.step: candidates (96)", "candidates")
+    row("env.step: scoring (96 + expert)", "scoring")
+    row("env.step: other (actions, observation, info)", "other")
+    row("env.step total", "step")
+    row("env.step without forecast and scoring", "step_without_forecast_scoring")
+    lines.append(rule)
+    for name, key in (("steps/s: env.step", "steps_per_s"),
+                      ("steps/s: env.step without forecast and scoring", "steps_per_s_without_forecast_scoring"),
+                      ("steps/s: raw highway-env", "raw_steps_per_s")):
+        lines.append(f"{name:<50}{r[key]:>11.1f}")
+    ratio_wo, ratio_full = r["ratio_without_forecast_scoring_vs_raw"], r["ratio_full_vs_raw"]
+    lines.append(f"{'ratio env.step w/o forecast+scoring / raw':<50}{ratio_wo:>10.2f}x{'':>11}{'<= 1.5x':>11}  "
+                 f"{verdict(ratio_wo, 1.5)}")
+    lines.append(f"{'ratio env.step full / raw':<50}{ratio_full:>10.2f}x{'':>11}{'<= 3x':>11}  "
+                 f"{verdict(ratio_full, 3.0)}")
+    row("score_plans alone, 96 + expert", "score_plans_alone", target=10.0)
+    lines.append(rule)
+    row("forecast before: highway-env loop, full deepcopy", "forecast_reference")
+    row("forecast: accelerated road, no pruning", "forecast_unpruned")
+    row(f"forecast after: default (prune margin {r['prune_margin']:g} m)", "forecast_default")
+    lines.append(f"{'forecast speed-up (before / after, medians)':<50}{r['forecast_speedup']:>10.2f}x")
+    lines.append(f"{'accelerated unpruned == highway-env, bit for bit':<50}"
+                 f"{'yes' if r['forecast_unpruned_bitwise_equal_to_highway_env'] else 'NO':>11}{'':>11}{'yes':>11}  "
+                 f"{'PASS' if r['forecast_unpruned_bitwise_equal_to_highway_env'] else 'MISS'}")
+    lines.append(f"{'vehicles pruned per forecast (mean)':<50}{r['pruned_vehicles_mean']:>11.1f}")
+    near = f"pruning error, vehicles within {r['fidelity_near_m']:g} m of ego (max)"
+    for name, key in ((near, "fidelity_max_error_m"), ("pruning error, expert states (max)",
+                                                        "fidelity_expert_max_error_m")):
+        v = r[key]
+        lines.append(f"{name:<50}{v:>9.2g} m{'':>11}{f'<= {FIDELITY_TOLERANCE:g} m':>11}  "
+                     f"{verdict(v, FIDELITY_TOLERANCE)}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    if args.sweep:
+        result = sweep(args)
+        print(sweep_table(result))
+    else:
+        result = run(args)
+        print(table(result))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(json.dumps(result, indent=2, default=str))
+        os.replace(tmp, out)
+        print(f"wrote {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
