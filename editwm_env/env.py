@@ -27,7 +27,7 @@ from editwm_env.forecast import ExpertIntent, run_forecast
 from editwm_env.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import current_accel
-from editwm_env.outcomes import substep_outcome
+from editwm_env.outcomes import classify_collision, substep_outcome
 from editwm_env.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
 from editwm_env.scene import boxes_from_road, ego_state_of
@@ -99,22 +99,6 @@ def validate_plan(plan: Any) -> np.ndarray:
     if np.abs(wrap_angle(arr[:, 2])).max() > _MAX_HEADING:
         raise InvalidActionError("the plan turns more than 90 degrees from the current heading within 4 s")
     return arr
-
-
-def classify_collision(ego_state: np.ndarray, boxes, roadmap: RoadMap, cfg) -> tuple[bool, int]:
-    """At-fault decision for a real collision: the touching object is the nearest one; the ego is not at fault
-    when stopped or when the object is behind it (rear-ended). Returns (at_fault, object index)."""
-    if len(boxes) == 0:
-        return True, -1
-    d = np.linalg.norm(boxes.xy - ego_state[:2], axis=1)
-    j = int(d.argmin())
-    if ego_state[3] <= 0.05:
-        return False, j
-    rel = boxes.xy[j] - ego_state[:2]
-    along = rel[0] * np.cos(ego_state[2]) + rel[1] * np.sin(ego_state[2])
-    if along < -2.5 and boxes.kind[j] == 0:
-        return False, j
-    return True, j
 
 
 class EditWMEnv(gym.Env):

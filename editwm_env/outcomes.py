@@ -10,11 +10,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from editwm_env.metrics.geometry import box_corners
+from editwm_env.forecast import Forecast
+from editwm_env.metrics.collision import no_at_fault_collision
+from editwm_env.metrics.config import MetricConfig
+from editwm_env.metrics.geometry import box_corners, ego_areas
 from editwm_env.roadmap import RoadMap
 from editwm_env.scene import Boxes
 
-__all__ = ["SubstepOutcome", "substep_outcome", "time_to_collision_ahead"]
+__all__ = ["SubstepOutcome", "substep_outcome", "time_to_collision_ahead", "classify_collision"]
 
 
 @dataclass(frozen=True)
@@ -72,3 +75,37 @@ def substep_outcome(prev: np.ndarray, ego: np.ndarray, boxes: Boxes, roadmap: Ro
     progress = float(step[0] * np.cos(h) + step[1] * np.sin(h))
     return SubstepOutcome(offroad, dist if oncoming else 0.0, progress,
                           time_to_collision_ahead(ego, boxes, ego_length, ego_width))
+
+
+def classify_collision(ego: np.ndarray, boxes: Boxes, roadmap: RoadMap, cfg: MetricConfig = MetricConfig(),
+                       window: float = 0.1) -> tuple[bool, int]:
+    """Was a real (highway-env) collision the ego's fault? NC's rules (nuPlan's classification) applied to the
+    actual state: highway-env reports a crash when two boxes will touch within the next sub-step, so ego and
+    objects are extrapolated at constant velocity over ``window`` [s] and the first contact is classified.
+
+    Args:
+        ego: (4,) world state at the crash; boxes: the other road users then.
+
+    Returns:
+        (at_fault, index of the object in ``boxes``; -1 when no contact is found, which counts as at fault).
+    """
+    if len(boxes) == 0:
+        return True, -1
+    T = 41
+    tau = np.linspace(0.0, window, T)  # (T,)
+    ego_dir = np.array([np.cos(ego[2]), np.sin(ego[2])])
+    states = np.empty((1, T, 4))
+    states[0, :, :2] = ego[:2] + tau[:, None] * ego[3] * ego_dir
+    states[0, :, 2], states[0, :, 3] = ego[2], ego[3]
+    obj_dir = np.stack([np.cos(boxes.heading), np.sin(boxes.heading)], axis=-1)  # (M, 2)
+    xy = boxes.xy[None] + tau[:, None, None] * (boxes.speed[:, None] * obj_dir)[None]  # (T, M, 2)
+    forecast = Forecast(xy=xy, heading=np.repeat(boxes.heading[None], T, 0), speed=np.repeat(boxes.speed[None], T, 0),
+                        length=boxes.length, width=boxes.width, kind=boxes.kind, expert_states=states[0])
+    corners = box_corners(states[..., :2], states[..., 2], cfg.ego_length, cfg.ego_width)  # (1, T, 4, 2)
+    result = no_at_fault_collision(states, forecast, ego_areas(corners, roadmap), cfg)
+    if result.object_index[0] >= 0:
+        return True, int(result.object_index[0])
+    touched = np.flatnonzero(result.ignore_from[0] < T)
+    if touched.size:  # a contact, not at fault (stopped ego, hit from behind, lateral hit inside the lane)
+        return False, int(touched[0])
+    return True, -1
