@@ -3,7 +3,8 @@
     python -m benchmarks.closed_loop --agents expert,oracle,constant_velocity,random --num-seeds 20
 
 Writes one row per episode to ``<out>/episodes.jsonl`` as each episode ends (a rerun with the same ``--out``
-skips episodes already there), then ``episodes.csv``, ``episodes.json`` and ``summary.json``, and prints a table
+skips episodes already there and retries failed ones; an episode that raises or scores NaN is counted, reported and
+makes the run exit non-zero beyond ``--max-failure-rate``), then ``episodes.csv``, ``episodes.json`` and ``summary.json``, and prints a table
 per scenario and agent: the NAVSIM-style means of the nine components and EPDMS (after the human filter), and
 the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
 expert is run for every seed where it is not among the agents).
@@ -58,6 +59,8 @@ class Args:
     """Ignore rows already in the output directory."""
     workers: int = 1
     """Parallel worker processes (episodes are independent: the rows do not depend on this number)."""
+    max_failure_rate: float = 0.0
+    """Exit with status 1 when a larger share of episodes failed (raised, or produced a non-finite score)."""
 
 
 def parse_args(argv=None) -> Args:
@@ -119,7 +122,14 @@ def run_job(job: tuple, overrides: dict, cameras: bool) -> dict:
         agent = make_agent(name)
         _WORKER_ENVS[key] = (make_env(scenario, agent, overrides, cameras), agent)
     env, agent = _WORKER_ENVS[key]
-    row = episode(env, agent, seed)
+    try:
+        row = episode(env, agent, seed)
+        bad = [k for k in (*COMPONENTS, "EPDMS") if not np.isfinite(row[k])]
+        row["failed"] = bool(bad)
+        row["error"] = f"non-finite {', '.join(bad)}" if bad else ""
+    except Exception as e:  # counted and reported, never silently dropped (see --max-failure-rate)
+        row = {"failed": True, "error": f"{type(e).__name__}: {e}", "wall_time": float("nan")}
+        _WORKER_ENVS.pop(key, None)  # a fresh env for the next episode
     row.update(scenario=scenario, agent=name, seed=seed)
     return row
 
@@ -152,9 +162,10 @@ def summarise(rows: list[dict]) -> list[dict]:
         groups.setdefault((r["scenario"], r["agent"]), []).append(r)
     out = []
     for (scenario, agent), rs in sorted(groups.items()):
-        s = {"scenario": scenario, "agent": agent, "episodes": len(rs)}
+        ok = [r for r in rs if not r.get("failed")]
+        s = {"scenario": scenario, "agent": agent, "episodes": len(ok), "failed": len(rs) - len(ok)}
         for k in (*COMPONENTS, "EPDMS", "raw_EPDMS", *OUTCOMES):
-            vals = np.array([float(r[k]) for r in rs if r.get(k) is not None], dtype=float)
+            vals = np.array([float(r[k]) for r in ok if r.get(k) is not None], dtype=float)
             if k == "min_ttc":
                 s[k] = float(np.median(vals)) if len(vals) else float("nan")
             else:
@@ -170,7 +181,7 @@ def print_table(summary: list[dict]) -> None:
     print("\nClosed loop (per-step scores after the human filter, averaged per episode, then over episodes;"
           " coll = at-fault collision rate; prog% = progress / expert's on the same seed; ttc = median of"
           " per-episode minimum)")
-    head = f"{'scenario':9s} {'agent':18s} {'n':>3s} " + " ".join(f"{h:>{w}s}" for h, _, w in cols)
+    head = f"{'scenario':9s} {'agent':18s} {'n':>3s} {'fail':>4s} " + " ".join(f"{h:>{w}s}" for h, _, w in cols)
     print(head)
     print("-" * len(head))
     for s in summary:
@@ -179,7 +190,7 @@ def print_table(summary: list[dict]) -> None:
             v = s[k]
             cells.append(f"{v * 100 if k == 'progress_ratio' else v:>{w}.{1 if k in ('progress_ratio',) or w >= 8 else 3}f}"
                          if np.isfinite(v) else f"{'inf' if v > 0 else 'nan':>{w}s}")
-        print(f"{s['scenario']:9s} {s['agent']:18s} {s['episodes']:>3d} " + " ".join(cells))
+        print(f"{s['scenario']:9s} {s['agent']:18s} {s['episodes']:>3d} {s['failed']:>4d} " + " ".join(cells))
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -216,7 +227,9 @@ def main(argv=None) -> list[dict]:
         for line in log.read_text().splitlines():
             if line.strip():
                 r = json.loads(line)
-                if r.get("config") == config_key and r.get("metric_version") == METRIC_VERSION:
+                # failed episodes are run again
+                if r.get("config") == config_key and r.get("metric_version") == METRIC_VERSION \
+                        and not r.get("failed"):
                     done[(r["scenario"], r["agent"], r["seed"])] = r
     elif args.fresh and log.exists():
         log.unlink()
@@ -231,7 +244,8 @@ def main(argv=None) -> list[dict]:
             done[(row["scenario"], row["agent"], row["seed"])] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()
-            bar.set_postfix(agent=row["agent"], scenario=row["scenario"], EPDMS=f"{row['EPDMS']:.3f}")
+            bar.set_postfix(agent=row["agent"], scenario=row["scenario"],
+                            EPDMS="FAILED" if row.get("failed") else f"{row['EPDMS']:.3f}")
             bar.update(1)
     bar.close()
 
@@ -239,14 +253,16 @@ def main(argv=None) -> list[dict]:
     for scenario, name, seed in jobs:
         r = dict(done[(scenario, name, seed)])
         expert = done[(scenario, "expert", seed)]
-        r["progress_ratio"] = r["progress"] / expert["progress"] if expert["progress"] > 1e-6 else float("nan")
+        ok = not r.get("failed") and not expert.get("failed") and expert["progress"] > 1e-6
+        r["progress_ratio"] = r["progress"] / expert["progress"] if ok else float("nan")
         if name in agents:
             rows.append(r)
+    failed = [r for r in rows if r.get("failed")]
     summary = summarise(rows)
-    keys = list(rows[0].keys())
+    keys = list(dict.fromkeys(k for r in rows for k in r))  # failed rows have fewer fields
     tmp = out / "episodes.csv.tmp"
     with tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
+        w = csv.DictWriter(fh, fieldnames=keys, restval="")
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, out / "episodes.csv")
@@ -258,6 +274,13 @@ def main(argv=None) -> list[dict]:
     _write_atomic(out / "summary.json", json.dumps({**record, "summary": summary}, indent=1))
     print_table(summary)
     print(f"\nrows: {out / 'episodes.csv'}  summary: {out / 'summary.json'}")
+    if failed:
+        print(f"\n{len(failed)} of {len(rows)} episodes FAILED (not in the averages above; listed in the rows):")
+        for r in failed[:10]:
+            print(f"  {r['scenario']} {r['agent']} seed {r['seed']}: {r['error']}")
+    if len(failed) > args.max_failure_rate * len(rows):
+        raise SystemExit(f"{len(failed)} / {len(rows)} episodes failed, more than --max-failure-rate "
+                         f"{args.max_failure_rate:.0%}")
     return rows
 
 

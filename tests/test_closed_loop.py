@@ -46,3 +46,22 @@ def test_bad_arguments_are_clear():
 def test_help():
     out = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--num-seeds" in out.stdout and "--workers" in out.stdout
+
+
+def test_failures_are_counted_reported_and_fail_the_run(tmp_path, monkeypatch, capsys):
+    real = closed_loop.episode
+
+    def flaky(env, agent, seed):
+        if agent.name == "random" and seed == 10_001:
+            raise RuntimeError("simulated crash of the planner")
+        return real(env, agent, seed)
+
+    monkeypatch.setattr(closed_loop, "episode", flaky)
+    common = ["--agents", "random", "--scenarios", "highway", "--num-seeds", "2", "--config", TINY]
+    with pytest.raises(SystemExit, match="1 / 2 episodes failed"):
+        closed_loop.main([*common, "--out", str(tmp_path / "a")])
+    assert "simulated crash" in capsys.readouterr().out
+    rows = closed_loop.main([*common, "--out", str(tmp_path / "b"), "--max-failure-rate", "0.5"])
+    assert [r["failed"] for r in rows] == [False, True]
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())["summary"][0]
+    assert summary["episodes"] == 1 and summary["failed"] == 1
