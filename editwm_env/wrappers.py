@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from editwm_env.metrics import COMPONENTS, MetricConfig
-from editwm_env.metrics.comfort import comfort_signals
+from editwm_env.metrics.comfort import comfort_signals, within_comfort_bounds
 
 __all__ = ["RecordEpisodeMetrics", "realised_comfort_violations"]
 
@@ -28,17 +28,7 @@ def realised_comfort_violations(states: np.ndarray, cfg: MetricConfig = MetricCo
     """(T, 4) realised world states at 10 Hz -> (T,) bool: some nuPlan comfort bound is broken at that state."""
     if len(states) < 3:
         return np.zeros(len(states), dtype=bool)
-    sig = comfort_signals(states, cfg)
-    ok = (
-        (sig.lon_accel > cfg.min_lon_accel)
-        & (sig.lon_accel < cfg.max_lon_accel)
-        & (np.abs(sig.lat_accel) < cfg.max_abs_lat_accel)
-        & (np.abs(sig.jerk) < cfg.max_abs_jerk)
-        & (np.abs(sig.lon_jerk) < cfg.max_abs_lon_jerk)
-        & (np.abs(sig.yaw_rate) < cfg.max_abs_yaw_rate)
-        & (np.abs(sig.yaw_accel) < cfg.max_abs_yaw_accel)
-    )
-    return ~ok
+    return ~within_comfort_bounds(comfort_signals(states, cfg), cfg)
 
 
 class RecordEpisodeMetrics(gym.Wrapper):

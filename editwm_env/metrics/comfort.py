@@ -28,7 +28,8 @@ import numpy as np
 
 from editwm_env.metrics.config import MetricConfig
 
-__all__ = ["savgol_matrix", "ComfortSignals", "comfort_signals", "history_comfort", "extended_comfort"]
+__all__ = ["savgol_matrix", "ComfortSignals", "comfort_signals", "within_comfort_bounds", "history_comfort",
+           "extended_comfort"]
 
 
 @lru_cache(maxsize=64)
@@ -103,6 +104,19 @@ def comfort_signals(states: np.ndarray, cfg: MetricConfig = MetricConfig()) -> C
     )
 
 
+def within_comfort_bounds(sig: ComfortSignals, cfg: MetricConfig = MetricConfig()) -> np.ndarray:
+    """(..., T) bool: every nuPlan comfort bound holds at that state."""
+    return (
+        (sig.lon_accel > cfg.min_lon_accel)
+        & (sig.lon_accel < cfg.max_lon_accel)
+        & (np.abs(sig.lat_accel) < cfg.max_abs_lat_accel)
+        & (np.abs(sig.jerk) < cfg.max_abs_jerk)
+        & (np.abs(sig.lon_jerk) < cfg.max_abs_lon_jerk)
+        & (np.abs(sig.yaw_rate) < cfg.max_abs_yaw_rate)
+        & (np.abs(sig.yaw_accel) < cfg.max_abs_yaw_accel)
+    )
+
+
 def history_comfort(states: np.ndarray, history: np.ndarray, cfg: MetricConfig = MetricConfig()) -> np.ndarray:
     """HC of every plan.
 
@@ -117,16 +131,7 @@ def history_comfort(states: np.ndarray, history: np.ndarray, cfg: MetricConfig =
     n = cfg.history_steps
     past = np.broadcast_to(history[-n - 1 : -1], (states.shape[0], n, 4))
     sig = comfort_signals(np.concatenate([past, states], axis=1), cfg)  # fields (K, n + T)
-    ok = (
-        (sig.lon_accel > cfg.min_lon_accel)
-        & (sig.lon_accel < cfg.max_lon_accel)
-        & (np.abs(sig.lat_accel) < cfg.max_abs_lat_accel)
-        & (np.abs(sig.jerk) < cfg.max_abs_jerk)
-        & (np.abs(sig.lon_jerk) < cfg.max_abs_lon_jerk)
-        & (np.abs(sig.yaw_rate) < cfg.max_abs_yaw_rate)
-        & (np.abs(sig.yaw_accel) < cfg.max_abs_yaw_accel)
-    )
-    return np.where(ok.all(axis=1), 1.0, 0.0)
+    return np.where(within_comfort_bounds(sig, cfg).all(axis=1), 1.0, 0.0)
 
 
 def extended_comfort(
