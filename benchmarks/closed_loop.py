@@ -2,6 +2,20 @@
 
     python -m benchmarks.closed_loop --agents expert,oracle,constant_velocity,random --num-seeds 20
 
+Scaling out (the rows are the same whatever the backend or worker count; episodes are independent):
+
+    # one machine, many cores: a pool of spawned worker processes
+    python -m benchmarks.closed_loop --num-seeds 200 --workers 8
+    # a local Ray started by the command with --workers CPUs (pip install -e ".[ray]")
+    python -m benchmarks.closed_loop --num-seeds 200 --backend ray --workers 8
+    # an existing Ray cluster (`ray start --head` on the head node, `ray start --address <head>:6379` on the others;
+    # every node needs this repo: installed there, `pip install -e ".[ray]"`, or checked out at the driver's path)
+    python -m benchmarks.closed_loop --num-seeds 2000 --backend ray --address auto
+
+With ``--backend ray`` every episode is a Ray task (one CPU each); a worker that dies mid-episode has its episode
+retried by Ray (twice), an episode whose retries are exhausted is written as a failed row (retried by the next
+rerun), and no episode is written twice.
+
 Writes one row per episode to ``<out>/episodes.jsonl`` as each episode ends (a rerun with the same ``--out``
 skips episodes already there and retries failed ones; an episode that raises or scores NaN is counted, reported and
 makes the run exit non-zero beyond ``--max-failure-rate``), then ``episodes.csv``, ``episodes.json`` and ``summary.json``, and prints a table
@@ -61,6 +75,10 @@ class Args:
     """Parallel worker processes (episodes are independent: the rows do not depend on this number)."""
     max_failure_rate: float = 0.0
     """Exit with status 1 when a larger share of episodes failed (raised, or produced a non-finite score)."""
+    backend: str = "local"
+    """Where episodes run: local (this process, or --workers spawned processes) or ray (Ray tasks)."""
+    address: str = ""
+    """Ray only: empty starts a local Ray with --workers CPUs; 'auto' or host:port connects to a running cluster."""
 
 
 def parse_args(argv=None) -> Args:
@@ -155,6 +173,69 @@ def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int):
             yield fut.result()
 
 
+RAY_MAX_RETRIES = 2  # a worker that dies mid-episode (killed, out of memory) has its episode run again
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError as e:
+        raise SystemExit('--backend ray needs Ray: pip install -e ".[ray]"  (or pip install "ray>=2.9")') from e
+    return ray
+
+
+def _ray_task(job: tuple, overrides: dict, cameras: bool) -> dict:
+    """The body of one Ray task: one episode on one core (envs are cached per Ray worker process)."""
+    import torch
+
+    torch.set_num_threads(1)
+    return run_job(job, overrides, cameras)
+
+
+def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int, address: str | None = None,
+                 task=_ray_task):
+    """Yield finished rows, in completion order, from one Ray task per episode.
+
+    Without ``address`` a local Ray with ``workers`` CPUs is started (and shut down at the end); with ``address``
+    ('auto' or host:port) the command connects to a running cluster. If Ray is already initialised in this process
+    (e.g. by a test or a notebook) that instance is used and left running. An episode whose task fails for good
+    (its worker died more than ``RAY_MAX_RETRIES`` times) comes back as a failed row, never dropped.
+    """
+    ray = _import_ray()
+    if not todo:
+        return
+    started = False
+    if not ray.is_initialized():
+        repo = str(Path(__file__).resolve().parents[1])
+        path = os.pathsep.join(p for p in (repo, os.environ.get("PYTHONPATH", "")) if p)
+        runtime_env = {"env_vars": {"PYTHONPATH": path}}  # the workers import benchmarks/, agents/, editwm_env/
+        kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+        if address:
+            ray.init(address=address, **kwargs)
+        else:  # "local": a new Ray even where a `ray start` cluster runs on this machine (address=None would join it)
+            ray.init(address="local", num_cpus=workers, **kwargs)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES, retry_exceptions=False)(task)
+        ov, cam = ray.put(overrides), cameras
+        pending = {remote.remote(job, ov, cam): job for job in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                job = pending.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except Exception as e:  # the task's worker died on every try: counted as a failed episode
+                    scenario, name, seed = job
+                    first = (str(e).splitlines() or [""])[0][:300]
+                    row = {"failed": True, "error": f"ray: {type(e).__name__}: {first}", "wall_time": float("nan"),
+                           "scenario": scenario, "agent": name, "seed": seed}
+                yield row
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """Mean of every component / outcome per (scenario, agent); rates for booleans; median min TTC."""
     groups: dict = {}
@@ -213,6 +294,12 @@ def main(argv=None) -> list[dict]:
         raise SystemExit("--num-seeds must be >= 1")
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
+    if args.backend not in ("local", "ray"):
+        raise SystemExit(f"unknown backend {args.backend!r}; available: local, ray")
+    if args.address and args.backend != "ray":
+        raise SystemExit("--address needs --backend ray")
+    if args.backend == "ray":
+        _import_ray()  # a clear error before any work when Ray is missing
     try:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
@@ -238,10 +325,19 @@ def main(argv=None) -> list[dict]:
     jobs = [(s, a, seed) for s in scenarios for a in run_agents for seed in seeds]
     todo = [j for j in jobs if j not in done]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
+    if args.backend == "ray":
+        results = run_jobs_ray(todo, overrides, args.cameras, args.workers, args.address or None)
+    else:
+        results = run_jobs(todo, overrides, args.cameras, args.workers)
+    written = set()
     with log.open("a") as fh:
-        for row in run_jobs(todo, overrides, args.cameras, args.workers):
+        for row in results:
+            key = (row["scenario"], row["agent"], row["seed"])
+            if key in written:  # never write an episode twice (a retried task reports once, but be sure)
+                continue
+            written.add(key)
             row.update(config=config_key, metric_version=METRIC_VERSION)
-            done[(row["scenario"], row["agent"], row["seed"])] = row
+            done[key] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()
             bar.set_postfix(agent=row["agent"], scenario=row["scenario"],
