@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -229,7 +230,13 @@ def main(argv=None) -> dict:
               "targets": TARGETS, "args": dataclasses.asdict(args), "splits": results,
               "target_check": {"split": splits[-1], "rows": [dict(zip(("what", "value", "goal", "passed", "margin"),
                                                                       r)) for r in target_rows(results[splits[-1]])]}}
-    (out / "wm_eval.json").write_text(json.dumps(report, indent=2))
+    from editwm_env.provenance import provenance
+
+    report["provenance"] = provenance(config={"args": dataclasses.asdict(args), "model": config},
+                                      seeds={"splits": splits})
+    tmp = out / "wm_eval.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2, default=str))
+    os.replace(tmp, out / "wm_eval.json")
     print(f"wrote {out / 'wm_eval.json'}")
     return report
 

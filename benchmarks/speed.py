@@ -429,7 +429,10 @@ def main(argv=None) -> dict:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2, default=str))
+        from editwm_env.provenance import provenance
+
+        record = {**result, "provenance": provenance(config=dataclasses.asdict(args))}
+        tmp.write_text(json.dumps(record, indent=2, default=str))
         os.replace(tmp, out)
         print(f"wrote {out}")
     return result

@@ -147,9 +147,12 @@ def main(argv=None) -> list[dict]:
     print(f"load average after: {load1[0]:.2f} (above {os.cpu_count()} means other processes shared the cores)")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        from editwm_env.provenance import provenance
+
         Path(args.out).write_text(json.dumps({"args": dataclasses.asdict(args), "threads": torch.get_num_threads(),
                                               "torch": torch.__version__, "load_average": [load0[0], load1[0]],
-                                              "rows": rows}, indent=2))
+                                              "rows": rows, "provenance": provenance(dataclasses.asdict(args))},
+                                             indent=2, default=str))
     return rows
 
 
