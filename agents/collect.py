@@ -42,7 +42,6 @@ the shards. An interrupted-then-resumed collection is byte-identical to an unint
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -58,6 +57,7 @@ from safetensors import safe_open
 from safetensors.numpy import save_file
 from tqdm import tqdm
 
+from agents.cli import dataclass_cli
 from agents.presets import HISTORY_FRAMES, get_preset
 
 __all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
@@ -96,25 +96,6 @@ class Args:
     """Parallel worker processes (one episode each at a time). Does not change the data."""
     max_shards: int = 0
     """Stop after writing this many new shards (0: no limit), e.g. for time-boxed runs; rerun to continue."""
-
-
-def dataclass_cli(cls, argv=None):
-    """Parse ``argv`` into dataclass ``cls``: one ``--flag`` per field, its docstring as help (bools get
-    ``--x/--no-x``)."""
-    import ast
-    import inspect
-
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    docs = {a.target.id: b.value.value for a, b in zip(body, body[1:])
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
-    p = argparse.ArgumentParser(description=cls.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    for f in dataclasses.fields(cls):
-        name = "--" + f.name.replace("_", "-")
-        if isinstance(f.default, bool):
-            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
-        else:
-            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
-    return cls(**vars(p.parse_args(argv)))
 
 
 def shard_name(scenario: str, seed: int) -> str:

@@ -35,7 +35,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from agents import checkpoint
-from agents.collect import dataclass_cli
+from agents.cli import dataclass_cli
 from agents.dataset import frames_dataset, read_manifest, split_shards
 from agents.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)

@@ -26,7 +26,6 @@ expert is run for every seed where it is not among the agents).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -41,6 +40,7 @@ from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import BASELINES, Agent, make_agent
+from agents.cli import dataclass_cli
 from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
@@ -82,29 +82,7 @@ class Args:
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(description=Args.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    docs = _field_docs(Args)
-    for f in dataclasses.fields(Args):
-        name = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
-        else:
-            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
-    return Args(**vars(p.parse_args(argv)))
-
-
-def _field_docs(cls) -> dict:
-    """Field docstrings (the string literal under each field) of a dataclass, for --help."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(cls))
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
-            docs[a.target.id] = b.value.value
-    return docs
+    return dataclass_cli(Args, argv)
 
 
 def episode(env: gym.Env, agent: Agent, seed: int) -> dict:

@@ -27,12 +27,9 @@ Timings are wall-clock on a possibly shared machine: compare ratios from one run
 
 from __future__ import annotations
 
-import argparse
-import ast
 import copy
 import dataclasses
 import importlib.metadata
-import inspect
 import json
 import os
 import platform
@@ -47,6 +44,7 @@ from highway_env.road.road import Road
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
+from agents.cli import dataclass_parser
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
@@ -87,22 +85,8 @@ class Args:
     """--sweep compares the forecasts at every this many decisions."""
 
 
-def _field_docs(cls) -> dict:
-    """Field docstrings (the string literal under each field) of a dataclass, for --help."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {a.target.id: b.value.value for a, b in zip(body, body[1:])
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
-
-
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(description=Args.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    docs = _field_docs(Args)
-    for f in dataclasses.fields(Args):
-        name = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(name, action=argparse.BooleanOptionalAction, default=f.default, help=docs.get(f.name))
-        else:
-            p.add_argument(name, type=type(f.default), default=f.default, help=docs.get(f.name))
+    p = dataclass_parser(Args)
     args = Args(**vars(p.parse_args(argv)))
     try:
         [float(m) for m in args.sweep_margins.split(",")]
