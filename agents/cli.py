@@ -17,12 +17,18 @@ def field_docs(cls) -> dict[str, str]:
             if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
 
 
-def dataclass_parser(cls, description: str | None = None) -> argparse.ArgumentParser:
-    """An ArgumentParser with a ``--flag`` per field of ``cls`` (bools get ``--x / --no-x``), defaults shown."""
-    p = argparse.ArgumentParser(description=description or cls.__doc__,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps a module docstring's layout as the description, and shows every default."""
+
+
+def dataclass_parser(cls, description: str | None = None, exclude: tuple[str, ...] = ()) -> argparse.ArgumentParser:
+    """An ArgumentParser with a ``--flag`` per field of ``cls`` (bools get ``--x / --no-x``), defaults shown.
+    Fields in ``exclude`` get no flag (add them yourself, e.g. as a positional argument)."""
+    p = argparse.ArgumentParser(description=description or cls.__doc__, formatter_class=_HelpFormatter)
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
         name = "--" + f.name.replace("_", "-")
         text = docs.get(f.name, "").replace("%", "%%")  # argparse %-formats help strings
         if isinstance(f.default, bool):

@@ -17,13 +17,10 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
-import inspect
 import math
 import random
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +29,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
+from agents.cli import dataclass_parser
 from agents.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
                                 load_world_model, save_world_model)
 
@@ -359,28 +357,9 @@ STAGES = {
 }
 
 
-def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (CleanRL-style argument help)."""
-    lines, docs = inspect.getsource(cls).splitlines(), {}
-    for i, line in enumerate(lines[:-1]):
-        m = re.match(r"\s+(\w+): .*=", line)
-        if m and lines[i + 1].strip().startswith('"""'):
-            docs[m.group(1)] = lines[i + 1].strip().strip('"')
-    return docs
-
-
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("stage", choices=list(STAGES))
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        if f.name == "stage":
-            continue
-        flag, text = "--" + f.name.replace("_", "-"), f"{docs.get(f.name, '')} (default: {f.default})"
-        if f.type == "bool":
-            p.add_argument(flag, action="store_true", help=text)
-        else:
-            p.add_argument(flag, type={"int": int, "float": float}.get(f.type, str), default=f.default, help=text)
+    p = dataclass_parser(Args, __doc__, exclude=("stage",))
+    p.add_argument("stage", choices=list(STAGES), help="which stage to run")
     return Args(**vars(p.parse_args(argv)))
 
 

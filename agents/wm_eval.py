@@ -14,7 +14,6 @@ split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes impr
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -25,7 +24,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.train_world_model import STAGE_FILES, batches, field_docs, n_batches
+from agents.cli import dataclass_cli
+from agents.train_world_model import STAGE_FILES, batches, n_batches
 from agents.world_model import WorldModel, feature_errors, load_world_model
 
 __all__ = ["Args", "scene_errors", "summarise", "evaluate", "main", "CAMERAS", "TARGETS"]
@@ -199,15 +199,7 @@ def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = Tr
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag, text = "--" + f.name.replace("_", "-"), f"{docs.get(f.name, '')} (default: {f.default})"
-        if f.type == "bool":
-            p.add_argument(flag, action="store_true", help=text)
-        else:
-            p.add_argument(flag, type={"int": int}.get(f.type, str), default=f.default, help=text)
-    return Args(**vars(p.parse_args(argv)))
+    return dataclass_cli(Args, argv, __doc__)
 
 
 def main(argv=None) -> dict:

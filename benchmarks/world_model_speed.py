@@ -18,7 +18,6 @@ process make 2-thread calls many times slower).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -30,7 +29,7 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from agents.train_world_model import field_docs
+from agents.cli import dataclass_cli
 from agents.world_model import WorldModel, WorldModelConfig
 
 GOALS_MS = {"debug": 40.0, "default": 40.0, "paper": 100.0}
@@ -126,12 +125,7 @@ def print_table(rows: list[dict]) -> None:
 
 
 def parse_args(argv=None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        p.add_argument("--" + f.name.replace("_", "-"), type={"int": int}.get(f.type, str), default=f.default,
-                       help=f"{docs.get(f.name, '')} (default: {f.default})")
-    return Args(**vars(p.parse_args(argv)))
+    return dataclass_cli(Args, argv, __doc__)
 
 
 def main(argv=None) -> list[dict]:
