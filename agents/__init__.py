@@ -1,23 +1,48 @@
-"""Agents for EditWM-Env: one small interface (:class:`Agent`), baselines, and (later) the learned planners."""
+"""Agents for EditWM-Env: one small interface (:class:`Agent`), baselines, and the learned planners.
+
+The learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.learned) are imported lazily: by
+``make_agent(name, checkpoints=...)`` or on first access of their class names here, so importing ``agents`` for
+the baselines does not load the models.
+"""
 
 from agents.base import Agent
 from agents.baselines import (
     BASELINES,
+    LEARNED,
     ConstantVelocityAgent,
     ExpertAgent,
     KeepLaneAgent,
     OracleAgent,
     RandomAgent,
+    available_agents,
+    is_learned,
     make_agent,
 )
 
 __all__ = [
     "Agent",
     "BASELINES",
+    "LEARNED",
     "ExpertAgent",
     "OracleAgent",
     "ConstantVelocityAgent",
     "KeepLaneAgent",
     "RandomAgent",
+    "PlannerAgent",
+    "NoFutureAgent",
+    "NormalOnlyAgent",
+    "EditWMAgent",
+    "available_agents",
+    "is_learned",
     "make_agent",
 ]
+
+_LAZY = {"PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "LEARNED_AGENTS"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import agents.learned
+
+        return getattr(agents.learned, name)
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")

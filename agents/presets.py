@@ -27,6 +27,8 @@ class Preset:
     """Patch-encoder depth (per camera)."""
     wm_layers: int
     """Layers of the Normal transition Transformer."""
+    wm_width: int
+    """Width inside the world model's Transformers (its tokens stay d wide)."""
     correction_layers: int
     """Layers of the EditWM correction decoder."""
     scorer_layers: int
@@ -49,12 +51,15 @@ class Preset:
 
 
 PRESETS = {
-    "debug": Preset("debug", d=32, encoder_layers=1, wm_layers=1, correction_layers=1, scorer_layers=1, heads=2,
-                    image_height=32, image_width=64, episodes_per_scenario=2, episode_duration=6.0),
-    "default": Preset("default", d=128, encoder_layers=2, wm_layers=2, correction_layers=2, scorer_layers=2,
-                      heads=4, image_height=64, image_width=128, episodes_per_scenario=100, episode_duration=30.0),
-    "paper": Preset("paper", d=256, encoder_layers=4, wm_layers=4, correction_layers=3, scorer_layers=3, heads=8,
-                    image_height=64, image_width=128, episodes_per_scenario=800, episode_duration=30.0),
+    "debug": Preset("debug", d=32, encoder_layers=1, wm_layers=1, wm_width=32, correction_layers=1, scorer_layers=1,
+                    heads=2, image_height=32, image_width=64, episodes_per_scenario=2, episode_duration=6.0),
+    # default: a 64-wide, one-layer world model over the 128-wide tokens meets the 40 ms / 96-candidate CPU goal
+    # (benchmarks.world_model_speed); 128 wide and two layers took 357 ms
+    "default": Preset("default", d=128, encoder_layers=2, wm_layers=1, wm_width=64, correction_layers=1,
+                      scorer_layers=2, heads=4, image_height=64, image_width=128, episodes_per_scenario=100,
+                      episode_duration=30.0),
+    "paper": Preset("paper", d=256, encoder_layers=4, wm_layers=4, wm_width=256, correction_layers=3, scorer_layers=3,
+                    heads=8, image_height=64, image_width=128, episodes_per_scenario=800, episode_duration=30.0),
 }
 
 

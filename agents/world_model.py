@@ -10,7 +10,7 @@ H = 8 waypoints (0.5 .. 4 s), M = 4 transitions of two waypoints each, e = the (
         a~_m = a_m + mean(E_w(tau_{2m}), E_w(tau_{2m+1})) + T_m + A      A: action-type embedding
         S~_m = S_m + C_camera + C_slot + T_m
     Z^N = Z_t + P(S_M)                                        P zero-initialised: untrained, Z^N = Z_t
-    Q   = LN(Z^N) + P_S(S_M) + B_Q
+    Q   = LN(Z^N) + P_S(S_M) + B_Q                            (LN(Z^N) projected by P_Q when width < d)
     U   = TransformerDecoder(Q, [E_h(history) (L*N); E_tau(tau) (H); E_e(e) (1)])
     g   = sigmoid(P_g(U)) in (0, 1)^N,   dZ = B_Delta * tanh(P_J(U))    P_J zero-initialised: untrained, dZ = 0
     Z^E = Z^N + alpha * g * dZ
@@ -45,6 +45,9 @@ class WorldModelConfig:
 
     d: int = 128
     """Token width (the encoder's)."""
+    width: int = 0
+    """Model width inside both Transformers (0: d). Tokens enter through E_h / the query projection and leave
+    through P / P_J, so a narrower model still predicts d-wide tokens."""
     heads: int = 4
     """Attention heads."""
     wm_layers: int = 2
@@ -66,8 +69,9 @@ class WorldModelConfig:
     preset: str = "custom"
 
     def __post_init__(self):
-        if self.d % self.heads:
-            raise ValueError(f"d = {self.d} must be divisible by heads = {self.heads}")
+        if self.width < 0 or self.model_width % self.heads:
+            raise ValueError(f"model width {self.model_width} (width={self.width}, d={self.d}) must be positive "
+                             f"and divisible by heads = {self.heads}")
         if self.horizon % self.transitions:
             raise ValueError(f"horizon {self.horizon} must split evenly into {self.transitions} transitions")
 
@@ -76,11 +80,16 @@ class WorldModelConfig:
         """N: tokens per frame."""
         return self.views * self.slots
 
+    @property
+    def model_width(self) -> int:
+        """Width of the Transformers (``width`` or, when 0, ``d``)."""
+        return self.width or self.d
+
     @classmethod
     def from_preset(cls, name: str, **overrides) -> "WorldModelConfig":
         p = get_preset(name)
-        return cls(**{"d": p.d, "heads": p.heads, "wm_layers": p.wm_layers, "correction_layers": p.correction_layers,
-                      "preset": p.name, **overrides})
+        return cls(**{"d": p.d, "width": p.wm_width, "heads": p.heads, "wm_layers": p.wm_layers,
+                      "correction_layers": p.correction_layers, "preset": p.name, **overrides})
 
     @classmethod
     def from_dict(cls, d: dict) -> "WorldModelConfig":
@@ -155,7 +164,7 @@ class TokenEmbedding(nn.Module):
 
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
-        self.camera, self.slot = embedding(cfg.views, cfg.d), embedding(cfg.slots, cfg.d)
+        self.camera, self.slot = embedding(cfg.views, cfg.model_width), embedding(cfg.slots, cfg.model_width)
 
     def forward(self) -> torch.Tensor:
         return (self.camera[:, None] + self.slot[None]).flatten(0, 1)  # (N, d)
@@ -196,10 +205,11 @@ class HistoryEncoder(nn.Module):
 
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
-        self.inp = nn.Linear(cfg.d, cfg.d)
-        self.pos, self.time = TokenEmbedding(cfg), embedding(cfg.history, cfg.d)
-        self.blocks = nn.ModuleList(Block(cfg.d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.history_layers))
-        self.ln = nn.LayerNorm(cfg.d)
+        w = cfg.model_width
+        self.inp = nn.Linear(cfg.d, w)
+        self.pos, self.time = TokenEmbedding(cfg), embedding(cfg.history, w)
+        self.blocks = nn.ModuleList(Block(w, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.history_layers))
+        self.ln = nn.LayerNorm(w)
 
     def forward(self, z_hist: torch.Tensor) -> torch.Tensor:
         B, L, N, d = z_hist.shape
@@ -207,7 +217,7 @@ class HistoryEncoder(nn.Module):
         x = x.flatten(1, 2)  # (B, L*N, d)
         for block in self.blocks:
             x = block(x)
-        return self.ln(x[:, -N:])  # (B, N, d)
+        return self.ln(x[:, -N:])  # (B, N, w)
 
 
 class NormalPredictor(nn.Module):
@@ -215,7 +225,7 @@ class NormalPredictor(nn.Module):
 
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
-        d, self.cfg = cfg.d, cfg
+        d, self.cfg = cfg.model_width, cfg
         self.inputs = InputNorm(cfg)
         self.history = HistoryEncoder(cfg)
         self.action = mlp(cfg.horizon * 3 + EGO_DIM, d)  # E_a: a_0 from [tau; e]
@@ -224,7 +234,7 @@ class NormalPredictor(nn.Module):
         self.action_type = embedding(d)  # A: marks the action token
         self.pos = TokenEmbedding(cfg)  # camera + slot
         self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.wm_layers))  # D
-        self.ln_out, self.out = nn.LayerNorm(d), nn.Linear(d, d)  # P
+        self.ln_out, self.out = nn.LayerNorm(d), nn.Linear(d, cfg.d)  # P: model width -> token width
 
     def encode_history(self, z_hist: torch.Tensor) -> torch.Tensor:
         """S_0 (B, N, d) from z_hist (B, L, N, d)."""
@@ -240,10 +250,11 @@ class NormalPredictor(nn.Module):
 
     def rollout(self, z_hist: torch.Tensor, ego: torch.Tensor, traj: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Z^N (B, K, N, d) and S_M (B, K, N, d) for z_hist (B, L, N, d), ego (B, 8), traj (B, K, H, 3)."""
+        """Z^N (B, K, N, d) and S_M (B, K, N, w) for z_hist (B, L, N, d), ego (B, 8), traj (B, K, H, 3);
+        w is the model width."""
         check_inputs(self.cfg, z_hist, ego, traj)
         B, K = traj.shape[:2]
-        N, d = self.cfg.tokens, self.cfg.d
+        N, d = self.cfg.tokens, self.cfg.model_width
         ego, traj = self.inputs(ego, traj)
         s0 = self.encode_history(z_hist)  # (B, N, d), once per scene
         a, pairs = self.embed_action(ego, traj)  # (B, K, d), (B, K, M, d)
@@ -268,18 +279,20 @@ class EditWMCorrection(nn.Module):
 
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
-        d, N, self.cfg = cfg.d, cfg.tokens, cfg
+        d, N, self.cfg = cfg.model_width, cfg.tokens, cfg
         self.inputs = InputNorm(cfg)
-        self.ln_q, self.P_S, self.B_Q = nn.LayerNorm(d), nn.Linear(d, d), embedding(N, d)
-        self.E_h, self.hist_pos, self.hist_time = nn.Linear(d, d), TokenEmbedding(cfg), embedding(cfg.history, d)
+        self.ln_q, self.P_S, self.B_Q = nn.LayerNorm(cfg.d), nn.Linear(d, d), embedding(N, d)
+        # LN(Z^N) enters at the model width through P_Q (the identity when width = d, as in the equations)
+        self.P_Q = nn.Identity() if d == cfg.d else nn.Linear(cfg.d, d, bias=False)
+        self.E_h, self.hist_pos, self.hist_time = nn.Linear(cfg.d, d), TokenEmbedding(cfg), embedding(cfg.history, d)
         self.E_tau, self.tau_index = mlp(3, d), embedding(cfg.horizon, d)
         self.E_e = mlp(EGO_DIM, d)
         self.ln_mem = nn.LayerNorm(d)
         self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.mlp_ratio, cross=True)
                                     for _ in range(cfg.correction_layers))
-        self.ln_out, self.P_g, self.P_J = nn.LayerNorm(d), nn.Linear(d, 1), nn.Linear(d, d)
+        self.ln_out, self.P_g, self.P_J = nn.LayerNorm(d), nn.Linear(d, 1), nn.Linear(d, cfg.d)
         self.register_buffer("kappa", torch.ones(N))  # gate-target scale, per token
-        self.register_buffer("B_Delta", torch.ones(N, d))  # jump bound, per token and channel
+        self.register_buffer("B_Delta", torch.ones(N, cfg.d))  # jump bound, per token and channel
         self.register_buffer("calibrated", torch.tensor(False))
 
     def set_calibration(self, kappa: torch.Tensor, B_Delta: torch.Tensor) -> None:
@@ -297,21 +310,21 @@ class EditWMCorrection(nn.Module):
         B, K = traj.shape[:2]
         h = self.E_h(z_hist) + self.hist_time[:, None] + self.hist_pos()  # (B, L, N, d)
         tau = self.E_tau(traj) + self.tau_index  # (B, K, H, d)
-        e = self.E_e(ego)[:, None, None].expand(B, K, 1, self.cfg.d)  # (B, K, 1, d)
+        e = self.E_e(ego)[:, None, None].expand(B, K, 1, self.cfg.model_width)  # (B, K, 1, w)
         return self.ln_mem(h.flatten(1, 2)), self.ln_mem(torch.cat([tau, e], dim=2))
 
     def correct(self, z_hist: torch.Tensor, ego: torch.Tensor, traj: torch.Tensor, z_N: torch.Tensor,
                 s_M: torch.Tensor, alpha: float | torch.Tensor = 1.0
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Z^E (B, K, N, d), gate g (B, K, N) and jump dZ (B, K, N, d) for Z^N, S_M (B, K, N, d)."""
+        """Z^E (B, K, N, d), gate g (B, K, N) and jump dZ (B, K, N, d) for Z^N (B, K, N, d), S_M (B, K, N, w)."""
         check_inputs(self.cfg, z_hist, ego, traj)
         B, K, N, d = z_N.shape
-        if s_M.shape != z_N.shape or traj.shape[1] != K:
+        if s_M.shape != (B, K, N, self.cfg.model_width) or traj.shape[1] != K:
             raise ValueError(f"z_N {tuple(z_N.shape)}, s_M {tuple(s_M.shape)} and traj {tuple(traj.shape)} must "
-                             "agree on (B, K, N, d)")
+                             f"agree on (B, K, N) with s_M {self.cfg.model_width} wide")
         ego, traj = self.inputs(ego, traj)
         memory = self.memory(z_hist, ego, traj)  # (B, L*N, d) per scene, (B, K, H+1, d) per candidate
-        x = self.ln_q(z_N) + self.P_S(s_M) + self.B_Q  # Q (B, K, N, d)
+        x = self.P_Q(self.ln_q(z_N)) + self.P_S(s_M) + self.B_Q  # Q (B, K, N, w)
         for block in self.blocks:
             x = block(x, memory)
         u = self.ln_out(x)  # U (B, K, N, d)
@@ -368,7 +381,8 @@ class WorldModel(nn.Module):
 def _init_weights(module: nn.Module) -> None:
     if isinstance(module, nn.Linear):  # nanoGPT's: N(0, 0.02), zero bias
         nn.init.normal_(module.weight, std=0.02)
-        nn.init.zeros_(module.bias)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
 
 
 # ---------------------------------------------------------------------------------------------------- losses

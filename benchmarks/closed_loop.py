@@ -22,6 +22,14 @@ makes the run exit non-zero beyond ``--max-failure-rate``), then ``episodes.csv`
 per scenario and agent: the NAVSIM-style means of the nine components and EPDMS (after the human filter), and
 the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
 expert is run for every seed where it is not among the agents).
+
+Learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.learned) load their weights from
+``--checkpoints`` (``--bf16`` for a bfloat16 world model), need the cameras at the encoder's image size, and add
+``decision_ms_mean`` / ``decision_ms_p90`` (the agent's own per-decision latency, from its ``latency_summary``) to
+their rows; their rows also record the resolved checkpoint directory and bf16, and a rerun only reuses rows made
+with the same ones::
+
+    python -m benchmarks.closed_loop --agents editwm,normal_only,nofuture,oracle --checkpoints checkpoints/default
 """
 
 from __future__ import annotations
@@ -39,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents import BASELINES, Agent, make_agent
+from agents import BASELINES, Agent, available_agents, is_learned, make_agent  # noqa: F401
 from agents.cli import dataclass_cli
 from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
@@ -56,7 +64,7 @@ class Args:
     """Closed-loop evaluation of agents on the same episodes."""
 
     agents: str = "expert,oracle,constant_velocity,keep_lane,random"
-    """Comma-separated agent names (see agents.BASELINES)."""
+    """Comma-separated agent names (see agents.available_agents(): the baselines and nofuture, normal_only, editwm)."""
     scenarios: str = "highway,merge,two_way"
     """Comma-separated scenarios: highway, merge, two_way."""
     num_seeds: int = 20
@@ -79,6 +87,10 @@ class Args:
     """Where episodes run: local (this process, or --workers spawned processes) or ray (Ray tasks)."""
     address: str = ""
     """Ray only: empty starts a local Ray with --workers CPUs; 'auto' or host:port connects to a running cluster."""
+    checkpoints: str = "checkpoints/default"
+    """Learned agents only: checkpoint root with encoder/, world_model/ and scorer/ (agents.planner)."""
+    bf16: bool = False
+    """Learned agents only: bfloat16 autocast in the world model."""
 
 
 def parse_args(argv=None) -> Args:
@@ -110,19 +122,25 @@ def make_env(scenario: str, agent: Agent, overrides: dict, cameras: bool) -> gym
 _WORKER_ENVS: dict = {}
 
 
-def run_job(job: tuple, overrides: dict, cameras: bool) -> dict:
-    """One (scenario, agent, seed) episode; envs are cached per process. Also the worker-process entry point."""
+def run_job(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | None = None) -> dict:
+    """One (scenario, agent, seed) episode; envs and agents are cached per process (keyed by everything they are
+    built from). Also the worker-process entry point. ``agent_kwargs`` (checkpoints, bf16) go to learned agents
+    only; their rows get ``decision_ms_mean`` / ``decision_ms_p90``."""
     scenario, name, seed = job
-    key = (scenario, name)
-    if key not in _WORKER_ENVS:
-        agent = make_agent(name)
-        _WORKER_ENVS[key] = (make_env(scenario, agent, overrides, cameras), agent)
-    env, agent = _WORKER_ENVS[key]
+    kwargs = dict(agent_kwargs or {}) if is_learned(name) else {}
+    key = (scenario, name, json.dumps(overrides, sort_keys=True), bool(cameras), json.dumps(kwargs, sort_keys=True))
     try:
+        if key not in _WORKER_ENVS:
+            agent = make_agent(name, **kwargs)
+            _WORKER_ENVS[key] = (make_env(scenario, agent, overrides, cameras), agent)
+        env, agent = _WORKER_ENVS[key]
         row = episode(env, agent, seed)
         bad = [k for k in (*COMPONENTS, "EPDMS") if not np.isfinite(row[k])]
         row["failed"] = bool(bad)
         row["error"] = f"non-finite {', '.join(bad)}" if bad else ""
+        if hasattr(agent, "latency_summary"):
+            total = agent.latency_summary()["total"]
+            row["decision_ms_mean"], row["decision_ms_p90"] = total["mean"], total["p90"]
     except Exception as e:  # counted and reported, never silently dropped (see --max-failure-rate)
         row = {"failed": True, "error": f"{type(e).__name__}: {e}", "wall_time": float("nan")}
         _WORKER_ENVS.pop(key, None)  # a fresh env for the next episode
@@ -136,17 +154,17 @@ def _init_worker() -> None:
     torch.set_num_threads(1)  # one core per worker
 
 
-def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int):
+def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, agent_kwargs: dict | None = None):
     """Yield finished rows, in completion order, from ``workers`` processes (or this one)."""
     if workers <= 1:
         for job in todo:
-            yield run_job(job, overrides, cameras)
+            yield run_job(job, overrides, cameras, agent_kwargs)
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        futures = [pool.submit(run_job, job, overrides, cameras) for job in todo]
+        futures = [pool.submit(run_job, job, overrides, cameras, agent_kwargs) for job in todo]
         for fut in as_completed(futures):
             yield fut.result()
 
@@ -162,22 +180,24 @@ def _import_ray():
     return ray
 
 
-def _ray_task(job: tuple, overrides: dict, cameras: bool) -> dict:
+def _ray_task(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | None = None) -> dict:
     """The body of one Ray task: one episode on one core (envs are cached per Ray worker process)."""
     import torch
 
     torch.set_num_threads(1)
-    return run_job(job, overrides, cameras)
+    return run_job(job, overrides, cameras, agent_kwargs)
 
 
 def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int, address: str | None = None,
-                 task=_ray_task):
+                 task=_ray_task, agent_kwargs: dict | None = None):
     """Yield finished rows, in completion order, from one Ray task per episode.
 
     Without ``address`` a local Ray with ``workers`` CPUs is started (and shut down at the end); with ``address``
     ('auto' or host:port) the command connects to a running cluster. If Ray is already initialised in this process
     (e.g. by a test or a notebook) that instance is used and left running. An episode whose task fails for good
     (its worker died more than ``RAY_MAX_RETRIES`` times) comes back as a failed row, never dropped.
+    ``agent_kwargs`` (learned agents' checkpoints / bf16) is passed to ``task`` as a 4th argument only when given,
+    so a ``task(job, overrides, cameras)`` keeps working for baselines.
     """
     ray = _import_ray()
     if not todo:
@@ -196,7 +216,8 @@ def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int
     try:
         remote = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES, retry_exceptions=False)(task)
         ov, cam = ray.put(overrides), cameras
-        pending = {remote.remote(job, ov, cam): job for job in todo}
+        extra = (agent_kwargs,) if agent_kwargs else ()
+        pending = {remote.remote(job, ov, cam, *extra): job for job in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -258,13 +279,41 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _check_learned(learned: list[str], scenarios: list[str], overrides: dict, args: Args) -> dict:
+    """Clear errors before any episode for learned agents (cameras off, checkpoints missing or not matching the
+    env's camera size); returns their constructor kwargs (the checkpoint root resolved to an absolute path, so
+    worker processes and Ray workers find it whatever their working directory)."""
+    from agents.learned import AGENT_VARIANTS, preflight
+
+    if not args.cameras or overrides.get("render_cameras") is False:
+        raise SystemExit(f"learned agents ({', '.join(learned)}) drive from the cameras: drop --no-cameras "
+                         "(and render_cameras=false in --config)")
+    for s in scenarios:
+        env = make_env(s, make_agent("keep_lane"), overrides, args.cameras)
+        cam = env.unwrapped.config.camera
+        env.close()
+        for a in learned:
+            try:
+                preflight(args.checkpoints, AGENT_VARIANTS[a], (cam.height, cam.width))
+            except (FileNotFoundError, ValueError, RuntimeError) as e:
+                raise SystemExit(f"agent {a}: {e}") from e
+    return {"checkpoints": str(Path(args.checkpoints).resolve()), "bf16": bool(args.bf16)}
+
+
+def _same_agent_setup(row: dict, agent_kwargs: dict | None) -> bool:
+    """A learned agent's finished row is reused only if it was made from the same checkpoints and bf16."""
+    if not is_learned(row["agent"]):
+        return True
+    return agent_kwargs is not None and all(row.get(k) == v for k, v in agent_kwargs.items())
+
+
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     for a in agents:
-        if a not in BASELINES:
-            raise SystemExit(f"unknown agent {a!r}; available: {', '.join(BASELINES)}")
+        if a not in available_agents():
+            raise SystemExit(f"unknown agent {a!r}; available: {', '.join(available_agents())}")
     for s in scenarios:
         if s not in SCENARIO_IDS:
             raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIO_IDS)}")
@@ -282,6 +331,8 @@ def main(argv=None) -> list[dict]:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
         raise SystemExit(f"--config must be a JSON object: {e}") from e
+    learned = [a for a in agents if is_learned(a)]
+    agent_kwargs = _check_learned(learned, scenarios, overrides, args) if learned else None
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -294,7 +345,7 @@ def main(argv=None) -> list[dict]:
                 r = json.loads(line)
                 # failed episodes are run again
                 if r.get("config") == config_key and r.get("metric_version") == METRIC_VERSION \
-                        and not r.get("failed"):
+                        and not r.get("failed") and _same_agent_setup(r, agent_kwargs):
                     done[(r["scenario"], r["agent"], r["seed"])] = r
     elif args.fresh and log.exists():
         log.unlink()
@@ -304,9 +355,10 @@ def main(argv=None) -> list[dict]:
     todo = [j for j in jobs if j not in done]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
     if args.backend == "ray":
-        results = run_jobs_ray(todo, overrides, args.cameras, args.workers, args.address or None)
+        results = run_jobs_ray(todo, overrides, args.cameras, args.workers, args.address or None,
+                               agent_kwargs=agent_kwargs)
     else:
-        results = run_jobs(todo, overrides, args.cameras, args.workers)
+        results = run_jobs(todo, overrides, args.cameras, args.workers, agent_kwargs)
     written = set()
     with log.open("a") as fh:
         for row in results:
@@ -315,6 +367,8 @@ def main(argv=None) -> list[dict]:
                 continue
             written.add(key)
             row.update(config=config_key, metric_version=METRIC_VERSION)
+            if is_learned(row["agent"]):
+                row.update(agent_kwargs or {})  # checkpoints (resolved) and bf16: part of the resume key
             done[key] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()

@@ -21,6 +21,8 @@ COMMANDS = [
     ("agents.train_encoder", "--preset"),
     ("agents.train_world_model", "--preset"),
     ("agents.wm_eval", "--checkpoint"),
+    ("agents.train_scorer", "--max-scenes"),
+    ("agents.pipeline", "--stages"),
 ]
 
 

@@ -89,6 +89,25 @@ def test_shapes_and_untrained_identities():
     assert model.predict(z_hist, ego, traj).shape == (2, 5, 64, 16)
 
 
+def test_narrow_model_width_predicts_full_width_tokens():
+    """width < d: the Transformers run narrower, the tokens in and out stay d wide, and the identities hold."""
+    cfg = dataclasses.replace(TINY, width=8)
+    model = WorldModel(cfg).eval()
+    z_hist, ego, traj = inputs(cfg)
+    z_N, s_M = model.normal.rollout(z_hist, ego, traj)
+    assert z_N.shape == (2, 5, 64, 16) and s_M.shape == (2, 5, 64, 8)
+    assert torch.equal(z_N, z_hist[:, -1:].expand_as(z_N))
+    torch.manual_seed(3)
+    for p in model.parameters():
+        p.data.normal_(0, 0.1)
+    with torch.no_grad():
+        z_N = model.predict(z_hist, ego, traj, corrected=False)
+        z_E = model.predict(z_hist, ego, traj, alpha=1.0)
+        assert z_E.shape == (2, 5, 64, 16) and not torch.equal(z_E, z_N)
+        assert torch.equal(model.predict(z_hist, ego, traj, alpha=0.0), z_N)
+    assert sum(p.numel() for p in model.parameters()) < sum(p.numel() for p in WorldModel(TINY).parameters())
+
+
 def test_input_errors_say_what_was_expected():
     model = WorldModel(TINY)
     z_hist, ego, traj = inputs(TINY)

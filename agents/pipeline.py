@@ -1,0 +1,213 @@
+"""Regenerate everything from scratch with the project's own commands: data, encoder, world model, scorers,
+evaluations. Every stage is one of the documented commands (printed before it runs, so any stage can be rerun by
+hand), every stage resumes, and a stage that finished with the same command line is skipped (``--force`` reruns it;
+``<root>/pipeline/<stage>.json`` records what finished).
+
+    python -m agents.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
+    python -m agents.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
+    python -m agents.pipeline --preset default --stages eval    # only the evaluations
+
+Stages, in order (``--stages`` takes a comma-separated subset or a group: data, encoder, world_model, scorer, eval):
+
+    collect          python -m agents.collect             -> <data>/manifest.json
+    encoder          python -m agents.train_encoder       -> <root>/encoder/encoder.safetensors (+ features/)
+    normal           python -m agents.train_world_model normal
+    calibrate        python -m agents.train_world_model calibrate
+    editwm           python -m agents.train_world_model editwm   -> <root>/world_model/editwm.safetensors
+    scorer_nofuture  python -m agents.train_scorer nofuture      -> <root>/scorer/nofuture.safetensors
+    scorer_normal    python -m agents.train_scorer normal
+    scorer_editwm    python -m agents.train_scorer editwm
+    wm_eval          python -m agents.wm_eval                     -> <runs>/wm_eval/wm_eval.json
+    open_loop        python -m benchmarks.open_loop               -> <runs>/open_loop/
+    closed_loop      python -m benchmarks.closed_loop             -> <runs>/closed_loop/
+    compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
+
+The settings that made the shipped ``checkpoints/default`` are this module's defaults for ``--preset default``
+(``SETTINGS``); seeds are the commands' defaults (0).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import shlex
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.cli import dataclass_cli
+
+__all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
+
+# per preset: the budgets used for the shipped checkpoints (default) and for the fast end-to-end run (debug)
+SETTINGS = {
+    "debug": {"encoder_steps": 200, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
+              "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 0,
+              "closed_loop_seeds": 1, "eval_max_scenes": 0},
+    # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
+    # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
+    # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
+    # cores), so the default adapts on a fixed 2000-scene subset of the fitting split
+    "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 4,
+                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 2000,
+                "adapt_max_val_scenes": 500, "closed_loop_seeds": 10, "eval_max_scenes": 0},
+    "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
+              "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
+              "closed_loop_seeds": 20, "eval_max_scenes": 0},
+}
+
+GROUPS = {
+    "data": ["collect"],
+    "encoder": ["encoder"],
+    "world_model": ["normal", "calibrate", "editwm"],
+    "scorer": ["scorer_nofuture", "scorer_normal", "scorer_editwm"],
+    "eval": ["wm_eval", "open_loop", "closed_loop", "compare"],
+}
+ORDER = [s for g in GROUPS.values() for s in g]
+
+
+@dataclass
+class Args:
+    """Run the whole EditWM pipeline (or some stages of it) with the project's own commands."""
+
+    preset: str = "debug"
+    """debug | default | paper: model sizes (agents.presets) and the budgets of SETTINGS."""
+    data: str = ""
+    """Collection directory (default: data/<preset>)."""
+    root: str = ""
+    """Checkpoint root (default: checkpoints/<preset>): encoder/, world_model/, scorer/."""
+    runs: str = ""
+    """Evaluation output directory (default: runs/<preset>)."""
+    stages: str = "all"
+    """Comma-separated stages or groups (data, encoder, world_model, scorer, eval), or 'all'."""
+    force: bool = False
+    """Rerun finished stages (each still resumes from its own last checkpoint)."""
+    workers: int = 1
+    """Worker processes for collection and closed-loop evaluation."""
+    threads: int = 0
+    """torch threads for the training stages (0: torch's default)."""
+    closed_loop_seeds: int = 0
+    """Closed-loop episodes per scenario and agent (0: the preset's setting)."""
+    collect_config: str = "{}"
+    """JSON environment overrides for the collection (e.g. a shorter scene for smoke runs)."""
+    closed_loop_config: str = "{}"
+    """JSON environment overrides for the closed-loop evaluation."""
+    dry_run: bool = False
+    """Print the commands without running them."""
+
+
+def _paths(args: Args) -> tuple[Path, Path, Path]:
+    return (Path(args.data or f"data/{args.preset}"), Path(args.root or f"checkpoints/{args.preset}"),
+            Path(args.runs or f"runs/{args.preset}"))
+
+
+def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
+    """stage -> (module, argv, output whose existence marks the stage done)."""
+    if args.preset not in SETTINGS:
+        raise SystemExit(f"unknown preset {args.preset!r}; available: {', '.join(SETTINGS)}")
+    s = SETTINGS[args.preset]
+    data, root, runs = _paths(args)
+    feats, wm, sc = root / "encoder" / "features", root / "world_model", root / "scorer"
+    common = ["--data", str(data), "--features", str(feats), "--preset", args.preset]
+    threads = ["--threads", str(args.threads)] if args.threads else []
+    seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
+    enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
+           "--steps", str(s["encoder_steps"]), *threads]
+    cmds = {
+        "collect": ("agents.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
+                                       "--config", args.collect_config], data / "manifest.json"),
+        "encoder": ("agents.train_encoder", enc, root / "encoder" / "metrics.json"),
+        "normal": ("agents.train_world_model", ["normal", *common, "--out", str(wm),
+                                                "--epochs", str(s["normal_epochs"]), *threads],
+                   wm / "normal.safetensors"),
+        "calibrate": ("agents.train_world_model", ["calibrate", *common, "--out", str(wm), *threads],
+                      wm / "calibrated.safetensors"),
+        "editwm": ("agents.train_world_model", ["editwm", *common, "--out", str(wm),
+                                                "--epochs", str(s["editwm_epochs"]), *threads],
+                   wm / "editwm.safetensors"),
+        "wm_eval": ("agents.wm_eval", ["--data", str(data), "--features", str(feats), "--checkpoint", str(wm),
+                                       "--out", str(runs / "wm_eval")], runs / "wm_eval" / "wm_eval.json"),
+        "open_loop": ("benchmarks.open_loop", ["--data", str(data), "--features", str(feats),
+                                               "--checkpoints", str(root), "--out", str(runs / "open_loop")]
+                      + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
+                      runs / "open_loop" / "open_loop.json"),
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", "nofuture,normal_only,editwm,constant_velocity,oracle",
+                                                   "--num-seeds", str(seeds), "--checkpoints", str(root),
+                                                   "--workers", str(args.workers), "--config",
+                                                   args.closed_loop_config, "--out", str(runs / "closed_loop")],
+                        runs / "closed_loop" / "summary.json"),
+        "compare": ("benchmarks.compare", [str(runs / "closed_loop"), "--agents",
+                                           "editwm,normal_only,nofuture,constant_velocity,oracle",
+                                           "--pairs", "editwm-normal_only,editwm-nofuture",
+                                           "--out", str(runs / "closed_loop" / "compare")],
+                    runs / "closed_loop" / "compare" / "compare.json"),
+    }
+    for variant in ("nofuture", "normal", "editwm"):
+        kind = "nofuture" if variant == "nofuture" else "adapt"
+        argv = [variant, *common, "--out", str(sc), "--world-model", str(wm / "editwm.safetensors"),
+                "--epochs", str(s[f"{kind}_epochs"]), *threads]
+        if s[f"{kind}_max_scenes"]:
+            argv += ["--max-scenes", str(s[f"{kind}_max_scenes"])]
+        if kind == "adapt" and s.get("adapt_max_val_scenes"):
+            argv += ["--max-val-scenes", str(s["adapt_max_val_scenes"])]
+        cmds[f"scorer_{variant}"] = ("agents.train_scorer", argv, sc / f"{variant}.safetensors")
+    if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
+        cmds["encoder"] = ("agents.train_encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
+                           root / "encoder" / "metrics.json")
+    return {k: cmds[k] for k in ORDER}
+
+
+def selected(stages: str) -> list[str]:
+    if stages == "all":
+        return list(ORDER)
+    out = []
+    for name in (x.strip() for x in stages.split(",") if x.strip()):
+        if name in GROUPS:
+            out += GROUPS[name]
+        elif name in ORDER:
+            out.append(name)
+        else:
+            raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(ORDER)}; groups: {', '.join(GROUPS)}")
+    return [s for s in ORDER if s in out]
+
+
+def _run(module: str, argv: list[str]) -> None:
+    print(f"\n$ python -m {module} {shlex.join(argv)}", flush=True)
+    importlib.import_module(module).main(argv)
+
+
+def main(argv=None) -> dict[str, float]:
+    args = dataclass_cli(Args, argv, description=__doc__)
+    cmds = stage_commands(args)
+    timings: dict[str, float] = {}
+    marks = _paths(args)[1] / "pipeline"
+    for stage in selected(args.stages):
+        module, stage_argv, output = cmds[stage]
+        mark = marks / f"{stage}.json"
+        record = {"module": module, "argv": stage_argv}
+        if not args.force and output.exists() and mark.is_file() and json.loads(mark.read_text()) == record:
+            print(f"[{stage}] done ({output}; --force reruns it)")
+            continue
+        if args.dry_run:
+            print(f"[{stage}] python -m {module} {shlex.join(stage_argv)}")
+            continue
+        t0 = time.perf_counter()
+        _run(module, stage_argv)
+        if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
+            _run(module, stage_argv + ["--cache-only"])
+        if not output.exists():
+            raise SystemExit(f"[{stage}] finished without writing {output}")
+        timings[stage] = time.perf_counter() - t0
+        marks.mkdir(parents=True, exist_ok=True)
+        tmp = mark.with_suffix(".tmp")
+        tmp.write_text(json.dumps({**record}, indent=1))
+        os.replace(tmp, mark)  # the stage counts as done only once it returned and wrote its output
+        print(f"[{stage}] {timings[stage]:.0f} s")
+    if timings:
+        print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()))
+    return timings
+
+
+if __name__ == "__main__":
+    main()

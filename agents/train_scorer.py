@@ -1,0 +1,460 @@
+r"""Stages 3 and 4 of DESIGN.md's staged learning: the nine-head scorer without futures, then adapted on futures.
+
+    python -m agents.train_scorer nofuture --data data/default --features checkpoints/default/encoder/features \
+        --preset default --out checkpoints/default/scorer
+    python -m agents.train_scorer normal --world-model checkpoints/default/world_model/editwm.safetensors ...
+    python -m agents.train_scorer editwm --world-model checkpoints/default/world_model/editwm.safetensors ...
+
+* ``nofuture`` (stage 3) trains the scorer on the current scene only (``futures=None``), BCE per component against
+  every candidate's own filtered sub-scores (``labels``, NaN masked), all K candidates of a scene in one step.
+* ``normal`` / ``editwm`` (stage 4) start from ``<out>/nofuture.safetensors`` with a fresh future branch (P_f zero,
+  so the scorer starts exactly as the no-future one) and adapt it on the futures of the frozen world model:
+  ``Z^N`` (normal) or ``Z^E`` (editwm). Both read the same data, labels, seed, subset and schedule: they differ only
+  in the futures.
+
+Validation after every epoch: the loss and the open-loop quality of the selection, the mean over validation scenes
+of ``epdms[argmax predicted score]`` (with the oracle ``max epdms``, the pool mean and the expert for reference).
+The best checkpoint has the highest selected EPDMS (ties: the lower loss).
+
+Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint):
+
+* ``nofuture.safetensors``, ``normal.safetensors``, ``editwm.safetensors``: best-validation scorers, config
+  ``{"scorer": asdict(ScorerConfig), "variant", "stage" (3 | 4), "preset", "epoch", "metrics", "args"}`` and, for
+  stage 4, ``"world_model"`` (its path), ``"world_model_sha256"`` (first 16 hex of the file's SHA-256),
+  ``"world_model_alpha"``, ``"nofuture"`` and ``"nofuture_sha256"`` (the pretrained checkpoint it started from);
+* ``<stage>_last.safetensors``: weights + AdamW state + epoch + history; rerunning a stage continues from it
+  (``--fresh`` starts over);
+* ``<stage>_loss.png``: loss and validation curves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import math
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, Dataset, Subset
+from tqdm import tqdm
+
+from agents import checkpoint
+from agents.cli import dataclass_parser
+from agents.presets import get_preset
+from agents.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
+from agents.world_model import WorldModel, load_world_model
+
+__all__ = ["Args", "STAGES", "STAGE_FILES", "Setup", "setup", "train", "evaluate", "open_datasets", "main",
+           "file_fingerprint", "seed_everything"]
+
+STAGES = ("nofuture", "normal", "editwm")
+STAGE_FILES = {s: f"{s}.safetensors" for s in STAGES}
+STAGE_NUMBER = {"nofuture": 3, "normal": 4, "editwm": 4}
+BATCH_KEYS = ("z_hist", "ego", "candidates", "labels", "epdms")  # what a step reads; expert_epdms if present
+PRINTED = ("train/loss", "val/loss", "val/selected_epdms", "val/oracle_epdms")
+
+
+@dataclass
+class Args:
+    """Train one stage of the scorer."""
+
+    stage: str = "nofuture"
+    """nofuture (stage 3) | normal | editwm (stage 4)."""
+    data: str = "data/default"
+    """Collection directory (agents.collect)."""
+    features: str = "checkpoints/default/encoder/features"
+    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    preset: str = "default"
+    """Model sizes (agents.presets): debug | default | paper."""
+    out: str = "checkpoints/default/scorer"
+    """Output directory of every stage's checkpoints and plots (stage 4 reads nofuture.safetensors here)."""
+    world_model: str = "checkpoints/default/world_model/editwm.safetensors"
+    """Frozen world model of stage 4 (agents.train_world_model editwm); normal uses its Normal predictor."""
+    epochs: int = 10
+    """Training epochs; a rerun with more epochs continues."""
+    batch_size: int = 16
+    """Scenes per step (all K candidates of each)."""
+    lr: float = 2e-4
+    """AdamW learning rate."""
+    weight_decay: float = 0.01
+    """AdamW weight decay (matrices only; biases, norms and embeddings of dim < 2 undecayed)."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip."""
+    seed: int = 0
+    """Seeds the initialisation, the fit subset and the shuffling (epoch e uses seed + e)."""
+    max_scenes: int = 0
+    """Cap on fitting scenes per epoch (0: all): a fixed subset drawn with the seed, the same every epoch."""
+    max_val_scenes: int = 0
+    """Cap on validation scenes (0: all): a fixed, evenly spaced subset."""
+    fit_split: str = "fit"
+    val_split: str = "val"
+    num_workers: int = 0
+    """DataLoader workers."""
+    threads: int = 0
+    """torch intra-op threads (0: torch's default, one per core)."""
+    device: str = "cpu"
+    """cpu | cuda (or cuda:N)."""
+    bf16: bool = False
+    """Run the frozen world model under bfloat16 autocast (CPU or CUDA) when producing futures."""
+    fresh: bool = False
+    """Ignore a ``<stage>_last`` checkpoint and start the stage over."""
+    max_batches: int = 0
+    """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def file_fingerprint(path: str | Path) -> str:
+    """First 16 hex digits of the SHA-256 of a file's bytes: ties a scorer to the exact checkpoint it read."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------------------------ data
+def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
+    """SceneDatasets (features, no images) of ``splits``; tests replace this function to inject datasets."""
+    from agents.dataset import SceneDataset
+
+    if not Path(args.features).is_dir():
+        raise FileNotFoundError(f"feature directory {args.features} not found: cache the encoder features with "
+                                f"`python -m agents.train_encoder --data {args.data} --cache-only` (or pass "
+                                "--features)")
+    return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+
+
+def fit_subset(ds: Dataset, args: Args) -> Dataset:
+    """At most ``max_scenes`` scenes, drawn once with the seed (the same subset every epoch and every stage)."""
+    if not args.max_scenes or args.max_scenes >= len(ds):
+        return ds
+    idx = torch.randperm(len(ds), generator=torch.Generator().manual_seed(args.seed))[:args.max_scenes]
+    return Subset(ds, sorted(idx.tolist()))
+
+
+def val_subset(ds: Dataset, args: Args) -> Dataset:
+    """At most ``max_val_scenes`` evenly spaced scenes (a fixed subset, independent of the seed)."""
+    n, m = len(ds), args.max_val_scenes
+    if not m or m >= n:
+        return ds
+    return Subset(ds, ((torch.arange(m) * n) // m).tolist())
+
+
+def check_dataset(ds: Dataset, split: str, cfg: ScorerConfig, args: Args, wm: WorldModel | None = None) -> None:
+    """The first item has the keys and shapes the scorer (and the world model) expect; else a ValueError saying
+    what arrived and what to change."""
+    if len(ds) == 0:
+        raise ValueError(f"the {split!r} split of {args.data} holds no scenes")
+    item = ds[0]
+    missing = [k for k in BATCH_KEYS if k not in item]
+    if missing:
+        raise ValueError(f"{split} scenes lack {missing}: the scorer needs encoder features (z_hist, pass "
+                         f"--features) and labelled candidates (agents.collect)")
+    z, cand, labels, epdms = item["z_hist"], item["candidates"], item["labels"], item["epdms"]
+    if z.ndim != 3 or z.shape[1:] != (cfg.tokens, cfg.d):
+        raise ValueError(f"{split} features z_hist are {tuple(z.shape)} (L, N, d); the {args.preset!r} scorer "
+                         f"expects N = {cfg.tokens} tokens of width d = {cfg.d}: pass the --preset the encoder "
+                         f"was trained with, or re-cache the features")
+    K = cand.shape[0]
+    if cand.shape != (K, PLAN_STEPS, 3) or labels.shape != (K, len(COMPONENTS)) or epdms.shape != (K,):
+        raise ValueError(f"{split} scenes must hold candidates (K, {PLAN_STEPS}, 3), labels (K, 9), epdms (K,); "
+                         f"got {tuple(cand.shape)}, {tuple(labels.shape)}, {tuple(epdms.shape)}")
+    if item["ego"].shape != (cfg.ego_dim,):
+        raise ValueError(f"{split} ego must be ({cfg.ego_dim},), got {tuple(item['ego'].shape)}")
+    if wm is not None and z.shape[0] != wm.cfg.history:
+        raise ValueError(f"{split} scenes carry {z.shape[0]} history frames, the world model {args.world_model} "
+                         f"reads {wm.cfg.history}")
+
+
+def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
+    """Dicts of z_hist (B, L, N, d), ego (B, 8), candidates (B, K, 8, 3), labels (B, K, 9), epdms (B, K) (and
+    expert_epdms (B,) where the dataset has it) on args.device."""
+    gen = torch.Generator().manual_seed(args.seed + epoch)
+    loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
+    for i, b in enumerate(loader):
+        if i == n_batches(ds, args):
+            break
+        yield {k: b[k].to(args.device) for k in (*BATCH_KEYS, "expert_epdms") if k in b}
+
+
+def n_batches(ds: Dataset, args: Args) -> int:
+    n = math.ceil(len(ds) / args.batch_size)
+    return min(n, args.max_batches) if args.max_batches else n
+
+
+# ------------------------------------------------------------------------------------------------ models
+@dataclass
+class Setup:
+    """What a stage trains: the scorer (before any step), the frozen world model (stage 4) and the config saved
+    with every checkpoint of the stage."""
+
+    scorer: Scorer
+    world_model: WorldModel | None
+    config: dict
+
+
+def autocast(device: str, enabled: bool):
+    """bfloat16 autocast on ``device``'s type (cpu / cuda) when ``enabled``, else a no-op context."""
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
+
+
+def _pretrained(args: Args, cfg: ScorerConfig) -> tuple[Scorer, dict]:
+    path = Path(args.out) / STAGE_FILES["nofuture"]
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: stage {args.stage} adapts the pretrained no-future scorer; "
+                                f"train it first with `python -m agents.train_scorer nofuture --out {args.out} "
+                                f"--preset {args.preset}` (same --data / --features)")
+    state, config = checkpoint.load(path)
+    if config.get("variant") != "nofuture" or "scorer" not in config:
+        raise ValueError(f"{path} is not a no-future scorer checkpoint (variant {config.get('variant')!r})")
+    if config["scorer"] != dataclasses.asdict(cfg):
+        raise ValueError(f"{path} was trained with ScorerConfig {config['scorer']}, --preset {args.preset} gives "
+                         f"{dataclasses.asdict(cfg)}: pass the preset it was trained with")
+    return Scorer.from_pretrained_no_future(state, cfg), {"nofuture": str(path), "nofuture_sha256":
+                                                          file_fingerprint(path), "nofuture_epoch":
+                                                          config.get("epoch")}
+
+
+def _world_model(args: Args, cfg: ScorerConfig) -> tuple[WorldModel, dict]:
+    path = Path(args.world_model)
+    if not path.is_file():
+        raise FileNotFoundError(f"world model {path} not found: train it with `python -m agents.train_world_model "
+                                "editwm` (after normal and calibrate), or pass --world-model")
+    wm, wm_config, _ = load_world_model(path, args.device)
+    if (wm.cfg.d, wm.cfg.tokens) != (cfg.d, cfg.tokens):
+        raise ValueError(f"world model {path} predicts {wm.cfg.tokens} tokens of width d = {wm.cfg.d}, the "
+                         f"{args.preset!r} scorer reads {cfg.tokens} x {cfg.d}: pass the matching --preset or "
+                         "--world-model")
+    if args.stage == "editwm" and not bool(wm.correction.calibrated):
+        raise ValueError(f"world model {path} holds no calibrated EditWM correction, so its Z^E would equal Z^N; "
+                         "pass the output of `python -m agents.train_world_model editwm` (editwm.safetensors)")
+    wm.eval().requires_grad_(False)
+    return wm, {"world_model": str(path), "world_model_sha256": file_fingerprint(path),
+                "world_model_alpha": float(wm.alpha), "world_model_stage": wm_config.get("stage")}
+
+
+def setup(args: Args) -> Setup:
+    """Seeds, then builds the stage's scorer: fresh (nofuture) or the pretrained no-future scorer with a fresh
+    future branch, P_f zero (normal, editwm), with the frozen world model."""
+    if args.stage not in STAGES:
+        raise ValueError(f"stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
+    seed_everything(args.seed)
+    cfg = ScorerConfig.from_preset(get_preset(args.preset))
+    config = {"scorer": dataclasses.asdict(cfg), "variant": args.stage, "stage": STAGE_NUMBER[args.stage],
+              "preset": args.preset}
+    wm = None
+    if args.stage == "nofuture":
+        scorer = Scorer(cfg)
+    else:
+        scorer, info = _pretrained(args, cfg)
+        wm, wm_info = _world_model(args, cfg)
+        config.update(info, **wm_info)
+    return Setup(scorer.to(args.device), wm, config)
+
+
+def future_fn(wm: WorldModel | None, args: Args) -> Callable[[dict], Tensor | None]:
+    """batch -> each candidate's future tokens (B, K, N, d) from the frozen world model (Z^N for normal, Z^E for
+    editwm; float32), or None without a world model."""
+    if wm is None:
+        return lambda batch: None
+
+    def futures(batch: dict) -> Tensor:
+        with torch.no_grad(), autocast(args.device, args.bf16):
+            z = wm.predict(batch["z_hist"], batch["ego"], batch["candidates"], corrected=args.stage == "editwm")
+        z = z.float()  # (B, K, N, d)
+        if not bool(torch.isfinite(z).all()):
+            raise FloatingPointError(f"train_scorer {args.stage}: the world model {args.world_model} produced "
+                                     f"non-finite futures{' under bf16' if args.bf16 else ''}")
+        return z
+
+    return futures
+
+
+def make_optimizer(scorer: Scorer, args: Args) -> torch.optim.AdamW:
+    params = [p for p in scorer.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": args.weight_decay},
+              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=args.lr)
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+@torch.no_grad()
+def evaluate(scorer: Scorer, ds: Dataset, args: Args, futures: Callable[[dict], Tensor | None]) -> dict[str, float]:
+    """Validation loss (mean BCE over valid entries), per-component BCE, and the open-loop selection: mean over
+    scenes of epdms[argmax predicted score] (selected), max epdms (oracle), mean epdms (a random pick) and the
+    expert's EPDMS."""
+    scorer.eval()
+    loss_sum, count = 0.0, 0
+    comp_sum, comp_count = np.zeros(len(COMPONENTS)), np.zeros(len(COMPONENTS))
+    sums = {"selected_epdms": 0.0, "oracle_epdms": 0.0, "mean_epdms": 0.0, "expert_epdms": 0.0}
+    scenes, expert_scenes = 0, 0
+    for i, b in enumerate(batches(ds, args, shuffle=False)):
+        logits = scorer(b["candidates"], b["z_hist"][:, -1], b["ego"], futures(b))  # (B, K, 9)
+        loss, parts = scorer_loss(logits, b["labels"])
+        if not math.isfinite(loss.item()):
+            raise FloatingPointError(f"train_scorer {args.stage}: non-finite validation loss at batch {i}")
+        valid = (~torch.isnan(b["labels"])).sum(dim=(0, 1)).cpu().numpy()  # (9,)
+        loss_sum += loss.item() * valid.sum()
+        count += int(valid.sum())
+        comp_sum += np.nan_to_num(np.array([parts[c] for c in COMPONENTS])) * valid
+        comp_count += valid
+        pick = scorer.score(logits).argmax(dim=1)  # (B,)
+        epdms = b["epdms"]  # (B, K)
+        sums["selected_epdms"] += epdms.gather(1, pick[:, None]).sum().item()
+        sums["oracle_epdms"] += epdms.max(dim=1).values.sum().item()
+        sums["mean_epdms"] += epdms.mean(dim=1).sum().item()
+        if "expert_epdms" in b:
+            sums["expert_epdms"] += b["expert_epdms"].sum().item()
+            expert_scenes += len(epdms)
+        scenes += len(epdms)
+    if not scenes:
+        raise ValueError("no validation scenes")
+    metrics = {"val/loss": loss_sum / max(count, 1)}
+    metrics.update({f"val/{k}": v / scenes for k, v in sums.items() if k != "expert_epdms"})
+    if expert_scenes:
+        metrics["val/expert_epdms"] = sums["expert_epdms"] / expert_scenes
+    metrics.update({f"val/bce/{c}": (s / n if n else math.nan) for c, s, n in zip(COMPONENTS, comp_sum, comp_count)})
+    metrics["val/scenes"] = scenes
+    return metrics
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def save_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, state: dict, config: dict,
+                args: Args) -> None:
+    tensors, skeleton = checkpoint.flatten_state(opt.state_dict(), prefix="optim")
+    checkpoint.save(path, {**scorer.state_dict(), **tensors},
+                    {**config, **state, "optim": skeleton, "args": dataclasses.asdict(args)})
+
+
+def try_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: dict, args: Args) -> dict | None:
+    """Restores scorer weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
+    if args.fresh or not path.is_file():
+        return None
+    saved, last = checkpoint.load(path)
+    if last.get("scorer") != config["scorer"]:
+        raise ValueError(f"{path} was trained with ScorerConfig {last.get('scorer')}, not {config['scorer']}; "
+                         "use another --out or --fresh")
+    for key in ("nofuture_sha256", "world_model_sha256"):
+        if last.get(key) != config.get(key):
+            raise ValueError(f"{path} continues a run on another {key.replace('_sha256', '')} checkpoint "
+                             f"({last.get(key)}, now {config.get(key)}); rerun with --fresh")
+    own = scorer.state_dict()
+    scorer.load_state_dict({k: saved[k] for k in own})
+    opt.load_state_dict(checkpoint.unflatten_state({k: v for k, v in saved.items() if k not in own},
+                                                   last["optim"]))
+    print(f"resuming {path} at epoch {last['epoch']}")
+    return {k: last[k] for k in ("epoch", "best", "history")}
+
+
+def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    fig, (ax_loss, ax_sel) = plt.subplots(1, 2, figsize=(10, 4))
+    for name in ("train/loss", "val/loss"):
+        if name in history:
+            ax_loss.plot(range(1, len(history[name]) + 1), history[name], marker="o", label=name)
+    ax_loss.set(xlabel="epoch", ylabel="BCE", title=title, yscale="log")
+    for name, style in (("val/selected_epdms", "-o"), ("val/oracle_epdms", "--"), ("val/expert_epdms", ":"),
+                        ("val/mean_epdms", "-.")):
+        if name in history:
+            ax_sel.plot(range(1, len(history[name]) + 1), history[name], style, label=name)
+    ax_sel.set(xlabel="epoch", ylabel="EPDMS", title="open-loop selection (validation)")
+    for ax in (ax_loss, ax_sel):
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------ training
+def train(args: Args, fit: Dataset, val: Dataset) -> Path:
+    """One stage: epochs of BCE steps on ``fit`` (subset), validation on ``val`` (subset) after each, the best
+    checkpoint by selected EPDMS (ties: loss) and the last state for resuming. Returns the best checkpoint."""
+    run = setup(args)
+    scorer, config = run.scorer, run.config
+    cfg = scorer.cfg
+    for split, ds in ((args.fit_split, fit), (args.val_split, val)):
+        check_dataset(ds, split, cfg, args, run.world_model)
+    fit, val = fit_subset(fit, args), val_subset(val, args)
+    futures = future_fn(run.world_model, args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    best_path, last = out / STAGE_FILES[args.stage], out / f"{args.stage}_last.safetensors"
+    opt = make_optimizer(scorer, args)
+    state = try_resume(last, scorer, opt, config, args) or {"epoch": 0, "best": None, "history": {}}
+    for epoch in range(state["epoch"], args.epochs):
+        start = time.perf_counter()
+        scorer.train()
+        total, count = 0.0, 0
+        bar = tqdm(batches(fit, args, shuffle=True, epoch=epoch), total=n_batches(fit, args),
+                   desc=f"{args.stage} {epoch + 1}/{args.epochs}", leave=False)
+        for i, b in enumerate(bar):
+            z = futures(b)  # (B, K, N, d) or None; frozen world model, no gradient
+            logits = scorer(b["candidates"], b["z_hist"][:, -1], b["ego"], z)  # (B, K, 9)
+            loss, _ = scorer_loss(logits, b["labels"])  # NaN labels are masked inside
+            if not math.isfinite(loss.item()):
+                raise FloatingPointError(f"train_scorer {args.stage}: non-finite loss {loss.item()} at epoch "
+                                         f"{epoch + 1}, batch {i}: check the labels and features, or lower --lr")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            norm = torch.nn.utils.clip_grad_norm_(scorer.parameters(), args.grad_clip)
+            if not math.isfinite(norm.item()):
+                raise FloatingPointError(f"train_scorer {args.stage}: non-finite gradient norm at epoch "
+                                         f"{epoch + 1}, batch {i}")
+            opt.step()
+            total, count = total + loss.item(), count + 1
+            bar.set_postfix(loss=f"{total / count:.4f}")
+        metrics = {"train/loss": total / max(count, 1), **evaluate(scorer, val, args, futures)}
+        for k, v in metrics.items():
+            state["history"].setdefault(k, []).append(v)
+        state["epoch"] = epoch + 1
+        key = [metrics["val/selected_epdms"], -metrics["val/loss"]]  # higher is better, lexicographically
+        if state["best"] is None or key > state["best"]:
+            state["best"] = key
+            checkpoint.save(best_path, scorer.state_dict(), {**config, "epoch": epoch + 1, "metrics": metrics,
+                                                             "args": dataclasses.asdict(args)})
+        save_resume(last, scorer, opt, state, config, args)
+        plot_curves(state["history"], out / f"{args.stage}_loss.png", f"scorer {args.stage}: {args.preset}")
+        print(f"{args.stage} epoch {epoch + 1}/{args.epochs}: "
+              + ", ".join(f"{k} {metrics[k]:.4f}" for k in PRINTED)
+              + f", val/mean_epdms {metrics['val/mean_epdms']:.4f} ({time.perf_counter() - start:.0f} s)"
+              + (" *" if state["best"] == key else ""))
+    return best_path
+
+
+def parse_args(argv=None) -> Args:
+    p = dataclass_parser(Args, __doc__, exclude=("stage",))
+    p.add_argument("stage", choices=list(STAGES), help="which stage to run")
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> Path:
+    args = parse_args(argv)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    ds = open_datasets(args, [args.fit_split, args.val_split])
+    path = train(args, ds[args.fit_split], ds[args.val_split])
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    main()
