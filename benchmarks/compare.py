@@ -1,16 +1,33 @@
-"""Compare two closed-loop result directories (or their episodes.json files) episode by episode.
+"""Paired comparison of closed-loop results, episode by episode.
 
-    python -m benchmarks.compare runs/a runs/b [--metric EPDMS] [--agent-a editwm --agent-b normal]
+Two modes:
 
-Refuses to put numbers from different metric versions in one table. Pairs episodes by (scenario, seed); prints the
-mean of each side, the paired difference B - A with a 95 % bootstrap confidence interval, and how many pairs
-were found and missing.
+    # one result directory holding several agents (benchmarks.closed_loop --agents a,b,c ...)
+    python -m benchmarks.compare runs/x --agents editwm,normal_only,nofuture,constant_velocity \
+        --pairs editwm-normal_only,editwm-nofuture --out runs/x/compare
+
+    # two result directories (or their episodes.json files), one agent from each
+    python -m benchmarks.compare runs/a runs/b [--metrics EPDMS] [--agent-a normal --agent-b editwm]
+
+One directory: per scenario and over all scenarios, a table per agent of EPDMS and the nine components (mean over
+episodes with a 95 % percentile-bootstrap CI); for every pair ``A-B`` the paired per-episode difference A - B (paired
+by scenario + seed) of EPDMS and every component with its 95 % bootstrap CI; and, where an ``oracle`` or ``expert``
+agent is in the rows, the reference gap (reference EPDMS - agent EPDMS, paired the same way). With ``--out`` it
+writes ``compare.json`` (every number printed, plus provenance), ``agents.png`` (per-agent bars with CI whiskers,
+one panel per metric, grouped by scenario) and ``pair_<A>_vs_<B>.png`` (per-episode scatter, x = B's EPDMS, y = A's,
+the y = x line, coloured by scenario). Failed episodes (``failed`` rows) are counted per agent and left out.
+
+Two directories: the mean of each side, the paired difference B - A with a 95 % bootstrap CI, and how many pairs
+were found and missing (``--out`` also writes ``compare.json``).
+
+Both modes refuse to put numbers from different metric versions in one table.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -18,7 +35,14 @@ import numpy as np
 
 from editwm_env.metrics import COMPONENTS
 
-__all__ = ["load_rows", "paired_bootstrap", "compare", "main"]
+__all__ = ["load_rows", "bootstrap_ci", "bootstrap_means", "paired_bootstrap", "compare", "agent_table", "paired_stats",
+           "reference_gaps", "compare_agents", "plot_agents", "plot_pair", "parse_pairs", "main", "REFERENCES",
+           "ALL"]
+
+REFERENCES = ("oracle", "expert")  # privileged agents: the gap of every planner to them is reported
+ALL = "all"  # the scenario label of statistics over every scenario
+DEFAULT_METRICS = ("EPDMS", *COMPONENTS)
+_BOOTSTRAP_CELLS = 4_000_000  # resample indices drawn at once (bounds the memory of a bootstrap)
 
 
 def load_rows(path: str | Path) -> tuple[list[dict], str]:
@@ -36,17 +60,60 @@ def load_rows(path: str | Path) -> tuple[list[dict], str]:
     return rows, versions.pop()
 
 
-def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of paired differences ``diff (P,)``."""
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(diff), size=(n, len(diff)))
-    means = diff[idx].mean(axis=1)
+def bootstrap_ci(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``values (P,)``: ``n`` resamples of P values with replacement
+    from a generator seeded with ``seed``. (nan, nan) for an empty array. Resamples are drawn in chunks, so memory
+    stays bounded for long arrays."""
+    means = bootstrap_means(values, n, np.random.default_rng(seed))
+    if means is None:
+        return float("nan"), float("nan")
     lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
     return float(lo), float(hi)
 
 
+def bootstrap_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """Means (n,) of ``n`` resamples with replacement of ``values (P,)`` drawn from ``rng`` (in chunks of at most
+    a few million indices); None for an empty array."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1:
+        raise ValueError(f"values must be 1-D (P,), got shape {values.shape}")
+    if not len(values):
+        return None
+    chunk = max(1, _BOOTSTRAP_CELLS // len(values))
+    return np.concatenate([values[rng.integers(0, len(values), size=(min(chunk, n - i), len(values)))].mean(axis=1)
+                           for i in range(0, n, chunk)])  # (n,)
+
+
+def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of paired differences ``diff (P,)`` (see :func:`bootstrap_ci`)."""
+    return bootstrap_ci(diff, n, seed, level)
+
+
+def _index(rows: list[dict], agent: str) -> dict[tuple, dict]:
+    """Non-failed episodes of ``agent`` by (scenario, seed)."""
+    return {(r["scenario"], r["seed"]): r for r in rows if r["agent"] == agent and not r.get("failed")}
+
+
+def _values(index: dict[tuple, dict], keys: list[tuple], metric: str) -> np.ndarray:
+    return np.array([float(index[k].get(metric, np.nan)) for k in keys], dtype=np.float64)
+
+
+def _paired(a: dict[tuple, dict], b: dict[tuple, dict], keys: list[tuple], metric: str, n_boot: int) -> dict:
+    """Means of both sides and the paired difference ``b - a`` of ``metric`` over ``keys`` (pairs where either side
+    is non-finite are left out and counted)."""
+    va, vb = _values(a, keys, metric), _values(b, keys, metric)
+    ok = np.isfinite(va) & np.isfinite(vb)
+    va, vb = va[ok], vb[ok]
+    diff = vb - va
+    lo, hi = bootstrap_ci(diff, n_boot)
+    nan = float("nan")
+    return {"pairs": int(ok.sum()), "nonfinite": int((~ok).sum()), "a": float(va.mean()) if len(va) else nan,
+            "b": float(vb.mean()) if len(vb) else nan, "diff": float(diff.mean()) if len(diff) else nan,
+            "ci_low": lo, "ci_high": hi}
+
+
 def compare(rows_a: list[dict], rows_b: list[dict], agent_a: str, agent_b: str, metrics: list[str]) -> list[dict]:
-    """Paired statistics per scenario and metric for ``agent_b - agent_a``."""
+    """Paired statistics per scenario and metric for ``agent_b - agent_a`` (the two-directory mode)."""
     def index(rows, agent):
         return {(r["scenario"], r["seed"]): r for r in rows if r["agent"] == agent}
 
@@ -60,28 +127,237 @@ def compare(rows_a: list[dict], rows_b: list[dict], agent_a: str, agent_b: str, 
         for m in metrics:
             if not keys:
                 continue
-            va = np.array([float(a[k][m]) for k in keys])
-            vb = np.array([float(b[k][m]) for k in keys])
-            lo, hi = paired_bootstrap(vb - va)
-            out.append({"scenario": scenario, "metric": m, "pairs": len(keys), "unpaired": missing,
-                        "a": float(va.mean()), "b": float(vb.mean()), "diff": float((vb - va).mean()),
-                        "ci_low": lo, "ci_high": hi})
+            s = _paired(a, b, keys, m, 10_000)
+            out.append({"scenario": scenario, "metric": m, "pairs": s["pairs"], "unpaired": missing,
+                        "a": s["a"], "b": s["b"], "diff": s["diff"], "ci_low": s["ci_low"], "ci_high": s["ci_high"]})
     return out
 
 
-def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("a", help="closed-loop output directory (or episodes.json) A")
-    p.add_argument("b", help="closed-loop output directory (or episodes.json) B")
-    p.add_argument("--agent-a", default=None, help="agent of A (default: the only one, or required)")
-    p.add_argument("--agent-b", default=None, help="agent of B (default: the only one, or required)")
-    p.add_argument("--metrics", default="EPDMS," + ",".join(COMPONENTS), help="comma-separated row fields")
-    args = p.parse_args(argv)
-    rows_a, va = load_rows(args.a)
-    rows_b, vb = load_rows(args.b)
+# ------------------------------------------------------------------------------------------- one directory, N agents
+def _scenarios(rows: list[dict]) -> list[str]:
+    return sorted({r["scenario"] for r in rows})
+
+
+def agent_table(rows: list[dict], agents: list[str], metrics: list[str], n_boot: int = 10_000) -> list[dict]:
+    """Per (scenario, agent), scenario ``'all'`` last: episodes, failed, and per metric {mean, ci_low, ci_high}
+    over the agent's non-failed episodes (95 % percentile bootstrap of the mean)."""
+    out = []
+    for scenario in [*_scenarios(rows), ALL]:
+        for agent in agents:
+            rs = [r for r in rows if r["agent"] == agent and scenario in (ALL, r["scenario"])]
+            ok = [r for r in rs if not r.get("failed")]
+            entry = {"scenario": scenario, "agent": agent, "episodes": len(ok), "failed": len(rs) - len(ok)}
+            for m in metrics:
+                v = np.array([float(r.get(m, np.nan)) for r in ok], dtype=np.float64)
+                v = v[np.isfinite(v)]
+                lo, hi = bootstrap_ci(v, n_boot)
+                entry[m] = {"mean": float(v.mean()) if len(v) else float("nan"), "ci_low": lo, "ci_high": hi,
+                            "n": int(len(v))}
+            out.append(entry)
+    return out
+
+
+def paired_stats(rows: list[dict], agent_a: str, agent_b: str, metrics: list[str], n_boot: int = 10_000
+                 ) -> list[dict]:
+    """Paired per-episode differences ``agent_a - agent_b`` (by scenario + seed), per scenario and over all
+    (scenario ``'all'`` last), for every metric: pairs, unpaired, mean of A and of B, diff, 95 % bootstrap CI."""
+    a, b = _index(rows, agent_a), _index(rows, agent_b)
+    out = []
+    for scenario in [*_scenarios(rows), ALL]:
+        ka = {k for k in a if scenario in (ALL, k[0])}
+        kb = {k for k in b if scenario in (ALL, k[0])}
+        keys = sorted(ka & kb)
+        for m in metrics:
+            s = _paired(b, a, keys, m, n_boot)  # _paired gives its second argument minus its first: A - B
+            out.append({"scenario": scenario, "metric": m, "pairs": s["pairs"], "unpaired": len(ka ^ kb),
+                        "nonfinite": s["nonfinite"], "mean_a": s["b"], "mean_b": s["a"], "diff": s["diff"],
+                        "ci_low": s["ci_low"], "ci_high": s["ci_high"]})
+    return out
+
+
+def reference_gaps(rows: list[dict], agents: list[str], metric: str = "EPDMS", n_boot: int = 10_000) -> list[dict]:
+    """For every reference agent (oracle, expert) present in ``rows`` and every other agent of ``agents``: the paired
+    gap ``reference - agent`` of ``metric`` per scenario and over all, with its 95 % bootstrap CI."""
+    present = {r["agent"] for r in rows}
+    out = []
+    for ref in REFERENCES:
+        if ref not in present:
+            continue
+        for agent in agents:
+            if agent == ref:
+                continue
+            for s in paired_stats(rows, ref, agent, [metric], n_boot):
+                out.append({"reference": ref, "agent": agent, "scenario": s["scenario"], "metric": metric,
+                            "pairs": s["pairs"], "reference_mean": s["mean_a"], "agent_mean": s["mean_b"],
+                            "gap": s["diff"], "ci_low": s["ci_low"], "ci_high": s["ci_high"]})
+    return out
+
+
+def parse_pairs(text: str, agents: list[str]) -> list[tuple[str, str]]:
+    """'a-b,c-d' -> [('a', 'b'), ('c', 'd')]; every name must be one of ``agents`` (names hold no '-')."""
+    pairs = []
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        parts = item.split("-")
+        if len(parts) != 2 or not all(parts):
+            raise SystemExit(f"--pairs wants comma-separated A-B items (difference A - B), got {item!r}")
+        for name in parts:
+            if name not in agents:
+                raise SystemExit(f"pair {item!r}: agent {name!r} is not among the compared agents {agents}")
+        pairs.append((parts[0], parts[1]))
+    return pairs
+
+
+def default_pairs(agents: list[str]) -> list[tuple[str, str]]:
+    """editwm-normal_only and editwm-nofuture where those agents are there; else the first planner against every
+    other planner (references excluded)."""
+    wanted = [(a, b) for a, b in (("editwm", "normal_only"), ("editwm", "nofuture")) if a in agents and b in agents]
+    if wanted:
+        return wanted
+    planners = [a for a in agents if a not in REFERENCES]
+    return [(planners[0], b) for b in planners[1:]]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_agents(table: list[dict], metrics: list[str], path: Path) -> Path:
+    """One panel per metric: bars of every agent's mean, grouped by scenario (and 'all'), with 95 % CI whiskers."""
+    plt = _pyplot()
+    scenarios = list(dict.fromkeys(e["scenario"] for e in table))
+    agents = list(dict.fromkeys(e["agent"] for e in table))
+    cols = min(5, len(metrics))
+    rows = -(-len(metrics) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 1, 3.0 * rows), squeeze=False)
+    width = 0.8 / len(agents)
+    x = np.arange(len(scenarios))
+    for ax, m in zip(axes.flat, metrics):
+        for j, agent in enumerate(agents):
+            cells = [next(e for e in table if e["scenario"] == s and e["agent"] == agent)[m] for s in scenarios]
+            mean = np.array([c["mean"] for c in cells])
+            err = np.array([[c["mean"] - c["ci_low"] for c in cells], [c["ci_high"] - c["mean"] for c in cells]])
+            ax.bar(x + (j - (len(agents) - 1) / 2) * width, mean, width, yerr=np.nan_to_num(err), capsize=2,
+                   label=agent)
+        ax.set_xticks(x, scenarios, fontsize=8)
+        ax.set_title(m)
+        ax.set_ylim(0, 1.05)
+    for ax in list(axes.flat)[len(metrics):]:
+        ax.axis("off")
+    fig.suptitle("per-agent means over episodes, 95 % bootstrap CI")
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.legend(*axes.flat[0].get_legend_handles_labels(), loc="upper right", ncol=len(agents), fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_pair(rows: list[dict], agent_a: str, agent_b: str, path: Path, metric: str = "EPDMS") -> Path:
+    """Per-episode scatter of one pair: x = B's ``metric``, y = A's, the y = x line, coloured by scenario."""
+    plt = _pyplot()
+    a, b = _index(rows, agent_a), _index(rows, agent_b)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for scenario in _scenarios(rows):
+        keys = sorted(k for k in a if k in b and k[0] == scenario)
+        if keys:
+            ax.scatter(_values(b, keys, metric), _values(a, keys, metric), s=16, alpha=0.8, label=scenario)
+    ax.plot([0, 1], [0, 1], color="k", lw=1, label="y = x")
+    ax.set(xlabel=f"{agent_b} {metric}", ylabel=f"{agent_a} {metric}", xlim=(-0.02, 1.02), ylim=(-0.02, 1.02),
+           title=f"{agent_a} vs {agent_b}: one point per episode")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def compare_agents(rows: list[dict], agents: list[str], pairs: list[tuple[str, str]], metrics: list[str],
+                   n_boot: int = 10_000) -> dict:
+    """Every number of the one-directory mode: {"agents": agent_table, "pairs": {"A-B": paired_stats},
+    "gaps": reference_gaps}."""
+    return {"agents": agent_table(rows, agents, metrics, n_boot),
+            "pairs": {f"{a}-{b}": paired_stats(rows, a, b, metrics, n_boot) for a, b in pairs},
+            "gaps": reference_gaps(rows, agents, n_boot=n_boot)}
+
+
+def _fmt(v: float, width: int = 6) -> str:
+    return f"{v:{width}.3f}" if np.isfinite(v) else f"{'nan':>{width}s}"
+
+
+def print_agents(result: dict, metrics: list[str]) -> None:
+    print("\nPer agent: mean over episodes [95 % bootstrap CI of the mean]")
+    head = f"{metrics[0] + ' [95% CI]':>22s} " + " ".join(f"{m:>6s}" for m in metrics[1:])
+    print(f"{'scenario':9s} {'agent':18s} {'n':>4s} {'fail':>4s}  {head}")
+    for e in result["agents"]:
+        first = e[metrics[0]]
+        print(f"{e['scenario']:9s} {e['agent']:18s} {e['episodes']:>4d} {e['failed']:>4d}  "
+              f"{_fmt(first['mean'])} [{_fmt(first['ci_low'])},{_fmt(first['ci_high'])}] "
+              + " ".join(_fmt(e[m]["mean"]) for m in metrics[1:]))
+    for name, stats in result["pairs"].items():
+        a, b = name.split("-")
+        print(f"\nPaired {a} - {b} by (scenario, seed), 95 % bootstrap CI")
+        print(f"{'scenario':9s} {'metric':8s} {'pairs':>5s} {'A':>7s} {'B':>7s} {'A-B':>8s} {'95% CI':>19s}")
+        for s in stats:
+            print(f"{s['scenario']:9s} {s['metric']:8s} {s['pairs']:>5d} {_fmt(s['mean_a'], 7)} {_fmt(s['mean_b'], 7)} "
+                  f"{s['diff']:>+8.4f} [{s['ci_low']:+.4f}, {s['ci_high']:+.4f}]"
+                  + (f"  ({s['unpaired']} unpaired)" if s["unpaired"] else ""))
+    if result["gaps"]:
+        print("\nReference gap (reference - agent EPDMS), paired by (scenario, seed)")
+        for g in result["gaps"]:
+            print(f"{g['scenario']:9s} {g['reference']:7s} - {g['agent']:18s} {g['pairs']:>4d} pairs  "
+                  f"{g['gap']:+.4f} [{g['ci_low']:+.4f}, {g['ci_high']:+.4f}]")
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=float))
+    os.replace(tmp, path)
+
+
+def _agents_in(rows: list[dict]) -> list[str]:
+    return list(dict.fromkeys(r["agent"] for r in rows))
+
+
+def _one_directory(args, metrics: list[str]) -> dict:
+    rows, version = load_rows(args.dirs[0])
+    present = _agents_in(rows)
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()] if args.agents else present
+    for a in agents:
+        if a not in present:
+            raise SystemExit(f"agent {a!r} has no episodes in {args.dirs[0]}; present: {', '.join(present)}")
+    pairs = parse_pairs(args.pairs, agents) if args.pairs else default_pairs(agents)
+    result = compare_agents(rows, agents, pairs, metrics, args.bootstrap)
+    print(f"{args.dirs[0]}: metric version {version}, {len(rows)} rows, agents {', '.join(agents)}")
+    print_agents(result, metrics)
+    if args.out:
+        from editwm_env.provenance import provenance
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        plots = [plot_agents(result["agents"], metrics, out / "agents.png").name]
+        for a, b in pairs:
+            plots.append(plot_pair(rows, a, b, out / f"pair_{a}_vs_{b}.png").name)
+        record = provenance(config={"args": vars(args)}, seeds=sorted({r["seed"] for r in rows}))
+        _write_json(out / "compare.json", {**record, "source": {"path": str(args.dirs[0]), "metric_version": version},
+                                           "metrics": metrics, "pairs_order": [f"{a}-{b}" for a, b in pairs],
+                                           "bootstrap": {"resamples": args.bootstrap, "level": 0.95, "seed": 0},
+                                           **result, "plots": plots})
+        print(f"\nwrote {out / 'compare.json'} and {', '.join(plots)}")
+    return result
+
+
+def _two_directories(args, metrics: list[str]) -> list[dict]:
+    rows_a, va = load_rows(args.dirs[0])
+    rows_b, vb = load_rows(args.dirs[1])
     if va != vb:
-        raise SystemExit(f"refusing to compare metric versions {va!r} ({args.a}) and {vb!r} ({args.b}): "
+        raise SystemExit(f"refusing to compare metric versions {va!r} ({args.dirs[0]}) and {vb!r} ({args.dirs[1]}): "
                          "rerun one side with the same code")
 
     def only(rows, given, side):
@@ -91,14 +367,58 @@ def main(argv=None) -> list[dict]:
         return given or agents[0]
 
     agent_a, agent_b = only(rows_a, args.agent_a, "A"), only(rows_b, args.agent_b, "B")
-    stats = compare(rows_a, rows_b, agent_a, agent_b, [m.strip() for m in args.metrics.split(",") if m.strip()])
+    stats = compare(rows_a, rows_b, agent_a, agent_b, metrics)
     print(f"{agent_b} (B) - {agent_a} (A), metric version {va}, paired by (scenario, seed); 95 % bootstrap CI")
     print(f"{'scenario':9s} {'metric':8s} {'pairs':>5s} {'A':>7s} {'B':>7s} {'B-A':>8s} {'95% CI':>19s}")
     for s in stats:
         print(f"{s['scenario']:9s} {s['metric']:8s} {s['pairs']:>5d} {s['a']:>7.4f} {s['b']:>7.4f} "
               f"{s['diff']:>+8.4f} [{s['ci_low']:+.4f}, {s['ci_high']:+.4f}]"
               + (f"  ({s['unpaired']} unpaired)" if s["unpaired"] else ""))
+    if args.out:
+        from editwm_env.provenance import provenance
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_json(out / "compare.json", {**provenance(config={"args": vars(args)}),
+                                           "source": {"a": str(args.dirs[0]), "b": str(args.dirs[1]),
+                                                      "metric_version": va},
+                                           "agent_a": agent_a, "agent_b": agent_b, "stats": stats})
     return stats
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """The module docstring's layout as the description, and every default shown."""
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=_HelpFormatter)
+    p.add_argument("dirs", nargs="+", metavar="DIR",
+                   help="one closed-loop output directory (or episodes.json) with several agents, or two (A and B)")
+    p.add_argument("--agents", default=None,
+                   help="one directory: comma-separated agents to compare (default: every agent in the rows)")
+    p.add_argument("--pairs", default=None,
+                   help="one directory: comma-separated A-B pairs, difference A - B (default: editwm-normal_only,"
+                        "editwm-nofuture where present, else the first agent against each other planner)")
+    p.add_argument("--out", default=None, help="write compare.json (and, one directory, the plots) here")
+    p.add_argument("--agent-a", default=None, help="two directories: agent of A (default: the only one)")
+    p.add_argument("--agent-b", default=None, help="two directories: agent of B (default: the only one)")
+    p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated row fields")
+    p.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap resamples (percentile CI, seed 0)")
+    args = p.parse_args(argv)
+    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    if not metrics:
+        raise SystemExit("--metrics is empty")
+    if args.bootstrap < 1:
+        raise SystemExit("--bootstrap must be >= 1")
+    if len(args.dirs) == 1:
+        if args.agent_a or args.agent_b:
+            raise SystemExit("--agent-a / --agent-b are for two directories; with one, use --agents and --pairs")
+        return _one_directory(args, metrics)
+    if len(args.dirs) == 2:
+        if args.agents or args.pairs:
+            raise SystemExit("--agents / --pairs are for one directory; with two, use --agent-a and --agent-b")
+        return _two_directories(args, metrics)
+    raise SystemExit(f"give one result directory (several agents) or two (A and B), got {len(args.dirs)}")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,9 @@ COMMANDS = [
     ("agents.wm_eval", "--checkpoint"),
     ("agents.train_scorer", "--max-scenes"),
     ("agents.pipeline", "--stages"),
+    ("agents.learned", "--variant"),
+    ("benchmarks.open_loop", "--max-scenes"),
+    ("benchmarks.video", "--agents"),
 ]
 
 

@@ -45,3 +45,89 @@ def test_empty_results_are_an_error(tmp_path):
     (tmp_path / "e" / "episodes.json").write_text("[]")
     with pytest.raises(SystemExit, match="no episodes"):
         compare.load_rows(tmp_path / "e")
+
+
+# ------------------------------------------------------------------------------ one directory holding several agents
+METRICS = ["EPDMS", *compare.COMPONENTS]
+
+
+def _multi_agent_rows(seeds=6, failed_seed=None):
+    """normal_only: random values; editwm = normal_only + 0.1 on every metric of every episode; nofuture: noisy;
+    oracle: 1.0 everywhere. Two scenarios, the same seeds in each."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for scenario in ("highway", "merge"):
+        for seed in range(100, 100 + seeds):
+            base = {m: float(rng.uniform(0.0, 0.8)) for m in METRICS}
+            for agent, values in (("normal_only", base), ("editwm", {m: v + 0.1 for m, v in base.items()}),
+                                  ("nofuture", {m: float(np.clip(v + rng.normal(0, 0.1), 0, 1))
+                                                for m, v in base.items()}),
+                                  ("oracle", {m: 1.0 for m in METRICS})):
+                rows.append({"agent": agent, "scenario": scenario, "seed": seed, "metric_version": "v1",
+                             "failed": False, **values})
+    if failed_seed is not None:
+        rows.append({"agent": "nofuture", "scenario": "highway", "seed": failed_seed, "metric_version": "v1",
+                     "failed": True, "error": "RuntimeError: boom"})
+    return rows
+
+
+def test_one_directory_paired_differences_plots_and_json(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = _multi_agent_rows(failed_seed=999)
+    (run / "episodes.json").write_text(json.dumps(rows))
+    out = tmp_path / "cmp"
+    result = compare.main([str(run), "--agents", "editwm,normal_only,nofuture", "--pairs",
+                           "editwm-normal_only,editwm-nofuture", "--out", str(out), "--bootstrap", "2000"])
+    # a known paired difference: editwm = normal_only + 0.1 on every metric and episode
+    for s in result["pairs"]["editwm-normal_only"]:
+        assert s["diff"] == pytest.approx(0.1) and s["ci_low"] <= 0.1 + 1e-9 and s["ci_high"] >= 0.1 - 1e-9
+        assert s["pairs"] == (12 if s["scenario"] == compare.ALL else 6)
+    # a noisy difference: the mean matches a recomputation from the rows and lies inside its interval
+    idx = {(r["agent"], r["scenario"], r["seed"]): r for r in rows if not r["failed"]}
+    for s in result["pairs"]["editwm-nofuture"]:
+        keys = [k for k in idx if k[0] == "editwm" and s["scenario"] in (compare.ALL, k[1])]
+        diff = [idx[k][s["metric"]] - idx[("nofuture", *k[1:])][s["metric"]] for k in keys]
+        assert s["diff"] == pytest.approx(np.mean(diff)) and s["ci_low"] <= s["diff"] <= s["ci_high"]
+        assert s["ci_high"] - s["ci_low"] > 1e-3  # not a constant difference
+    # per-agent table: the failed episode is counted and left out; the mean matches the rows
+    cell = next(e for e in result["agents"] if e["agent"] == "nofuture" and e["scenario"] == "highway")
+    assert cell["episodes"] == 6 and cell["failed"] == 1
+    assert cell["EPDMS"]["mean"] == pytest.approx(np.mean([idx[("nofuture", "highway", s)]["EPDMS"]
+                                                           for s in range(100, 106)]))
+    assert cell["EPDMS"]["ci_low"] <= cell["EPDMS"]["mean"] <= cell["EPDMS"]["ci_high"]
+    # oracle present: the gap oracle - agent, paired
+    gap = next(g for g in result["gaps"] if g["agent"] == "editwm" and g["scenario"] == compare.ALL)
+    assert gap["reference"] == "oracle" and gap["pairs"] == 12
+    assert gap["gap"] == pytest.approx(1.0 - np.mean([r["EPDMS"] for r in rows if r["agent"] == "editwm"]))
+    # files
+    for name in ("agents.png", "pair_editwm_vs_normal_only.png", "pair_editwm_vs_nofuture.png"):
+        assert (out / name).stat().st_size > 5000, name
+    saved = json.loads((out / "compare.json").read_text())
+    assert saved["metric_version"] and saved["source"]["metric_version"] == "v1" and saved["git"] is not None
+    assert saved["pairs"]["editwm-normal_only"][0]["diff"] == pytest.approx(0.1)
+    assert {e["agent"] for e in saved["agents"]} == {"editwm", "normal_only", "nofuture"}
+
+
+def test_one_directory_defaults_and_errors(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "episodes.json").write_text(json.dumps(_multi_agent_rows(seeds=3)))
+    result = compare.main([str(run), "--metrics", "EPDMS", "--bootstrap", "200"])  # every agent, default pairs
+    assert set(result["pairs"]) == {"editwm-normal_only", "editwm-nofuture"}
+    assert {g["agent"] for g in result["gaps"]} == {"editwm", "normal_only", "nofuture"}
+    with pytest.raises(SystemExit, match="no episodes in"):
+        compare.main([str(run), "--agents", "editwm,ghost"])
+    with pytest.raises(SystemExit, match="A-B"):
+        compare.main([str(run), "--pairs", "editwm"])
+    with pytest.raises(SystemExit, match="not among the compared agents"):
+        compare.main([str(run), "--agents", "editwm,normal_only", "--pairs", "editwm-nofuture"])
+
+
+def test_bootstrap_in_chunks_matches_the_moments():
+    rng = np.random.default_rng(1)
+    x = rng.normal(0.3, 1.0, 3000)  # 3000 x 10 000 resample indices: drawn in chunks
+    lo, hi = compare.bootstrap_ci(x)
+    half = 1.96 * x.std() / np.sqrt(len(x))
+    assert lo == pytest.approx(x.mean() - half, abs=0.01) and hi == pytest.approx(x.mean() + half, abs=0.01)
+    assert np.isnan(compare.bootstrap_ci(np.array([]))[0])
