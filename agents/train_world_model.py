@@ -13,10 +13,31 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint
   validation over 0, 0.1, ..., 1: the world model the planner uses;
 * ``<stage>_last.safetensors`` weights + AdamW state + epoch + curves: rerunning a stage continues from it;
 * ``<stage>_loss.png``, ``editwm_alpha.png``.
+
+Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+
+    torchrun --nproc_per_node 2 -m agents.train_world_model normal --batch-size 32 ...          # 2 CPU processes
+    torchrun --nproc_per_node 8 -m agents.train_world_model editwm --device cuda --bf16 ...     # 8 GPUs, nccl
+
+* ``--batch-size`` is the GLOBAL batch: every process walks the same seeded scene order and takes its contiguous
+  share of each global batch, so N processes see what one process with the same ``--batch-size`` sees and train
+  the same model up to float rounding (tests/test_distributed.py: 2 processes against 1). The number of processes
+  does not change the run; to use more of them, raise the global batch (and the learning rate) yourself.
+* Validation sums (loss, MSE, cosine, the alpha sweep) are all-reduced over processes. Calibration: each process
+  computes the residuals of its share of the fitting split; the per-scene residual energies are gathered (the 80th
+  percentile needs all of them: S x N floats, small) and the squared sums added, so kappa and B_Delta are those
+  of the whole split, as in one process.
+* Only rank 0 writes checkpoints and plots and prints (progress bars off elsewhere). Resuming works as in one
+  process: every rank reads ``<stage>_last.safetensors`` (``--out`` must be visible to all of them), with any
+  number of processes.
+
+``--bf16``: bfloat16 autocast for every forward pass of the stage (training steps, validation, calibration, the
+alpha sweep; CPU or CUDA). Weights, optimizer state, losses and statistics stay float32 (float64 sums).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import math
@@ -29,7 +50,9 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
+from agents import distributed
 from agents.cli import dataclass_parser
+from agents.distributed import ShardedBatches, is_main
 from agents.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
                                 load_world_model, save_world_model)
 
@@ -53,7 +76,7 @@ class Args:
     epochs: int = 30
     """Training epochs (normal, editwm); a rerun with more epochs continues."""
     batch_size: int = 32
-    """Scenes per step."""
+    """Scenes per step: the GLOBAL batch, split among torchrun's processes (each takes batch_size / N)."""
     lr: float = 2e-4
     """AdamW learning rate."""
     weight_decay: float = 0.01
@@ -67,6 +90,9 @@ class Args:
     num_workers: int = 0
     """DataLoader workers."""
     device: str = "cpu"
+    """cpu | cuda (under torchrun each process takes GPU LOCAL_RANK and the processes talk over nccl)."""
+    bf16: bool = False
+    """bfloat16 autocast for the forward passes (training and evaluation); float32 weights and losses."""
     threads: int = 0
     """torch intra-op threads (0: torch's default, one per core)."""
     max_batches: int = 0
@@ -91,15 +117,50 @@ def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
     return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
 
 
+def _tensors(b: dict, args: Args) -> tuple[torch.Tensor, ...]:
+    return tuple(t.to(args.device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
+
+
 def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
-    """Batches of (z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) on args.device."""
+    """Batches of (z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) on args.device
+    (one process: the whole batch)."""
     gen = torch.Generator().manual_seed(args.seed + epoch)
     loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
     total = len(loader) if not args.max_batches else min(len(loader), args.max_batches)
     for i, b in enumerate(loader):
         if i == total:
             break
-        yield tuple(t.to(args.device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
+        yield _tensors(b, args)
+
+
+def train_batches(ds: Dataset, args: Args, epoch: int):
+    """(n, total, batch): this process's share of every shuffled global batch, with its real scenes n of the
+    global batch's total (n = total in one process; n = 0 for the one-scene stand-in of an empty share)."""
+    if distributed.world() == 1:
+        for b in batches(ds, args, shuffle=True, epoch=epoch):
+            yield len(b[0]), len(b[0]), b
+        return
+    sampler = ShardedBatches(len(ds), args.batch_size, True, args.seed + epoch, args.max_batches, pad=True)
+    loader = DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator())
+    for (n, total), b in zip(sampler.sizes, loader):
+        yield n, total, _tensors(b, args)
+
+
+def eval_batches(ds: Dataset, args: Args):
+    """This process's (non-empty) shares of the unshuffled batches; their sums are then all-reduced."""
+    if distributed.world() == 1:
+        yield from batches(ds, args, shuffle=False)
+        return
+    sampler = ShardedBatches(len(ds), args.batch_size, False, args.seed, args.max_batches, pad=False)
+    for b in DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator()):
+        yield _tensors(b, args)
+
+
+def autocast(args: Args):
+    """bfloat16 autocast on args.device with ``--bf16``, else a no-op context."""
+    if not args.bf16:
+        return contextlib.nullcontext()
+    return torch.autocast("cuda" if args.device.startswith("cuda") else "cpu", dtype=torch.bfloat16)
 
 
 def n_batches(ds: Dataset, args: Args) -> int:
@@ -157,7 +218,8 @@ def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
                          "--fresh")
     model.load_state_dict(saved.state_dict())
     opt.load_state_dict(unflatten_state(extra, config["optim"]))
-    print(f"resuming {path} at epoch {config['epoch']}")
+    if is_main():
+        print(f"resuming {path} at epoch {config['epoch']}")
     return {k: config[k] for k in ("epoch", "best", "history")}
 
 
@@ -182,7 +244,11 @@ def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None
 def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Dataset, stage: str, step, validate,
                best_path: Path, extra: dict) -> dict:
     """Epochs of ``step(batch) -> (loss, terms)`` on ``module``'s parameters; after each epoch ``validate() ->
-    dict`` (key 'score': lower is better) decides the best checkpoint; the last state is saved for resuming."""
+    dict`` (key 'score': lower is better) decides the best checkpoint; the last state is saved for resuming.
+
+    Under torchrun ``step`` runs on this process's share of each global batch through a DDP-wrapped module and
+    returns the mean over the share; scaled by :func:`agents.distributed.loss_scale`, DDP's averaged gradient is
+    the global batch mean's. The logged losses are global batch means (all-reduced)."""
     out = Path(args.out)
     last = out / f"{stage}_last.safetensors"
     opt = make_optimizer(module, args)
@@ -190,16 +256,19 @@ def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Data
     for epoch in range(state["epoch"], args.epochs):
         module.train()
         total, count = 0.0, 0
-        bar = tqdm(batches(fit, args, shuffle=True, epoch=epoch), total=n_batches(fit, args),
-                   desc=f"{stage} {epoch + 1}/{args.epochs}", leave=False)
-        for batch in bar:
+        bar = tqdm(train_batches(fit, args, epoch), total=n_batches(fit, args),
+                   desc=f"{stage} {epoch + 1}/{args.epochs}", leave=False, disable=not is_main())
+        for n, size, batch in bar:
             loss, terms = step(batch)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            scale = distributed.loss_scale(n, size)  # world x n / size: 1.0 in one process
+            (loss if scale == 1.0 else loss * scale).backward()
             torch.nn.utils.clip_grad_norm_(module.parameters(), args.grad_clip)
             opt.step()
-            total, count = total + loss.item(), count + 1
-            bar.set_postfix(loss=f"{total / count:.4f}", **{k: f"{v:.4f}" for k, v in terms.items()})
+            values = torch.tensor([loss.item(), *terms.values()], dtype=torch.float64)
+            values = distributed.all_reduce_sum(values * (n / size)).tolist()  # global batch means
+            total, count = total + values[0], count + 1
+            bar.set_postfix(loss=f"{total / count:.4f}", **{k: f"{v:.4f}" for k, v in zip(terms, values[1:])})
         module.eval()
         metrics = {"train/loss": total / max(count, 1), **validate()}
         for k, v in metrics.items():
@@ -207,24 +276,30 @@ def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Data
         state["epoch"] = epoch + 1
         if metrics["val/score"] < state["best"]:
             state["best"] = metrics["val/score"]
-            save_world_model(best_path, model, {**extra, "epoch": epoch + 1, "metrics": metrics,
-                                                "args": dataclasses.asdict(args)})
-        save_resume(last, model, opt, state, args)
-        print(f"{stage} epoch {epoch + 1}: " + ", ".join(f"{k} {v:.5f}" for k, v in metrics.items()))
-    plot_curves({k: v for k, v in state["history"].items() if "loss" in k}, out / f"{stage}_loss.png",
-                f"{stage}: {args.preset}")
+            if is_main():
+                save_world_model(best_path, model, {**extra, "epoch": epoch + 1, "metrics": metrics,
+                                                    "args": dataclasses.asdict(args)})
+        if is_main():
+            save_resume(last, model, opt, state, args)
+            print(f"{stage} epoch {epoch + 1}: " + ", ".join(f"{k} {v:.5f}" for k, v in metrics.items()))
+    if is_main():
+        plot_curves({k: v for k, v in state["history"].items() if "loss" in k}, out / f"{stage}_loss.png",
+                    f"{stage}: {args.preset}")
+    distributed.barrier()  # rank 0's checkpoints exist before any rank reads them
     return state
 
 
 @torch.no_grad()
 def evaluate_normal(model: WorldModel, ds: Dataset, args: Args) -> dict[str, float]:
     sums, n = np.zeros(3), 0
-    for z_hist, ego, expert, z_plus in batches(ds, args, shuffle=False):
-        z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
+    for z_hist, ego, expert, z_plus in eval_batches(ds, args):
+        with autocast(args):
+            z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0].float()  # (B, N, d)
         se, cos = feature_errors(z_N, z_plus)  # (B, N) each
         b = z_hist.shape[0]
         sums += b * np.array([feature_loss(z_N, z_plus).item(), se.mean().item(), cos.mean().item()])
         n += b
+    sums, n = distributed.all_reduce_sum(torch.from_numpy(sums)).numpy(), distributed.all_reduce_sum(n)
     loss, mse, cos = sums / n
     return {"val/loss": loss, "val/mse": mse, "val/cos": cos, "val/score": loss}
 
@@ -234,11 +309,13 @@ def train_normal(args: Args, fit: Dataset, val: Dataset) -> Path:
     seed_everything(args.seed)
     model = WorldModel(WorldModelConfig.from_preset(args.preset)).to(args.device)
     model.set_input_stats(**{k: v.to(args.device) for k, v in input_stats(fit, seed=args.seed).items()})
+    net = distributed.wrap(model.normal, args.device, method="rollout")  # DDP under torchrun
 
     def step(batch):
         z_hist, ego, expert, z_plus = batch
-        z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
-        return feature_loss(z_N, z_plus), {}
+        with autocast(args):
+            z_N = net(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
+        return feature_loss(z_N.float(), z_plus), {}
 
     best = Path(args.out) / STAGE_FILES["normal"]
     train_loop(args, model, model.normal, fit, "normal", step, lambda: evaluate_normal(model, val, args), best,
@@ -252,27 +329,44 @@ def run_calibration(args: Args, fit: Dataset) -> Path:
     model, config, _ = load_world_model(Path(args.out) / STAGE_FILES["normal"], args.device)
     model.eval()
     cal = Calibrator()
-    for z_hist, ego, expert, z_plus in tqdm(batches(fit, args, shuffle=False), total=n_batches(fit, args),
-                                            desc="calibrate"):
-        cal.update(z_plus - model.normal.rollout(z_hist, ego, expert)[0][:, 0])  # (B, N, d)
-    kappa, B_Delta = cal.result()
+    for z_hist, ego, expert, z_plus in tqdm(eval_batches(fit, args), total=n_batches(fit, args),
+                                            desc="calibrate", disable=not is_main()):
+        with autocast(args):
+            z_N = model.normal.rollout(z_hist, ego, expert)[0][:, 0]  # (B, N, d)
+        cal.update(z_plus - z_N.float())
+    kappa, B_Delta = merge_calibration(cal, model.cfg.tokens, model.cfg.d).result()
     model.correction.set_calibration(kappa.to(args.device), B_Delta.to(args.device))
     summary = {"normal_fingerprint": fingerprint(model.normal), "scenes": cal.count, "kappa_mean": kappa.mean().item(),
                "kappa_min": kappa.min().item(), "kappa_max": kappa.max().item(), "B_Delta_mean": B_Delta.mean().item()}
-    print("calibration: " + ", ".join(f"{k} {v:.5g}" for k, v in summary.items() if k != "normal_fingerprint"))
     path = Path(args.out) / STAGE_FILES["calibrate"]
-    save_world_model(path, model, {"stage": "calibrate", "preset": config.get("preset"),
-                                   "normal_metrics": config.get("metrics"), "calibration": summary})
+    if is_main():
+        print("calibration: " + ", ".join(f"{k} {v:.5g}" for k, v in summary.items() if k != "normal_fingerprint"))
+        save_world_model(path, model, {"stage": "calibrate", "preset": config.get("preset"),
+                                       "normal_metrics": config.get("metrics"), "calibration": summary})
     return path
+
+
+def merge_calibration(cal: Calibrator, tokens: int, d: int) -> Calibrator:
+    """Under torchrun: every process's residual energies (S_r, N) gathered and squared sums (N, d) added, so the
+    percentile and RMS are over the whole split; ``cal`` itself in one process."""
+    if distributed.world() == 1:
+        return cal
+    rho = torch.cat(cal.rho) if cal.rho else torch.zeros(0, tokens, dtype=torch.float64)
+    sq = cal.sq_sum if cal.sq_sum is not None else torch.zeros(tokens, d, dtype=torch.float64)
+    cal.rho, cal.sq_sum = [distributed.all_gather_cat(rho)], distributed.all_reduce_sum(sq)
+    cal.count = round(distributed.all_reduce_sum(float(cal.count)))
+    return cal
 
 
 @torch.no_grad()
 def correction_outputs(model: WorldModel, ds: Dataset, args: Args):
-    """Per batch: Z^N (B, N, d), g (B, N), dZ (B, N, d), Z^+ (B, N, d) under the expert trajectory."""
-    for z_hist, ego, expert, z_plus in batches(ds, args, shuffle=False):
-        z_N, s_M = model.normal.rollout(z_hist, ego, expert)
-        _, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, 1.0)
-        yield z_N[:, 0], g[:, 0], dZ[:, 0], z_plus
+    """Per batch (this process's share): Z^N (B, N, d), g (B, N), dZ (B, N, d), Z^+ (B, N, d) under the expert
+    trajectory, float32."""
+    for z_hist, ego, expert, z_plus in eval_batches(ds, args):
+        with autocast(args):
+            z_N, s_M = model.normal.rollout(z_hist, ego, expert)
+            _, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, 1.0)
+        yield z_N[:, 0].float(), g[:, 0].float(), dZ[:, 0].float(), z_plus
 
 
 def alpha_sweep(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> dict[float, float]:
@@ -283,6 +377,7 @@ def alpha_sweep(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> 
         z_E = z_N + a * (g[..., None] * dZ)  # (A, B, N, d)
         se += (z_E - z_plus).pow(2).mean((2, 3)).sum(1).double().cpu()
         n += z_N.shape[0]
+    se, n = distributed.all_reduce_sum(se), distributed.all_reduce_sum(n)
     return {alpha: (s / n).item() for alpha, s in zip(grid, se)}
 
 
@@ -298,13 +393,15 @@ def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
                          "rerun the calibrate stage")
     model.normal.requires_grad_(False).eval()
     kappa = model.kappa
+    net = distributed.wrap(model.correction, args.device, method="correct")  # DDP under torchrun; Normal stays out
 
     def step(batch):
         z_hist, ego, expert, z_plus = batch
-        with torch.no_grad():
-            z_N, s_M = model.normal.rollout(z_hist, ego, expert)  # frozen
-        _, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, 1.0)
-        return editwm_loss(z_N[:, 0], g[:, 0], dZ[:, 0], z_plus, kappa)
+        with autocast(args):
+            with torch.no_grad():
+                z_N, s_M = model.normal.rollout(z_hist, ego, expert)  # frozen
+            _, g, dZ = net(z_hist, ego, expert, z_N, s_M, 1.0)
+        return editwm_loss(z_N[:, 0].float(), g[:, 0].float(), dZ[:, 0].float(), z_plus, kappa)
 
     def validate():
         loss = se = se_N = n = 0.0
@@ -314,6 +411,9 @@ def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
             se += (z_N + g[..., None] * dZ - z_plus).pow(2).mean().item() * b
             se_N += (z_N - z_plus).pow(2).mean().item() * b
             n += b
+        if distributed.world() > 1:
+            sums = torch.tensor([loss, se, se_N, n], dtype=torch.float64)
+            loss, se, se_N, n = distributed.all_reduce_sum(sums).tolist()
         return {"val/loss": loss / n, "val/mse": se / n, "val/mse_normal": se_N / n, "val/score": se / n}
 
     best = out / "editwm_best.safetensors"
@@ -326,12 +426,13 @@ def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
     sweep = alpha_sweep(model, val, args)
     alpha = min(sweep, key=sweep.get)
     model.alpha.fill_(alpha)
-    print("alpha sweep (validation MSE): " + ", ".join(f"{a:.1f}: {v:.5f}" for a, v in sweep.items())
-          + f" -> alpha = {alpha:.1f}")
-    _plot_alpha(sweep, alpha, out / "editwm_alpha.png")
     path = out / STAGE_FILES["editwm"]
-    save_world_model(path, model, {**best_config, "stage": "editwm", "alpha": alpha,
-                                   "alpha_sweep": {f"{a:.1f}": v for a, v in sweep.items()}})
+    if is_main():
+        print("alpha sweep (validation MSE): " + ", ".join(f"{a:.1f}: {v:.5f}" for a, v in sweep.items())
+              + f" -> alpha = {alpha:.1f}")
+        _plot_alpha(sweep, alpha, out / "editwm_alpha.png")
+        save_world_model(path, model, {**best_config, "stage": "editwm", "alpha": alpha,
+                                       "alpha_sweep": {f"{a:.1f}": v for a, v in sweep.items()}})
     return path
 
 
@@ -364,16 +465,23 @@ def parse_args(argv=None) -> Args:
 
 
 def main(argv=None) -> Path:
+    """One stage; under torchrun every process runs this (the process group is joined here, left at exit)."""
     args = parse_args(argv)
+    distributed.init(args.device)
     torch.use_deterministic_algorithms(True, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)
     seed_everything(args.seed)
     splits = [args.fit_split] + ([args.val_split] if args.stage != "calibrate" else [])
     path = STAGES[args.stage](args, open_datasets(args, splits))
-    print(f"wrote {path}")
+    distributed.barrier()  # every process returns once rank 0 has written the stage's files
+    if is_main():
+        print(f"wrote {path}")
     return path
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    finally:
+        distributed.cleanup()
