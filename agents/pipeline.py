@@ -48,10 +48,10 @@ SETTINGS = {
     # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
     # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
     # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
-    # cores), so the default adapts on a fixed 2000-scene subset of the fitting split
-    "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 4,
-                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 2000,
-                "adapt_max_val_scenes": 500, "closed_loop_seeds": 10, "eval_max_scenes": 0},
+    # cores), so the default adapts on a fixed 1500-scene subset of the fitting split
+    "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 10,
+                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 1500,
+                "adapt_max_val_scenes": 400, "closed_loop_seeds": 10, "eval_max_scenes": 0},
     "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
               "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
               "closed_loop_seeds": 20, "eval_max_scenes": 0},
@@ -102,6 +102,22 @@ def _paths(args: Args) -> tuple[Path, Path, Path]:
             Path(args.runs or f"runs/{args.preset}"))
 
 
+def _closed_loop_config(args: Args) -> str:
+    """The closed-loop env overrides: the preset's camera size (the encoder's input) and episode length, then
+    ``--closed-loop-config``."""
+    from agents.presets import get_preset
+
+    p = get_preset(args.preset)
+    cfg = {"camera": {"height": p.image_height, "width": p.image_width}, "scene": {"duration": p.episode_duration}}
+    try:
+        extra = json.loads(args.closed_loop_config)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--closed-loop-config must be a JSON object: {e}") from e
+    for key, value in extra.items():
+        cfg[key] = {**cfg[key], **value} if isinstance(value, dict) and isinstance(cfg.get(key), dict) else value
+    return json.dumps(cfg, sort_keys=True)
+
+
 def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     """stage -> (module, argv, output whose existence marks the stage done)."""
     if args.preset not in SETTINGS:
@@ -112,6 +128,7 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     common = ["--data", str(data), "--features", str(feats), "--preset", args.preset]
     threads = ["--threads", str(args.threads)] if args.threads else []
     seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
+    closed_cfg = _closed_loop_config(args)
     enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
            "--steps", str(s["encoder_steps"]), *threads]
     cmds = {
@@ -134,8 +151,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                       runs / "open_loop" / "open_loop.json"),
         "closed_loop": ("benchmarks.closed_loop", ["--agents", "nofuture,normal_only,editwm,constant_velocity,oracle",
                                                    "--num-seeds", str(seeds), "--checkpoints", str(root),
-                                                   "--workers", str(args.workers), "--config",
-                                                   args.closed_loop_config, "--out", str(runs / "closed_loop")],
+                                                   "--workers", str(args.workers), "--config", closed_cfg,
+                                                   "--out", str(runs / "closed_loop")],
                         runs / "closed_loop" / "summary.json"),
         "compare": ("benchmarks.compare", [str(runs / "closed_loop"), "--agents",
                                            "editwm,normal_only,nofuture,constant_velocity,oracle",

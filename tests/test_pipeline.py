@@ -1,0 +1,62 @@
+"""End to end: the whole pipeline on the debug preset -- collect, encoder, Normal, calibration, EditWM, the three
+scorers, the world-model evaluation, open loop, closed loop and the paired comparison -- with the project's own
+commands, then a rerun that skips every finished stage."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from agents import pipeline
+
+
+@pytest.fixture
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
+    argv = ["--preset", "debug", "--data", str(tmp_path / "data"), "--root", str(tmp_path / "ckpt"),
+            "--runs", str(tmp_path / "runs"), "--closed-loop-seeds", "1",
+            "--closed-loop-config", json.dumps({"scene": {"duration": 2.0}})]
+    timings = pipeline.main(argv)
+    assert list(timings) == pipeline.ORDER  # every stage ran, in order
+
+    root, runs = tmp_path / "ckpt", tmp_path / "runs"
+    for path in ("encoder/encoder.safetensors", "world_model/editwm.safetensors", "scorer/nofuture.safetensors",
+                 "scorer/normal.safetensors", "scorer/editwm.safetensors"):
+        assert (root / path).is_file(), path
+    wm = json.loads((runs / "wm_eval" / "wm_eval.json").read_text())
+    assert wm["stage"] == "editwm" and set(wm["splits"]) == {"val", "test"}
+    open_loop = json.loads((runs / "open_loop" / "open_loop.json").read_text())
+    assert open_loop["metric_version"] and open_loop["summary"]
+    rows = json.loads((runs / "closed_loop" / "episodes.json").read_text())
+    agents = {r["agent"] for r in rows}
+    assert {"nofuture", "normal_only", "editwm", "constant_velocity", "oracle"} <= agents
+    assert not any(r["failed"] for r in rows), [r["error"] for r in rows if r["failed"]]
+    learned = [r for r in rows if r["agent"] in ("nofuture", "normal_only", "editwm")]
+    assert all(r["decision_ms_mean"] > 0 for r in learned)
+    assert (runs / "closed_loop" / "compare" / "compare.json").is_file()
+
+    capsys.readouterr()
+    assert pipeline.main(argv) == {}  # a rerun finds every stage done
+    assert capsys.readouterr().out.count("] done (") == len(pipeline.ORDER)
+
+
+def test_unknown_stage_is_a_clear_error():
+    with pytest.raises(SystemExit, match="unknown stage 'scorers'.*groups"):
+        pipeline.main(["--stages", "scorers", "--dry-run"])
+
+
+def test_dry_run_prints_every_command(tmp_path, capsys):
+    pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run"])
+    out = capsys.readouterr().out
+    for module in ("agents.collect", "agents.train_encoder", "agents.train_world_model normal",
+                   "agents.train_scorer editwm", "benchmarks.open_loop", "benchmarks.closed_loop"):
+        assert f"python -m {module}" in out
+    assert "--stop-after 900" in out  # the shipped default encoder's time box is part of the recipe
