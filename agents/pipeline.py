@@ -48,10 +48,10 @@ SETTINGS = {
     # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
     # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
     # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
-    # cores), so the default adapts on a fixed 1500-scene subset of the fitting split
+    # cores), so the default adapts on a fixed 3000-scene subset of the fitting split
     "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 10,
-                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 1500,
-                "adapt_max_val_scenes": 400, "closed_loop_seeds": 10, "eval_max_scenes": 0},
+                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 3000,
+                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0},
     "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
               "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
               "closed_loop_seeds": 20, "eval_max_scenes": 0},
@@ -155,8 +155,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                    "--out", str(runs / "closed_loop")],
                         runs / "closed_loop" / "summary.json"),
         "compare": ("benchmarks.compare", [str(runs / "closed_loop"), "--agents",
-                                           "editwm,normal_only,nofuture,constant_velocity,oracle",
-                                           "--pairs", "editwm-normal_only,editwm-nofuture",
+                                           "editwm,normal_only,nofuture,constant_velocity,oracle,expert",
+                                           "--pairs", "editwm-normal_only,editwm-nofuture,normal_only-nofuture",
                                            "--out", str(runs / "closed_loop" / "compare")],
                     runs / "closed_loop" / "compare" / "compare.json"),
     }

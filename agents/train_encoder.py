@@ -16,10 +16,32 @@ are saved together, so an interrupted run resumes to the same weights. Writes to
 Feature scale (in metrics.json): ``delta_sq_per_token`` = mean over scenes and tokens of ||Z(t+4 s) - Z(t)||^2
 (summed over the d channels), against ``var_per_token`` = the features' own variance per token (summed over
 channels, mean over tokens). Two independent frames would give a ratio of 2.
+
+Training also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+
+    torchrun --nproc_per_node 2 -m agents.train_encoder --data data/debug --preset debug --batch-size 16 ...
+    torchrun --nproc_per_node 8 -m agents.train_encoder --data data/default --preset default --device cuda --bf16 ...
+
+* ``--batch-size`` is the GLOBAL batch: every process draws the same frames for step k (from (seed, k)) and takes
+  its contiguous share; the loss of a share is scaled so DDP's averaged gradient is the global batch mean's (every
+  frame weighs the same in the MSE). N processes train the model one process would with the same ``--batch-size``,
+  up to float rounding (tests/test_distributed_scorer.py). The logged batch losses are global batch means; the
+  validation MSE / PSNR are sums over every process's share of the validation frames, all-reduced.
+* Only rank 0 writes the checkpoints, plots, metrics.json and prints (progress bars off elsewhere); every rank
+  resumes from ``train_state.safetensors`` (``--out`` must be visible to all of them).
+* Feature caching is sharded: process r encodes every N-th shard still to do (shards written concurrently, one
+  file per process at a time); rank 0 then computes the feature statistics and writes metrics.json.
+  ``main`` returns the metrics on rank 0 and ``{}`` on the other ranks.
+
+``--device cuda`` puts the autoencoder and the images on the GPU (under torchrun each process on GPU LOCAL_RANK,
+nccl). ``--bf16``: bfloat16 autocast for the autoencoder's forward passes (training steps, validation and the
+final metrics and figure); weights, AdamW state and the loss stay float32. The cached features are always encoded
+in float32 (then stored as float16).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -34,9 +56,10 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from tqdm import tqdm
 
-from agents import checkpoint
+from agents import checkpoint, distributed
 from agents.cli import dataclass_cli
 from agents.dataset import frames_dataset, read_manifest, split_shards
+from agents.distributed import is_main
 from agents.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)
 from agents.presets import get_preset
@@ -59,7 +82,7 @@ class Args:
     steps: int = 0
     """Optimisation steps (0: the preset's default, debug 800 / default 4000)."""
     batch_size: int = 16
-    """Frames per step (each frame gives 4 view images)."""
+    """Frames per step (each frame gives 4 view images): the GLOBAL batch, split among torchrun's processes."""
     lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, cosine decay to 10 %)."""
     weight_decay: float = 0.05
@@ -82,6 +105,10 @@ class Args:
     """Where to save the reconstruction figure (default: <out>/recon.png)."""
     threads: int = 0
     """torch CPU threads (0: torch's default)."""
+    device: str = "cpu"
+    """cpu | cuda (or cuda:N); under torchrun cuda, each process on GPU LOCAL_RANK (nccl)."""
+    bf16: bool = False
+    """bfloat16 autocast for the autoencoder's forward passes; float32 weights, optimizer state and loss."""
     fresh: bool = False
     """Ignore an existing train_state.safetensors and start from scratch."""
     stop_after: int = 0
@@ -108,20 +135,39 @@ def _lr(args: Args, step: int, total: int) -> float:
     return args.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(p, 1.0))))
 
 
+def autocast(device: torch.device | str, enabled: bool):
+    """bfloat16 autocast on ``device``'s type (cpu / cuda) when ``enabled``, else a no-op context."""
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
+
+
+def _device(model: torch.nn.Module) -> torch.device:
+    return next(model.parameters()).device
+
+
 @torch.no_grad()
-def evaluate(model: SlotAutoencoder, frames, idx, batch: int = 32) -> dict:
-    """Mean MSE (normalised pixels) and PSNR (dB, [0, 1] pixels, mean over view images) on frames ``idx``."""
+def evaluate(model: SlotAutoencoder, frames, idx, batch: int = 32, bf16: bool = False) -> dict:
+    """Mean MSE (normalised pixels) and PSNR (dB, [0, 1] pixels, mean over view images) on frames ``idx``.
+
+    Under torchrun every process evaluates its contiguous share of ``idx`` and the sums are all-reduced (every
+    process must call this), so all of them return the figures of the whole of ``idx``."""
     model.eval()
+    dev, world = _device(model), distributed.world()
+    mine = idx if world == 1 else distributed.share(list(idx))
     mse, psnr = [], []
-    for i in range(0, len(idx), batch):
-        images = _batch(frames, idx[i:i + batch])
-        loss, recon = model(images)
-        rec = from_pixels(recon.flatten(0, 1))  # (B V, H, W, 3)
+    for i in range(0, len(mine), batch):
+        images = _batch(frames, mine[i:i + batch]).to(dev)
+        with autocast(dev, bf16):
+            loss, recon = model(images)
+        rec = from_pixels(recon.float().flatten(0, 1))  # (B V, H, W, 3)
         org = images.flatten(0, 1).float() / 255.0
         err = ((rec - org) ** 2).mean(dim=(1, 2, 3)).clamp_min(1e-10)
         mse.append(float(loss) * len(images))
         psnr += (10 * torch.log10(1.0 / err)).tolist()
     model.train()
+    if world > 1:
+        sums = torch.tensor([sum(mse), sum(psnr), len(psnr)], dtype=torch.float64)
+        mse_sum, psnr_sum, images = distributed.all_reduce_sum(sums).tolist()
+        return {"mse": mse_sum / len(idx), "psnr": psnr_sum / images}
     return {"mse": sum(mse) / len(idx), "psnr": float(np.mean(psnr))}
 
 
@@ -134,15 +180,16 @@ def baseline_psnr(fit, val, idx) -> float:
     return float((10 * torch.log10(1.0 / err)).mean())
 
 
-def save_recon_png(model: SlotAutoencoder, frames, idx, path: Path, title: str) -> None:
+def save_recon_png(model: SlotAutoencoder, frames, idx, path: Path, title: str, bf16: bool = False) -> None:
     from matplotlib.figure import Figure
 
     with torch.no_grad():
         model.eval()
         images = _batch(frames, idx)
-        _, recon = model(images)
+        with autocast(_device(model), bf16):
+            _, recon = model(images.to(_device(model)))
         model.train()
-    rec = from_pixels(recon.flatten(0, 1)).reshape(*images.shape).numpy()
+    rec = from_pixels(recon.float().cpu().flatten(0, 1)).reshape(*images.shape).numpy()
     views = ("front", "left", "right", "rear")
     B, V = images.shape[:2]
     fig = Figure(figsize=(2.2 * V, 1.3 * 2 * B + 0.5))
@@ -182,12 +229,15 @@ def save_loss_png(history: list, evals: list, path: Path) -> None:
 
 
 def train(args: Args, out: Path) -> bool:
-    """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``."""
+    """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``.
+
+    Under torchrun every process runs this: each step on its share of the step's global batch through DDP; only
+    rank 0 saves (every rank has the same weights)."""
     preset = get_preset(args.preset)
     steps = args.steps or DEFAULT_STEPS.get(preset.name, 1000)
     torch.manual_seed(args.seed)
     enc = DinoV2Encoder(args.dinov2_dir, preset) if args.dinov2_dir else SlotEncoder(encoder_config(preset))
-    model = SlotAutoencoder(enc)
+    model = SlotAutoencoder(enc).to(args.device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
     fit, val = frames_dataset(args.data, "fit"), frames_dataset(args.data, "val")
@@ -202,9 +252,14 @@ def train(args: Args, out: Path) -> bool:
         opt.load_state_dict(checkpoint.unflatten_state(
             {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}, cfg["optim"]))
         start, history, evals = cfg["step"], [tuple(h) for h in cfg["history"]], cfg["evals"]
-        print(f"resuming from step {start} ({state_path})")
+        if is_main():
+            print(f"resuming from step {start} ({state_path})")
+    # DDP under torchrun, after every rank has read the resume state (the model itself in one process)
+    net = distributed.wrap(model, args.device)
 
     def snapshot(step):
+        if not is_main():
+            return
         ot, skeleton = checkpoint.flatten_state(opt.state_dict())
         tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
         tensors.update({f"optim.{k}": v for k, v in ot.items()})
@@ -213,21 +268,29 @@ def train(args: Args, out: Path) -> bool:
         checkpoint.save(state_path, tensors, meta)
         checkpoint.save(out / "encoder.safetensors", model.state_dict(), {k: meta[k] for k in meta if k != "optim"})
 
-    bar = tqdm(range(start, steps), initial=start, total=steps, desc="encoder", unit="step")
-    model.train()
+    bar = tqdm(range(start, steps), initial=start, total=steps, desc="encoder", unit="step", disable=not is_main())
+    net.train()
     for step in bar:
         for g in opt.param_groups:
             g["lr"] = _lr(args, step, steps)
         gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
-        idx = torch.randint(len(fit), (args.batch_size,), generator=gen)
-        loss, _ = model(_batch(fit, idx))
+        idx = torch.randint(len(fit), (args.batch_size,), generator=gen)  # the global batch of this step
+        if distributed.world() == 1:
+            images, n = _batch(fit, idx), len(idx)
+        else:  # this process's share; an empty one computes the first frame with weight 0 (DDP needs a backward)
+            part = distributed.share(idx.tolist())
+            images, n = _batch(fit, part or idx[:1].tolist()), len(part)
+        with autocast(args.device, args.bf16):
+            loss, _ = net(images.to(args.device))
+        loss = loss.float()  # (already float32: mse_loss autocasts to it)
+        scale = distributed.loss_scale(n, len(idx))  # world x n / B: 1.0 in one process
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        (loss if scale == 1.0 else loss * scale).backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        history.append((step, loss.item()))
+        history.append((step, distributed.all_reduce_sum(loss.item() * (n / len(idx)))))  # the global batch mean
         if (step + 1) % args.eval_every == 0 or step + 1 == steps:
-            evals.append({"step": step + 1, **evaluate(model, val, val_idx)})
+            evals.append({"step": step + 1, **evaluate(model, val, val_idx, bf16=args.bf16)})
             bar.set_postfix(loss=f"{history[-1][1]:.4f}", val_psnr=f"{evals[-1]['psnr']:.2f}")
         stop = args.stop_after > 0 and step + 1 - start >= args.stop_after
         if (step + 1) % args.save_every == 0 or step + 1 == steps or stop:
@@ -237,6 +300,7 @@ def train(args: Args, out: Path) -> bool:
     bar.close()
     if start >= steps and not (out / "encoder.safetensors").exists():
         snapshot(steps)
+    distributed.barrier()  # rank 0's checkpoints exist before any rank reads them
     return step + 1 >= steps if start < steps else True
 
 
@@ -249,7 +313,10 @@ def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
 
 def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: int = 32) -> int:
     """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d)); shards
-    whose feature file already carries this encoder's hash are skipped. Returns the number of files written."""
+    whose feature file already carries this encoder's hash are skipped. Returns the number of files written.
+
+    The frames are encoded on the encoder's device. Under torchrun every process must call this: all of them list
+    the same shards to do, process r writes every N-th of them, and all return once every file is written."""
     data, tag = Path(data), encoder_hash(encoder.encoder)
     todo = []
     for split in ("fit", "val", "test"):
@@ -264,12 +331,17 @@ def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: i
                 except Exception:
                     pass  # unreadable: rewrite it
             todo.append((e, dst))
-    for e, dst in tqdm(todo, desc="features", unit="shard"):
+    distributed.barrier()  # every process has listed the same shards before any of them writes one
+    dev = _device(encoder)
+    mine = todo[distributed.rank()::distributed.world()]  # all of them in one process
+    for e, dst in tqdm(mine, desc="features", unit="shard", disable=not is_main()):
         with safe_open(str(data / e["path"]), framework="pt") as f:
             frames = f.get_tensor("frames")  # (T, V, H, W, 3)
-        z = torch.cat([encoder.encode(frames[i:i + chunk]) for i in range(0, len(frames), chunk)])  # (T, N, d)
+        z = torch.cat([encoder.encode(frames[i:i + chunk].to(dev)).cpu()
+                       for i in range(0, len(frames), chunk)])  # (T, N, d)
         _write_atomic(dst, {"z": z.half().contiguous()},
                       {"encoder_hash": tag, "frames": len(frames), "source": e["path"], "sha256": e["sha256"]})
+    distributed.barrier()  # every shard is written before any process reads the features
     return len(todo)
 
 
@@ -298,7 +370,10 @@ def feature_stats(data: str | Path, features: Path, split: str) -> dict:
 
 
 def main(argv=None) -> dict:
+    """Train (unless --cache-only), evaluate, cache the features; under torchrun every process runs this (the
+    process group is joined here, left at exit) and only rank 0 returns the metrics (the others ``{}``)."""
     args = dataclass_cli(Args, argv)
+    distributed.init(args.device)
     threads = torch.get_num_threads()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -319,24 +394,38 @@ def _run(args: Args) -> dict:
                          f"{preset.image_height} x {preset.image_width} (collect with --preset {preset.name})")
     t0 = time.perf_counter()
     if not args.cache_only and not train(args, out):
-        print(f"stopped after --stop-after {args.stop_after} steps; rerun the same command to continue")
+        if is_main():
+            print(f"stopped after --stop-after {args.stop_after} steps; rerun the same command to continue")
         return {}
     ckpt = out / "encoder.safetensors"
     state, cfg = checkpoint.load(ckpt)
-    frozen = FrozenEncoder.load(ckpt)
+    frozen = FrozenEncoder.load(ckpt).to(args.device)
     model = SlotAutoencoder(build_encoder(cfg["encoder"]))
     model.load_state_dict(state)
+    model.to(args.device)
     val = frames_dataset(args.data, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
-    metrics = {"val": evaluate(model, val, val_idx), "val_frames": len(val_idx),
-               "psnr_mean_image_baseline": baseline_psnr(frames_dataset(args.data, "fit"), val, val_idx)}
-    pick = np.linspace(0, len(val) - 1, 3).astype(int)
-    recon_png = Path(args.recon_png) if args.recon_png else out / "recon.png"
-    save_recon_png(model, val, pick, recon_png,
-                   f"{preset.name} encoder, validation frames: PSNR {metrics['val']['psnr']:.2f} dB "
-                   f"(mean-image baseline {metrics['psnr_mean_image_baseline']:.2f} dB)")
-    save_loss_png(cfg.get("history", []), cfg.get("evals", []), out / "loss.png")
-    written = cache_features(frozen, args.data, out / "features")
+    val_metrics = evaluate(model, val, val_idx, bf16=args.bf16)  # every process: its share, all-reduced
+    metrics = {}  # rank 0's; the other ranks return it empty
+    if is_main():
+        metrics = {"val": val_metrics, "val_frames": len(val_idx),
+                   "psnr_mean_image_baseline": baseline_psnr(frames_dataset(args.data, "fit"), val, val_idx)}
+        pick = np.linspace(0, len(val) - 1, 3).astype(int)
+        recon_png = Path(args.recon_png) if args.recon_png else out / "recon.png"
+        save_recon_png(model, val, pick, recon_png,
+                       f"{preset.name} encoder, validation frames: PSNR {metrics['val']['psnr']:.2f} dB "
+                       f"(mean-image baseline {metrics['psnr_mean_image_baseline']:.2f} dB)", bf16=args.bf16)
+        save_loss_png(cfg.get("history", []), cfg.get("evals", []), out / "loss.png")
+    written = cache_features(frozen, args.data, out / "features")  # every process: its part of the shards
+    if is_main():
+        _finish(args, out, ckpt, state, cfg, frozen, metrics, written, t0)
+    distributed.barrier()  # every process returns once rank 0 has written metrics.json
+    return metrics
+
+
+def _finish(args: Args, out: Path, ckpt: Path, state: dict, cfg: dict, frozen: FrozenEncoder, metrics: dict,
+            written: int, t0: float) -> None:
+    """Rank 0: the feature statistics, metrics.json and the checkpoint's metrics."""
     metrics["features"] = {s: feature_stats(args.data, out / "features", s) for s in ("fit", "val", "test")}
     metrics.update(step=cfg.get("step"), encoder_hash=encoder_hash(frozen.encoder), feature_files_written=written,
                    wall_s=time.perf_counter() - t0)
@@ -348,8 +437,10 @@ def _run(args: Args) -> dict:
     print(f"val PSNR {metrics['val']['psnr']:.2f} dB (mean-image baseline {metrics['psnr_mean_image_baseline']:.2f}); "
           f"val ||Z(t+4s)-Z(t)||^2 per token {f['delta_sq_per_token']:.4g} vs variance per token "
           f"{f['var_per_token']:.4g} (ratio {f['ratio']:.3f}); features -> {out / 'features'}")
-    return metrics
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    finally:
+        distributed.cleanup()

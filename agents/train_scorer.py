@@ -25,6 +25,23 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint
 * ``<stage>_last.safetensors``: weights + AdamW state + epoch + history; rerunning a stage continues from it
   (``--fresh`` starts over);
 * ``<stage>_loss.png``: loss and validation curves.
+
+Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+
+    torchrun --nproc_per_node 2 -m agents.train_scorer nofuture --batch-size 16 ...                # 2 CPU processes
+    torchrun --nproc_per_node 8 -m agents.train_scorer editwm --device cuda --bf16 --batch-size 128 ...  # 8 GPUs
+
+* ``--batch-size`` is the GLOBAL batch: every process walks the same seeded scene order and takes its contiguous
+  share of each global batch, so N processes see what one process with the same ``--batch-size`` sees and train
+  the same scorer up to float rounding (tests/test_distributed_scorer.py: 2 processes against 1). The loss is the
+  mean BCE over the valid (non-NaN) labels of the whole global batch: each process's share is weighted by its
+  valid-label count (all-reduced before the backward), so missing labels do not tilt the average.
+* Validation sums (loss, per-component BCE, selected / oracle / mean / expert EPDMS, scene counts) are all-reduced,
+  so every process computes the metrics of the whole validation split and the same best epoch.
+* Only rank 0 writes checkpoints and plots and prints (progress bars off elsewhere). Resuming works as in one
+  process: every rank reads ``<stage>_last.safetensors`` (``--out`` must be visible to all of them); stage 4 reads
+  ``nofuture.safetensors`` and the world model on every rank.
+* ``--device cuda`` under torchrun: each process takes GPU LOCAL_RANK (nccl); ``cuda:N`` is for one process.
 """
 
 from __future__ import annotations
@@ -45,8 +62,9 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
-from agents import checkpoint
+from agents import checkpoint, distributed
 from agents.cli import dataclass_parser
+from agents.distributed import ShardedBatches, is_main
 from agents.presets import get_preset
 from agents.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
 from agents.world_model import WorldModel, load_world_model
@@ -80,7 +98,7 @@ class Args:
     epochs: int = 10
     """Training epochs; a rerun with more epochs continues."""
     batch_size: int = 16
-    """Scenes per step (all K candidates of each)."""
+    """Scenes per step (all K candidates of each): the GLOBAL batch, split among torchrun's processes."""
     lr: float = 2e-4
     """AdamW learning rate."""
     weight_decay: float = 0.01
@@ -100,7 +118,7 @@ class Args:
     threads: int = 0
     """torch intra-op threads (0: torch's default, one per core)."""
     device: str = "cpu"
-    """cpu | cuda (or cuda:N)."""
+    """cpu | cuda (or cuda:N); under torchrun cuda, each process on GPU LOCAL_RANK (nccl)."""
     bf16: bool = False
     """Run the frozen world model under bfloat16 autocast (CPU or CUDA) when producing futures."""
     fresh: bool = False
@@ -178,15 +196,42 @@ def check_dataset(ds: Dataset, split: str, cfg: ScorerConfig, args: Args, wm: Wo
                          f"reads {wm.cfg.history}")
 
 
+def _to_device(b: dict, args: Args) -> dict:
+    return {k: b[k].to(args.device) for k in (*BATCH_KEYS, "expert_epdms") if k in b}
+
+
 def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
     """Dicts of z_hist (B, L, N, d), ego (B, 8), candidates (B, K, 8, 3), labels (B, K, 9), epdms (B, K) (and
-    expert_epdms (B,) where the dataset has it) on args.device."""
+    expert_epdms (B,) where the dataset has it) on args.device (one process: the whole batch)."""
     gen = torch.Generator().manual_seed(args.seed + epoch)
     loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
     for i, b in enumerate(loader):
         if i == n_batches(ds, args):
             break
-        yield {k: b[k].to(args.device) for k in (*BATCH_KEYS, "expert_epdms") if k in b}
+        yield _to_device(b, args)
+
+
+def train_batches(ds: Dataset, args: Args, epoch: int):
+    """(n, batch): this process's share of every shuffled global batch and its number of real scenes (n = the
+    whole batch in one process; n = 0 for the one-scene stand-in of an empty share, to be weighted 0)."""
+    if distributed.world() == 1:
+        for b in batches(ds, args, shuffle=True, epoch=epoch):
+            yield len(b["epdms"]), b
+        return
+    sampler = ShardedBatches(len(ds), args.batch_size, True, args.seed + epoch, args.max_batches, pad=True)
+    loader = DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator())
+    for (n, _), b in zip(sampler.sizes, loader):
+        yield n, _to_device(b, args)
+
+
+def eval_batches(ds: Dataset, args: Args):
+    """This process's (non-empty) shares of the unshuffled batches; evaluation all-reduces their sums."""
+    if distributed.world() == 1:
+        yield from batches(ds, args, shuffle=False)
+        return
+    sampler = ShardedBatches(len(ds), args.batch_size, False, args.seed, args.max_batches, pad=False)
+    for b in DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator()):
+        yield _to_device(b, args)
 
 
 def n_batches(ds: Dataset, args: Args) -> int:
@@ -294,17 +339,23 @@ def make_optimizer(scorer: Scorer, args: Args) -> torch.optim.AdamW:
 def evaluate(scorer: Scorer, ds: Dataset, args: Args, futures: Callable[[dict], Tensor | None]) -> dict[str, float]:
     """Validation loss (mean BCE over valid entries), per-component BCE, and the open-loop selection: mean over
     scenes of epdms[argmax predicted score] (selected), max epdms (oracle), mean epdms (a random pick) and the
-    expert's EPDMS."""
+    expert's EPDMS.
+
+    Under torchrun each process evaluates its share of every batch and the sums are all-reduced, so every process
+    returns the metrics of the whole of ``ds``."""
     scorer.eval()
     loss_sum, count = 0.0, 0
     comp_sum, comp_count = np.zeros(len(COMPONENTS)), np.zeros(len(COMPONENTS))
     sums = {"selected_epdms": 0.0, "oracle_epdms": 0.0, "mean_epdms": 0.0, "expert_epdms": 0.0}
     scenes, expert_scenes = 0, 0
-    for i, b in enumerate(batches(ds, args, shuffle=False)):
+    bad = None  # under torchrun: the first batch with a non-finite loss, raised on every rank after the loop
+    for i, b in enumerate(eval_batches(ds, args)):
         logits = scorer(b["candidates"], b["z_hist"][:, -1], b["ego"], futures(b))  # (B, K, 9)
         loss, parts = scorer_loss(logits, b["labels"])
         if not math.isfinite(loss.item()):
-            raise FloatingPointError(f"train_scorer {args.stage}: non-finite validation loss at batch {i}")
+            if distributed.world() == 1:
+                raise FloatingPointError(f"train_scorer {args.stage}: non-finite validation loss at batch {i}")
+            bad = i if bad is None else bad
         valid = (~torch.isnan(b["labels"])).sum(dim=(0, 1)).cpu().numpy()  # (9,)
         loss_sum += loss.item() * valid.sum()
         count += int(valid.sum())
@@ -319,6 +370,17 @@ def evaluate(scorer: Scorer, ds: Dataset, args: Args, futures: Callable[[dict], 
             sums["expert_epdms"] += b["expert_epdms"].sum().item()
             expert_scenes += len(epdms)
         scenes += len(epdms)
+    if distributed.world() > 1:  # the sums over every process's shares (none inside the loop: a share may be empty)
+        local = torch.tensor([float(bad is not None), loss_sum, count, *comp_sum, *comp_count, *sums.values(),
+                              scenes, expert_scenes], dtype=torch.float64)
+        total = distributed.all_reduce_sum(local).tolist()
+        if total[0]:  # every rank raises (a lone raise would leave the others waiting in the next collective)
+            where = f"at batch {bad}" if bad is not None else "on another process"
+            raise FloatingPointError(f"train_scorer {args.stage}: non-finite validation loss {where}")
+        loss_sum, count, c = total[1], round(total[2]), len(COMPONENTS)
+        comp_sum, comp_count = np.array(total[3:3 + c]), np.array(total[3 + c:3 + 2 * c])
+        sums = dict(zip(sums, total[3 + 2 * c:3 + 2 * c + len(sums)]))
+        scenes, expert_scenes = round(total[-2]), round(total[-1])
     if not scenes:
         raise ValueError("no validation scenes")
     metrics = {"val/loss": loss_sum / max(count, 1)}
@@ -354,7 +416,8 @@ def try_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: d
     scorer.load_state_dict({k: saved[k] for k in own})
     opt.load_state_dict(checkpoint.unflatten_state({k: v for k, v in saved.items() if k not in own},
                                                    last["optim"]))
-    print(f"resuming {path} at epoch {last['epoch']}")
+    if is_main():
+        print(f"resuming {path} at epoch {last['epoch']}")
     return {k: last[k] for k in ("epoch", "best", "history")}
 
 
@@ -384,9 +447,27 @@ def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None
 
 
 # ------------------------------------------------------------------------------------------------ training
+def global_loss(loss: Tensor, labels: Tensor, n: int) -> tuple[float, float]:
+    """(value, scale) for this process's share of a global batch, ``loss`` its mean BCE over its V_r valid labels
+    (``n`` = 0: the stand-in of an empty share, no labels). ``value``: the global batch's mean BCE (the same on
+    every rank, so all raise together on a non-finite one); ``scale`` = world x V_r / V (V: the valid labels of the
+    global batch): DDP's average of the gradients of ``loss x scale`` is the gradient of the global mean BCE.
+    One process: (loss.item(), 1.0), no communication."""
+    if distributed.world() == 1:
+        return loss.item(), 1.0
+    mine = float((~torch.isnan(labels)).sum()) if n else 0.0
+    every, value = distributed.all_reduce_sum(torch.tensor([mine, loss.item() * mine], dtype=torch.float64)).tolist()
+    if not every:  # no valid label in the whole batch: every share's loss is 0 (scorer_loss clamps the count)
+        return value, 0.0
+    return value / every, distributed.loss_scale(mine, every)
+
+
 def train(args: Args, fit: Dataset, val: Dataset) -> Path:
     """One stage: epochs of BCE steps on ``fit`` (subset), validation on ``val`` (subset) after each, the best
-    checkpoint by selected EPDMS (ties: loss) and the last state for resuming. Returns the best checkpoint."""
+    checkpoint by selected EPDMS (ties: loss) and the last state for resuming. Returns the best checkpoint.
+
+    Under torchrun every process runs this on its share of each global batch through DDP (see the module
+    docstring); the logged losses and validation metrics are those of the global batches and the whole split."""
     run = setup(args)
     scorer, config = run.scorer, run.config
     cfg = scorer.cfg
@@ -394,48 +475,57 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         check_dataset(ds, split, cfg, args, run.world_model)
     fit, val = fit_subset(fit, args), val_subset(val, args)
     futures = future_fn(run.world_model, args)
+    # DDP under torchrun (the scorer itself in one process); the no-future stage never uses the future branch,
+    # whose gradients then stay None, as in one process
+    net = distributed.wrap(scorer, args.device, find_unused_parameters=args.stage == "nofuture")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if is_main():
+        out.mkdir(parents=True, exist_ok=True)
     best_path, last = out / STAGE_FILES[args.stage], out / f"{args.stage}_last.safetensors"
     opt = make_optimizer(scorer, args)
     state = try_resume(last, scorer, opt, config, args) or {"epoch": 0, "best": None, "history": {}}
     for epoch in range(state["epoch"], args.epochs):
         start = time.perf_counter()
-        scorer.train()
+        net.train()  # the scorer itself in one process
         total, count = 0.0, 0
-        bar = tqdm(batches(fit, args, shuffle=True, epoch=epoch), total=n_batches(fit, args),
-                   desc=f"{args.stage} {epoch + 1}/{args.epochs}", leave=False)
-        for i, b in enumerate(bar):
+        bar = tqdm(train_batches(fit, args, epoch), total=n_batches(fit, args),
+                   desc=f"{args.stage} {epoch + 1}/{args.epochs}", leave=False, disable=not is_main())
+        for i, (n, b) in enumerate(bar):
             z = futures(b)  # (B, K, N, d) or None; frozen world model, no gradient
-            logits = scorer(b["candidates"], b["z_hist"][:, -1], b["ego"], z)  # (B, K, 9)
+            logits = net(b["candidates"], b["z_hist"][:, -1], b["ego"], z)  # (B, K, 9)
             loss, _ = scorer_loss(logits, b["labels"])  # NaN labels are masked inside
-            if not math.isfinite(loss.item()):
-                raise FloatingPointError(f"train_scorer {args.stage}: non-finite loss {loss.item()} at epoch "
+            value, scale = global_loss(loss, b["labels"], n)  # the global batch's loss; one process: as is
+            if not math.isfinite(value):
+                raise FloatingPointError(f"train_scorer {args.stage}: non-finite loss {value} at epoch "
                                          f"{epoch + 1}, batch {i}: check the labels and features, or lower --lr")
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            (loss if scale == 1.0 else loss * scale).backward()
             norm = torch.nn.utils.clip_grad_norm_(scorer.parameters(), args.grad_clip)
             if not math.isfinite(norm.item()):
                 raise FloatingPointError(f"train_scorer {args.stage}: non-finite gradient norm at epoch "
                                          f"{epoch + 1}, batch {i}")
             opt.step()
-            total, count = total + loss.item(), count + 1
+            total, count = total + value, count + 1
             bar.set_postfix(loss=f"{total / count:.4f}")
         metrics = {"train/loss": total / max(count, 1), **evaluate(scorer, val, args, futures)}
         for k, v in metrics.items():
             state["history"].setdefault(k, []).append(v)
         state["epoch"] = epoch + 1
         key = [metrics["val/selected_epdms"], -metrics["val/loss"]]  # higher is better, lexicographically
+        # the metrics are all-reduced, so every rank takes the same decision; rank 0's is the one written
         if state["best"] is None or key > state["best"]:
             state["best"] = key
-            checkpoint.save(best_path, scorer.state_dict(), {**config, "epoch": epoch + 1, "metrics": metrics,
-                                                             "args": dataclasses.asdict(args)})
-        save_resume(last, scorer, opt, state, config, args)
-        plot_curves(state["history"], out / f"{args.stage}_loss.png", f"scorer {args.stage}: {args.preset}")
-        print(f"{args.stage} epoch {epoch + 1}/{args.epochs}: "
-              + ", ".join(f"{k} {metrics[k]:.4f}" for k in PRINTED)
-              + f", val/mean_epdms {metrics['val/mean_epdms']:.4f} ({time.perf_counter() - start:.0f} s)"
-              + (" *" if state["best"] == key else ""))
+            if is_main():
+                checkpoint.save(best_path, scorer.state_dict(), {**config, "epoch": epoch + 1, "metrics": metrics,
+                                                                 "args": dataclasses.asdict(args)})
+        if is_main():
+            save_resume(last, scorer, opt, state, config, args)
+            plot_curves(state["history"], out / f"{args.stage}_loss.png", f"scorer {args.stage}: {args.preset}")
+            print(f"{args.stage} epoch {epoch + 1}/{args.epochs}: "
+                  + ", ".join(f"{k} {metrics[k]:.4f}" for k in PRINTED)
+                  + f", val/mean_epdms {metrics['val/mean_epdms']:.4f} ({time.perf_counter() - start:.0f} s)"
+                  + (" *" if state["best"] == key else ""))
+    distributed.barrier()  # rank 0's checkpoints exist before any rank reads them (stage 4 reads nofuture)
     return best_path
 
 
@@ -446,15 +536,21 @@ def parse_args(argv=None) -> Args:
 
 
 def main(argv=None) -> Path:
+    """One stage; under torchrun every process runs this (the process group is joined here, left at exit)."""
     args = parse_args(argv)
+    distributed.init(args.device)
     torch.use_deterministic_algorithms(True, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)
     ds = open_datasets(args, [args.fit_split, args.val_split])
     path = train(args, ds[args.fit_split], ds[args.val_split])
-    print(f"wrote {path}")
+    if is_main():
+        print(f"wrote {path}")
     return path
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    finally:
+        distributed.cleanup()
