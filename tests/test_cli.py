@@ -26,6 +26,8 @@ COMMANDS = [
     ("agents.learned", "--variant"),
     ("benchmarks.open_loop", "--max-scenes"),
     ("benchmarks.video", "--agents"),
+    ("benchmarks.ablation", "--skip-train"),
+    ("benchmarks.scaling", "--workers"),
 ]
 
 
