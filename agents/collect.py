@@ -209,9 +209,10 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
 
     split, scenario, seed = job
     t0 = time.process_time()
-    if scenario not in _ENVS:
-        _ENVS[scenario] = gym.make(ENV_IDS[scenario], config=cfg)
-    arrays = collect_episode(_ENVS[scenario], scenario, seed)
+    key = (scenario, config_hash)  # a second collection in the same process may use another config
+    if key not in _ENVS:
+        _ENVS[key] = gym.make(ENV_IDS[scenario], config=cfg)
+    arrays = collect_episode(_ENVS[key], scenario, seed)
     rel = f"{split}/{shard_name(scenario, seed)}"
     path = Path(root) / rel
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")

@@ -65,6 +65,7 @@ GROUPS = {
     "eval": ["wm_eval", "open_loop", "closed_loop", "compare"],
 }
 ORDER = [s for g in GROUPS.values() for s in g]
+CLOSED_LOOP_AGENTS = "expert,nofuture,normal_only,editwm,constant_velocity,oracle"
 
 
 @dataclass
@@ -149,10 +150,9 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
                       runs / "open_loop" / "open_loop.json"),
-        "closed_loop": ("benchmarks.closed_loop", ["--agents", "nofuture,normal_only,editwm,constant_velocity,oracle",
-                                                   "--num-seeds", str(seeds), "--checkpoints", str(root),
-                                                   "--workers", str(args.workers), "--config", closed_cfg,
-                                                   "--out", str(runs / "closed_loop")],
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--num-seeds", str(seeds),
+                                                   "--checkpoints", str(root), "--workers", str(args.workers),
+                                                   "--config", closed_cfg, "--out", str(runs / "closed_loop")],
                         runs / "closed_loop" / "summary.json"),
         "compare": ("benchmarks.compare", [str(runs / "closed_loop"), "--agents",
                                            "editwm,normal_only,nofuture,constant_velocity,oracle,expert",
