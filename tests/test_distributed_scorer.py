@@ -225,7 +225,7 @@ def test_bf16_encoder_trains_with_float32_weights_close_to_float32(tmp_path, dat
         train_encoder.main(["--data", str(data), *ENCODER, "--out", str(out), "--steps", "3", "--batch-size", "2",
                             *flag])
         runs[tag] = checkpoint.load(out / "train_state.safetensors")
-    (w16, c16), (w32, c32) = runs["bf16"], runs["fp32"]
+    (w16, c16), (_, c32) = runs["bf16"], runs["fp32"]
     assert all(v.dtype == torch.float32 for v in w16.values())  # weights and AdamW moments
     assert c16["args"]["bf16"] is True and c16["args"]["device"] == "cpu"
     for (_, a), (_, b) in zip(c16["history"], c32["history"]):

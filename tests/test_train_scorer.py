@@ -236,7 +236,7 @@ def test_stage4_resume_and_world_model_checks(tmp_path):
     wm_path = tmp_path / "wm.safetensors"
     tiny_world_model(wm_path)
     args = tiny_args(tmp_path, "editwm", max_batches=2, bf16=True)
-    straight = weights(train(dataclasses.replace(args, out=str(tmp_path / "scorer")), FIT, VAL))  # 2 epochs
+    train(dataclasses.replace(args, out=str(tmp_path / "scorer")), FIT, VAL)  # 2 epochs
     config = checkpoint.load_config(tmp_path / "scorer" / "editwm.safetensors")
     assert config["args"]["bf16"] is True
     # a changed world model file: resuming the stage on it is refused
