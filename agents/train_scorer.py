@@ -50,7 +50,6 @@ import contextlib
 import dataclasses
 import hashlib
 import math
-import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +66,7 @@ from agents.cli import dataclass_parser
 from agents.distributed import ShardedBatches, is_main
 from agents.presets import get_preset
 from agents.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
+from agents.train_world_model import make_optimizer, seed_everything  # the same AdamW groups and seeding
 from agents.world_model import WorldModel, load_world_model
 
 __all__ = ["Args", "STAGES", "STAGE_FILES", "Setup", "setup", "train", "evaluate", "open_datasets", "main",
@@ -125,12 +125,6 @@ class Args:
     """Ignore a ``<stage>_last`` checkpoint and start the stage over."""
     max_batches: int = 0
     """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
 
 
 def file_fingerprint(path: str | Path) -> str:
@@ -325,13 +319,6 @@ def future_fn(wm: WorldModel | None, args: Args) -> Callable[[dict], Tensor | No
         return z
 
     return futures
-
-
-def make_optimizer(scorer: Scorer, args: Args) -> torch.optim.AdamW:
-    params = [p for p in scorer.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": args.weight_decay},
-              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=args.lr)
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
