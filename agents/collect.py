@@ -61,7 +61,7 @@ from agents.cli import dataclass_cli
 from agents.presets import HISTORY_FRAMES, get_preset
 
 __all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
-           "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "main"]
+           "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "file_sha256", "main"]
 
 FORMAT = "editwm-scenes-1"
 SCENARIOS = ("highway", "merge", "two_way")  # scenario id = index
@@ -231,18 +231,20 @@ def shard_meta(path: Path) -> dict:
         return json.loads((f.metadata() or {}).get(META_KEY, "{}"))
 
 
-def _sha256(path: Path) -> str:
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes, read in 4 MB blocks: shard checksums (here and in agents.dataset) and
+    checkpoint fingerprints (agents.train_scorer)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 22), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
 
 
 def env_source_hash() -> str:
@@ -268,7 +270,7 @@ def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str
         meta = shard_meta(root / rel)
         n, size = int(meta["scenes"]), (root / rel).stat().st_size
         shards.append({"path": rel, "split": split, "scenario": scenario, "seed": seed, "scenes": n,
-                       "frames": int(meta["frames"]), "bytes": size, "sha256": _sha256(root / rel)})
+                       "frames": int(meta["frames"]), "bytes": size, "sha256": file_sha256(root / rel)})
         s = splits.setdefault(split, {"episodes": 0, "scenes": 0, "frames": 0, "bytes": 0, "per_scenario": {}})
         s["episodes"] += 1
         s["scenes"] += n

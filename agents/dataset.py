@@ -29,7 +29,6 @@ a DataLoader batch adds a leading B)::
 from __future__ import annotations
 
 import bisect
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -40,6 +39,7 @@ from safetensors import safe_open
 from torch.utils.data import Dataset
 
 from agents.presets import HISTORY_FRAMES
+from agents.collect import file_sha256
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
            "verify_shards", "SCENE_KEYS"]
@@ -85,11 +85,7 @@ def verify_shards(root: str | os.PathLike, split: str) -> None:
     """Check every shard of ``split`` against its manifest SHA-256 (reads all bytes). Raises :class:`ShardError`."""
     root = Path(root)
     for s in split_shards(root, split):
-        h = hashlib.sha256()
-        with open(root / s["path"], "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 22), b""):
-                h.update(block)
-        if h.hexdigest() != s["sha256"]:
+        if file_sha256(root / s["path"]) != s["sha256"]:
             raise ShardError(f"shard {root / s['path']} does not match its manifest checksum: corrupt; delete it "
                              "and rerun agents.collect")
 

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -68,6 +67,7 @@ from agents.presets import get_preset
 from agents.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
 from agents.train_world_model import make_optimizer, seed_everything  # the same AdamW groups and seeding
 from agents.world_model import WorldModel, load_world_model
+from agents.collect import file_sha256
 
 __all__ = ["Args", "STAGES", "STAGE_FILES", "Setup", "setup", "train", "evaluate", "open_datasets", "main",
            "file_fingerprint", "seed_everything"]
@@ -129,11 +129,7 @@ class Args:
 
 def file_fingerprint(path: str | Path) -> str:
     """First 16 hex digits of the SHA-256 of a file's bytes: ties a scorer to the exact checkpoint it read."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
+    return file_sha256(path)[:16]
 
 
 # ------------------------------------------------------------------------------------------------ data
