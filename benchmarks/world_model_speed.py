@@ -51,6 +51,9 @@ class Args:
     """torch intra-op threads (0: torch's default on this machine)."""
     out: str = ""
     """Optional JSON file with every number."""
+    matmul_size: int = 2048
+    """Side of the square matmul the achieved rate is compared with (smoke tests use a tiny one: on a CPU without
+    native bf16 one 2048 x 2048 bf16 product takes seconds)."""
     seed: int = 0
 
 
@@ -68,11 +71,11 @@ def median_seconds(fn, repeats: int, warmup: int, cpu: bool = False) -> float | 
     return (statistics.median(wall), min(wall), statistics.median(proc)) if cpu else statistics.median(wall)
 
 
-def matmul_rates(d: int, rows: int, repeats: int) -> dict[str, float]:
-    """GFLOP/s of fp32 and bf16 matmuls: square 2048, and (rows, d) x (d, 4d)."""
+def matmul_rates(d: int, rows: int, repeats: int, size: int = 2048) -> dict[str, float]:
+    """GFLOP/s of fp32 and bf16 matmuls: square ``size``, and (rows, d) x (d, 4d)."""
     rates = {}
     for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
-        for shape, (m, k, n) in (("square", (2048, 2048, 2048)), ("mlp", (rows, d, 4 * d))):
+        for shape, (m, k, n) in (("square", (size, size, size)), ("mlp", (rows, d, 4 * d))):
             a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
             rates[f"{name}_{shape}"] = 2 * m * k * n / median_seconds(lambda: a @ b, repeats, 2) / 1e9
     return rates
@@ -91,7 +94,7 @@ def bench_preset(preset: str, args: Args) -> list[dict]:
     model.correction.set_calibration(torch.ones(cfg.tokens), torch.ones(cfg.tokens, cfg.d))
     z_hist = torch.randn(1, cfg.history, cfg.tokens, cfg.d)  # (B = 1, L, N, d)
     ego, traj = torch.randn(1, 8), torch.randn(1, args.candidates, cfg.horizon, 3)  # (1, 8), (1, K, H, 3)
-    rates = matmul_rates(cfg.d, args.candidates * (cfg.tokens + 1), max(3, args.repeats // 4))
+    rates = matmul_rates(cfg.d, args.candidates * (cfg.tokens + 1), max(3, args.repeats // 4), args.matmul_size)
     rows = []
     for call, corrected in (("normal", False), ("editwm", True)):
         def fn():
@@ -132,7 +135,13 @@ def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.matmul_size < 1:
+        raise SystemExit(f"--matmul-size must be a positive integer, got {args.matmul_size}")
+    from editwm_env.provenance import cpu_info
+
+    cpu = cpu_info()
     load0 = os.getloadavg()
+    print(f"CPU {cpu['model']} (native bf16: {cpu['bf16_native']})")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, K = "
           f"{args.candidates}, load average {load0[0]:.2f}")
     rows = [r for preset in args.presets.split(",") for r in bench_preset(preset, args)]

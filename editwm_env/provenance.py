@@ -13,7 +13,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["provenance", "git_state"]
+__all__ = ["provenance", "git_state", "cpu_info"]
 
 _PACKAGES = ("numpy", "torch", "gymnasium", "highway-env")
 _REPO = Path(__file__).resolve().parent.parent
@@ -31,6 +31,29 @@ def git_state(repo: Path = _REPO) -> dict[str, Any]:
     commit = run("rev-parse", "HEAD")
     status = run("status", "--porcelain", "--untracked-files=no")
     return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
+def cpu_info() -> dict[str, Any]:
+    """The CPU model and whether it multiplies bfloat16 natively (AVX512-BF16 or AMX-BF16 on x86, BF16 on Arm).
+
+    Read from ``/proc/cpuinfo`` where it exists (Linux); elsewhere the model is ``platform.processor()`` and
+    ``bf16_native`` is None (unknown). Latency figures name this model; the learned planners use bfloat16 only where
+    ``bf16_native`` is True (on CPUs without it, bf16 matmuls run 7-12x slower than fp32).
+    """
+    model, flags = platform.processor() or platform.machine(), None
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        text = ""
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip().lower()
+        if key in ("model name", "hardware", "cpu model") and model in ("", platform.machine(), platform.processor()):
+            model = value.strip()
+        elif key in ("flags", "features") and flags is None:
+            flags = set(value.split())
+    native = None if flags is None else bool(flags & {"avx512_bf16", "amx_bf16", "bf16"})
+    return {"model": model, "bf16_native": native}
 
 
 def _version(name: str) -> str | None:
@@ -51,5 +74,6 @@ def provenance(config: Any = None, seeds: Any = None) -> dict[str, Any]:
         "git": git_state(),
         "python": sys.version.split()[0],
         "versions": {name: _version(name) for name in _PACKAGES},
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine()},
+        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                    "cpu": cpu_info()},
     }

@@ -15,15 +15,19 @@ batch:
 Tolerances (absolute, on every tensor of the checkpoints: weights and AdamW moments; the differences are float
 rounding of different batch shapes and of the gradient all-reduce):
 
-* scorer: ``TOLERANCE`` = 1e-5 (measured up to ~4e-6);
+* scorer: ``TOLERANCE`` = 1e-4. Measured up to 4e-6 on an Intel CPU and 1.2e-5 on an AMD EPYC (other SIMD widths,
+  other accumulation orders in the matmuls): coordinates whose gradient is near zero carry rounding noise that
+  AdamW's normalisation turns into updates of ~1 % of the learning rate (1e-3). A real DDP error is far above it:
+  with the shares' loss weights dropped (every rank's mean counted alike, 3 vs 2 scenes) the weights differ by
+  2e-3 to 1e-2 after the same steps. 1e-4 sits ~8x above the worst rounding measured and >= 20x below that error;
 * encoder: ``ENCODER_TOLERANCE`` = 1e-4 (measured up to ~1.5e-5: a bigger model, 3x the learning rate); its cached
   float16 features ``FEATURE_TOLERANCE`` = 1e-2 (a weight difference of ~1e-5 can flip the last float16 bit, ~2e-3
   at |z| ~ 2);
 * except the KEY biases of every attention (``in_proj_bias[d:2d]``), compared to ``KEY_BIAS_TOLERANCE`` = 10 x the
   above (measured ~1.2e-5 scorer, ~1.5e-4 encoder): softmax ignores a shift shared by all logits of a query, so
   their gradient is zero in exact arithmetic and pure rounding noise (~1e-10) in practice, and AdamW normalises
-  that noise into updates of ~1 % of the learning rate whose sign the rounding decides. This is no DDP effect:
-  one process with another batch split would differ as much.
+  that noise into updates of ~1 % of the learning rate whose sign the rounding decides (measured up to 3.5e-5 on
+  the AMD EPYC). This is no DDP effect: one process with another batch split would differ as much.
 
 Run by hand: ``python -m torch.distributed.run --nproc_per_node 2 tests/test_distributed_scorer.py <out dir>
 <world model .safetensors> <collection dir>`` (with the repository root on PYTHONPATH; a world model as
@@ -48,7 +52,7 @@ from agents import checkpoint, distributed
 
 REPO = Path(__file__).resolve().parents[1]
 FIT, VAL, BATCH = 21, 11, 5  # fit: 4 batches of 5 (shares 3 / 2) and 1 (1 / 0: padded); val: 5, 5, 1 (1 / 0: skipped)
-TOLERANCE = 1e-5
+TOLERANCE = 1e-4
 ENCODER_TOLERANCE = 1e-4
 FEATURE_TOLERANCE = 1e-2
 KEY_BIAS_TOLERANCE = 10  # x the tolerance of the other tensors

@@ -291,7 +291,8 @@ def test_stages_end_to_end(tmp_path, monkeypatch):
 def test_speed_benchmark_smoke(capsys):
     from benchmarks import world_model_speed
 
-    rows = world_model_speed.main(["--presets", "debug", "--candidates", "8", "--repeats", "1", "--warmup", "0"])
+    rows = world_model_speed.main(["--presets", "debug", "--candidates", "8", "--repeats", "1", "--warmup", "0",
+                                    "--matmul-size", "64"])
     assert [(r["call"], r["dtype"]) for r in rows] == [("normal", "fp32"), ("normal", "bf16"), ("editwm", "fp32"),
                                                        ("editwm", "bf16")]
     assert rows[2]["gflop"] > rows[0]["gflop"] > 0 and all(r["ms"] > 0 for r in rows)
