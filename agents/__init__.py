@@ -1,6 +1,6 @@
 """Agents for EditWM-Env: one small interface (:class:`Agent`), baselines, and the learned planners.
 
-The learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.learned) are imported lazily: by
+The learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.editwm.agent) are imported lazily: by
 ``make_agent(name, checkpoints=...)`` or on first access of their class names here, so importing ``agents`` for
 the baselines does not load the models.
 """
@@ -42,7 +42,7 @@ _LAZY = {"PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "LEA
 
 def __getattr__(name):
     if name in _LAZY:
-        import agents.learned
+        import agents.editwm.agent
 
-        return getattr(agents.learned, name)
+        return getattr(agents.editwm.agent, name)
     raise AttributeError(f"module 'agents' has no attribute {name!r}")

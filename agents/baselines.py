@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from agents.base import Agent
-from editwm_env.candidates import LATERAL_MODES
-from editwm_env.tracker import PLAN_DT, PLAN_STEPS
+from editwm_env.core.candidates import LATERAL_MODES
+from editwm_env.core.tracker import PLAN_DT, PLAN_STEPS
 
 __all__ = ["ExpertAgent", "OracleAgent", "ConstantVelocityAgent", "KeepLaneAgent", "RandomAgent", "BASELINES",
            "LEARNED", "make_agent", "available_agents", "is_learned", "KEEP_LANE_SAME_SPEED"]
@@ -98,17 +98,17 @@ BASELINES = {
 
 
 def _learned(class_name: str):
-    """A factory of the learned agent ``agents.learned.<class_name>`` that imports agents.learned only when called:
+    """A factory of the learned agent ``agents.editwm.agent.<class_name>`` that imports agents.editwm.agent only when called:
     that module pulls in torch and the models, and importing it here would make agents.baselines <->
-    agents.learned a cycle. Its signature is the agents' (inspectable without the import)."""
+    agents.editwm.agent a cycle. Its signature is the agents' (inspectable without the import)."""
 
     def factory(checkpoints: str = "checkpoints/default", bf16: bool = False, threads: int = 0) -> Agent:
-        import agents.learned
+        import agents.editwm.agent
 
-        return getattr(agents.learned, class_name)(checkpoints=checkpoints, bf16=bf16, threads=threads)
+        return getattr(agents.editwm.agent, class_name)(checkpoints=checkpoints, bf16=bf16, threads=threads)
 
     factory.__name__ = factory.__qualname__ = class_name
-    factory.__doc__ = f"agents.learned.{class_name}(checkpoints, bf16, threads), imported on first use."
+    factory.__doc__ = f"agents.editwm.agent.{class_name}(checkpoints, bf16, threads), imported on first use."
     return factory
 
 

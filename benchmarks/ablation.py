@@ -9,7 +9,7 @@ Design (also written into ``ablation.json`` under "design"):
 
 1. **Learning rate per variant, on validation.** For each variant, one training per ``--lrs`` value with the seed
    ``--lr-seed``; the variant's lr is the one whose best checkpoint has the highest validation selected-EPDMS
-   (``metrics["val/selected_epdms"]`` of agents.train_scorer; ties: the lower validation loss, then the first lr).
+   (``metrics["val/selected_epdms"]`` of agents.train.scorer; ties: the lower validation loss, then the first lr).
    The NoFuture search runs first: the stage-4 variants (Normal-only, EditWM) start from the NoFuture checkpoint
    *of the same seed* trained at NoFuture's chosen lr, so their search (and every later stage-4 run) adapts that
    checkpoint. The test split is never looked at while choosing.
@@ -39,7 +39,7 @@ Design (also written into ``ablation.json`` under "design"):
 
    The printed output says plainly when a CI includes 0 ("no evidence that the world model helps at this budget").
 
-Layout under ``--out``: ``<variant>/lr<lr>/seed<seed>/`` is an agents.train_scorer ``--out`` directory (best and
+Layout under ``--out``: ``<variant>/lr<lr>/seed<seed>/`` is an agents.train.scorer ``--out`` directory (best and
 ``_last`` checkpoints, loss plot); a stage-4 directory also holds ``nofuture.safetensors``, a hard link to (or a
 copy of) the NoFuture checkpoint of its seed at NoFuture's chosen lr, since train_scorer reads
 ``<out>/nofuture.safetensors``.
@@ -53,7 +53,7 @@ results, the intervals, failures, provenance via editwm_env.provenance), ``ablat
 points and the mean with its hierarchical CI; the paired differences with both CIs), and a printed table.
 
 Budgets: ``--epochs / --max-scenes / --max-val-scenes`` for NoFuture and ``--adapt-*`` for the stage-4 variants,
-by default agents.pipeline's ``default`` recipe (NoFuture 2 epochs on every fitting scene; stage 4 2 epochs on a
+by default agents.train.pipeline's ``default`` recipe (NoFuture 2 epochs on every fitting scene; stage 4 2 epochs on a
 3000-scene subset, 500 validation scenes). That is V x (#lrs + #seeds - 1) trainings, 15 with the defaults. On the
 default data (15,900 fit / 1,590 val / 1,590 test scenes) at 2 threads, roughly: a NoFuture run 2 x ~3 min; a
 stage-4 run 2 x (3000 x 0.10-0.15 s + validation) ~ 11-16 min; the test pass a few minutes; about 2.5-3.5 h in all
@@ -83,11 +83,12 @@ import torch
 from torch.utils.data import default_collate
 from tqdm import tqdm
 
-from agents import checkpoint, train_scorer
+from agents.editwm import checkpoint
+from agents.train import scorer as train_scorer
 from agents.cli import dataclass_cli
-from agents.planner import Planner
-from agents.scorer import Scorer, ScorerConfig
-from agents.world_model import load_world_model
+from agents.editwm.planner import Planner
+from agents.editwm.scorer import Scorer, ScorerConfig
+from agents.editwm.world_model import load_world_model
 from benchmarks import open_loop
 from benchmarks.compare import bootstrap_ci
 from editwm_env.metrics import COMPONENTS
@@ -96,7 +97,7 @@ __all__ = ["Args", "VARIANTS", "LABELS", "PAIRS", "Run", "SeedStack", "hierarchi
            "scene_bootstrap", "seed_t_interval", "choose_lr", "plan_training", "run_dir", "evaluate_runs",
            "summarise", "main"]
 
-VARIANTS = ("nofuture", "normal", "editwm")  # agents.train_scorer stages
+VARIANTS = ("nofuture", "normal", "editwm")  # agents.train.scorer stages
 AGENT = {"nofuture": "nofuture", "normal": "normal_only", "editwm": "editwm"}  # -> benchmarks.open_loop agent
 LABELS = {"nofuture": "NoFuture", "normal": "Normal-only", "editwm": "EditWM"}
 PAIRS = (("editwm", "normal"), ("editwm", "nofuture"))  # difference A - B
@@ -118,11 +119,11 @@ class Args:
     validation; paired differences with a hierarchical (seeds x scenes) bootstrap."""
 
     data: str = "data/default"
-    """Collection directory (agents.collect)."""
+    """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    """Encoder feature directory (agents.train.encoder --cache-only)."""
     preset: str = "default"
-    """Scorer sizes (agents.presets)."""
+    """Scorer sizes (agents.editwm.presets)."""
     world_model: str = "checkpoints/default/world_model/editwm.safetensors"
     """Frozen, calibrated EditWM world model: stage-4 adaptation and the test pass (Z^N and Z^E)."""
     seeds: str = "0,1,2"
@@ -130,11 +131,11 @@ class Args:
     lrs: str = "1e-4,2e-4,4e-4"
     """Comma-separated learning rates searched per variant (with --lr-seed) on validation."""
     variants: str = "nofuture,normal,editwm"
-    """Comma-separated variants (agents.train_scorer stages); normal / editwm need nofuture (their start)."""
+    """Comma-separated variants (agents.train.scorer stages); normal / editwm need nofuture (their start)."""
     lr_seed: int = 0
     """Training seed of the learning-rate search."""
     epochs: int = 2
-    """NoFuture training epochs (agents.train_scorer --epochs)."""
+    """NoFuture training epochs (agents.train.scorer --epochs)."""
     max_scenes: int = 0
     """NoFuture fitting scenes per epoch (0: all; a fixed subset drawn with the seed)."""
     max_val_scenes: int = 0
@@ -146,7 +147,7 @@ class Args:
     adapt_max_val_scenes: int = 500
     """Stage-4 validation scenes; -1: same as --max-val-scenes."""
     batch_size: int = 16
-    """Training scenes per step (agents.train_scorer --batch-size)."""
+    """Training scenes per step (agents.train.scorer --batch-size)."""
     max_batches: int = 0
     """Cap on training / validation batches per epoch (0: all); smoke runs only."""
     split: str = "test"
@@ -200,7 +201,7 @@ def lr_name(lr: float) -> str:
 
 
 def run_dir(out: str | os.PathLike, variant: str, lr: float, seed: int) -> Path:
-    """``out/<variant>/lr<lr>/seed<seed>``: the agents.train_scorer --out directory of one training."""
+    """``out/<variant>/lr<lr>/seed<seed>``: the agents.train.scorer --out directory of one training."""
     return Path(out) / variant / f"lr{lr_name(lr)}" / f"seed{seed}"
 
 
@@ -244,7 +245,7 @@ class Run:
 
 
 def train_argv(args: Args, variant: str, lr: float, seed: int, out: Path) -> list[str]:
-    """The agents.train_scorer command line of one training."""
+    """The agents.train.scorer command line of one training."""
     b = _budget(args, variant)
     argv = [variant, "--data", args.data, "--features", args.features, "--preset", args.preset, "--out", str(out),
             "--world-model", args.world_model, "--epochs", str(b["epochs"]), "--lr", repr(lr), "--seed", str(seed),
@@ -314,7 +315,7 @@ def _is_complete(targs: train_scorer.Args) -> bool:
 
 
 def do_training(args: Args, run: Run, start: Path | None) -> Run:
-    """Train (or skip, resume) one run through agents.train_scorer.main; failures are recorded on the run."""
+    """Train (or skip, resume) one run through agents.train.scorer.main; failures are recorded on the run."""
     out = Path(run.dir)
     argv = train_argv(args, run.variant, run.lr, run.seed, out)
     targs = train_scorer.parse_args(argv)

@@ -23,7 +23,7 @@ per scenario and agent: the NAVSIM-style means of the nine components and EPDMS 
 the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
 expert is run for every seed where it is not among the agents).
 
-Learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.learned) load their weights from
+Learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.editwm.agent) load their weights from
 ``--checkpoints`` (``--bf16`` for a bfloat16 world model), need the cameras at the encoder's image size, and add
 ``decision_ms_mean`` / ``decision_ms_p90`` (the agent's own per-decision latency, from its ``latency_summary``) to
 their rows; their rows also record the resolved checkpoint directory and bf16, and a rerun only reuses rows made
@@ -88,7 +88,7 @@ class Args:
     address: str = ""
     """Ray only: empty starts a local Ray with --workers CPUs; 'auto' or host:port connects to a running cluster."""
     checkpoints: str = "checkpoints/default"
-    """Learned agents only: checkpoint root with encoder/, world_model/ and scorer/ (agents.planner)."""
+    """Learned agents only: checkpoint root with encoder/, world_model/ and scorer/ (agents.editwm.planner)."""
     bf16: bool = False
     """Learned agents only: bfloat16 autocast in the world model."""
 
@@ -283,7 +283,7 @@ def _check_learned(learned: list[str], scenarios: list[str], overrides: dict, ar
     """Clear errors before any episode for learned agents (cameras off, checkpoints missing or not matching the
     env's camera size); returns their constructor kwargs (the checkpoint root resolved to an absolute path, so
     worker processes and Ray workers find it whatever their working directory)."""
-    from agents.learned import AGENT_VARIANTS, preflight
+    from agents.editwm.agent import AGENT_VARIANTS, preflight
 
     if not args.cameras or overrides.get("render_cameras") is False:
         raise SystemExit(f"learned agents ({', '.join(learned)}) drive from the cameras: drop --no-cameras "

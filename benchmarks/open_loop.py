@@ -7,7 +7,7 @@ Every agent selects one plan from the same 96 candidates of each recorded scene;
 scenes of the selected candidate's nine components (after the human filter: NC DAC DDC TL EP TTC LK HC EC) and its
 EPDMS. Agents:
 
-* ``nofuture``, ``normal_only``, ``editwm``: the three planner variants (agents.planner), argmax of the predicted
+* ``nofuture``, ``normal_only``, ``editwm``: the three planner variants (agents.editwm.planner), argmax of the predicted
   score. The world model runs once per batch: one Normal rollout gives Z^N and one correction of it gives Z^E for
   all K candidates *and* the expert trajectory (appended as candidate K + 1; candidates do not interact inside the
   world model), and the Normal-only / EditWM scorers read those futures (``futures=``).
@@ -46,11 +46,11 @@ import torch
 from torch.utils.data import default_collate
 from tqdm import tqdm
 
-from agents import checkpoint
+from agents.editwm import checkpoint
 from agents.cli import dataclass_cli
-from agents.planner import Planner, autocast, scorer_path, world_model_path
-from agents.scorer import Scorer, ScorerConfig
-from agents.world_model import WorldModel, feature_errors, load_world_model
+from agents.editwm.planner import Planner, autocast, scorer_path, world_model_path
+from agents.editwm.scorer import Scorer, ScorerConfig
+from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 from benchmarks.compare import bootstrap_ci, bootstrap_means
 from editwm_env.metrics import COMPONENTS
 
@@ -72,9 +72,9 @@ class Args:
     """Open-loop selection from the same candidates on held-out scenes (Table 2 of the paper)."""
 
     data: str = "data/default"
-    """Collection directory (agents.collect)."""
+    """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    """Encoder feature directory (agents.train.encoder --cache-only)."""
     checkpoints: str = "checkpoints/default"
     """Checkpoint root holding world_model/editwm.safetensors and scorer/{nofuture,normal,editwm}.safetensors."""
     split: str = "test"
@@ -105,9 +105,9 @@ def parse_args(argv=None) -> Args:
 
 # ---------------------------------------------------------------------------------------------------- inputs
 def open_dataset(args: Args):
-    """The scenes to evaluate: a map-style dataset whose items hold :data:`ITEM_KEYS` (agents.dataset.SceneDataset
+    """The scenes to evaluate: a map-style dataset whose items hold :data:`ITEM_KEYS` (agents.data.dataset.SceneDataset
     of ``args.split`` with features). Tests replace this function to inject synthetic scenes."""
-    from agents.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset
 
     return SceneDataset(args.data, args.split, features=args.features, load_images=False)
 
@@ -117,7 +117,7 @@ def load_planners(root: str | os.PathLike, bf16: bool = False) -> tuple[dict[str
     and the checkpoints' configs ({path: config}) for the provenance."""
     wm_file = world_model_path(root)
     if not wm_file.is_file():
-        raise SystemExit(f"{wm_file} not found: train the EditWM world model (python -m agents.train_world_model "
+        raise SystemExit(f"{wm_file} not found: train the EditWM world model (python -m agents.train.world_model "
                          f"editwm --out {Path(root) / 'world_model'}) or point --checkpoints at a root that holds it")
     wm, wm_config, _ = load_world_model(wm_file)
     configs = {str(wm_file): wm_config}
@@ -125,7 +125,7 @@ def load_planners(root: str | os.PathLike, bf16: bool = False) -> tuple[dict[str
     for agent, variant in PLANNERS.items():
         path = scorer_path(root, variant)
         if not path.is_file():
-            raise SystemExit(f"{path} not found: train it (python -m agents.train_scorer {variant} --out "
+            raise SystemExit(f"{path} not found: train it (python -m agents.train.scorer {variant} --out "
                              f"{Path(root) / 'scorer'}) or point --checkpoints at a root that holds scorer/")
         state, cfg = checkpoint.load(path)
         if "scorer" not in cfg:
@@ -344,7 +344,7 @@ def main(argv=None) -> dict:
     if not len(indices):
         raise SystemExit(f"no scenes in split {args.split!r} of {args.data}")
     try:
-        from agents.collect import SCENARIOS
+        from agents.data.collect import SCENARIOS
     except ImportError:  # pragma: no cover - scenario ids are then written as numbers
         SCENARIOS = None
 

@@ -9,13 +9,13 @@ In one run, on the same seeds for every worker count:
 * **closed loop**: ``--episodes`` episodes of ``--agent`` (default constant_velocity: no checkpoints needed) with the
   cameras rendered, through :func:`benchmarks.closed_loop.run_jobs` (1 worker: in this process; N: N spawned
   processes, as ``benchmarks.closed_loop --workers N``);
-* **collection**: ``--collect-episodes`` expert episodes through :func:`agents.collect.main` (``--preset``'s
+* **collection**: ``--collect-episodes`` expert episodes through :func:`agents.data.collect.main` (``--preset``'s
   cameras, privileged labels) into a temporary directory, deleted afterwards.
 
 Two rates per run. *End to end*: units / wall time of the whole call, worker start-up (spawning, imports, envs)
 included; a short run pays that start-up in full, a long one amortises it. *Busy*: units / (the summed time inside
 the episodes / workers), i.e. perfectly packed workers with start-up excluded (closed loop: each episode's wall time;
-collection: each episode's CPU time, which is what agents.collect records and which does not see a core shared with
+collection: each episode's CPU time, which is what agents.data.collect records and which does not see a core shared with
 other jobs). The speed-up at 2 workers is printed for both, against the goal of 1.8x. A machine whose cores are
 shared with other jobs (see the load average printed with the figures) shows less than its real wall-clock
 speed-up: compare runs from the same machine state only.
@@ -24,7 +24,7 @@ The projection to the paper's scale assumes linear scaling from this machine's p
 end rate, per decision), one core per worker, no cluster overhead (scheduling, data transfer, stragglers) and
 episodes of 60 decisions (30 s):
 
-* collection: 103,288 labelled scenes; a 60-decision episode gives 53 scenes (agents.collect), so 1,949 episodes;
+* collection: 103,288 labelled scenes; a 60-decision episode gives 53 scenes (agents.data.collect), so 1,949 episodes;
 * closed-loop scoring of the test set: 12,146 scenes x 5 agents, each scene scored as one decision (NAVSIM's
   open-loop-style scoring), packed 60 decisions to an episode: 5 x 203 = 1,015 episodes; and, for comparison, one
   full 60-decision episode per scene and agent (60,730 episodes).
@@ -46,14 +46,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.cli import dataclass_cli
-from agents.presets import HISTORY_FRAMES
+from agents.editwm.presets import HISTORY_FRAMES
 
 __all__ = ["Args", "PAPER", "closed_loop_run", "collect_run", "project", "main"]
 
 GOAL_SPEEDUP = 1.8  # at 2 workers
 PROJECT_WORKERS = (8, 64, 512)
 DECISIONS_PER_EPISODE = 60  # 30 s at 2 Hz
-SCENES_PER_EPISODE = DECISIONS_PER_EPISODE - 7  # agents.collect: a scene needs its 4 s future (8 more decisions)
+SCENES_PER_EPISODE = DECISIONS_PER_EPISODE - 7  # agents.data.collect: a scene needs its 4 s future (8 more decisions)
 PAPER = {"labelled_scenes": 103_288, "test_scenes": 12_146, "agents": 5}
 
 
@@ -74,7 +74,7 @@ class Args:
     collect_duration: float = 30.0
     """Collected episode duration [s]; at least 4.5 s, or an episode yields no scene."""
     preset: str = "default"
-    """agents.collect preset (camera size of the collected frames)."""
+    """agents.data.collect preset (camera size of the collected frames)."""
     scenario: str = "highway"
     """highway | merge | two_way."""
     config: str = "{}"
@@ -114,7 +114,7 @@ def closed_loop_run(args: Args, workers: int) -> dict:
 
 def collect_run(args: Args, workers: int) -> dict:
     """``args.collect_episodes`` expert episodes collected on ``workers`` workers into a temporary directory."""
-    from agents import collect
+    from agents.data import collect
 
     with tempfile.TemporaryDirectory(prefix="editwm-scaling-") as tmp:
         argv = ["--preset", args.preset, "--out", tmp, "--scenarios", args.scenario,

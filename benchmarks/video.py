@@ -3,7 +3,7 @@
     python -m benchmarks.video --agents editwm,normal_only --scenario highway --seed 0 --out runs/video.gif
     python -m benchmarks.video --agents keep_lane,constant_velocity --duration 5 --out runs/baselines.mp4
 
-One frame per decision step (0.5 s). Each panel is the top-down view of its agent's env (editwm_env.topdown) above
+One frame per decision step (0.5 s). Each panel is the top-down view of its agent's env (editwm_env.render.topdown) above
 its four camera views: the 96 candidates drawn faintly, coloured by the agent's own predicted scores where the agent
 exposes ``last_scores`` ((96,) numpy, red 0 -> green 1; grey otherwise), the chosen plan highlighted (cyan), and a
 caption: agent, decision step, chosen candidate index, its predicted score, and the running EPDMS (mean over the
@@ -13,7 +13,7 @@ decisions so far of the executed plan's true EPDMS, the closed-loop runner's num
 Agents come from ``agents.make_agent``; ``--checkpoints`` and ``--bf16`` are passed to those whose constructor takes
 them (the learned nofuture / normal_only / editwm agents) and not to the others (baselines). Envs are made as
 benchmarks.closed_loop makes them (action mode and privileged info from the agent). The video is written by
-editwm_env.record.write_video: a .gif, or a .mp4 where imageio-ffmpeg is installed (pip install -e '.[video]').
+editwm_env.render.record.write_video: a .gif, or a .mp4 where imageio-ffmpeg is installed (pip install -e '.[video]').
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli
-from editwm_env.record import FORMATS, write_video
-from editwm_env.scene import boxes_from_road
-from editwm_env.topdown import compose, render_topdown
+from editwm_env.render.record import FORMATS, write_video
+from editwm_env.core.scene import boxes_from_road
+from editwm_env.render.topdown import compose, render_topdown
 
 __all__ = ["Args", "build_agent", "agent_class", "caption", "render_panel", "record_side_by_side", "main"]
 

@@ -30,7 +30,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from agents.cli import dataclass_cli
-from agents.world_model import WorldModel, WorldModelConfig
+from agents.editwm.world_model import WorldModel, WorldModelConfig
 
 GOALS_MS = {"debug": 40.0, "default": 40.0, "paper": 100.0}
 
@@ -40,7 +40,7 @@ class Args:
     """World-model latency for one scene and K candidates."""
 
     presets: str = "default,paper"
-    """Comma-separated presets (agents.presets)."""
+    """Comma-separated presets (agents.editwm.presets)."""
     candidates: int = 96
     """K: candidate trajectories per call."""
     repeats: int = 20

@@ -14,8 +14,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from editwm_env.cameras import CameraConfig
-from editwm_env.tracker import TrackerConfig
+from editwm_env.render.cameras import CameraConfig
+from editwm_env.core.tracker import TrackerConfig
 
 __all__ = [
     "ConfigError",

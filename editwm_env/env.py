@@ -20,18 +20,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from editwm_env.cameras import VIEW_NAMES, CameraRig
-from editwm_env.candidates import NUM_CANDIDATES, generate_candidates
+from editwm_env.render.cameras import VIEW_NAMES, CameraRig
+from editwm_env.core.candidates import NUM_CANDIDATES, generate_candidates
 from editwm_env.config import ConfigError, EnvConfig, from_dict
 from editwm_env.forecast import ExpertIntent, run_forecast
-from editwm_env.frames import pose_ego_to_world, wrap_angle
+from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import current_accel
 from editwm_env.outcomes import classify_collision, substep_outcome
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
-from editwm_env.scene import boxes_from_road, ego_state_of
-from editwm_env.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
+from editwm_env.core.scene import boxes_from_road, ego_state_of
+from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
 
 __all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "SCENARIO_DEFAULTS", "validate_plan"]
 
@@ -197,7 +197,7 @@ class EditWMEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from editwm_env.topdown import compose, render_topdown
+        from editwm_env.render.topdown import compose, render_topdown
 
         ego = ego_state_of(self._ego)
         top = render_topdown(

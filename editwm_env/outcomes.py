@@ -14,8 +14,8 @@ from editwm_env.forecast import Forecast
 from editwm_env.metrics.collision import no_at_fault_collision
 from editwm_env.metrics.config import MetricConfig
 from editwm_env.metrics.geometry import box_corners, ego_areas
-from editwm_env.roadmap import RoadMap
-from editwm_env.scene import Boxes
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import Boxes
 
 __all__ = ["SubstepOutcome", "substep_outcome", "time_to_collision_ahead", "classify_collision"]
 

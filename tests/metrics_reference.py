@@ -1,7 +1,7 @@
 """A slow, obviously-correct reference of the proxy EPDMS, and the scene builders the metrics tests share.
 
 The reference scores one plan at a time with plain Python loops over states, objects and lanes. It reads lanes
-from highway-env's own lane objects (not :class:`~editwm_env.roadmap.RoadMap`), tests overlaps by projecting
+from highway-env's own lane objects (not :class:`~editwm_env.core.roadmap.RoadMap`), tests overlaps by projecting
 polygon corners on edge normals (no shapely), follows NAVSIM's per-time-step loops with explicit ignore lists for
 NC and TTC, and fits Savitzky-Golay polynomials with ``np.polyfit`` point by point. Only the tracker (the system
 under simulation, not the metric) is shared with the vectorised implementation.
@@ -16,9 +16,9 @@ from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from editwm_env.forecast import Forecast
-from editwm_env.frames import pose_ego_to_world
+from editwm_env.core.frames import pose_ego_to_world
 from editwm_env.metrics import MetricConfig
-from editwm_env.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
+from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
 
 NAMES = ("NC", "DAC", "DDC", "TL", "EP", "TTC", "LK", "HC", "EC")
 

@@ -1,4 +1,4 @@
-"""benchmarks.ablation on the debug preset: tiny synthetic scenes injected into agents.train_scorer and
+"""benchmarks.ablation on the debug preset: tiny synthetic scenes injected into agents.train.scorer and
 benchmarks.open_loop, a tiny calibrated random world model, 2 seeds x 2 learning rates x 1 epoch."""
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from agents import checkpoint, train_scorer
-from agents.planner import Planner
-from agents.scorer import Scorer, ScorerConfig, score
-from agents.world_model import WorldModel, WorldModelConfig, load_world_model, save_world_model
+from agents.editwm import checkpoint
+from agents.train import scorer as train_scorer
+from agents.editwm.planner import Planner
+from agents.editwm.scorer import Scorer, ScorerConfig, score
+from agents.editwm.world_model import WorldModel, WorldModelConfig, load_world_model, save_world_model
 from benchmarks import ablation, open_loop
 from editwm_env.metrics import COMPONENTS
 

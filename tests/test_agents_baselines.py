@@ -9,8 +9,8 @@ from conftest import SMALL_CONFIG, merge_config
 
 from agents import BASELINES, KeepLaneAgent, make_agent
 from agents.baselines import KEEP_LANE_SAME_SPEED
-from editwm_env.candidates import LATERAL_MODES, NUM_CANDIDATES
-from editwm_env.frames import pose_ego_to_world
+from editwm_env.core.candidates import LATERAL_MODES, NUM_CANDIDATES
+from editwm_env.core.frames import pose_ego_to_world
 from editwm_env.wrappers import RecordEpisodeMetrics
 
 

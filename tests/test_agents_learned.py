@@ -1,4 +1,4 @@
-"""The learned planners as agents (agents.learned): tiny random checkpoints made on the fly, the debug preset."""
+"""The learned planners as agents (agents.editwm.agent): tiny random checkpoints made on the fly, the debug preset."""
 
 from __future__ import annotations
 
@@ -11,13 +11,14 @@ import pytest
 import torch
 from conftest import SMALL_CONFIG, merge_config
 
-from agents import LEARNED, available_agents, checkpoint, make_agent
-from agents.encoder import SlotAutoencoder, build_encoder, encoder_config
-from agents.learned import AGENT_VARIANTS, PARTS, PlannerAgent, preflight
-from agents.planner import encoder_path, scorer_path, world_model_path
-from agents.presets import get_preset
-from agents.scorer import Scorer, ScorerConfig
-from agents.world_model import WorldModel, WorldModelConfig, save_world_model
+from agents import LEARNED, available_agents, make_agent
+from agents.editwm import checkpoint
+from agents.editwm.encoder import SlotAutoencoder, build_encoder, encoder_config
+from agents.editwm.agent import AGENT_VARIANTS, PARTS, PlannerAgent, preflight
+from agents.editwm.planner import encoder_path, scorer_path, world_model_path
+from agents.editwm.presets import get_preset
+from agents.editwm.scorer import Scorer, ScorerConfig
+from agents.editwm.world_model import WorldModel, WorldModelConfig, save_world_model
 from benchmarks import closed_loop
 
 torch.set_num_threads(1)
@@ -34,11 +35,11 @@ def _randomise(*linears: torch.nn.Linear, std: float = 0.5) -> None:
 
 def make_checkpoints(root, preset: str = "debug", scorer_d: int | None = None):
     """encoder/encoder.safetensors, world_model/editwm.safetensors and scorer/<variant>.safetensors of random
-    tiny models, laid out as agents.planner expects; output heads random so the candidates' scores differ."""
+    tiny models, laid out as agents.editwm.planner expects; output heads random so the candidates' scores differ."""
     torch.manual_seed(0)
     p = get_preset(preset)
     enc = build_encoder(encoder_config(p))
-    # as agents.train_encoder saves it: the autoencoder's weights (encoder.*, decoder.*) + {"encoder": config, ...}
+    # as agents.train.encoder saves it: the autoencoder's weights (encoder.*, decoder.*) + {"encoder": config, ...}
     checkpoint.save(encoder_path(root), SlotAutoencoder(enc).state_dict(), {"encoder": enc.config, "preset": p.name})
     wm = WorldModel(WorldModelConfig.from_preset(preset))
     _randomise(wm.normal.out, wm.correction.P_J, std=0.05)  # zero at init: futures would just copy Z_t
@@ -193,13 +194,13 @@ def test_clear_errors(ckpt, tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         make_agent("editwm", checkpoints=str(tmp_path / "nowhere"))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(FileNotFoundError, match="agents.train_encoder"):
+    with pytest.raises(FileNotFoundError, match="agents.train.encoder"):
         make_agent("editwm", checkpoints=str(tmp_path / "empty"))
     part = tmp_path / "part"
     checkpoint.save(encoder_path(part), *checkpoint.load(encoder_path(ckpt)))
-    with pytest.raises(FileNotFoundError, match="agents.train_world_model"):
+    with pytest.raises(FileNotFoundError, match="agents.train.world_model"):
         make_agent("normal_only", checkpoints=str(part))
-    with pytest.raises(FileNotFoundError, match="agents.train_scorer nofuture"):
+    with pytest.raises(FileNotFoundError, match="agents.train.scorer nofuture"):
         make_agent("nofuture", checkpoints=str(part))
     checkpoint.save(scorer_path(part, "nofuture"), *checkpoint.load(scorer_path(ckpt, "nofuture")))
     make_agent("nofuture", checkpoints=str(part))  # no world model needed
@@ -246,7 +247,7 @@ def test_closed_loop_learned_agent_errors(ckpt, tmp_path):
     common = ["--agents", "editwm", "--scenarios", "highway", "--num-seeds", "1", "--out", str(tmp_path)]
     with pytest.raises(SystemExit, match="cameras"):
         closed_loop.main([*common, "--config", json.dumps(TINY), "--checkpoints", str(ckpt), "--no-cameras"])
-    with pytest.raises(SystemExit, match="agents.train_encoder"):
+    with pytest.raises(SystemExit, match="agents.train.encoder"):
         closed_loop.main([*common, "--config", json.dumps(TINY), "--checkpoints", str(tmp_path)])
     with pytest.raises(SystemExit, match="camera"):  # the env's default 64 x 128 cameras vs the 32 x 64 encoder
         closed_loop.main([*common, "--checkpoints", str(ckpt)])
@@ -254,7 +255,7 @@ def test_closed_loop_learned_agent_errors(ckpt, tmp_path):
 
 
 def test_latency_benchmark_entry(ckpt, capsys):
-    from agents import learned
+    from agents.editwm import agent as learned
 
     out = learned.main(["--checkpoints", str(ckpt), "--variant", "normal_only", "--decisions", "2"])
     text = capsys.readouterr().out
@@ -268,5 +269,5 @@ def test_importing_agents_does_not_load_the_models():
     import subprocess
     import sys
 
-    code = "import sys, agents; agents.make_agent('random'); assert 'agents.learned' not in sys.modules"
+    code = "import sys, agents; agents.make_agent('random'); assert 'agents.editwm.agent' not in sys.modules"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0

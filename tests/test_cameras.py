@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from highway_env.road.road import RoadNetwork
 
-from editwm_env.cameras import GRASS, MARKING, ROAD, VIEW_NAMES, CameraConfig, CameraRig, ground_classes
-from editwm_env.roadmap import RoadMap
-from editwm_env.scene import Boxes
-from editwm_env.topdown import compose, render_topdown, score_colours
+from editwm_env.render.cameras import GRASS, MARKING, ROAD, VIEW_NAMES, CameraConfig, CameraRig, ground_classes
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import Boxes
+from editwm_env.render.topdown import compose, render_topdown, score_colours
 
 FRONT, LEFT, RIGHT, REAR = (VIEW_NAMES.index(v) for v in ("front", "left", "right", "rear"))
 EGO = np.array([200.0, 4.0, 0.0])

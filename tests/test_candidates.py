@@ -1,4 +1,4 @@
-"""editwm_env.candidates: the 96-plan road-aware lattice, on hand-built scenes with known geometry.
+"""editwm_env.core.candidates: the 96-plan road-aware lattice, on hand-built scenes with known geometry.
 
 Scene: highway-env's straight road (lane i centred at world y = 4 i, 4 m wide, heading 0), so lane 0 is the
 driver's *leftmost* lane (smallest world y) and, in the ego frame (x forward, y left), the lane to the left is at
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from highway_env.road.road import RoadNetwork
 
-from editwm_env.candidates import LATERAL_MODES, NUM_CANDIDATES, generate_candidates
+from editwm_env.core.candidates import LATERAL_MODES, NUM_CANDIDATES, generate_candidates
 from editwm_env.config import CandidateConfig, SceneConfig
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
-from editwm_env.scene import Boxes
+from editwm_env.core.scene import Boxes
 
 CFG = CandidateConfig()
 MODE = {name: i for i, name in enumerate(LATERAL_MODES)}

@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from editwm_env.cameras import CameraConfig
+from editwm_env.render.cameras import CameraConfig
 from editwm_env.config import CandidateConfig, ConfigError, EnvConfig, SceneConfig, from_dict, highway_config, to_dict
-from editwm_env.tracker import TrackerConfig
+from editwm_env.core.tracker import TrackerConfig
 
 ENV_KEYS = sorted(f.name for f in dataclasses.fields(EnvConfig))
 SCENE_KEYS = sorted(f.name for f in dataclasses.fields(SceneConfig))

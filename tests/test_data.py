@@ -18,10 +18,10 @@ import torch
 
 import editwm_env  # noqa: F401  (registers the ids)
 from agents import ExpertAgent
-from agents.collect import BENCHMARK_SEED_START, env_config
-from agents.collect import main as collect
-from agents.dataset import SceneDataset, ShardError, frames_dataset, read_manifest, verify_shards
-from editwm_env.frames import pose_world_to_ego
+from agents.data.collect import BENCHMARK_SEED_START, env_config
+from agents.data.collect import main as collect
+from agents.data.dataset import SceneDataset, ShardError, frames_dataset, read_manifest, verify_shards
+from editwm_env.core.frames import pose_world_to_ego
 
 TINY_CONFIG = {"scene": {"vehicles": 8, "duration": 6.0}}
 TINY_ARGS = ["--preset", "debug", "--scenarios", "highway", "--fit-episodes", "2", "--val-episodes", "1",
@@ -131,7 +131,7 @@ def test_rerun_with_another_config_or_simulator_is_refused(tiny_data, tmp_path, 
     other = [*TINY_ARGS[:-1], json.dumps({"scene": {"vehicles": 9, "duration": 6.0}})]
     with pytest.raises(SystemExit, match="different env config"):
         collect([*other, "--out", str(out)])
-    monkeypatch.setattr("agents.collect.env_source_hash", lambda: "edited simulator")
+    monkeypatch.setattr("agents.data.collect.env_source_hash", lambda: "edited simulator")
     with pytest.raises(SystemExit, match="different editwm_env code"):
         collect([*TINY_ARGS, "--out", str(out)])
 

@@ -1,4 +1,4 @@
-"""Data-parallel world-model training (agents/distributed.py, agents/train_world_model.py under torchrun).
+"""Data-parallel world-model training (agents/train/distributed.py, agents/train/world_model.py under torchrun).
 
 The main check: 2 CPU processes (gloo, launched by ``torchrun --nproc_per_node 2``) train, calibrate and correct the
 same model as 1 process with the same global batch, on the synthetic scenes of tests/test_world_model.py. The
@@ -23,8 +23,8 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from agents import distributed
-from agents.checkpoint import load
+from agents.train import distributed
+from agents.editwm.checkpoint import load
 
 REPO = Path(__file__).resolve().parents[1]
 FIT, VAL, BATCH = 31, 16, 5  # fit: 6 batches of 5 (shares 3 / 2) and 1 (shares 1 / 0: padded); val: 5, 5, 5, 1
@@ -41,7 +41,7 @@ def _datasets():
 def run_stages(out: Path, monkeypatch=None) -> None:
     """normal (2 epochs) -> calibrate -> editwm (1 epoch) in ``out/a``; normal 1 epoch, then resumed to 2, in
     ``out/b``. The same calls in 1 process (pytest) and in every torchrun process (the worker)."""
-    from agents import train_world_model
+    from agents.train import world_model as train_world_model
 
     data = _datasets()
     if monkeypatch is not None:
@@ -180,7 +180,7 @@ def test_two_processes_train_what_one_process_trains(tmp_path, monkeypatch):
 
 
 def test_bf16_trains_with_a_finite_loss_close_to_float32(tmp_path, monkeypatch):
-    from agents import train_world_model
+    from agents.train import world_model as train_world_model
 
     data = _datasets()
     monkeypatch.setattr(train_world_model, "open_datasets", lambda args, splits: data)

@@ -1,4 +1,4 @@
-"""Data-parallel scorer and encoder training (agents/train_scorer.py, agents/train_encoder.py under torchrun).
+"""Data-parallel scorer and encoder training (agents/train/scorer.py, agents/train/encoder.py under torchrun).
 
 2 CPU processes (gloo, launched by ``torchrun --nproc_per_node 2``) train what 1 process trains with the same global
 batch:
@@ -48,7 +48,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from agents import checkpoint, distributed
+from agents.editwm import checkpoint
+from agents.train import distributed
 
 REPO = Path(__file__).resolve().parents[1]
 FIT, VAL, BATCH = 21, 11, 5  # fit: 4 batches of 5 (shares 3 / 2) and 1 (1 / 0: padded); val: 5, 5, 1 (1 / 0: skipped)
@@ -70,7 +71,7 @@ def _datasets():
 def run_scorer(out: Path, wm: Path, monkeypatch=None) -> None:
     """nofuture (2 epochs) -> editwm (1 epoch) in ``out/scorer_a``; nofuture 1 epoch, then resumed to 2, in
     ``out/scorer_b``. The same calls in 1 process (pytest) and in every torchrun process (the worker)."""
-    from agents import train_scorer
+    from agents.train import scorer as train_scorer
 
     data = _datasets()
     if monkeypatch is not None:
@@ -88,7 +89,7 @@ def run_scorer(out: Path, wm: Path, monkeypatch=None) -> None:
 def run_encoder(out: Path, data: Path) -> None:
     """6 steps of 5 frames in ``out/enc_a``; the same stopped after 4 steps and resumed in ``out/enc_b``; 3 steps
     of 1 frame in ``out/enc_c`` (with 2 processes one share is empty every step)."""
-    from agents import train_encoder
+    from agents.train import encoder as train_encoder
 
     common = ["--data", str(data), *ENCODER]
     train_encoder.main([*common, "--out", str(out / "enc_a"), "--steps", "6", "--batch-size", "5"])
@@ -221,7 +222,7 @@ def test_two_processes_train_the_scorer_and_encoder_one_process_trains(tmp_path,
 
 def test_bf16_encoder_trains_with_float32_weights_close_to_float32(tmp_path, data):
     """--bf16: autocast for the forward, float32 master weights; the first losses stay close to float32's."""
-    from agents import train_encoder
+    from agents.train import encoder as train_encoder
 
     runs = {}
     for tag, flag in (("fp32", []), ("bf16", ["--bf16"])):

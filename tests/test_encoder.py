@@ -12,11 +12,11 @@ import torch
 from safetensors import safe_open
 from test_data import tiny_collection
 
-from agents import checkpoint
-from agents.dataset import SceneDataset
-from agents.encoder import DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, encoder_config
-from agents.presets import get_preset
-from agents.train_encoder import main as train_encoder
+from agents.editwm import checkpoint
+from agents.data.dataset import SceneDataset
+from agents.editwm.encoder import DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, encoder_config
+from agents.editwm.presets import get_preset
+from agents.train.encoder import main as train_encoder
 
 DEBUG = get_preset("debug")
 TRAIN = ["--preset", "debug", "--batch-size", "4", "--lr", "3e-3", "--warmup", "2", "--eval-every", "10",

@@ -19,11 +19,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import editwm_env
-from editwm_env.cameras import VIEW_NAMES
+from editwm_env.render.cameras import VIEW_NAMES
 from editwm_env.config import ConfigError, EnvConfig
 from editwm_env.env import EGO_FIELDS, HISTORY_FRAMES, EditWMEnv, InvalidActionError
 from editwm_env.forecast import run_forecast
-from editwm_env.frames import wrap_angle
+from editwm_env.core.frames import wrap_angle
 from editwm_env.metrics import COMPONENTS
 
 from conftest import SMALL_CONFIG, merge_config

@@ -36,8 +36,8 @@ from editwm_env.forecast import (
     run_forecast,
 )
 from editwm_env.scenarios import SceneWorld
-from editwm_env.scene import Boxes, boxes_from_road
-from editwm_env.tracker import DENSE_STEPS
+from editwm_env.core.scene import Boxes, boxes_from_road
+from editwm_env.core.tracker import DENSE_STEPS
 
 SCENARIOS = ("EditWM/Highway-v0", "EditWM/Merge-v0", "EditWM/TwoWay-v0")
 SCENARIO_OF = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way"}

@@ -1,4 +1,4 @@
-"""editwm_env.frames: the one place where highway-env's world frame (y to the driver's right, heading clockwise
+"""editwm_env.core.frames: the one place where highway-env's world frame (y to the driver's right, heading clockwise
 on screen) meets the NAVSIM ego frame (x forward, y left, heading counter-clockwise)."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from editwm_env.frames import ego_to_world, pose_ego_to_world, pose_world_to_ego, world_to_ego, wrap_angle
+from editwm_env.core.frames import ego_to_world, pose_ego_to_world, pose_world_to_ego, world_to_ego, wrap_angle
 
 
 def world_forward_left(heading: float) -> tuple[np.ndarray, np.ndarray]:

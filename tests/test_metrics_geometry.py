@@ -20,7 +20,7 @@ from editwm_env.metrics.geometry import (
     lane_frames,
     pairwise_overlaps,
 )
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 
 box = st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(-math.pi, math.pi), st.floats(0.5, 6), st.floats(0.5, 3))
 

@@ -20,7 +20,7 @@ from metrics_reference import (
     vehicle,
 )
 
-from editwm_env.frames import pose_ego_to_world
+from editwm_env.core.frames import pose_ego_to_world
 from editwm_env.metrics import INDEX, MetricConfig, score_plans
 from editwm_env.metrics.collision import contacts, no_at_fault_collision
 from editwm_env.metrics.direction import driving_direction_compliance, oncoming_distance
@@ -28,8 +28,8 @@ from editwm_env.metrics.drivable import drivable_area_compliance
 from editwm_env.metrics.geometry import box_corners, centre_on_map, ego_areas
 from editwm_env.metrics.progress import ego_progress
 from editwm_env.metrics.ttc import time_to_collision
-from editwm_env.roadmap import RoadMap
-from editwm_env.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
 
 CFG = MetricConfig()
 STRAIGHT = RoadMap.from_network(straight_network(3))

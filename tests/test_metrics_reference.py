@@ -7,7 +7,7 @@ import pytest
 from metrics_reference import random_scene, reference_scores
 
 from editwm_env.metrics import COMPONENTS, INDEX, score_plans
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 
 SEEDS = range(10)
 _SEEN: list[np.ndarray] = []

@@ -10,7 +10,7 @@ from metrics_reference import random_scene
 
 from editwm_env.metrics import FILTERED, INDEX, MetricConfig, PlanScores, epdms, multiplier_product, score_plans
 from editwm_env.metrics.benchmark import synthetic_scene
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 
 CFG = MetricConfig()
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from metrics_reference import lateral_plan, reference_rollout
 
-from editwm_env.frames import pose_ego_to_world
-from editwm_env.tracker import TrackerConfig, bicycle_step, control, densify_plan, rollout
+from editwm_env.core.frames import pose_ego_to_world
+from editwm_env.core.tracker import TrackerConfig, bicycle_step, control, densify_plan, rollout
 
 
 @pytest.mark.parametrize("seed", range(4))

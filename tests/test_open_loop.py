@@ -12,10 +12,10 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from agents import checkpoint
-from agents.planner import Planner
-from agents.scorer import Scorer, ScorerConfig
-from agents.world_model import WorldModel, WorldModelConfig, load_world_model, save_world_model
+from agents.editwm import checkpoint
+from agents.editwm.planner import Planner
+from agents.editwm.scorer import Scorer, ScorerConfig
+from agents.editwm.world_model import WorldModel, WorldModelConfig, load_world_model, save_world_model
 from benchmarks import open_loop
 from editwm_env.metrics import COMPONENTS, epdms
 

@@ -7,8 +7,8 @@ import pytest
 from highway_env.road.road import RoadNetwork
 
 from editwm_env.outcomes import classify_collision, substep_outcome, time_to_collision_ahead
-from editwm_env.roadmap import RoadMap
-from editwm_env.scene import Boxes
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import Boxes
 
 ROADMAP = RoadMap.from_network(RoadNetwork.straight_road_network(3, length=1000.0))
 

@@ -9,7 +9,7 @@ import json
 import pytest
 import torch
 
-from agents import pipeline
+from agents.train import pipeline
 
 
 @pytest.fixture
@@ -56,7 +56,7 @@ def test_unknown_stage_is_a_clear_error():
 def test_dry_run_prints_every_command(tmp_path, capsys):
     pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run"])
     out = capsys.readouterr().out
-    for module in ("agents.collect", "agents.train_encoder", "agents.train_world_model normal",
-                   "agents.train_scorer editwm", "benchmarks.open_loop", "benchmarks.closed_loop"):
+    for module in ("agents.data.collect", "agents.train.encoder", "agents.train.world_model normal",
+                   "agents.train.scorer editwm", "benchmarks.open_loop", "benchmarks.closed_loop"):
         assert f"python -m {module}" in out
     assert "--stop-after 900" in out  # the shipped default encoder's time box is part of the recipe

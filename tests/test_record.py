@@ -11,7 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from editwm_env import record
+from editwm_env.render import record
 
 TINY = json.dumps({"scene": {"vehicles": 4, "duration": 5.0}, "camera": {"height": 16, "width": 32}})
 
@@ -41,7 +41,7 @@ def test_other_agents_record(tmp_path, agent):
 def test_constant_is_the_keep_lane_same_speed_candidate():
     from agents.baselines import KEEP_LANE_SAME_SPEED
 
-    from editwm_env.candidates import LATERAL_MODES
+    from editwm_env.core.candidates import LATERAL_MODES
 
     agent = record.make_agent("constant")
     assert agent.act({"candidates": np.zeros((96, 8, 3))}) == KEEP_LANE_SAME_SPEED == 9
@@ -84,6 +84,6 @@ def test_mp4_needs_imageio_ffmpeg(tmp_path, capsys):
 
 
 def test_help_runs_as_a_module():
-    r = subprocess.run([sys.executable, "-m", "editwm_env.record", "--help"], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "editwm_env.render.record", "--help"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0 and "--agent" in r.stdout and "--fps" in r.stdout

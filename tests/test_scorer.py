@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from agents.checkpoint import load, save
-from agents.presets import get_preset
-from agents.scorer import COMPONENTS, Scorer, ScorerConfig, score, scorer_loss
+from agents.editwm.checkpoint import load, save
+from agents.editwm.presets import get_preset
+from agents.editwm.scorer import COMPONENTS, Scorer, ScorerConfig, score, scorer_loss
 from editwm_env.metrics.epdms import INDEX, epdms
 
 CFG = ScorerConfig(d=16, heads=2, layers=1, tokens=8)

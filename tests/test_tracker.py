@@ -1,4 +1,4 @@
-"""editwm_env.tracker: plan densification, the tracker and the bicycle model, against hand-computed answers.
+"""editwm_env.core.tracker: plan densification, the tracker and the bicycle model, against hand-computed answers.
 
 Everything is in highway-env's world frame; a state is (x, y, heading, speed). Plans are (K, 8, 3) poses at
 0.5 .. 4.0 s; dense references and rollouts have 41 states at 10 Hz, so plan pose j is dense index 5 (j + 1).
@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from editwm_env.frames import pose_world_to_ego
+from editwm_env.core.frames import pose_world_to_ego
 from editwm_env.scenarios import EgoVehicle
-from editwm_env.tracker import (
+from editwm_env.core.tracker import (
     DENSE_STEPS,
     PLAN_STEPS,
     SIM_DT,

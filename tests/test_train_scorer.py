@@ -1,4 +1,4 @@
-"""Scorer training stages 3 and 4 (agents/train_scorer.py) on the debug preset and a synthetic scene dataset.
+"""Scorer training stages 3 and 4 (agents/train/scorer.py) on the debug preset and a synthetic scene dataset.
 
 The synthetic task: each scene has a blocked lane (written into every token of Z_t) and K candidates with a speed
 change and a target lane; the nine sub-score labels are fixed logistic functions of the candidate's progress, lane
@@ -6,7 +6,7 @@ change, and whether it drives into the blocked lane (NC, TTC: there the scorer m
 is the EPDMS formula of those labels. So the scorer can learn the labels, and a better scorer selects better plans.
 
 Datasets are injected by calling ``train(args, fit, val)`` directly, or by monkeypatching
-``agents.train_scorer.open_datasets`` for ``main(argv)``.
+``agents.train.scorer.open_datasets`` for ``main(argv)``.
 """
 
 from __future__ import annotations
@@ -17,11 +17,12 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from agents import checkpoint, train_scorer
-from agents.scorer import Scorer, score
-from agents.train_scorer import (Args, batches, evaluate, file_fingerprint, fit_subset, future_fn, main, setup, train,
+from agents.editwm import checkpoint
+from agents.train import scorer as train_scorer
+from agents.editwm.scorer import Scorer, score
+from agents.train.scorer import (Args, batches, evaluate, file_fingerprint, fit_subset, future_fn, main, setup, train,
                                  val_subset)
-from agents.world_model import WorldModel, WorldModelConfig, save_world_model
+from agents.editwm.world_model import WorldModel, WorldModelConfig, save_world_model
 
 D, K, N, L = 32, 6, 64, 4  # the debug preset's d and N; K candidates, L history frames
 
@@ -213,7 +214,7 @@ def test_adaptation_starts_exactly_as_the_pretrained_scorer(tmp_path, monkeypatc
     normal, editwm = weights(tmp_path / "scorer" / "normal.safetensors"), weights(tmp_path / "scorer" /
                                                                                  "editwm.safetensors")
     assert not torch.equal(normal["future.p_f.weight"], editwm["future.p_f.weight"])  # different futures
-    from agents.planner import Planner
+    from agents.editwm.planner import Planner
 
     (tmp_path / "world_model").mkdir()
     (tmp_path / "world_model" / "editwm.safetensors").write_bytes(wm_path.read_bytes())

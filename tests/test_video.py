@@ -12,7 +12,7 @@ import pytest
 import agents.baselines
 from agents.baselines import KeepLaneAgent
 from benchmarks import video
-from editwm_env.topdown import _CHOSEN, render_topdown
+from editwm_env.render.topdown import _CHOSEN, render_topdown
 
 TINY = {"scene": {"vehicles": 6, "duration": 5.0}, "camera": {"height": 16, "width": 32}}
 CAPTION_ROWS = 14  # compose()'s title strip
@@ -81,7 +81,7 @@ def test_panel_draws_candidates_faintly_and_the_chosen_plan_on_top():
         faint = video.render_panel(env, obs, info, chosen, scores, faint=0.45)
         hidden = video.render_panel(env, obs, info, chosen, scores, faint=0.0)
         grey = video.render_panel(env, obs, info, chosen, None, faint=0.45)
-        from editwm_env.scene import boxes_from_road
+        from editwm_env.core.scene import boxes_from_road
 
         boxes = boxes_from_road(u.world.road, exclude=u.world.ego)
         pose = info["ego_state_world"][:3]

@@ -1,4 +1,4 @@
-"""World model (agents/world_model.py) and its training stages, on tiny sizes and a synthetic scene dataset.
+"""World model (agents/editwm/world_model.py) and its training stages, on tiny sizes and a synthetic scene dataset.
 
 The synthetic task: Z^+ = Z_t + s_n * tanh(W [tau; e]) -- the future is the current frame moved by a learnable
 function of the trajectory (and ego state), so a Normal predictor that reads the trajectory beats copy-current-frame.
@@ -13,8 +13,8 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from agents.train_world_model import Args, evaluate_normal, main, train_normal
-from agents.world_model import (WorldModel, WorldModelConfig, calibrate, Calibrator, editwm_loss, feature_loss,
+from agents.train.world_model import Args, evaluate_normal, main, train_normal
+from agents.editwm.world_model import (WorldModel, WorldModelConfig, calibrate, Calibrator, editwm_loss, feature_loss,
                                 gate_target, load_world_model, save_world_model)
 
 TINY = WorldModelConfig(d=16, heads=2, wm_layers=1, correction_layers=1, preset="tiny")
@@ -255,7 +255,8 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path):
 
 
 def test_stages_end_to_end(tmp_path, monkeypatch):
-    from agents import train_world_model, wm_eval
+    from agents.train import world_model as train_world_model
+    from agents.train import wm_eval
 
     fit, val = SyntheticScenes(96, seed=0), SyntheticScenes(40, seed=1)
     monkeypatch.setattr(train_world_model, "open_datasets", lambda args, splits: {"fit": fit, "val": val})

@@ -1,7 +1,7 @@
 """Proxy EPDMS: NAVSIM v2's extended PDM score, adapted to highway-env (DESIGN.md section 4).
 
 Data flow: :func:`score_plans` converts plans to the world frame, simulates every row with the tracker
-(:mod:`editwm_env.tracker`), computes the nine components -- one module per concept: :mod:`.collision` (NC),
+(:mod:`editwm_env.core.tracker`), computes the nine components -- one module per concept: :mod:`.collision` (NC),
 :mod:`.drivable` (DAC), :mod:`.direction` (DDC), :mod:`.traffic_lights` (TL), :mod:`.progress` (EP), :mod:`.ttc`
 (TTC), :mod:`.lane_keeping` (LK), :mod:`.comfort` (HC, EC) on the geometry of :mod:`.geometry` -- applies the
 human filter and combines them in :mod:`.epdms`. Thresholds live in :class:`MetricConfig`.

@@ -15,8 +15,8 @@ from highway_env.road.road import RoadNetwork
 
 from editwm_env.forecast import Forecast
 from editwm_env.metrics.score import score_plans
-from editwm_env.roadmap import RoadMap
-from editwm_env.tracker import DENSE_STEPS, SIM_DT
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.tracker import DENSE_STEPS, SIM_DT
 
 __all__ = ["synthetic_scene", "main"]
 

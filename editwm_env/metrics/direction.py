@@ -1,7 +1,7 @@
 """DDC -- driving direction compliance (NAVSIM v2).
 
 The ego centre is *oncoming* where it lies in a lane whose direction is opposed to the ego heading
-(:meth:`editwm_env.roadmap.RoadMap.opposite_direction_cover`); on highway-env's two-way road that is the oncoming
+(:meth:`editwm_env.core.roadmap.RoadMap.opposite_direction_cover`); on highway-env's two-way road that is the oncoming
 lane even where a same-direction overtaking lane overlaps it. The distance driven by the centre while oncoming is
 summed over every window of 1 s (10 displacement increments); the worst window decides: < 2 m -> 1,
 < 6 m -> 0.5, else 0.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from editwm_env.metrics.config import MetricConfig
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 
 __all__ = ["oncoming_distance", "driving_direction_compliance"]
 

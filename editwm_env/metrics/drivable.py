@@ -1,7 +1,7 @@
 """DAC -- drivable area compliance: every corner of the ego box inside the union of lane strips at every state.
 
 Lane strips have strict longitudinal bounds (no slack), unlike highway-env's ``on_road``; see
-:meth:`editwm_env.roadmap.RoadMap.drivable`.
+:meth:`editwm_env.core.roadmap.RoadMap.drivable`.
 """
 
 from __future__ import annotations

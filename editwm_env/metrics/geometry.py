@@ -1,6 +1,6 @@
 """Box geometry shared by the metrics: ego corners, where the ego box sits on the map, and oriented-box overlap.
 
-World frame throughout (see :mod:`editwm_env.frames`). A *state* is ``(x, y, heading, speed)``; boxes are centred
+World frame throughout (see :mod:`editwm_env.core.frames`). A *state* is ``(x, y, heading, speed)``; boxes are centred
 on their position, as in highway-env.
 """
 
@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from editwm_env.frames import wrap_angle
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.frames import wrap_angle
+from editwm_env.core.roadmap import RoadMap
 
 __all__ = [
     "box_corners",

@@ -23,7 +23,7 @@ import numpy as np
 from editwm_env.forecast import Forecast
 from editwm_env.metrics.config import METRIC_VERSION
 from editwm_env.metrics.score import score_plans
-from editwm_env.roadmap import RoadMap
+from editwm_env.core.roadmap import RoadMap
 
 __all__ = ["GOLDEN_PATH", "load_scenes", "check", "regenerate"]
 

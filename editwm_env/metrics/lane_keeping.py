@@ -1,6 +1,6 @@
 """LK -- lane keeping (NAVSIM v2): 0 if the ego centre stays more than 0.5 m from the nearest lane centreline
 for 20 consecutive states (2 s at 10 Hz). Off every lane's longitudinal range the distance is infinite, so such
-states deviate too (:meth:`editwm_env.roadmap.RoadMap.centreline_distance`)."""
+states deviate too (:meth:`editwm_env.core.roadmap.RoadMap.centreline_distance`)."""
 
 from __future__ import annotations
 

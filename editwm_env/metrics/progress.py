@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from editwm_env.frames import wrap_angle
+from editwm_env.core.frames import wrap_angle
 from editwm_env.metrics.config import MetricConfig
-from editwm_env.roadmap import LaneGeometry, RoadMap
+from editwm_env.core.roadmap import LaneGeometry, RoadMap
 
 __all__ = ["progress_lane", "raw_progress", "ego_progress"]
 

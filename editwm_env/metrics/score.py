@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from editwm_env.forecast import Forecast
-from editwm_env.frames import pose_ego_to_world, wrap_angle
+from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics.collision import no_at_fault_collision
 from editwm_env.metrics.comfort import extended_comfort, history_comfort
 from editwm_env.metrics.config import MetricConfig
@@ -25,8 +25,8 @@ from editwm_env.metrics.lane_keeping import lane_keeping, longest_deviation
 from editwm_env.metrics.progress import ego_progress, progress_lane, raw_progress
 from editwm_env.metrics.traffic_lights import traffic_light_compliance
 from editwm_env.metrics.ttc import time_to_collision
-from editwm_env.roadmap import RoadMap
-from editwm_env.tracker import DENSE_STEPS, PLAN_STEPS, TrackerConfig, densify_plan, rollout
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.tracker import DENSE_STEPS, PLAN_STEPS, TrackerConfig, densify_plan, rollout
 
 __all__ = ["RowDetails", "PlanScores", "score_plans", "simulate_plans", "current_accel", "raw_components"]
 
@@ -230,7 +230,7 @@ def score_plans(
     if not isinstance(forecast, Forecast):
         raise TypeError(f"forecast must be an editwm_env.forecast.Forecast, got {type(forecast).__name__}")
     if not isinstance(roadmap, RoadMap):
-        raise TypeError(f"roadmap must be an editwm_env.roadmap.RoadMap, got {type(roadmap).__name__}")
+        raise TypeError(f"roadmap must be an editwm_env.core.roadmap.RoadMap, got {type(roadmap).__name__}")
     if prev_states is not None:
         prev_states = _array(prev_states, "prev_states", (DENSE_STEPS, 4), "the previous decision's simulated states")
     expert_world = _array(forecast.expert_plan_world(), "forecast.expert_plan_world()", (PLAN_STEPS, 3), "world poses")

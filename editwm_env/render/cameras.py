@@ -1,7 +1,7 @@
 """Four ego-mounted pinhole cameras rendered by a vectorised numpy ray caster.
 
-The scene is flat ground (``z = 0``) painted from a :class:`~editwm_env.roadmap.RoadMap` (grass, asphalt, lane
-markings by line type) plus the road users of a :class:`~editwm_env.scene.Boxes` snapshot as shaded 3-D boxes
+The scene is flat ground (``z = 0``) painted from a :class:`~editwm_env.core.roadmap.RoadMap` (grass, asphalt, lane
+markings by line type) plus the road users of a :class:`~editwm_env.core.scene.Boxes` snapshot as shaded 3-D boxes
 resting on the ground, under a sky gradient that fades into fog at ``max_distance``.
 
 Everything that does not depend on the ego pose is computed once in :class:`CameraRig`: the ray of every pixel,
@@ -9,7 +9,7 @@ where rays pointing down meet the ground (the camera height is fixed, so the gro
 ego frame*), the sky and fog colours. A render then only moves the ground points to the world frame, paints them,
 and intersects the few (box, pixel) pairs whose projected bounding rectangles overlap.
 
-Frames: rays live in the ego frame (x forward, y left, z up, see :mod:`editwm_env.frames`); the views look along
+Frames: rays live in the ego frame (x forward, y left, z up, see :mod:`editwm_env.core.frames`); the views look along
 ego yaw 0 (front), +90 deg (left = the driver's left), -90 deg (right) and 180 deg (rear). Image rows go down,
 columns go to the camera's right.
 """
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from highway_env.road.lane import LineType
 
-from editwm_env.frames import ego_to_world, world_to_ego
-from editwm_env.roadmap import LaneGeometry, RoadMap
-from editwm_env.scene import Boxes
+from editwm_env.core.frames import ego_to_world, world_to_ego
+from editwm_env.core.roadmap import LaneGeometry, RoadMap
+from editwm_env.core.scene import Boxes
 
 __all__ = ["VIEW_NAMES", "VIEW_YAWS_DEG", "CameraConfig", "CameraRig", "ground_classes", "lane_aabbs"]
 
@@ -277,7 +277,7 @@ class CameraRig:
             raise ValueError(f"ego_pose must be a finite (3,) world pose (x, y, heading) [m, m, rad], "
                              f"got shape {pose.shape}: {pose}")
         if not isinstance(boxes, Boxes):
-            raise TypeError(f"boxes must be an editwm_env.scene.Boxes, got {type(boxes).__name__}")
+            raise TypeError(f"boxes must be an editwm_env.core.scene.Boxes, got {type(boxes).__name__}")
         cfg = self.config
         nv = len(VIEW_NAMES)
         img = np.empty((nv, cfg.height * cfg.width, 3), dtype=np.float32)
@@ -423,7 +423,7 @@ class CameraRig:
 
 def _benchmark(n_boxes: int = 20, repeats: int = 200, seed: int = 0) -> float:
     """Mean render time [ms] of the four default views on a straight 3-lane road with ``n_boxes`` vehicles spread
-    60 m behind to 80 m ahead of the ego (run ``OMP_NUM_THREADS=1 python -m editwm_env.cameras``)."""
+    60 m behind to 80 m ahead of the ego (run ``OMP_NUM_THREADS=1 python -m editwm_env.render.cameras``)."""
     import time
 
     from highway_env.road.road import RoadNetwork

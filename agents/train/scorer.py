@@ -1,9 +1,9 @@
 r"""Stages 3 and 4 of DESIGN.md's staged learning: the nine-head scorer without futures, then adapted on futures.
 
-    python -m agents.train_scorer nofuture --data data/default --features checkpoints/default/encoder/features \
+    python -m agents.train.scorer nofuture --data data/default --features checkpoints/default/encoder/features \
         --preset default --out checkpoints/default/scorer
-    python -m agents.train_scorer normal --world-model checkpoints/default/world_model/editwm.safetensors ...
-    python -m agents.train_scorer editwm --world-model checkpoints/default/world_model/editwm.safetensors ...
+    python -m agents.train.scorer normal --world-model checkpoints/default/world_model/editwm.safetensors ...
+    python -m agents.train.scorer editwm --world-model checkpoints/default/world_model/editwm.safetensors ...
 
 * ``nofuture`` (stage 3) trains the scorer on the current scene only (``futures=None``), BCE per component against
   every candidate's own filtered sub-scores (``labels``, NaN masked), all K candidates of a scene in one step.
@@ -16,7 +16,7 @@ Validation after every epoch: the loss and the open-loop quality of the selectio
 of ``epdms[argmax predicted score]`` (with the oracle ``max epdms``, the pool mean and the expert for reference).
 The best checkpoint has the highest selected EPDMS (ties: the lower loss).
 
-Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint):
+Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.checkpoint):
 
 * ``nofuture.safetensors``, ``normal.safetensors``, ``editwm.safetensors``: best-validation scorers, config
   ``{"scorer": asdict(ScorerConfig), "variant", "stage" (3 | 4), "preset", "epoch", "metrics", "args"}`` and, for
@@ -26,10 +26,10 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint
   (``--fresh`` starts over);
 * ``<stage>_loss.png``: loss and validation curves.
 
-Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/train/distributed.py):
 
-    torchrun --nproc_per_node 2 -m agents.train_scorer nofuture --batch-size 16 ...                # 2 CPU processes
-    torchrun --nproc_per_node 8 -m agents.train_scorer editwm --device cuda --bf16 --batch-size 128 ...  # 8 GPUs
+    torchrun --nproc_per_node 2 -m agents.train.scorer nofuture --batch-size 16 ...                # 2 CPU processes
+    torchrun --nproc_per_node 8 -m agents.train.scorer editwm --device cuda --bf16 --batch-size 128 ...  # 8 GPUs
 
 * ``--batch-size`` is the GLOBAL batch: every process walks the same seeded scene order and takes its contiguous
   share of each global batch, so N processes see what one process with the same ``--batch-size`` sees and train
@@ -60,14 +60,15 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
-from agents import checkpoint, distributed
+from agents.editwm import checkpoint
+from agents.train import distributed
 from agents.cli import dataclass_parser
-from agents.distributed import ShardedBatches, is_main
-from agents.presets import get_preset
-from agents.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
-from agents.train_world_model import make_optimizer, seed_everything  # the same AdamW groups and seeding
-from agents.world_model import WorldModel, load_world_model
-from agents.collect import file_sha256
+from agents.train.distributed import ShardedBatches, is_main
+from agents.editwm.presets import get_preset
+from agents.editwm.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
+from agents.train.world_model import make_optimizer, seed_everything  # the same AdamW groups and seeding
+from agents.editwm.world_model import WorldModel, load_world_model
+from agents.data.collect import file_sha256
 
 __all__ = ["Args", "STAGES", "STAGE_FILES", "Setup", "setup", "train", "evaluate", "open_datasets", "main",
            "file_fingerprint", "seed_everything"]
@@ -86,15 +87,15 @@ class Args:
     stage: str = "nofuture"
     """nofuture (stage 3) | normal | editwm (stage 4)."""
     data: str = "data/default"
-    """Collection directory (agents.collect)."""
+    """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    """Encoder feature directory (agents.train.encoder --cache-only)."""
     preset: str = "default"
-    """Model sizes (agents.presets): debug | default | paper."""
+    """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/scorer"
     """Output directory of every stage's checkpoints and plots (stage 4 reads nofuture.safetensors here)."""
     world_model: str = "checkpoints/default/world_model/editwm.safetensors"
-    """Frozen world model of stage 4 (agents.train_world_model editwm); normal uses its Normal predictor."""
+    """Frozen world model of stage 4 (agents.train.world_model editwm); normal uses its Normal predictor."""
     epochs: int = 10
     """Training epochs; a rerun with more epochs continues."""
     batch_size: int = 16
@@ -135,11 +136,11 @@ def file_fingerprint(path: str | Path) -> str:
 # ------------------------------------------------------------------------------------------------ data
 def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
     """SceneDatasets (features, no images) of ``splits``; tests replace this function to inject datasets."""
-    from agents.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset
 
     if not Path(args.features).is_dir():
         raise FileNotFoundError(f"feature directory {args.features} not found: cache the encoder features with "
-                                f"`python -m agents.train_encoder --data {args.data} --cache-only` (or pass "
+                                f"`python -m agents.train.encoder --data {args.data} --cache-only` (or pass "
                                 "--features)")
     return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
 
@@ -169,7 +170,7 @@ def check_dataset(ds: Dataset, split: str, cfg: ScorerConfig, args: Args, wm: Wo
     missing = [k for k in BATCH_KEYS if k not in item]
     if missing:
         raise ValueError(f"{split} scenes lack {missing}: the scorer needs encoder features (z_hist, pass "
-                         f"--features) and labelled candidates (agents.collect)")
+                         f"--features) and labelled candidates (agents.data.collect)")
     z, cand, labels, epdms = item["z_hist"], item["candidates"], item["labels"], item["epdms"]
     if z.ndim != 3 or z.shape[1:] != (cfg.tokens, cfg.d):
         raise ValueError(f"{split} features z_hist are {tuple(z.shape)} (L, N, d); the {args.preset!r} scorer "
@@ -249,7 +250,7 @@ def _pretrained(args: Args, cfg: ScorerConfig) -> tuple[Scorer, dict]:
     path = Path(args.out) / STAGE_FILES["nofuture"]
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: stage {args.stage} adapts the pretrained no-future scorer; "
-                                f"train it first with `python -m agents.train_scorer nofuture --out {args.out} "
+                                f"train it first with `python -m agents.train.scorer nofuture --out {args.out} "
                                 f"--preset {args.preset}` (same --data / --features)")
     state, config = checkpoint.load(path)
     if config.get("variant") != "nofuture" or "scorer" not in config:
@@ -265,7 +266,7 @@ def _pretrained(args: Args, cfg: ScorerConfig) -> tuple[Scorer, dict]:
 def _world_model(args: Args, cfg: ScorerConfig) -> tuple[WorldModel, dict]:
     path = Path(args.world_model)
     if not path.is_file():
-        raise FileNotFoundError(f"world model {path} not found: train it with `python -m agents.train_world_model "
+        raise FileNotFoundError(f"world model {path} not found: train it with `python -m agents.train.world_model "
                                 "editwm` (after normal and calibrate), or pass --world-model")
     wm, wm_config, _ = load_world_model(path, args.device)
     if (wm.cfg.d, wm.cfg.tokens) != (cfg.d, cfg.tokens):
@@ -274,7 +275,7 @@ def _world_model(args: Args, cfg: ScorerConfig) -> tuple[WorldModel, dict]:
                          "--world-model")
     if args.stage == "editwm" and not bool(wm.correction.calibrated):
         raise ValueError(f"world model {path} holds no calibrated EditWM correction, so its Z^E would equal Z^N; "
-                         "pass the output of `python -m agents.train_world_model editwm` (editwm.safetensors)")
+                         "pass the output of `python -m agents.train.world_model editwm` (editwm.safetensors)")
     wm.eval().requires_grad_(False)
     return wm, {"world_model": str(path), "world_model_sha256": file_fingerprint(path),
                 "world_model_alpha": float(wm.alpha), "world_model_stage": wm_config.get("stage")}

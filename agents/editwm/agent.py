@@ -26,7 +26,7 @@ the whole ``act`` and around each part, kept per episode (cleared by :meth:`Plan
 
 Latency benchmark (one Highway episode's first N decisions, cameras at the encoder's image size)::
 
-    python -m agents.learned --checkpoints checkpoints/default --variant editwm --decisions 20
+    python -m agents.editwm.agent --checkpoints checkpoints/default --variant editwm --decisions 20
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents import checkpoint
+from agents.editwm import checkpoint
 from agents.base import Agent
-from agents.encoder import FrozenEncoder
-from agents.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
+from agents.editwm.encoder import FrozenEncoder
+from agents.editwm.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
 
 __all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "LEARNED_AGENTS", "AGENT_VARIANTS",
            "preflight", "GOAL_MS", "PARTS"]
@@ -52,9 +52,9 @@ __all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "L
 GOAL_MS = 100.0  # per-decision latency goal [ms]
 PARTS = ("total", "encode", "world_model", "scorer")
 AGENT_VARIANTS = {"nofuture": "nofuture", "normal_only": "normal", "editwm": "editwm"}
-"""Agent name -> planner variant (agents.planner.VARIANTS)."""
+"""Agent name -> planner variant (agents.editwm.planner.VARIANTS)."""
 
-_ENCODER_HINT = ("train it with `python -m agents.train_encoder --data <data dir> --preset <preset> --out {out}` "
+_ENCODER_HINT = ("train it with `python -m agents.train.encoder --data <data dir> --preset <preset> --out {out}` "
                  "(or point --checkpoints at a directory that holds encoder/, world_model/ and scorer/)")
 
 
@@ -68,20 +68,20 @@ def _check_files(root: str | os.PathLike, variant: str) -> None:
     if not root.is_dir():
         raise FileNotFoundError(f"checkpoint directory {root} does not exist (expected encoder/encoder.safetensors, "
                                 "world_model/editwm.safetensors and scorer/<variant>.safetensors under it; "
-                                "the training stages agents.train_encoder, agents.train_world_model and "
-                                "agents.train_scorer write them)")
+                                "the training stages agents.train.encoder, agents.train.world_model and "
+                                "agents.train.scorer write them)")
     enc = encoder_path(root)
     if not enc.is_file():
         raise _missing(enc, "frozen encoder (stage 0)", _ENCODER_HINT.format(out=enc.parent))
     if variant != "nofuture" and not world_model_path(root).is_file():
         wm = world_model_path(root)
         raise _missing(wm, f"EditWM world model the {variant} planner needs (stages 1-2)",
-                       f"train it with `python -m agents.train_world_model normal|calibrate|editwm ... --out "
+                       f"train it with `python -m agents.train.world_model normal|calibrate|editwm ... --out "
                        f"{wm.parent}`")
     sc = scorer_path(root, variant)
     if not sc.is_file():
         raise _missing(sc, f"{variant} scorer (stage {3 if variant == 'nofuture' else 4})",
-                       f"train it with `python -m agents.train_scorer {variant} --out {sc.parent}`")
+                       f"train it with `python -m agents.train.scorer {variant} --out {sc.parent}`")
 
 
 def preflight(root: str | os.PathLike, variant: str, camera_hw: tuple[int, int] | None = None) -> dict:
@@ -135,7 +135,7 @@ class PlannerAgent(Agent):
 
     Args:
         variant: planner variant, 'nofuture', 'normal' or 'editwm' (the subclasses fix it).
-        checkpoints: root directory with encoder/, world_model/ and scorer/ (see agents.planner).
+        checkpoints: root directory with encoder/, world_model/ and scorer/ (see agents.editwm.planner).
         bf16: bfloat16 autocast in the world model (the encoder and scorer stay float32).
         threads: torch CPU threads to set (0: leave torch as it is).
     """

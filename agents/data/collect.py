@@ -1,7 +1,7 @@
 """Collect the training data: expert-driven episodes, their camera frames, and one labelled scene per decision.
 
-    python -m agents.collect --preset debug --out data/debug
-    python -m agents.collect --preset default --out data/default --workers 2
+    python -m agents.data.collect --preset debug --out data/debug
+    python -m agents.data.collect --preset default --out data/default --workers 2
 
 The expert (IDM/MOBIL, :class:`agents.ExpertAgent`) drives every episode in trajectory mode with
 ``privileged_info=True``. Episodes are split by seed into world-model **fit** (seeds 0 ..), **val** (5000 ..) and a
@@ -58,7 +58,7 @@ from safetensors.numpy import save_file
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli
-from agents.presets import HISTORY_FRAMES, get_preset
+from agents.editwm.presets import HISTORY_FRAMES, get_preset
 
 __all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
            "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "file_sha256", "main"]
@@ -75,10 +75,10 @@ META_KEY = "editwm"  # the safetensors metadata key of a shard's JSON metadata
 
 @dataclass
 class Args:
-    """Collect expert-driven episodes into sharded, resumable training data (see agents/collect.py)."""
+    """Collect expert-driven episodes into sharded, resumable training data (see agents/data/collect.py)."""
 
     preset: str = "debug"
-    """Preset (agents.presets): camera size, episode duration and episodes per scenario."""
+    """Preset (agents.editwm.presets): camera size, episode duration and episodes per scenario."""
     out: str = ""
     """Output directory (default: data/<preset>). Rerunning with the same directory resumes."""
     scenarios: str = "highway,merge,two_way"
@@ -149,7 +149,7 @@ def _scenarios(text: str) -> list[str]:
 
 def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
     """Drive one expert episode and return the shard arrays (see the module docstring for names and shapes)."""
-    from editwm_env.frames import pose_world_to_ego
+    from editwm_env.core.frames import pose_world_to_ego
 
     obs, info = env.reset(seed=seed)
     if obs["cameras"].shape[0] != HISTORY_FRAMES:
@@ -238,8 +238,8 @@ def _write_json(path: Path, obj) -> None:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    """SHA-256 (hex) of a file's bytes, read in 4 MB blocks: shard checksums (here and in agents.dataset) and
-    checkpoint fingerprints (agents.train_scorer)."""
+    """SHA-256 (hex) of a file's bytes, read in 4 MB blocks: shard checksums (here and in agents.data.dataset) and
+    checkpoint fingerprints (agents.train.scorer)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 22), b""):

@@ -40,7 +40,7 @@ class Preset:
     image_width: int
     """Camera image width [px]."""
     episodes_per_scenario: int
-    """Expert episodes collected per scenario and split unit (see agents.collect)."""
+    """Expert episodes collected per scenario and split unit (see agents.data.collect)."""
     episode_duration: float
     """Episode length used for data collection [s]."""
 

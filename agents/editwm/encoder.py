@@ -3,7 +3,7 @@
 Per camera (DESIGN.md section 5)::
 
     image (H, W, 3) uint8 -> patch encoder -> patch tokens (P, d) + view embedding -> slot pooling -> (16, d)
-    4 cameras -> tokens Z (64, d), token n = view * 16 + slot, views in editwm_env.cameras.VIEW_NAMES order
+    4 cameras -> tokens Z (64, d), token n = view * 16 + slot, views in editwm_env.render.cameras.VIEW_NAMES order
 
 The patch encoder is shared by the four cameras: a strided conv stem (patch = H / 8 px, P = (H/p) x (W/p) = 128
 patches) with learned position embeddings and ``preset.encoder_layers`` Transformer layers. Camera identity
@@ -28,8 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents import checkpoint
-from agents.presets import NUM_VIEWS, SLOTS_PER_VIEW, Preset
+from agents.editwm import checkpoint
+from agents.editwm.presets import NUM_VIEWS, SLOTS_PER_VIEW, Preset
 
 __all__ = ["encoder_config", "build_encoder", "SlotEncoder", "SlotPool", "PatchEncoder", "DinoV2Backbone",
            "DinoV2Encoder", "SlotDecoder", "SlotAutoencoder", "FrozenEncoder", "to_pixels", "from_pixels"]
@@ -292,7 +292,7 @@ class FrozenEncoder(nn.Module):
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "FrozenEncoder":
-        """From a stage-0 checkpoint (``<out>/encoder.safetensors`` of agents.train_encoder)."""
+        """From a stage-0 checkpoint (``<out>/encoder.safetensors`` of agents.train.encoder)."""
         state, config = checkpoint.load(path)
         if "encoder" not in config:
             raise checkpoint.CheckpointError(f"{path} is not an encoder checkpoint (its config has no 'encoder')")

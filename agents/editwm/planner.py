@@ -8,8 +8,8 @@ Three variants share one interface (DESIGN.md section 6):
 
 Checkpoint layout under one root (``checkpoints/default`` is shipped)::
 
-    <root>/encoder/encoder.safetensors        frozen slot encoder (agents.train_encoder)
-    <root>/world_model/editwm.safetensors     Normal + correction + alpha (agents.train_world_model)
+    <root>/encoder/encoder.safetensors        frozen slot encoder (agents.train.encoder)
+    <root>/world_model/editwm.safetensors     Normal + correction + alpha (agents.train.world_model)
     <root>/scorer/<variant>.safetensors       scorer weights; config {"scorer": ScorerConfig, "variant", ...}
 
     planner = Planner.load("checkpoints/default", "editwm")
@@ -26,9 +26,9 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from agents import checkpoint
-from agents.scorer import Scorer, ScorerConfig
-from agents.world_model import WorldModel, load_world_model
+from agents.editwm import checkpoint
+from agents.editwm.scorer import Scorer, ScorerConfig
+from agents.editwm.world_model import WorldModel, load_world_model
 
 __all__ = ["VARIANTS", "Planner", "scorer_path", "world_model_path", "encoder_path", "autocast"]
 
@@ -79,7 +79,7 @@ class Planner(nn.Module):
     def load(cls, root: str | os.PathLike, variant: str, bf16: bool = False) -> "Planner":
         path = scorer_path(root, variant)
         if not path.is_file():
-            raise FileNotFoundError(f"{path} not found: train it with `python -m agents.train_scorer {variant} "
+            raise FileNotFoundError(f"{path} not found: train it with `python -m agents.train.scorer {variant} "
                                     f"--out {Path(root) / 'scorer'}` (or point --checkpoints at a directory that "
                                     "holds encoder/, world_model/ and scorer/)")
         state, cfg = checkpoint.load(path)
@@ -91,7 +91,7 @@ class Planner(nn.Module):
             wm_file = world_model_path(root)
             if not wm_file.is_file():
                 raise FileNotFoundError(f"{wm_file} not found: the {variant} planner needs the EditWM world model "
-                                        "(python -m agents.train_world_model editwm)")
+                                        "(python -m agents.train.world_model editwm)")
             wm = load_world_model(wm_file)[0]
         return cls(scorer, variant, wm, bf16=bf16)
 

@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from agents.presets import HISTORY_FRAMES, NUM_VIEWS, SLOTS_PER_VIEW, get_preset
+from agents.editwm.presets import HISTORY_FRAMES, NUM_VIEWS, SLOTS_PER_VIEW, get_preset
 
 __all__ = ["WorldModelConfig", "HistoryEncoder", "NormalPredictor", "EditWMCorrection", "WorldModel",
            "feature_loss", "feature_errors", "editwm_loss", "gate_target", "calibrate", "Calibrator",
@@ -468,7 +468,7 @@ def calibrate(residuals: torch.Tensor, percentile: float = 80.0, bound_scale: fl
 def save_world_model(path, model: WorldModel, extra: dict | None = None, tensors: dict | None = None) -> None:
     """Weights (safetensors) + JSON config {"model": WorldModelConfig, **extra}; ``tensors`` adds e.g. optimizer
     state under their own keys."""
-    from agents import checkpoint  # lazy: the module arrives with the dataset/encoder work
+    from agents.editwm import checkpoint
 
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     state.update(tensors or {})
@@ -477,7 +477,7 @@ def save_world_model(path, model: WorldModel, extra: dict | None = None, tensors
 
 def load_world_model(path, map_location: str = "cpu") -> tuple[WorldModel, dict, dict]:
     """(model, config, extra tensors) from :func:`save_world_model`'s file."""
-    from agents import checkpoint
+    from agents.editwm import checkpoint
 
     state, config = checkpoint.load(path)
     model = WorldModel(WorldModelConfig.from_dict(config["model"]))

@@ -1,8 +1,8 @@
 """Data-parallel training under ``torchrun``: a few helpers on torch.distributed, no-ops in a single process.
 
-    torchrun --nproc_per_node 4 -m agents.train_world_model normal --batch-size 64 ...     # 4 processes, one machine
+    torchrun --nproc_per_node 4 -m agents.train.world_model normal --batch-size 64 ...     # 4 processes, one machine
     torchrun --nnodes 2 --nproc_per_node 8 --rdzv-backend c10d --rdzv-endpoint <head>:29500 \
-        -m agents.train_world_model normal --device cuda --batch-size 256 ...              # 2 machines x 8 GPUs
+        -m agents.train.world_model normal --device cuda --batch-size 256 ...              # 2 machines x 8 GPUs
 
 The scheme (DistributedDataParallel, one process per core or GPU):
 
@@ -23,10 +23,10 @@ The scheme (DistributedDataParallel, one process per core or GPU):
   statistic needs every value (:func:`all_gather_cat`, e.g. a percentile). Only rank 0 writes, plots and prints
   (:func:`is_main`); :func:`barrier` before a rank reads what rank 0 wrote.
 
-Adopting it in another trainer (e.g. agents/train_scorer.py; agents/train_world_model.py is the worked example:
+Adopting it in another trainer (e.g. agents/train/scorer.py; agents/train/world_model.py is the worked example:
 ``train_batches``, ``eval_batches``, ``train_loop``) takes a few lines:
 
-    from agents import distributed
+    from agents.train import distributed
     distributed.init(args.device)                      # first thing in main(); distributed.cleanup() at exit
     net = distributed.wrap(scorer, args.device)        # the training step calls net(...), not scorer(...)
     sampler = distributed.ShardedBatches(len(ds), args.batch_size, shuffle=True, seed=args.seed + epoch)

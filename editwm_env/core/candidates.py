@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from editwm_env.config import CandidateConfig
-from editwm_env.frames import pose_world_to_ego, wrap_angle
-from editwm_env.roadmap import RoadMap
-from editwm_env.scene import Boxes
-from editwm_env.tracker import PLAN_DT, PLAN_STEPS
+from editwm_env.core.frames import pose_world_to_ego, wrap_angle
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import Boxes
+from editwm_env.core.tracker import PLAN_DT, PLAN_STEPS
 
 __all__ = ["NUM_CANDIDATES", "LATERAL_MODES", "generate_candidates", "speed_profiles"]
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents.presets import Preset
+from agents.editwm.presets import Preset
 from editwm_env.metrics.config import MetricConfig
 from editwm_env.metrics.epdms import COMPONENTS, INDEX, MULTIPLIERS, WEIGHTED
 
@@ -200,7 +200,7 @@ class Scorer(nn.Module):
         """Predicted EPDMS, see :func:`score`. (B, K, 9) -> (B, K)."""
         return score(logits)
 
-    # -- checkpoints (store ``state_dict()`` with ``asdict(cfg)``, e.g. through agents.checkpoint.save) -----------
+    # -- checkpoints (store ``state_dict()`` with ``asdict(cfg)``, e.g. through agents.editwm.checkpoint.save) -----------
     @classmethod
     def from_state(cls, state_dict: dict[str, Tensor], config: ScorerConfig | dict[str, Any]) -> Scorer:
         """The scorer saved as ``state_dict`` with ``config`` (a :class:`ScorerConfig` or its ``asdict``)."""

@@ -64,7 +64,7 @@ def save(path: str | os.PathLike, state_dict: dict[str, torch.Tensor], config: d
 def _open(path: Path):
     if not path.is_file():
         raise CheckpointError(
-            f"checkpoint {path} does not exist (expected a .safetensors file written by agents.checkpoint.save; "
+            f"checkpoint {path} does not exist (expected a .safetensors file written by agents.editwm.checkpoint.save; "
             "run the training stage that produces it, or fix the path)"
         )
     try:
@@ -78,7 +78,7 @@ def _config(path: Path, f) -> dict[str, Any]:
     meta = f.metadata() or {}
     if _CONFIG_KEY not in meta:
         raise CheckpointError(f"checkpoint {path} has no config (metadata key {_CONFIG_KEY!r}); it was not "
-                              "written by agents.checkpoint.save")
+                              "written by agents.editwm.checkpoint.save")
     try:
         return json.loads(meta[_CONFIG_KEY])
     except json.JSONDecodeError as e:

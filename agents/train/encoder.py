@@ -1,7 +1,7 @@
 """Stage 0: pretrain the visual encoder as a slot autoencoder, freeze it, and cache its features for every frame.
 
-    python -m agents.train_encoder --data data/debug --preset debug --out checkpoints/debug/encoder
-    python -m agents.train_encoder --data data/debug --preset debug --out checkpoints/debug/encoder --cache-only
+    python -m agents.train.encoder --data data/debug --preset debug --out checkpoints/debug/encoder
+    python -m agents.train.encoder --data data/debug --preset debug --out checkpoints/debug/encoder --cache-only
 
 Self-supervised on the fit split's frames: each view is reconstructed from its own 16 slots (MSE on normalised
 pixels, AdamW, cosine schedule). The batch of step k depends only on (seed, k), and the model and optimizer state
@@ -17,10 +17,10 @@ Feature scale (in metrics.json): ``delta_sq_per_token`` = mean over scenes and t
 (summed over the d channels), against ``var_per_token`` = the features' own variance per token (summed over
 channels, mean over tokens). Two independent frames would give a ratio of 2.
 
-Training also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+Training also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/train/distributed.py):
 
-    torchrun --nproc_per_node 2 -m agents.train_encoder --data data/debug --preset debug --batch-size 16 ...
-    torchrun --nproc_per_node 8 -m agents.train_encoder --data data/default --preset default --device cuda --bf16 ...
+    torchrun --nproc_per_node 2 -m agents.train.encoder --data data/debug --preset debug --batch-size 16 ...
+    torchrun --nproc_per_node 8 -m agents.train.encoder --data data/default --preset default --device cuda --bf16 ...
 
 * ``--batch-size`` is the GLOBAL batch: every process draws the same frames for step k (from (seed, k)) and takes
   its contiguous share; the loss of a share is scaled so DDP's averaged gradient is the global batch mean's (every
@@ -56,13 +56,14 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from tqdm import tqdm
 
-from agents import checkpoint, distributed
+from agents.editwm import checkpoint
+from agents.train import distributed
 from agents.cli import dataclass_cli
-from agents.dataset import frames_dataset, read_manifest, split_shards
-from agents.distributed import is_main
-from agents.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
+from agents.data.dataset import frames_dataset, read_manifest, split_shards
+from agents.train.distributed import is_main
+from agents.editwm.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)
-from agents.presets import get_preset
+from agents.editwm.presets import get_preset
 
 __all__ = ["Args", "main", "cache_features", "feature_stats", "encoder_hash"]
 
@@ -74,9 +75,9 @@ class Args:
     """Stage 0: slot-autoencoder pretraining of the frozen visual encoder, then feature caching."""
 
     data: str = "data/debug"
-    """Collection directory written by agents.collect."""
+    """Collection directory written by agents.data.collect."""
     preset: str = "debug"
-    """Preset (agents.presets): d, encoder layers, heads, image size."""
+    """Preset (agents.editwm.presets): d, encoder layers, heads, image size."""
     out: str = ""
     """Output directory (default: checkpoints/<preset>/encoder). Rerunning resumes training."""
     steps: int = 0

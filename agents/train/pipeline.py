@@ -3,21 +3,21 @@ evaluations. Every stage is one of the documented commands (printed before it ru
 hand), every stage resumes, and a stage that finished with the same command line is skipped (``--force`` reruns it;
 ``<root>/pipeline/<stage>.json`` records what finished).
 
-    python -m agents.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
-    python -m agents.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
-    python -m agents.pipeline --preset default --stages eval    # only the evaluations
+    python -m agents.train.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
+    python -m agents.train.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
+    python -m agents.train.pipeline --preset default --stages eval    # only the evaluations
 
 Stages, in order (``--stages`` takes a comma-separated subset or a group: data, encoder, world_model, scorer, eval):
 
-    collect          python -m agents.collect             -> <data>/manifest.json
-    encoder          python -m agents.train_encoder       -> <root>/encoder/encoder.safetensors (+ features/)
-    normal           python -m agents.train_world_model normal
-    calibrate        python -m agents.train_world_model calibrate
-    editwm           python -m agents.train_world_model editwm   -> <root>/world_model/editwm.safetensors
-    scorer_nofuture  python -m agents.train_scorer nofuture      -> <root>/scorer/nofuture.safetensors
-    scorer_normal    python -m agents.train_scorer normal
-    scorer_editwm    python -m agents.train_scorer editwm
-    wm_eval          python -m agents.wm_eval                     -> <runs>/wm_eval/wm_eval.json
+    collect          python -m agents.data.collect             -> <data>/manifest.json
+    encoder          python -m agents.train.encoder       -> <root>/encoder/encoder.safetensors (+ features/)
+    normal           python -m agents.train.world_model normal
+    calibrate        python -m agents.train.world_model calibrate
+    editwm           python -m agents.train.world_model editwm   -> <root>/world_model/editwm.safetensors
+    scorer_nofuture  python -m agents.train.scorer nofuture      -> <root>/scorer/nofuture.safetensors
+    scorer_normal    python -m agents.train.scorer normal
+    scorer_editwm    python -m agents.train.scorer editwm
+    wm_eval          python -m agents.train.wm_eval                     -> <runs>/wm_eval/wm_eval.json
     open_loop        python -m benchmarks.open_loop               -> <runs>/open_loop/
     closed_loop      python -m benchmarks.closed_loop             -> <runs>/closed_loop/
     compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
@@ -73,7 +73,7 @@ class Args:
     """Run the whole EditWM pipeline (or some stages of it) with the project's own commands."""
 
     preset: str = "debug"
-    """debug | default | paper: model sizes (agents.presets) and the budgets of SETTINGS."""
+    """debug | default | paper: model sizes (agents.editwm.presets) and the budgets of SETTINGS."""
     data: str = ""
     """Collection directory (default: data/<preset>)."""
     root: str = ""
@@ -106,7 +106,7 @@ def _paths(args: Args) -> tuple[Path, Path, Path]:
 def _closed_loop_config(args: Args) -> str:
     """The closed-loop env overrides: the preset's camera size (the encoder's input) and episode length, then
     ``--closed-loop-config``."""
-    from agents.presets import get_preset
+    from agents.editwm.presets import get_preset
 
     p = get_preset(args.preset)
     cfg = {"camera": {"height": p.image_height, "width": p.image_width}, "scene": {"duration": p.episode_duration}}
@@ -133,18 +133,18 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
            "--steps", str(s["encoder_steps"]), *threads]
     cmds = {
-        "collect": ("agents.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
+        "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
                                        "--config", args.collect_config], data / "manifest.json"),
-        "encoder": ("agents.train_encoder", enc, root / "encoder" / "metrics.json"),
-        "normal": ("agents.train_world_model", ["normal", *common, "--out", str(wm),
+        "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
+        "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
                                                 "--epochs", str(s["normal_epochs"]), *threads],
                    wm / "normal.safetensors"),
-        "calibrate": ("agents.train_world_model", ["calibrate", *common, "--out", str(wm), *threads],
+        "calibrate": ("agents.train.world_model", ["calibrate", *common, "--out", str(wm), *threads],
                       wm / "calibrated.safetensors"),
-        "editwm": ("agents.train_world_model", ["editwm", *common, "--out", str(wm),
+        "editwm": ("agents.train.world_model", ["editwm", *common, "--out", str(wm),
                                                 "--epochs", str(s["editwm_epochs"]), *threads],
                    wm / "editwm.safetensors"),
-        "wm_eval": ("agents.wm_eval", ["--data", str(data), "--features", str(feats), "--checkpoint", str(wm),
+        "wm_eval": ("agents.train.wm_eval", ["--data", str(data), "--features", str(feats), "--checkpoint", str(wm),
                                        "--out", str(runs / "wm_eval")], runs / "wm_eval" / "wm_eval.json"),
         "open_loop": ("benchmarks.open_loop", ["--data", str(data), "--features", str(feats),
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
@@ -168,9 +168,9 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
             argv += ["--max-scenes", str(s[f"{kind}_max_scenes"])]
         if kind == "adapt" and s.get("adapt_max_val_scenes"):
             argv += ["--max-val-scenes", str(s["adapt_max_val_scenes"])]
-        cmds[f"scorer_{variant}"] = ("agents.train_scorer", argv, sc / f"{variant}.safetensors")
+        cmds[f"scorer_{variant}"] = ("agents.train.scorer", argv, sc / f"{variant}.safetensors")
     if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
-        cmds["encoder"] = ("agents.train_encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
+        cmds["encoder"] = ("agents.train.encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
                            root / "encoder" / "metrics.json")
     return {k: cmds[k] for k in ORDER}
 

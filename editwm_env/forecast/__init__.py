@@ -29,9 +29,9 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-from editwm_env.frames import pose_world_to_ego
-from editwm_env.scene import Boxes, boxes_from_road, ego_state_of, road_users
-from editwm_env.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
+from editwm_env.core.frames import pose_world_to_ego
+from editwm_env.core.scene import Boxes, boxes_from_road, ego_state_of, road_users
+from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 
 __all__ = ["Forecast", "ExpertIntent", "ExpertVehicle", "make_expert", "run_forecast", "prune_radius",
            "max_position_error", "PRUNE_MARGIN", "HORIZON"]

@@ -3,7 +3,7 @@
 highway-env's lanes answer one point at a time. Cameras, candidates and metrics ask about thousands of points at
 once, so :class:`RoadMap` re-expresses every lane of a :class:`highway_env.road.road.RoadNetwork` as arrays and
 answers batched queries with the *same closed-form formulas* highway-env uses (``StraightLane``, ``SineLane``,
-``CircularLane``). All positions are in highway-env's world frame (see :mod:`editwm_env.frames`).
+``CircularLane``). All positions are in highway-env's world frame (see :mod:`editwm_env.core.frames`).
 
 Lane-local coordinates: ``s`` longitudinal along the centreline [m], ``r`` lateral [m], positive towards
 highway-env's ``direction_lateral`` (the driver's right on a straight lane). ``line_types[0]`` is the line at
@@ -18,7 +18,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
 from highway_env.road.road import LaneIndex, RoadNetwork
 
-from editwm_env.frames import wrap_angle
+from editwm_env.core.frames import wrap_angle
 
 __all__ = ["LaneGeometry", "RoadMap", "LineType"]
 

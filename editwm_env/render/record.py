@@ -1,7 +1,7 @@
 """Record an episode as a GIF or MP4 of the human-facing composite (``render_mode="rgb_array"``).
 
-    python -m editwm_env.record --env EditWM/Highway-v0 --seed 0 --agent expert --out runs/episode.gif
-    python -m editwm_env.record --agent random --steps 20 --fps 4 --out runs/random.mp4 --frame runs/last.png
+    python -m editwm_env.render.record --env EditWM/Highway-v0 --seed 0 --agent expert --out runs/episode.gif
+    python -m editwm_env.render.record --agent random --steps 20 --fps 4 --out runs/random.mp4 --frame runs/last.png
 
 Each frame is the top-down view (the 96 candidates coloured by score, red 0 -> green 1, the chosen plan in cyan,
 the expert plan in magenta) above the four camera views. One frame after reset, then one per decision step.
@@ -68,7 +68,7 @@ class RecordArgs:
 
 
 def parse_args(argv=None) -> RecordArgs:
-    p = argparse.ArgumentParser(prog="python -m editwm_env.record", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m editwm_env.render.record", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", default=RecordArgs.env, help="registered environment id")
     p.add_argument("--seed", type=int, default=RecordArgs.seed, help="episode seed (also seeds the agent)")

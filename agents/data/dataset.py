@@ -1,5 +1,5 @@
-"""PyTorch datasets over the shards written by :mod:`agents.collect` (and the encoder features of
-:mod:`agents.train_encoder`), memory-mapped: a shard is opened lazily with ``safetensors.safe_open`` and only the
+"""PyTorch datasets over the shards written by :mod:`agents.data.collect` (and the encoder features of
+:mod:`agents.train.encoder`), memory-mapped: a shard is opened lazily with ``safetensors.safe_open`` and only the
 rows an item needs are read, so the default dataset (~10 GB of frames) trains in a few GB of RAM.
 
     ds = SceneDataset("data/debug", "fit")                                   # images + labels
@@ -18,7 +18,7 @@ a DataLoader batch adds a leading B)::
     labels_raw     float32 (K, 9)
     epdms          float32 (K,)
     expert_epdms   float32 ()               (extra: the expert plan's EPDMS)
-    scenario, seed, step  int               scenario id (agents.collect.SCENARIOS index), episode seed, decision
+    scenario, seed, step  int               scenario id (agents.data.collect.SCENARIOS index), episode seed, decision
     z_hist         float32 (L, N, d)        encoder features of the history frames   (features=...)
     z_future       float32 (N, d)           encoder features of the frame 4 s later  (features=...)
 
@@ -38,8 +38,8 @@ import torch
 from safetensors import safe_open
 from torch.utils.data import Dataset
 
-from agents.presets import HISTORY_FRAMES
-from agents.collect import file_sha256
+from agents.editwm.presets import HISTORY_FRAMES
+from agents.data.collect import file_sha256
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
            "verify_shards", "SCENE_KEYS"]
@@ -57,7 +57,7 @@ def read_manifest(root: str | os.PathLike) -> dict:
     path = Path(root) / "manifest.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: {root} is not a complete collection "
-                                f"(run `python -m agents.collect --out {root}` until it writes the manifest)")
+                                f"(run `python -m agents.data.collect --out {root}` until it writes the manifest)")
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as e:
@@ -74,10 +74,10 @@ def split_shards(root: str | os.PathLike, split: str) -> list[dict]:
     for s in shards:
         p = root / s["path"]
         if not p.is_file():
-            raise ShardError(f"shard {p} is listed in {root / 'manifest.json'} but missing; rerun agents.collect")
+            raise ShardError(f"shard {p} is listed in {root / 'manifest.json'} but missing; rerun agents.data.collect")
         if p.stat().st_size != s["bytes"]:
             raise ShardError(f"shard {p} is {p.stat().st_size} bytes, the manifest says {s['bytes']}: truncated or "
-                             "overwritten; delete it and rerun agents.collect to rewrite it")
+                             "overwritten; delete it and rerun agents.data.collect to rewrite it")
     return shards
 
 
@@ -87,7 +87,7 @@ def verify_shards(root: str | os.PathLike, split: str) -> None:
     for s in split_shards(root, split):
         if file_sha256(root / s["path"]) != s["sha256"]:
             raise ShardError(f"shard {root / s['path']} does not match its manifest checksum: corrupt; delete it "
-                             "and rerun agents.collect")
+                             "and rerun agents.data.collect")
 
 
 class _Shards:
@@ -112,7 +112,7 @@ class _Shards:
                 self._handles[i] = safe_open(str(path), framework="pt")
             except Exception as e:
                 raise ShardError(f"{path} is corrupt or truncated ({type(e).__name__}: {e}); delete it and "
-                                 "rewrite it (agents.collect / agents.train_encoder --cache-only)") from e
+                                 "rewrite it (agents.data.collect / agents.train.encoder --cache-only)") from e
         return self._handles[i]
 
     def read(self, i: int, key: str, rows: slice | int | None = None) -> torch.Tensor:
@@ -126,7 +126,7 @@ class _Shards:
             raise ShardError(f"{self.paths[i]}: cannot read {key!r} rows {rows} ({type(e).__name__}: {e})") from e
 
     def meta(self, i: int) -> dict:
-        """The JSON metadata of file ``i`` (agents.collect / agents.train_encoder write it under 'editwm')."""
+        """The JSON metadata of file ``i`` (agents.data.collect / agents.train.encoder write it under 'editwm')."""
         raw = (self.handle(i).metadata() or {}).get("editwm", "{}")
         try:
             return json.loads(raw)
@@ -140,7 +140,7 @@ class SceneDataset(Dataset):
     Args:
         root: a collection directory (with manifest.json).
         split: 'fit', 'val' or 'test'.
-        features: a feature directory written by agents.train_encoder (``<dir>/<split>/<shard name>``), adding
+        features: a feature directory written by agents.train.encoder (``<dir>/<split>/<shard name>``), adding
             ``z_hist`` and ``z_future``; None for no features.
         load_images: read the camera frames (``images``, ``future_images``); False for fast feature-only training.
         verify: check every shard's SHA-256 against the manifest first (reads every byte once).
@@ -157,7 +157,7 @@ class SceneDataset(Dataset):
         if features is not None:
             fdir = Path(features) / split
             if not fdir.is_dir():
-                raise FileNotFoundError(f"feature directory {fdir} not found (run `python -m agents.train_encoder "
+                raise FileNotFoundError(f"feature directory {fdir} not found (run `python -m agents.train.encoder "
                                         f"--data {root} --cache-only` to cache features)")
             self.features = _Shards([fdir / Path(e["path"]).name for e in self.entries])
         counts = [e["scenes"] for e in self.entries]
@@ -192,7 +192,7 @@ class SceneDataset(Dataset):
             shape = self.features.handle(s).get_slice("z").get_shape()
             if shape[0] != e["frames"]:
                 raise ShardError(f"feature shard {self.features.paths[s]} has {shape[0]} frames, its data shard "
-                                 f"{path} has {e['frames']}: stale features; rerun agents.train_encoder --cache-only")
+                                 f"{path} has {e['frames']}: stale features; rerun agents.train.encoder --cache-only")
         self._checked.add(s)
 
     def __getitem__(self, index: int) -> dict:

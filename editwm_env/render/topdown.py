@@ -2,7 +2,7 @@
 
 The top-down view is drawn in the ego frame: the ego points to the right (forward = image right), the driver's
 left is up, and the ego sits a quarter of the width from the left edge, half-way down. Road strips and lane
-markings come from the same painter as the cameras (:func:`editwm_env.cameras.ground_classes`).
+markings come from the same painter as the cameras (:func:`editwm_env.render.cameras.ground_classes`).
 """
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from editwm_env.cameras import GRASS, MARKING, ROAD, VIEW_NAMES, ground_classes, lane_aabbs
-from editwm_env.frames import ego_to_world, world_to_ego
-from editwm_env.roadmap import RoadMap
-from editwm_env.scene import Boxes
+from editwm_env.render.cameras import GRASS, MARKING, ROAD, VIEW_NAMES, ground_classes, lane_aabbs
+from editwm_env.core.frames import ego_to_world, world_to_ego
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import Boxes
 
 __all__ = ["render_topdown", "compose", "score_colours"]
 

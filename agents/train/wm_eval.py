@@ -1,6 +1,6 @@
 """World-model evaluation under the expert trajectory: the paper's Table 3 and Figure 3.
 
-    python -m agents.wm_eval --data data/default --features checkpoints/default/encoder/features \
+    python -m agents.train.wm_eval --data data/default --features checkpoints/default/encoder/features \
         --checkpoint checkpoints/default/world_model --splits val,test --out runs/wm_eval
 
 For every split: future-feature MSE and cosine of copy-current-frame (Z^N = Z_t), Normal (Z^N) and EditWM (Z^E) against
@@ -25,8 +25,8 @@ import torch
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli
-from agents.train_world_model import STAGE_FILES, batches, n_batches
-from agents.world_model import WorldModel, feature_errors, load_world_model
+from agents.train.world_model import STAGE_FILES, batches, n_batches
+from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 
 __all__ = ["Args", "scene_errors", "summarise", "evaluate", "main", "CAMERAS", "TARGETS"]
 
@@ -39,7 +39,7 @@ class Args:
     """Evaluate a trained world model (Table 3 / Figure 3 of the paper)."""
 
     data: str = "data/default"
-    """Collection directory (agents.collect)."""
+    """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
     """Encoder feature directory."""
     checkpoint: str = "checkpoints/default/world_model"
@@ -210,7 +210,7 @@ def main(argv=None) -> dict:
         path = path / STAGE_FILES["editwm"]
     model, config, _ = load_world_model(path, args.device)
     corrected = config.get("stage") == "editwm"
-    from agents.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset
 
     splits = [s for s in args.splits.split(",") if s]
     datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}

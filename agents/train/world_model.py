@@ -1,11 +1,11 @@
 """Stages 1 and 2 of DESIGN.md's staged learning: Normal predictor, calibration, EditWM correction and alpha.
 
-    python -m agents.train_world_model normal    --data data/default --features checkpoints/default/encoder/features \
+    python -m agents.train.world_model normal    --data data/default --features checkpoints/default/encoder/features \
         --preset default --out checkpoints/default/world_model
-    python -m agents.train_world_model calibrate --data ... --features ... --out checkpoints/default/world_model
-    python -m agents.train_world_model editwm    --data ... --features ... --out checkpoints/default/world_model
+    python -m agents.train.world_model calibrate --data ... --features ... --out checkpoints/default/world_model
+    python -m agents.train.world_model editwm    --data ... --features ... --out checkpoints/default/world_model
 
-Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint):
+Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.checkpoint):
 
 * ``normal.safetensors``      best-validation Normal (expert trajectories, MSE + 0.1 cosine distance, AdamW);
 * ``calibrated.safetensors``  the same + kappa (N,) and B_Delta (N, d) from the fitting split's residuals;
@@ -14,10 +14,10 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.checkpoint
 * ``<stage>_last.safetensors`` weights + AdamW state + epoch + curves: rerunning a stage continues from it;
 * ``<stage>_loss.png``, ``editwm_alpha.png``.
 
-Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/distributed.py):
+Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel, agents/train/distributed.py):
 
-    torchrun --nproc_per_node 2 -m agents.train_world_model normal --batch-size 32 ...          # 2 CPU processes
-    torchrun --nproc_per_node 8 -m agents.train_world_model editwm --device cuda --bf16 ...     # 8 GPUs, nccl
+    torchrun --nproc_per_node 2 -m agents.train.world_model normal --batch-size 32 ...          # 2 CPU processes
+    torchrun --nproc_per_node 8 -m agents.train.world_model editwm --device cuda --bf16 ...     # 8 GPUs, nccl
 
 * ``--batch-size`` is the GLOBAL batch: every process walks the same seeded scene order and takes its contiguous
   share of each global batch, so N processes see what one process with the same ``--batch-size`` sees and train
@@ -50,10 +50,10 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
-from agents import distributed
+from agents.train import distributed
 from agents.cli import dataclass_parser
-from agents.distributed import ShardedBatches, is_main
-from agents.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
+from agents.train.distributed import ShardedBatches, is_main
+from agents.editwm.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
                                 load_world_model, save_world_model)
 
 __all__ = ["Args", "train_normal", "run_calibration", "train_editwm", "main", "seed_everything", "STAGES"]
@@ -66,11 +66,11 @@ class Args:
     stage: str = "normal"
     """normal | calibrate | editwm."""
     data: str = "data/default"
-    """Collection directory (agents.collect)."""
+    """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train_encoder --cache-only)."""
+    """Encoder feature directory (agents.train.encoder --cache-only)."""
     preset: str = "default"
-    """Model sizes (agents.presets): debug | default | paper."""
+    """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/world_model"
     """Output directory of every stage's checkpoints and plots."""
     epochs: int = 30
@@ -112,7 +112,7 @@ def seed_everything(seed: int) -> None:
 
 
 def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
-    from agents.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset
 
     return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
 
@@ -196,7 +196,7 @@ def fingerprint(module: torch.nn.Module) -> str:
 
 
 def save_resume(path: Path, model: WorldModel, opt, state: dict, args: Args) -> None:
-    from agents.checkpoint import flatten_state
+    from agents.editwm.checkpoint import flatten_state
 
     tensors, skeleton = flatten_state(opt.state_dict(), prefix="optim")
     save_world_model(path, model, {**state, "normal_fingerprint": fingerprint(model.normal), "optim": skeleton,
@@ -205,7 +205,7 @@ def save_resume(path: Path, model: WorldModel, opt, state: dict, args: Args) -> 
 
 def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
     """Restores model weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
-    from agents.checkpoint import unflatten_state
+    from agents.editwm.checkpoint import unflatten_state
 
     if args.fresh or not path.is_file():
         return None
@@ -247,7 +247,7 @@ def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Data
     dict`` (key 'score': lower is better) decides the best checkpoint; the last state is saved for resuming.
 
     Under torchrun ``step`` runs on this process's share of each global batch through a DDP-wrapped module and
-    returns the mean over the share; scaled by :func:`agents.distributed.loss_scale`, DDP's averaged gradient is
+    returns the mean over the share; scaled by :func:`agents.train.distributed.loss_scale`, DDP's averaged gradient is
     the global batch mean's. The logged losses are global batch means (all-reduced)."""
     out = Path(args.out)
     last = out / f"{stage}_last.safetensors"

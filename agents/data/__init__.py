@@ -1,0 +1,1 @@
+"""Collected, labelled scenes: the collector and the training-time dataset."""

@@ -1,0 +1,1 @@
+"""The EditWM planner: presets, frozen encoder, world model, scorer, planner core, agent, checkpoints."""
