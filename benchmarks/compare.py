@@ -60,11 +60,30 @@ def load_rows(path: str | Path) -> tuple[list[dict], str]:
     return rows, versions.pop()
 
 
-def bootstrap_ci(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of ``values (P,)``: ``n`` resamples of P values with replacement
-    from a generator seeded with ``seed``. (nan, nan) for an empty array. Resamples are drawn in chunks, so memory
-    stays bounded for long arrays."""
-    means = bootstrap_means(values, n, np.random.default_rng(seed))
+BCA_MAX_CELL = 100  # cells of at most this many values get BCa intervals under method="auto"
+
+
+def bootstrap_ci(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
+                 method: str = "auto") -> tuple[float, float]:
+    """Bootstrap interval of the mean of ``values (P,)`` from ``n`` resamples with replacement (seed ``seed``).
+
+    ``method``: 'percentile' (quantiles of the resampled means, drawn in chunks so memory stays bounded), 'bca'
+    (bias-corrected and accelerated, ``scipy.stats.bootstrap``: better coverage for small cells such as 20
+    episodes), or 'auto' (BCa for P <= ``BCA_MAX_CELL``, percentile above). (nan, nan) for an empty array; a
+    constant array (to 1e-12, where BCa is undefined) falls back to the percentile method.
+    """
+    if method not in ("auto", "bca", "percentile"):
+        raise ValueError(f"method must be 'auto', 'bca' or 'percentile', got {method!r}")
+    x = np.asarray(values, dtype=np.float64)
+    if method == "auto":
+        method = "bca" if x.ndim == 1 and len(x) <= BCA_MAX_CELL else "percentile"
+    if method == "bca" and x.ndim == 1 and len(x) > 1 and np.ptp(x) > 1e-12 * max(1.0, np.abs(x).max()):
+        from scipy.stats import bootstrap
+
+        res = bootstrap((x,), np.mean, n_resamples=n, confidence_level=level, method="BCa",
+                        rng=np.random.default_rng(seed), vectorized=True, batch=max(1, _BOOTSTRAP_CELLS // len(x)))
+        return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    means = bootstrap_means(x, n, np.random.default_rng(seed))
     if means is None:
         return float("nan"), float("nan")
     lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
@@ -84,9 +103,10 @@ def bootstrap_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.
                            for i in range(0, n, chunk)])  # (n,)
 
 
-def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of paired differences ``diff (P,)`` (see :func:`bootstrap_ci`)."""
-    return bootstrap_ci(diff, n, seed, level)
+def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
+                     method: str = "auto") -> tuple[float, float]:
+    """Bootstrap interval of the mean of paired differences ``diff (P,)`` (see :func:`bootstrap_ci`)."""
+    return bootstrap_ci(diff, n, seed, level, method)
 
 
 def _index(rows: list[dict], agent: str) -> dict[tuple, dict]:

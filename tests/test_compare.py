@@ -131,3 +131,17 @@ def test_bootstrap_in_chunks_matches_the_moments():
     half = 1.96 * x.std() / np.sqrt(len(x))
     assert lo == pytest.approx(x.mean() - half, abs=0.01) and hi == pytest.approx(x.mean() + half, abs=0.01)
     assert np.isnan(compare.bootstrap_ci(np.array([]))[0])
+
+
+def test_bca_interval_for_small_cells_and_percentile_kept():
+    from scipy.stats import bootstrap
+
+    x = np.random.default_rng(3).normal(0.9, 0.05, 20)  # a 20-episode cell
+    res = bootstrap((x,), np.mean, n_resamples=10_000, method="BCa", rng=np.random.default_rng(0))
+    ci = res.confidence_interval
+    assert compare.bootstrap_ci(x) == pytest.approx((ci.low, ci.high), abs=1e-12)  # auto -> BCa for small cells
+    lo, hi = compare.bootstrap_ci(x, method="percentile")
+    assert lo < x.mean() < hi and (lo, hi) != compare.bootstrap_ci(x)
+    assert compare.bootstrap_ci(np.full(5, 0.2), method="bca") == (pytest.approx(0.2), pytest.approx(0.2))
+    with pytest.raises(ValueError, match="'auto', 'bca' or 'percentile'"):
+        compare.bootstrap_ci(x, method="normal")

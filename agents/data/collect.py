@@ -12,6 +12,7 @@ Layout of ``--out`` (one shard = one episode)::
 
     manifest.json                          counts, sizes, exact env config, args, metric version, checksums
     collect_stats.json                     wall time and throughput of the last run (not part of the data)
+    checksums.jsonl                        while unfinished: the SHA-256 of each shard, from the run that wrote it
     <split>/<scenario>-<seed:05d>.safetensors
 
 A shard stores the episode's frames once and the scenes as arrays indexing into them (S scenes, T frames,
@@ -35,9 +36,13 @@ V = 4 views, K = 96 candidates)::
 A scene is a decision t whose 8 following steps completed (so its realised 4 s and its frame 4 s later exist): an
 episode of D decisions gives D - 7 scenes (53 for 30 s), fewer when a collision ends it early.
 
-Resumable: a shard is written to a temporary name and renamed, so it is either complete or absent; a rerun skips
-the shards that exist (after checking they were collected with the same config), and the manifest is rebuilt from
-the shards. An interrupted-then-resumed collection is byte-identical to an uninterrupted one.
+Resumable: a shard is written to a temporary name, hashed, its checksum appended to ``checksums.jsonl``, then renamed,
+so it is either complete or absent and always has the record of the run that wrote it. A rerun deletes the
+temporaries an interrupted run left, checks every existing shard against its record (the manifest's or the
+journal's, agents.data.integrity): one that does not match or has none is reported and collected again; the others
+are skipped (after checking they were collected with the same config). The manifest takes its checksums from those
+records, never from hashing a file this run did not write, and the journal is removed once the manifest is written.
+An interrupted-then-resumed collection is byte-identical to an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ from safetensors.numpy import save_file
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli
+from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
 
 __all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
@@ -221,6 +227,7 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     # one metadata key holding sorted JSON: safetensors writes several keys in a random order
     save_file(arrays, str(tmp), metadata={META_KEY: json.dumps(meta, sort_keys=True)})
     os.chmod(tmp, 0o644)
+    append_journal(root, rel, file_sha256(tmp), tmp.stat().st_size)  # this run wrote it: its checksum, then rename
     os.replace(tmp, path)
     return rel, len(arrays["step"]), time.process_time() - t0
 
@@ -238,13 +245,10 @@ def _write_json(path: Path, obj) -> None:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    """SHA-256 (hex) of a file's bytes, read in 4 MB blocks: shard checksums (here and in agents.data.dataset) and
-    checkpoint fingerprints (agents.train.scorer)."""
-    h = hashlib.sha256()
+    """SHA-256 (hex) of a file's bytes (``hashlib.file_digest``): shard checksums (here and in agents.data.dataset)
+    and checkpoint fingerprints (agents.train.scorer)."""
     with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
 def env_source_hash() -> str:
@@ -260,8 +264,23 @@ def env_source_hash() -> str:
     return h.hexdigest()
 
 
-def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str, source: str) -> dict:
-    """The manifest of a complete collection, from its shards (deterministic: no times, no paths outside root)."""
+def unverified(path: Path, record: dict | None) -> str:
+    """Why the shard at ``path`` cannot be trusted against ``record`` ({"sha256", "bytes"} from the run that wrote
+    it; agents.data.integrity), or "" when it matches (reads every byte)."""
+    if record is None:
+        return "has no checksum record from the run that wrote it"
+    size = path.stat().st_size
+    if size != record["bytes"]:
+        return f"is {size} bytes, its record says {record['bytes']} (truncated or overwritten)"
+    if file_sha256(path) != record["sha256"]:
+        return "does not match its recorded SHA-256 (corrupt on disk)"
+    return ""
+
+
+def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str, source: str,
+                   records: dict[str, dict]) -> dict:
+    """The manifest of a complete collection, from its shards and the checksum ``records`` of the runs that wrote
+    them (agents.data.integrity; deterministic: no times, no paths outside root)."""
     from editwm_env.metrics import METRIC_VERSION
 
     shards, splits = [], {}
@@ -269,8 +288,11 @@ def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str
         rel = f"{split}/{shard_name(scenario, seed)}"
         meta = shard_meta(root / rel)
         n, size = int(meta["scenes"]), (root / rel).stat().st_size
+        if rel not in records or records[rel]["bytes"] != size:
+            raise RuntimeError(f"{root / rel} has no checksum record of {size} bytes from the run that wrote it "
+                               f"({JOURNAL} or manifest.json); rerun to collect it again")
         shards.append({"path": rel, "split": split, "scenario": scenario, "seed": seed, "scenes": n,
-                       "frames": int(meta["frames"]), "bytes": size, "sha256": file_sha256(root / rel)})
+                       "frames": int(meta["frames"]), "bytes": size, "sha256": records[rel]["sha256"]})
         s = splits.setdefault(split, {"episodes": 0, "scenes": 0, "frames": 0, "bytes": 0, "per_scenario": {}})
         s["episodes"] += 1
         s["scenes"] += n
@@ -312,8 +334,15 @@ def main(argv=None) -> dict | None:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
         raise SystemExit(f"--config must be a JSON object: {e}") from e
+    if not isinstance(overrides, dict):
+        raise SystemExit(f"--config must be a JSON object like '{{\"scene\": {{\"vehicles\": 10}}}}', "
+                         f"got {type(overrides).__name__} {args.config!r}")
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
+    for flag, value, low in (("--fit-episodes", args.fit_episodes, 0), ("--val-episodes", args.val_episodes, -1),
+                             ("--test-episodes", args.test_episodes, -1), ("--max-shards", args.max_shards, 0)):
+        if value < low:
+            raise SystemExit(f"{flag} must be >= {low} ({low}: the default), got {value}")
     cfg = env_config(args.preset, overrides)
     jobs = episode_jobs(args)
     configs = _full_configs(cfg, _scenarios(args.scenarios))
@@ -323,11 +352,15 @@ def main(argv=None) -> dict | None:
     root, source = Path(args.out), env_source_hash()
     for split in SPLIT_SEED_START:
         (root / split).mkdir(parents=True, exist_ok=True)
-        for stale in (root / split).glob("*.safetensors.tmp*"):  # left by an interrupted run
-            stale.unlink()
-    todo = []
+    for stale in clean_temporaries(root, SPLIT_SEED_START):  # left by an interrupted run
+        print(f"removed {stale}, a temporary file left by an interrupted run")
+    records, todo = recorded_checksums(root), []
     for job in jobs:
-        path = root / job[0] / shard_name(job[1], job[2])
+        rel = f"{job[0]}/{shard_name(job[1], job[2])}"
+        path = root / rel
+        if path.exists() and (problem := unverified(path, records.get(rel))):
+            print(f"shard {path} {problem}: collecting it again")
+            path.unlink()
         if not path.exists():
             todo.append(job)
             continue
@@ -374,8 +407,9 @@ def main(argv=None) -> dict | None:
     if missing:
         print(f"stopped with {len(missing)} of {len(jobs)} episodes left; rerun the same command to continue")
         return None
-    manifest = build_manifest(root, jobs, args, configs, config_hash, source)
+    manifest = build_manifest(root, jobs, args, configs, config_hash, source, recorded_checksums(root))
     _write_json(root / "manifest.json", manifest)
+    (root / JOURNAL).unlink(missing_ok=True)  # the manifest now holds every record
     print(f"{manifest['scenes']} scenes in {len(jobs)} shards, {manifest['bytes'] / 1e6:.1f} MB "
           f"({manifest['mb_per_1000_scenes']:.1f} MB per 1000 scenes); this run: {scenes} scenes in {wall:.1f} s "
           f"= {stats['scenes_per_s'] or 0:.2f} scenes/s ({stats['scenes_per_cpu_s'] or 0:.2f} per CPU s) -> "
