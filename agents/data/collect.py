@@ -63,7 +63,7 @@ from safetensors.numpy import save_file
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli
-from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums
+from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
 
 __all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
@@ -354,6 +354,7 @@ def main(argv=None) -> dict | None:
         (root / split).mkdir(parents=True, exist_ok=True)
     for stale in clean_temporaries(root, SPLIT_SEED_START):  # left by an interrupted run
         print(f"removed {stale}, a temporary file left by an interrupted run")
+    repair_journal(root)  # a torn last line (killed mid-append) is dropped: its shard counts as unrecorded
     records, todo = recorded_checksums(root), []
     for job in jobs:
         rel = f"{job[0]}/{shard_name(job[1], job[2])}"

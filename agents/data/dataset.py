@@ -40,9 +40,10 @@ from torch.utils.data import Dataset
 
 from agents.editwm.presets import HISTORY_FRAMES
 from agents.data.collect import file_sha256
+from agents.data.integrity import confined
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
-           "verify_shards", "SCENE_KEYS"]
+           "verify_shards", "verify_collection", "SCENE_KEYS"]
 
 SCENE_KEYS = ("ego", "expert_future", "candidates", "labels", "labels_raw", "epdms", "expert_epdms")
 SPLITS = ("fit", "val", "test")
@@ -72,7 +73,10 @@ def split_shards(root: str | os.PathLike, split: str) -> list[dict]:
     root = Path(root)
     shards = [s for s in read_manifest(root)["shards"] if s["split"] == split]
     for s in shards:
-        p = root / s["path"]
+        try:
+            p = confined(root, s["path"], "manifest.json")
+        except ValueError as e:
+            raise ShardError(str(e)) from None
         if not p.is_file():
             raise ShardError(f"shard {p} is listed in {root / 'manifest.json'} but missing; rerun agents.data.collect")
         if p.stat().st_size != s["bytes"]:
@@ -81,13 +85,30 @@ def split_shards(root: str | os.PathLike, split: str) -> list[dict]:
     return shards
 
 
+_VERIFIED: dict[tuple, str] = {}  # (resolved path, size, mtime_ns, inode) -> SHA-256, this process's checks
+
+
 def verify_shards(root: str | os.PathLike, split: str) -> None:
-    """Check every shard of ``split`` against its manifest SHA-256 (reads all bytes). Raises :class:`ShardError`."""
+    """Check every shard of ``split`` against its manifest SHA-256 (reads all bytes, once per process while the
+    file's size, mtime and inode stay the same). Raises :class:`ShardError`."""
     root = Path(root)
     for s in split_shards(root, split):
-        if file_sha256(root / s["path"]) != s["sha256"]:
-            raise ShardError(f"shard {root / s['path']} does not match its manifest checksum: corrupt; delete it "
-                             "and rerun agents.data.collect")
+        path = root / s["path"]
+        st = path.stat()
+        key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+        if key not in _VERIFIED:
+            _VERIFIED[key] = file_sha256(path)
+        if _VERIFIED[key] != s["sha256"]:
+            raise ShardError(f"shard {path} does not match its manifest checksum: corrupt; rerun agents.data.collect "
+                             f"--out {root} (it re-collects shards that fail their checksum), or pass --no-verify "
+                             "to train on it anyway")
+
+
+def verify_collection(root: str | os.PathLike, splits: tuple[str, ...] = SPLITS) -> None:
+    """:func:`verify_shards` of every split in ``splits``: what the training commands run first (``--verify``,
+    on by default)."""
+    for split in splits:
+        verify_shards(root, split)
 
 
 class _Shards:

@@ -59,7 +59,7 @@ from tqdm import tqdm
 from agents.editwm import checkpoint
 from agents.train import distributed
 from agents.cli import dataclass_cli
-from agents.data.dataset import frames_dataset, read_manifest, split_shards
+from agents.data.dataset import frames_dataset, read_manifest, split_shards, verify_collection
 from agents.train.distributed import is_main
 from agents.editwm.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)
@@ -76,6 +76,8 @@ class Args:
 
     data: str = "data/debug"
     """Collection directory written by agents.data.collect."""
+    verify: bool = True
+    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
     preset: str = "debug"
     """Preset (agents.editwm.presets): d, encoder layers, heads, image size."""
     out: str = ""
@@ -389,6 +391,8 @@ def _run(args: Args) -> dict:
     out = Path(args.out or f"checkpoints/{preset.name}/encoder")
     out.mkdir(parents=True, exist_ok=True)
     manifest = read_manifest(args.data)
+    if args.verify:
+        verify_collection(args.data)
     cam = next(iter(manifest["env_config"].values()))["camera"]
     if (cam["height"], cam["width"]) != (preset.image_height, preset.image_width):
         raise SystemExit(f"{args.data} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "

@@ -90,6 +90,8 @@ class Args:
     """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
     """Encoder feature directory (agents.train.encoder --cache-only)."""
+    verify: bool = True
+    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
     preset: str = "default"
     """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/scorer"
@@ -142,7 +144,8 @@ def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
         raise FileNotFoundError(f"feature directory {args.features} not found: cache the encoder features with "
                                 f"`python -m agents.train.encoder --data {args.data} --cache-only` (or pass "
                                 "--features)")
-    return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+    return {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
+            for s in splits}
 
 
 def fit_subset(ds: Dataset, args: Args) -> Dataset:

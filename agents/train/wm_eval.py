@@ -42,6 +42,8 @@ class Args:
     """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
     """Encoder feature directory."""
+    verify: bool = True
+    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
     checkpoint: str = "checkpoints/default/world_model"
     """editwm.safetensors (or its directory; a normal.safetensors evaluates copy vs Normal only)."""
     splits: str = "val,test"
@@ -213,7 +215,8 @@ def main(argv=None) -> dict:
     from agents.data.dataset import SceneDataset
 
     splits = [s for s in args.splits.split(",") if s]
-    datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+    datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
+                for s in splits}
     results = evaluate(model, datasets, args, corrected)
     print_tables(results, splits[-1])
     out = Path(args.out)

@@ -69,6 +69,8 @@ class Args:
     """Collection directory (agents.data.collect)."""
     features: str = "checkpoints/default/encoder/features"
     """Encoder feature directory (agents.train.encoder --cache-only)."""
+    verify: bool = True
+    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
     preset: str = "default"
     """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/world_model"
@@ -114,7 +116,8 @@ def seed_everything(seed: int) -> None:
 def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
     from agents.data.dataset import SceneDataset
 
-    return {s: SceneDataset(args.data, s, features=args.features, load_images=False) for s in splits}
+    return {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
+            for s in splits}
 
 
 def _tensors(b: dict, args: Args) -> tuple[torch.Tensor, ...]:
