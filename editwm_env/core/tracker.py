@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from editwm_env.fields import check_fields, checked
+
 __all__ = [
     "TrackerConfig",
     "DensePlan",
@@ -45,31 +47,34 @@ DENSE_STEPS = 41  # 10 Hz states over 0 .. 4 s, including t = 0
 class TrackerConfig:
     """Tracker gains and the physical limits of the ego vehicle."""
 
-    lookahead_time: float = 0.5
+    lookahead_time: float = checked(0.5, ge=0.0, le=5.0)
     """Pure-pursuit look-ahead distance per unit speed [s]."""
-    min_lookahead: float = 2.5
+    min_lookahead: float = checked(2.5, gt=0.0, le=50.0)
     """Minimum pure-pursuit look-ahead distance [m]."""
-    k_speed: float = 1.5
+    k_speed: float = checked(1.5, ge=0.0, le=20.0)
     """Proportional gain on speed error [1/s]."""
-    k_position: float = 1.5
+    k_position: float = checked(1.5, ge=0.0, le=20.0)
     """Proportional gain on along-track position error [1/s^2]."""
-    max_accel: float = 4.0
+    max_accel: float = checked(4.0, gt=0.0, le=20.0)
     """Largest acceleration the ego can command [m/s^2]."""
-    min_accel: float = -9.0
+    min_accel: float = checked(-9.0, ge=-20.0, lt=0.0)
     """Hardest braking the ego can command [m/s^2]."""
-    max_steer: float = np.pi / 4
+    max_steer: float = checked(np.pi / 4, gt=0.0, lt=np.pi / 2)
     """Largest front-wheel steering angle [rad]."""
-    length: float = 5.0
+    length: float = checked(5.0, gt=0.0, le=30.0)
     """Vehicle length used by highway-env's bicycle model (heading rate = v sin(beta) / (length / 2)) [m]."""
-    max_speed: float = 40.0
+    max_speed: float = checked(40.0, gt=0.0, le=100.0)
     """highway-env's Vehicle.MAX_SPEED [m/s]."""
-    max_jerk: float = 4.0
+    max_jerk: float = checked(4.0, gt=0.0, le=200.0)
     """Largest change of the acceleration command per second [m/s^3] (a drivetrain is not a step function;
     nuPlan's comfort bound on longitudinal jerk is 4.13)."""
-    emergency_jerk: float = 20.0
+    emergency_jerk: float = checked(20.0, gt=0.0, le=1000.0)
     """Jerk allowed when the command brakes harder than ``emergency_accel`` [m/s^3]."""
-    emergency_accel: float = -4.05
+    emergency_accel: float = checked(-4.05, ge=-20.0, lt=0.0)
     """Below this command [m/s^2] braking is an emergency and may build up at ``emergency_jerk``."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, "tracker")
 
 
 @dataclass(frozen=True)

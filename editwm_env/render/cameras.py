@@ -24,6 +24,7 @@ from highway_env.road.lane import LineType
 from editwm_env.core.frames import ego_to_world, world_to_ego
 from editwm_env.core.roadmap import LaneGeometry, RoadMap
 from editwm_env.core.scene import Boxes
+from editwm_env.fields import ConfigError, check_fields, checked
 
 __all__ = ["VIEW_NAMES", "VIEW_YAWS_DEG", "CameraConfig", "CameraRig", "ground_classes", "lane_aabbs"]
 
@@ -44,69 +45,50 @@ Colour = tuple[int, int, int]
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Camera rig and scene appearance. Lengths in metres, angles in degrees, colours RGB in [0, 255]."""
+    """Camera rig and scene appearance. Lengths in metres, angles in degrees, colours RGB ints in [0, 255].
+    Each field's range is declared with it (:func:`editwm_env.fields.checked`)."""
 
-    height: int = 64  # [px] image rows
-    width: int = 128  # [px] image columns
-    fov_deg: float = 90.0  # [deg] horizontal field of view of each view, in (0, 180)
-    mount_height: float = 1.5  # [m] camera height above the ground
-    pitch_deg: float = 5.0  # [deg] downward pitch of every view, in (-90, 90)
+    height: int = checked(64, ge=1, le=512)  # [px] image rows (with width: 4 views x 4 frames fit in memory)
+    width: int = checked(128, ge=1, le=1024)  # [px] image columns
+    fov_deg: float = checked(90.0, gt=0.0, lt=180.0)  # [deg] horizontal field of view of each view
+    mount_height: float = checked(1.5, gt=0.0, le=10.0)  # [m] camera height above the ground
+    pitch_deg: float = checked(5.0, gt=-90.0, lt=90.0)  # [deg] downward pitch of every view
     # [m] (x forward, y left) ego-frame mount position of each view, in VIEW_NAMES order
-    mount_offsets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
-    max_distance: float = 150.0  # [m] nothing is drawn beyond this ray length (fog / sky)
-    fog_start: float = 60.0  # [m] ray length where fog starts; colours reach the horizon colour at max_distance
-    vehicle_height: float = 1.5  # [m] box height of Boxes.kind == 0
-    obstacle_height: float = 1.0  # [m] box height of Boxes.kind == 1
-    marking_width: float = 0.15  # [m] painted lane-line width
-    marking_min_px: float = 1.0  # [px] far markings are widened to at least this many pixels so they do not vanish
-    marking_max_width: float = 1.0  # [m] cap of a widened marking (near the horizon one pixel covers metres)
-    dash_on: float = 3.0  # [m] painted length of a STRIPED line's dash
-    dash_off: float = 6.0  # [m] gap between dashes
-    light_dir: tuple[float, float, float] = (-0.45, 0.55, 0.7)  # ego frame (x fwd, y left, z up), towards the light
-    ambient: float = 0.5  # share of a box colour lit by ambient light, in [0, 1]
-    texture: float = 0.04  # relative brightness jitter of ground cells (motion cue), in [0, 1)
-    texture_cell: float = 1.0  # [m] side of a ground texture cell
-    sky_zenith: Colour = (92, 140, 205)
-    sky_horizon: Colour = (196, 212, 226)  # also the fog colour
-    grass: Colour = (82, 128, 60)
-    asphalt: Colour = (78, 78, 82)
-    marking: Colour = (232, 232, 226)
-    vehicle: Colour = (48, 108, 220)
-    obstacle: Colour = (215, 120, 30)
+    mount_offsets: tuple[tuple[float, float], ...] = checked(((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)),
+                                                             ge=-10.0, le=10.0, length=len(VIEW_NAMES))
+    max_distance: float = checked(150.0, gt=0.0, le=1000.0)  # [m] nothing is drawn beyond this ray length (fog / sky)
+    # [m] ray length where fog starts, at most max_distance; colours reach the horizon colour at max_distance
+    fog_start: float = checked(60.0, ge=0.0, le=1000.0)
+    vehicle_height: float = checked(1.5, gt=0.0, le=10.0)  # [m] box height of Boxes.kind == 0
+    obstacle_height: float = checked(1.0, gt=0.0, le=10.0)  # [m] box height of Boxes.kind == 1
+    marking_width: float = checked(0.15, gt=0.0, le=5.0)  # [m] painted lane-line width
+    # [px] far markings are widened to at least this many pixels so they do not vanish
+    marking_min_px: float = checked(1.0, ge=0.0, le=100.0)
+    # [m] cap of a widened marking (near the horizon one pixel covers metres)
+    marking_max_width: float = checked(1.0, gt=0.0, le=10.0)
+    dash_on: float = checked(3.0, gt=0.0, le=100.0)  # [m] painted length of a STRIPED line's dash
+    dash_off: float = checked(6.0, ge=0.0, le=100.0)  # [m] gap between dashes
+    # ego frame (x fwd, y left, z up), towards the light; any non-zero length
+    light_dir: tuple[float, float, float] = checked((-0.45, 0.55, 0.7), ge=-1e3, le=1e3)
+    ambient: float = checked(0.5, ge=0.0, le=1.0)  # share of a box colour lit by ambient light
+    texture: float = checked(0.04, ge=0.0, lt=1.0)  # relative brightness jitter of ground cells (motion cue)
+    texture_cell: float = checked(1.0, gt=0.0, le=100.0)  # [m] side of a ground texture cell
+    sky_zenith: Colour = checked((92, 140, 205), ge=0, le=255)
+    sky_horizon: Colour = checked((196, 212, 226), ge=0, le=255)  # also the fog colour
+    grass: Colour = checked((82, 128, 60), ge=0, le=255)
+    asphalt: Colour = checked((78, 78, 82), ge=0, le=255)
+    marking: Colour = checked((232, 232, 226), ge=0, le=255)
+    vehicle: Colour = checked((48, 108, 220), ge=0, le=255)
+    obstacle: Colour = checked((215, 120, 30), ge=0, le=255)
 
     def __post_init__(self) -> None:
-        for name in ("height", "width"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v <= 0:
-                raise ValueError(f"CameraConfig.{name} must be a positive int [px], got {v!r}")
-        if not 0.0 < self.fov_deg < 180.0:
-            raise ValueError(f"CameraConfig.fov_deg must be in (0, 180) degrees, got {self.fov_deg}")
-        if not -90.0 < self.pitch_deg < 90.0:
-            raise ValueError(f"CameraConfig.pitch_deg must be in (-90, 90) degrees (positive = down), "
-                             f"got {self.pitch_deg}")
-        for name in ("mount_height", "max_distance", "vehicle_height", "obstacle_height", "marking_width",
-                     "dash_on", "texture_cell", "marking_max_width"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"CameraConfig.{name} must be > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.fog_start <= self.max_distance:
-            raise ValueError(f"CameraConfig.fog_start must be in [0, max_distance={self.max_distance}], "
-                             f"got {self.fog_start}")
-        if self.dash_off < 0.0 or self.marking_min_px < 0.0:
-            raise ValueError(f"CameraConfig.dash_off and marking_min_px must be >= 0, "
-                             f"got {self.dash_off}, {self.marking_min_px}")
-        if np.asarray(self.mount_offsets, dtype=float).shape != (len(VIEW_NAMES), 2):
-            raise ValueError(f"CameraConfig.mount_offsets must be {len(VIEW_NAMES)} (x, y) pairs [m] in the order "
-                             f"{VIEW_NAMES}, got {self.mount_offsets!r}")
-        light = np.asarray(self.light_dir, dtype=float)
-        if light.shape != (3,) or not np.isfinite(light).all() or np.linalg.norm(light) < 1e-6:
-            raise ValueError(f"CameraConfig.light_dir must be a finite non-zero 3-vector, got {self.light_dir!r}")
-        if not 0.0 <= self.ambient <= 1.0 or not 0.0 <= self.texture < 1.0:
-            raise ValueError(f"CameraConfig.ambient must be in [0, 1] and texture in [0, 1), "
-                             f"got {self.ambient}, {self.texture}")
-        for name in ("sky_zenith", "sky_horizon", "grass", "asphalt", "marking", "vehicle", "obstacle"):
-            c = np.asarray(getattr(self, name))
-            if c.shape != (3,) or not ((c >= 0) & (c <= 255)).all():
-                raise ValueError(f"CameraConfig.{name} must be an RGB triple in [0, 255], got {getattr(self, name)!r}")
+        check_fields(self, "camera")
+        if self.fog_start > self.max_distance:
+            raise ConfigError(f"camera.fog_start must be in [0, max_distance={self.max_distance}], "
+                              f"got {self.fog_start}", field="camera.fog_start")
+        if np.linalg.norm(np.asarray(self.light_dir, dtype=float)) < 1e-6:
+            raise ConfigError(f"camera.light_dir must be a non-zero 3-vector, got {self.light_dir!r}",
+                              field="camera.light_dir")
 
 
 def lane_aabbs(roadmap: RoadMap, margin: float = 1.0) -> np.ndarray:
