@@ -52,9 +52,10 @@ from agents.cli import dataclass_cli
 from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
+from editwm_env.scenarios import ENV_ID_BY_NAME, scenario_names
 from editwm_env.wrappers import RecordEpisodeMetrics
 
-SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 OUTCOMES = ("collision", "collision_at_fault", "offroad_time", "oncoming_distance", "progress", "progress_ratio",
             "comfort_violation_time", "min_ttc")
 
@@ -65,8 +66,8 @@ class Args:
 
     agents: str = "expert,oracle,constant_velocity,keep_lane,random"
     """Comma-separated agent names (see agents.available_agents(): the baselines and nofuture, normal_only, editwm)."""
-    scenarios: str = "highway,merge,two_way"
-    """Comma-separated scenarios: highway, merge, two_way."""
+    scenarios: str = ",".join(scenario_names())
+    """Comma-separated registered scenarios (editwm_env.scenarios; built in: highway, merge, two_way)."""
     num_seeds: int = 20
     """Episodes per scenario and agent."""
     seed_start: int = 10_000

@@ -182,11 +182,12 @@ def evaluate_batch(planners: dict[str, Planner], wm: WorldModel, batch: dict, bf
 
 
 def batch_rows(batch: dict, out: dict[str, np.ndarray], indices: np.ndarray, scenario_names=None) -> list[dict]:
-    """One JSON-friendly row per scene of a batch (see the module docstring)."""
+    """One JSON-friendly row per scene of a batch (see the module docstring); ``scenario_names`` maps data labels
+    to scenario names (a label it lacks is written as its number)."""
     rows = []
     for b, index in enumerate(indices):
         sid = int(batch["scenario"][b])
-        name = scenario_names[sid] if scenario_names is not None and 0 <= sid < len(scenario_names) else str(sid)
+        name = scenario_names.get(sid, str(sid)) if scenario_names is not None else str(sid)
         mse_N, mse_E = float(out["mse_normal"][b]), float(out["mse_editwm"][b])
         row = {"index": int(index), "scenario": name, "scenario_id": sid, "seed": int(batch["seed"][b]),
                "step": int(batch["step"][b]), "mse_normal": mse_N, "mse_editwm": mse_E,
@@ -343,10 +344,9 @@ def main(argv=None) -> dict:
     indices = scene_subset(len(ds), args.max_scenes, args.seed)
     if not len(indices):
         raise SystemExit(f"no scenes in split {args.split!r} of {args.data}")
-    try:
-        from agents.data.collect import SCENARIOS
-    except ImportError:  # pragma: no cover - scenario ids are then written as numbers
-        SCENARIOS = None
+    from editwm_env.scenarios import scenarios
+
+    scenario_names = {s.label: s.name for s in scenarios()}  # data label -> registered scenario name
 
     rows: list[dict] = []
     errors: list[dict] = []
@@ -358,7 +358,7 @@ def main(argv=None) -> dict:
             items = [ds[int(j)] for j in idx]
             batch = default_collate([{k: item[k] for k in ITEM_KEYS} for item in items])
             out = evaluate_batch(planners, wm, batch, args.bf16)
-            rows.extend(batch_rows(batch, out, idx, SCENARIOS))
+            rows.extend(batch_rows(batch, out, idx, scenario_names))
         except Exception as e:  # counted and reported, never silently dropped (see --max-failure-rate)
             errors.append({"batch": i, "scenes": len(idx), "first_scene": int(idx[0]), "last_scene": int(idx[-1]),
                            "error": f"{type(e).__name__}: {e}"})

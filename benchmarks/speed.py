@@ -48,8 +48,9 @@ from agents.cli import dataclass_parser
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
+from editwm_env.scenarios import ENV_ID_BY_NAME
 
-SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 PHASES = ("simulate", "cameras", "forecast", "candidates", "scoring")
 FIDELITY_NEAR = 30.0  # [m] vehicles that come this close to the ego during the forecast are the ones compared
 FIDELITY_TOLERANCE = 1e-3  # [m] the bound tests/test_forecast.py holds the pruned forecast to
@@ -61,7 +62,7 @@ class Args:
     """Speed of the EditWM env step, phase by phase, against raw highway-env on the same scene."""
 
     scenario: str = "highway"
-    """highway, merge, two_way, or a registered id such as EditWM/Highway-v0."""
+    """A registered scenario (editwm_env.scenarios: highway, merge, two_way, ...) or its id, e.g. EditWM/Highway-v0."""
     steps: int = 30
     """Decision steps to time (after reset); the episode is reset if it ends earlier."""
     seed: int = 0

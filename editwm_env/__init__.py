@@ -5,24 +5,16 @@ Importing this package registers the environments (and does nothing else)::
     import gymnasium as gym
     import editwm_env  # noqa: F401
     env = gym.make("EditWM/Highway-v0")
+
+The scenarios and their ids live in :mod:`editwm_env.scenarios`; importing it registers every built-in one with
+Gymnasium, and :func:`editwm_env.scenarios.register_scenario` registers more.
 """
 
-from gymnasium.envs.registration import register, registry
+from editwm_env.scenarios import env_ids as _env_ids
 
 __version__ = "0.1.0"
 
-ENV_IDS = ("EditWM/Highway-v0", "EditWM/Merge-v0", "EditWM/TwoWay-v0")
-
-_SCENARIO_OF = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way"}
-
-for _env_id, _scenario in _SCENARIO_OF.items():
-    if _env_id not in registry:
-        register(
-            id=_env_id,
-            entry_point="editwm_env.env:EditWMEnv",
-            kwargs={"scenario": _scenario},
-            # the episode length is part of the scene config (truncation happens inside the env)
-            disable_env_checker=False,
-        )
+ENV_IDS = _env_ids()
+"""The Gymnasium ids of the built-in scenarios; ``editwm_env.scenarios.env_ids()`` also lists ones added later."""
 
 __all__ = ["ENV_IDS", "__version__"]

@@ -16,6 +16,7 @@ from typing import Any
 
 from editwm_env.render.cameras import CameraConfig
 from editwm_env.core.tracker import TrackerConfig
+from editwm_env.scenarios.registry import get_scenario, scenario_names
 
 __all__ = [
     "ConfigError",
@@ -25,11 +26,7 @@ __all__ = [
     "from_dict",
     "to_dict",
     "highway_config",
-    "SCENARIOS",
 ]
-
-SCENARIOS = ("highway", "merge", "two_way")
-
 
 class ConfigError(ValueError):
     """A configuration value or key is not what the environment expects."""
@@ -40,7 +37,8 @@ class SceneConfig:
     """The highway-env scene: road, traffic and timing."""
 
     scenario: str = "highway"
-    """One of ``SCENARIOS``: 'highway' (straight multi-lane), 'merge' (on-ramp), 'two_way' (oncoming traffic)."""
+    """A registered scenario (``editwm_env.scenarios.scenario_names()``): built in are 'highway' (straight
+    multi-lane), 'merge' (on-ramp) and 'two_way' (oncoming traffic)."""
     lanes: int = 3
     """Same-direction lanes (highway, merge; two_way always has 1 + an overtaking lane on the oncoming one)."""
     vehicles: int = 20
@@ -67,11 +65,13 @@ class SceneConfig:
     expert_target_speed: float = 30.0
     """Desired speed of the IDM expert [m/s]."""
     expert_lane_change: bool | None = None
-    """Let the expert change lanes (MOBIL). None: yes, except on 'two_way' (no overtaking into oncoming traffic)."""
+    """Let the expert change lanes (MOBIL). None: the scenario's rule (``Scenario.expert_lane_change``): yes,
+    except on 'two_way' (no overtaking into oncoming traffic)."""
 
     def __post_init__(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ConfigError(f"scene.scenario must be one of {SCENARIOS}, got {self.scenario!r}")
+        if self.scenario not in scenario_names():
+            raise ConfigError(f"scene.scenario must be a registered scenario, one of {scenario_names()} (add one "
+                              f"with editwm_env.scenarios.register_scenario); got {self.scenario!r}")
         if self.simulation_frequency != 10 or self.policy_frequency != 2:
             raise ConfigError(
                 "scene.simulation_frequency must be 10 and scene.policy_frequency 2 (plans are 8 poses at 0.5 s, "
@@ -99,7 +99,10 @@ class SceneConfig:
 
     @property
     def lane_change_expert(self) -> bool:
-        return self.scenario != "two_way" if self.expert_lane_change is None else self.expert_lane_change
+        """Whether the expert may change lanes: ``expert_lane_change``, or the scenario's rule when it is None."""
+        if self.expert_lane_change is None:
+            return get_scenario(self.scenario).expert_lane_change
+        return self.expert_lane_change
 
 
 @dataclass(frozen=True)

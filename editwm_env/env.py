@@ -29,7 +29,7 @@ from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import current_accel
 from editwm_env.outcomes import classify_collision, substep_outcome
 from editwm_env.core.roadmap import RoadMap
-from editwm_env.scenarios import SceneWorld
+from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScenarioError, get_scenario
 from editwm_env.core.scene import boxes_from_road, ego_state_of
 from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
 
@@ -50,11 +50,9 @@ EGO_FIELDS = (
     "cmd_unknown",
 )
 
-SCENARIO_DEFAULTS: dict[str, dict[str, Any]] = {
-    "highway": {"scenario": "highway", "lanes": 3},
-    "merge": {"scenario": "merge", "lanes": 2},
-    "two_way": {"scenario": "two_way", "lanes": 1},
-}
+# name -> the scene section of a registered scenario, e.g. {"scenario": "merge", "lanes": 2} (a live view of
+# editwm_env.scenarios' registry, which is where scenarios and their defaults are written)
+SCENARIO_DEFAULTS = SCENE_DEFAULTS_BY_NAME
 
 # what a plan may physically ask for (ego frame): anything beyond is rejected
 _MAX_PLAN_SPEED = 50.0  # [m/s] between successive poses
@@ -105,7 +103,8 @@ class EditWMEnv(gym.Env):
     """Closed-loop driving on highway-env with multi-view cameras, 96 candidate plans and proxy-EPDMS rewards.
 
     Args:
-        scenario: 'highway', 'merge' or 'two_way' (the registered ids fix it).
+        scenario: a registered scenario's name, e.g. 'highway', 'merge' or 'two_way' (the registered ids fix it;
+            see :mod:`editwm_env.scenarios`).
         config: a dict (or :class:`EnvConfig`) overriding the scenario's defaults; see :mod:`editwm_env.config`.
         render_mode: None or 'rgb_array' (a top-down view with the candidates beside the four camera images).
     """
@@ -114,11 +113,13 @@ class EditWMEnv(gym.Env):
 
     def __init__(self, scenario: str = "highway", config: dict | EnvConfig | None = None,
                  render_mode: str | None = None):
-        if scenario not in SCENARIO_DEFAULTS:
-            raise ConfigError(f"scenario must be one of {tuple(SCENARIO_DEFAULTS)}, got {scenario!r}")
+        try:
+            spec = get_scenario(scenario)
+        except UnknownScenarioError as e:
+            raise ConfigError(str(e)) from e
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        base = from_dict(EnvConfig, {"scene": SCENARIO_DEFAULTS[scenario]})
+        base = from_dict(EnvConfig, {"scene": spec.scene_overrides()})
         self.config: EnvConfig = from_dict(EnvConfig, config, base)
         self.render_mode = render_mode
         self.metric_config = MetricConfig()
@@ -138,7 +139,7 @@ class EditWMEnv(gym.Env):
             low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING], np.float32), (PLAN_STEPS, 1))
             high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING], np.float32), (PLAN_STEPS, 1))
             self.action_space = spaces.Box(low, high, dtype=np.float32)
-        if self.config.scene.scenario != SCENARIO_DEFAULTS[scenario]["scenario"]:
+        if self.config.scene.scenario != spec.name:
             raise ConfigError(
                 f"scene.scenario {self.config.scene.scenario!r} contradicts the environment's scenario {scenario!r}; "
                 "make the id of the scenario you want instead"

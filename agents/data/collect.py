@@ -31,7 +31,7 @@ V = 4 views, K = 96 candidates)::
     expert_scores  float32 (S, 9)        the expert plan's raw sub-scores
     expert_epdms   float32 (S,)
     ego_state_world float64 (S, 4)       world (x, y, heading, speed) at the decision
-    scenario, seed, step  int64 (S,)     scenario id (index in SCENARIOS), episode seed, decision index
+    scenario, seed, step  int64 (S,)     scenario's data label (Scenario.label), episode seed, decision index
 
 A scene is a decision t whose 8 following steps completed (so its realised 4 s and its frame 4 s later exist): an
 episode of D decisions gives D - 7 scenes (53 for 30 s), fewer when a collision ends it early.
@@ -65,13 +65,12 @@ from tqdm import tqdm
 from agents.cli import dataclass_cli
 from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
+from editwm_env.scenarios import get_scenario, scenario_names
 
-__all__ = ["Args", "SCENARIOS", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
+__all__ = ["Args", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
            "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "file_sha256", "main"]
 
 FORMAT = "editwm-scenes-1"
-SCENARIOS = ("highway", "merge", "two_way")  # scenario id = index
-ENV_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
 SPLIT_SEED_START = {"fit": 0, "val": 5000, "test": 9000}
 BENCHMARK_SEED_START = 10_000  # benchmarks.closed_loop's seeds; never collected
 FUTURE_STEPS = 8  # decisions in 4 s: the world-model target and the realised expert future
@@ -87,8 +86,8 @@ class Args:
     """Preset (agents.editwm.presets): camera size, episode duration and episodes per scenario."""
     out: str = ""
     """Output directory (default: data/<preset>). Rerunning with the same directory resumes."""
-    scenarios: str = "highway,merge,two_way"
-    """Comma-separated scenarios: highway, merge, two_way."""
+    scenarios: str = ",".join(scenario_names())
+    """Comma-separated registered scenarios (editwm_env.scenarios; built in: highway, merge, two_way)."""
     fit_episodes: int = 0
     """Fit episodes per scenario (seeds 0 ..); 0: the preset's episodes_per_scenario."""
     val_episodes: int = -1
@@ -148,8 +147,8 @@ def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
 def _scenarios(text: str) -> list[str]:
     names = [s.strip() for s in text.split(",") if s.strip()]
     for s in names:
-        if s not in SCENARIOS:
-            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIOS)}")
+        if s not in scenario_names():
+            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(scenario_names())}")
     return names
 
 
@@ -196,7 +195,7 @@ def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
     idx = np.array(scenes, np.int64)
     out["hist_index"] = idx + HISTORY_FRAMES - 1
     out["future_index"] = out["hist_index"] + FUTURE_STEPS
-    out["scenario"] = np.full(len(scenes), SCENARIOS.index(scenario), np.int64)
+    out["scenario"] = np.full(len(scenes), get_scenario(scenario).label, np.int64)
     out["seed"] = np.full(len(scenes), seed, np.int64)
     out["step"] = idx
     return out
@@ -217,7 +216,7 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     t0 = time.process_time()
     key = (scenario, config_hash)  # a second collection in the same process may use another config
     if key not in _ENVS:
-        _ENVS[key] = gym.make(ENV_IDS[scenario], config=cfg)
+        _ENVS[key] = gym.make(get_scenario(scenario).env_id, config=cfg)
     arrays = collect_episode(_ENVS[key], scenario, seed)
     rel = f"{split}/{shard_name(scenario, seed)}"
     path = Path(root) / rel

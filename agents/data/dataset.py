@@ -18,7 +18,7 @@ a DataLoader batch adds a leading B)::
     labels_raw     float32 (K, 9)
     epdms          float32 (K,)
     expert_epdms   float32 ()               (extra: the expert plan's EPDMS)
-    scenario, seed, step  int               scenario id (agents.data.collect.SCENARIOS index), episode seed, decision
+    scenario, seed, step  int               scenario's data label (editwm_env.scenarios), episode seed, decision
     z_hist         float32 (L, N, d)        encoder features of the history frames   (features=...)
     z_future       float32 (N, d)           encoder features of the frame 4 s later  (features=...)
 

@@ -278,7 +278,7 @@ class BenchArgs:
     threads: int = 0
     """torch CPU threads (0: torch's default)."""
     scenario: str = "highway"
-    """Scenario: highway, merge, two_way."""
+    """Scenario: a registered one (editwm_env.scenarios), e.g. highway, merge, two_way."""
     config: str = "{}"
     """JSON overrides of the environment config (the camera size is set from the encoder)."""
 
@@ -296,7 +296,7 @@ def main(argv=None) -> dict:
                          f"got {args.variant!r}")
     if args.decisions < 1:
         raise SystemExit("--decisions must be >= 1")
-    ids = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+    from editwm_env.scenarios import ENV_ID_BY_NAME as ids
     if args.scenario not in ids:
         raise SystemExit(f"unknown scenario {args.scenario!r}; available: {', '.join(ids)}")
     try:
