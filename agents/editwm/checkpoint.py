@@ -10,10 +10,16 @@ half-written checkpoint under the real name.
 
 Optimizer state (nested dicts with tensors) is flattened with :func:`flatten_state` / :func:`unflatten_state`
 and saved with the same two functions.
+
+Loading refuses poisoned files, naming the file in every error: :func:`load` checks that every floating tensor is
+finite and, when the file carries one (every file :func:`save` writes since it was added; the shipped
+``checkpoints/default`` predate it), the SHA-256 of all tensors, which catches bit flips that stay finite;
+:func:`load_into` checks names, shapes and dtypes against the model built from the file's config before copying.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -23,9 +29,11 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-__all__ = ["CheckpointError", "save", "load", "load_config", "flatten_state", "unflatten_state"]
+__all__ = ["CheckpointError", "save", "load", "load_config", "load_into", "tensors_sha256", "flatten_state",
+           "unflatten_state"]
 
 _CONFIG_KEY = "editwm_config"
+_SHA_KEY = "editwm_tensors_sha256"  # hex SHA-256 of tensors_sha256(state), beside the config in the metadata
 
 
 class CheckpointError(RuntimeError):
@@ -52,7 +60,7 @@ def save(path: str | os.PathLike, state_dict: dict[str, torch.Tensor], config: d
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     try:
-        save_file(tensors, str(tmp), metadata={_CONFIG_KEY: text})
+        save_file(tensors, str(tmp), metadata={_CONFIG_KEY: text, _SHA_KEY: tensors_sha256(tensors)})
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
@@ -85,20 +93,85 @@ def _config(path: Path, f) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} has an unreadable config: {e}") from e
 
 
-def load(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+def tensors_sha256(state: dict[str, torch.Tensor]) -> str:
+    """Hex SHA-256 over every tensor's name, dtype, shape and bytes, in name order (independent of the file
+    layout, so the same tensors always give the same digest)."""
+    h = hashlib.sha256()
+    for name in sorted(state):
+        t = state[name].detach().to("cpu").contiguous()
+        h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _check_tensors(path: Path, state: dict[str, torch.Tensor], digest: str | None) -> None:
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        counts = ", ".join(f"{k!r} {tuple(state[k].shape)}: {int((~torch.isfinite(state[k])).sum())}"
+                           for k in bad[:3])
+        raise CheckpointError(
+            f"checkpoint {path} holds non-finite weights (NaN/inf) in {len(bad)} tensor(s) ({counts}"
+            f"{', ...' if len(bad) > 3 else ''} non-finite values): it is corrupt or its training diverged; "
+            "restore the file or rerun the stage that wrote it")
+    if digest is not None and tensors_sha256(state) != digest:
+        raise CheckpointError(
+            f"checkpoint {path}: its tensors do not match the SHA-256 recorded when it was saved (metadata "
+            f"{_SHA_KEY!r}): the file was modified or damaged on disk; restore it or rerun the stage that wrote it")
+
+
+def load(path: str | os.PathLike, check: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Read a checkpoint written by :func:`save`. Returns ``(state_dict, config)`` (CPU tensors).
 
+    ``check`` (default): every floating tensor must be finite, and the tensors must match the SHA-256 stored in
+    the metadata when there is one.
+
     Raises:
-        CheckpointError: naming the file when it is missing, truncated, corrupt or has no config.
+        CheckpointError: naming the file when it is missing, truncated, corrupt, has no config, holds NaN/inf
+            weights or fails its recorded SHA-256.
     """
     path = Path(path)
     with _open(path) as f:
         config = _config(path, f)
+        digest = (f.metadata() or {}).get(_SHA_KEY)
         try:
             state = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as e:
             raise CheckpointError(f"checkpoint {path}: cannot read tensors ({type(e).__name__}: {e})") from e
+    if check:
+        _check_tensors(path, state, digest)
     return state, config
+
+
+def load_into(model: torch.nn.Module, state: dict[str, torch.Tensor], path: str | os.PathLike,
+              what: str = "weights", strict: bool = True) -> dict[str, torch.Tensor]:
+    """Copy ``state`` into ``model`` after checking it against the model (built from the file's config): every
+    tensor of ``model.state_dict()`` present with the same shape and kind (floating or not); with ``strict``,
+    no tensor the model lacks. Returns the tensors the model does not use (empty when ``strict``).
+
+    Raises:
+        CheckpointError: naming ``path``, the mismatching tensors, their shapes and the expected ones.
+    """
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own)) if strict else []
+    shapes = [(k, tuple(state[k].shape), tuple(own[k].shape)) for k in sorted(set(own) & set(state))
+              if tuple(state[k].shape) != tuple(own[k].shape)]
+    kinds = [k for k in sorted(set(own) & set(state)) if state[k].is_floating_point() != own[k].is_floating_point()]
+    if missing or unexpected or shapes or kinds:
+        parts = []
+        if shapes:
+            parts.append("wrong shapes " + ", ".join(f"{k!r} {got} (expected {want})" for k, got, want in shapes[:3]))
+        if missing:
+            parts.append(f"missing {missing[:5]}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:5]}")
+        if kinds:
+            parts.append(f"floating where an integer/bool is expected or the reverse: {kinds[:5]}")
+        raise CheckpointError(f"checkpoint {path}: its {what} do not fit the {type(model).__name__} its config "
+                              f"describes ({'; '.join(parts)}): the file was altered, or its config does not "
+                              "belong to these tensors")
+    model.load_state_dict({k: state[k] for k in own})
+    return {k: v for k, v in state.items() if k not in own}
 
 
 def load_config(path: str | os.PathLike) -> dict[str, Any]:

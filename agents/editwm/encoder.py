@@ -298,10 +298,7 @@ class FrozenEncoder(nn.Module):
             raise checkpoint.CheckpointError(f"{path} is not an encoder checkpoint (its config has no 'encoder')")
         enc = build_encoder(config["encoder"])
         sub = {k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")}
-        missing, unexpected = enc.load_state_dict(sub, strict=False)
-        if missing or unexpected:
-            raise checkpoint.CheckpointError(f"{path}: encoder weights do not match its config (missing {missing[:5]}, "
-                                             f"unexpected {unexpected[:5]})")
+        checkpoint.load_into(enc, sub, path, what="encoder weights")  # names and shapes, or CheckpointError
         return cls(enc, config)
 
     def train(self, mode: bool = True):

@@ -15,6 +15,12 @@ Checkpoint layout under one root (``checkpoints/default`` is shipped)::
     planner = Planner.load("checkpoints/default", "editwm")
     out = planner.score(z_hist, ego, candidates)   # z_hist (B, L, N, d), ego (B, 8), candidates (B, K, 8, 3)
     out["scores"]  # (B, K) predicted EPDMS; out["logits"] (B, K, 9); out["futures"] (B, K, N, d) or None
+
+Poisoned weights never drive: loading checks every tensor (finite, SHA-256 when recorded, names and shapes against
+the model the metadata describes) and that the scorer file holds the variant its name asks for, with sizes that
+match its preset and the world model's preset (:class:`agents.editwm.checkpoint.CheckpointError`, naming the
+file); a score that is still non-finite at run time raises :class:`NonFiniteScoresError` instead of selecting an
+action (the closed-loop runner counts such an episode as failed).
 """
 
 from __future__ import annotations
@@ -27,10 +33,12 @@ import torch
 from torch import Tensor, nn
 
 from agents.editwm import checkpoint
+from agents.editwm.presets import PRESETS
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, load_world_model
 
-__all__ = ["VARIANTS", "Planner", "scorer_path", "world_model_path", "encoder_path", "autocast"]
+__all__ = ["VARIANTS", "Planner", "NonFiniteScoresError", "load_scorer", "scorer_path", "world_model_path",
+           "encoder_path", "autocast"]
 
 VARIANTS = ("nofuture", "normal", "editwm")
 """Planner variants: which futures the scorer reads (none, Z^N, Z^E)."""
@@ -54,6 +62,47 @@ def _check_variant(variant: str) -> None:
         raise ValueError(f"planner variant must be one of {', '.join(VARIANTS)}; got {variant!r}")
 
 
+class NonFiniteScoresError(RuntimeError):
+    """The planner's scores for a scene are NaN or inf: no action is selected from them."""
+
+
+def _preset_of(config: dict) -> str | None:
+    """The preset a checkpoint's config names (top level, else inside 'model'), None when unknown or custom."""
+    name = config.get("preset") or (config.get("model") or {}).get("preset")
+    return name if name in PRESETS else None
+
+
+def load_scorer(path: str | os.PathLike, variant: str) -> tuple[Scorer, dict]:
+    """The ``variant`` scorer stored at ``path`` and its config, checked: finite tensors (and their SHA-256 when
+    recorded), the metadata's variant equal to ``variant``, the sizes equal to those of the preset it names, the
+    tensors' names and shapes those of the model the metadata describes.
+
+    Raises:
+        CheckpointError: naming ``path`` and what does not match.
+    """
+    _check_variant(variant)
+    path = Path(path)
+    state, cfg = checkpoint.load(path)
+    if not isinstance(cfg.get("scorer"), dict):
+        raise checkpoint.CheckpointError(f"{path} is not a scorer checkpoint (its config has no 'scorer')")
+    held = cfg.get("variant")
+    if held != variant:
+        named = f" (the file name asks for {path.stem!r})" if path.stem in VARIANTS else ""
+        raise checkpoint.CheckpointError(
+            f"{path} holds a {held!r} scorer according to its metadata, not the {variant!r} scorer that was asked "
+            f"for{named}: a copied or renamed file? Train it with `python -m agents.train.scorer {variant}`")
+    try:
+        sizes = ScorerConfig(**cfg["scorer"])
+    except (TypeError, ValueError) as e:
+        raise checkpoint.CheckpointError(f"{path}: its scorer config is invalid ({type(e).__name__}: {e})") from e
+    preset = _preset_of(cfg)
+    if preset is not None and ScorerConfig.from_preset(PRESETS[preset]) != sizes:
+        raise checkpoint.CheckpointError(
+            f"{path} names preset {preset!r}, whose scorer is {ScorerConfig.from_preset(PRESETS[preset])}, but its "
+            f"config holds {sizes}: the metadata was altered")
+    return Scorer.from_state(state, sizes, path), cfg
+
+
 def autocast(enabled: bool):
     """bfloat16 autocast on CPU when ``enabled`` (the world model's matmuls), else a no-op context."""
     return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
@@ -62,12 +111,14 @@ def autocast(enabled: bool):
 class Planner(nn.Module):
     """Scores K candidates per scene with a scorer and, for the future-reading variants, a frozen world model."""
 
-    def __init__(self, scorer: Scorer, variant: str, world_model: WorldModel | None = None, bf16: bool = False):
+    def __init__(self, scorer: Scorer, variant: str, world_model: WorldModel | None = None, bf16: bool = False,
+                 source: str = ""):
         super().__init__()
         _check_variant(variant)
         if variant != "nofuture" and world_model is None:
             raise ValueError(f"the {variant} planner needs a world model")
         self.variant, self.bf16 = variant, bf16
+        self.source = source  # where the weights came from, for error messages
         self.scorer = scorer.eval()
         self.world_model = world_model.eval() if world_model is not None and variant != "nofuture" else None
         self.requires_grad_(False)
@@ -82,18 +133,20 @@ class Planner(nn.Module):
             raise FileNotFoundError(f"{path} not found: train it with `python -m agents.train.scorer {variant} "
                                     f"--out {Path(root) / 'scorer'}` (or point --checkpoints at a directory that "
                                     "holds encoder/, world_model/ and scorer/)")
-        state, cfg = checkpoint.load(path)
-        if "scorer" not in cfg:
-            raise checkpoint.CheckpointError(f"{path} is not a scorer checkpoint (its config has no 'scorer')")
-        scorer = Scorer.from_state(state, ScorerConfig(**cfg["scorer"]))
-        wm = None
+        scorer, cfg = load_scorer(path, variant)
+        wm, source = None, str(path)
         if variant != "nofuture":
             wm_file = world_model_path(root)
             if not wm_file.is_file():
                 raise FileNotFoundError(f"{wm_file} not found: the {variant} planner needs the EditWM world model "
                                         "(python -m agents.train.world_model editwm)")
-            wm = load_world_model(wm_file)[0]
-        return cls(scorer, variant, wm, bf16=bf16)
+            wm, wm_cfg, _ = load_world_model(wm_file)
+            presets = (_preset_of(cfg), _preset_of(wm_cfg))
+            if None not in presets and presets[0] != presets[1]:
+                raise checkpoint.CheckpointError(f"the {variant} scorer {path} was trained with preset {presets[0]!r}"
+                                                 f", the world model {wm_file} with {presets[1]!r}")
+            source += f" with {wm_file}"
+        return cls(scorer, variant, wm, bf16=bf16, source=source)
 
     @torch.no_grad()
     def futures(self, z_hist: Tensor, ego: Tensor, candidates: Tensor) -> Tensor | None:
@@ -117,10 +170,26 @@ class Planner(nn.Module):
 
         Returns:
             {"scores": (B, K) predicted EPDMS, "logits": (B, K, 9), "futures": (B, K, N, d) or None}.
+
+        Raises:
+            NonFiniteScoresError: when any score is NaN or inf (no action may be chosen from it).
         """
         if futures is None:
             futures = self.futures(z_hist, ego, candidates)
         logits = self.scorer(candidates, z_hist[:, -1], ego, futures if self.variant != "nofuture" else None)
-        return {"scores": self.scorer.score(logits), "logits": logits, "futures": futures}
+        scores = self.scorer.score(logits)  # (B, K)
+        if not bool(torch.isfinite(scores).all()):
+            self._non_finite(scores, z_hist, ego, candidates, futures)
+        return {"scores": scores, "logits": logits, "futures": futures}
+
+    def _non_finite(self, scores: Tensor, *inputs: Tensor | None) -> None:
+        names = ("z_hist", "ego", "candidates", "futures")
+        bad_in = [n for n, x in zip(names, inputs) if x is not None and not bool(torch.isfinite(x).all())]
+        cause = (f"its inputs are not finite ({', '.join(bad_in)})" if bad_in else
+                 "its inputs are finite, so its weights are broken (e.g. values so large that they overflow)")
+        n = int((~torch.isfinite(scores)).sum())
+        raise NonFiniteScoresError(
+            f"the {self.variant} planner{f' ({self.source})' if self.source else ''} scored {n} of "
+            f"{scores.numel()} candidates non-finite (NaN/inf): {cause}; refusing to pick an action from them")
 
     forward = score

@@ -18,6 +18,7 @@ exactly that no-future scorer, whatever futures it is given (Normal or EditWM).
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from agents.editwm import checkpoint
 from agents.editwm.presets import Preset
 from editwm_env.metrics.config import MetricConfig
 from editwm_env.metrics.epdms import COMPONENTS, INDEX, MULTIPLIERS, WEIGHTED
@@ -202,10 +204,12 @@ class Scorer(nn.Module):
 
     # -- checkpoints (store ``state_dict()`` with ``asdict(cfg)``, e.g. through agents.editwm.checkpoint.save) -----------
     @classmethod
-    def from_state(cls, state_dict: dict[str, Tensor], config: ScorerConfig | dict[str, Any]) -> Scorer:
-        """The scorer saved as ``state_dict`` with ``config`` (a :class:`ScorerConfig` or its ``asdict``)."""
+    def from_state(cls, state_dict: dict[str, Tensor], config: ScorerConfig | dict[str, Any],
+                   path: str | os.PathLike = "<state_dict>") -> Scorer:
+        """The scorer saved as ``state_dict`` with ``config`` (a :class:`ScorerConfig` or its ``asdict``).
+        Raises CheckpointError naming ``path`` (the file it came from) when names or shapes do not fit."""
         model = cls(_as_config(config))
-        model.load_state_dict(state_dict)
+        checkpoint.load_into(model, state_dict, path, what="scorer weights")
         return model
 
     @classmethod

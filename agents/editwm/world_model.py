@@ -479,9 +479,12 @@ def load_world_model(path, map_location: str = "cpu") -> tuple[WorldModel, dict,
     """(model, config, extra tensors) from :func:`save_world_model`'s file."""
     from agents.editwm import checkpoint
 
-    state, config = checkpoint.load(path)
-    model = WorldModel(WorldModelConfig.from_dict(config["model"]))
-    own = set(model.state_dict())
-    model.load_state_dict({k: v for k, v in state.items() if k in own})
-    extra = {k: v for k, v in state.items() if k not in own}
+    state, config = checkpoint.load(path)  # finite tensors (and their SHA-256 when recorded), or CheckpointError
+    if not isinstance(config.get("model"), dict):
+        raise checkpoint.CheckpointError(f"{path} is not a world-model checkpoint (its config has no 'model')")
+    try:
+        model = WorldModel(WorldModelConfig.from_dict(config["model"]))
+    except (TypeError, ValueError, KeyError) as e:
+        raise checkpoint.CheckpointError(f"{path}: its world-model config is invalid ({type(e).__name__}: {e})") from e
+    extra = checkpoint.load_into(model, state, path, what="world-model weights", strict=False)
     return model.to(map_location), config, extra
