@@ -14,8 +14,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from editwm_env.render.cameras import CameraConfig
 from editwm_env.core.tracker import TrackerConfig
+from editwm_env.fields import ConfigError, check_fields, checked
+from editwm_env.render.cameras import CameraConfig
 from editwm_env.scenarios.registry import get_scenario, scenario_names
 
 __all__ = [
@@ -28,9 +29,6 @@ __all__ = [
     "highway_config",
 ]
 
-class ConfigError(ValueError):
-    """A configuration value or key is not what the environment expects."""
-
 
 @dataclass(frozen=True)
 class SceneConfig:
@@ -39,58 +37,41 @@ class SceneConfig:
     scenario: str = "highway"
     """A registered scenario (``editwm_env.scenarios.scenario_names()``): built in are 'highway' (straight
     multi-lane), 'merge' (on-ramp) and 'two_way' (oncoming traffic)."""
-    lanes: int = 3
+    lanes: int = checked(3, ge=1, le=6)
     """Same-direction lanes (highway, merge; two_way always has 1 + an overtaking lane on the oncoming one)."""
-    vehicles: int = 20
+    vehicles: int = checked(20, ge=0, le=200)
     """Other vehicles in the scene."""
-    behind_fraction: float = 0.3
+    behind_fraction: float = checked(0.3, ge=0.0, le=1.0)
     """Share of the same-direction traffic spawned behind the ego."""
-    ego_start: float = 300.0
-    """Where the ego starts along its road [m] (room for the traffic behind it)."""
-    ego_speed: tuple[float, float] = (22.0, 27.0)
-    """Initial ego speed range [m/s]."""
-    traffic_speed: tuple[float, float] = (19.0, 27.0)
-    """Initial (and desired) speed range of other vehicles [m/s]."""
-    speed_limit: float = 30.0
+    ego_start: float = checked(300.0, ge=0.0, le=1000.0)
+    """Where the ego starts along its road [m] (room for the traffic behind it; the two-way road is 3 km long,
+    and 30 s at the tracker's 40 m/s plus the 4 s forecast must stay on it)."""
+    ego_speed: tuple[float, float] = checked((22.0, 27.0), ge=0.0, le=40.0, ordered=True)
+    """Initial ego speed range (low, high) [m/s] (at most the tracker's 40 m/s)."""
+    traffic_speed: tuple[float, float] = checked((19.0, 27.0), ge=0.0, le=40.0, ordered=True)
+    """Initial (and desired) speed range (low, high) of other vehicles [m/s]."""
+    speed_limit: float = checked(30.0, gt=0.0, le=60.0)
     """Lane speed limit; IDM drivers never aim above it [m/s]."""
-    duration: float = 30.0
+    duration: float = checked(30.0, ge=0.5, le=3600.0, note="at least one 0.5 s decision")
     """Episode length after warm-up [s]; the episode truncates after ``duration * policy_frequency`` decisions."""
-    warmup: float = 3.0
+    warmup: float = checked(3.0, ge=1.5, le=60.0, note="it must cover the 1.5 s of camera and comfort history")
     """Real history simulated (expert driving) before the first decision [s]; must cover the 1.5 s of camera and
     comfort history, and a little more lets spawn transients (a driver settling behind its leader) pass."""
-    simulation_frequency: int = 10
+    simulation_frequency: int = checked(10, choices=(10,), note="the metrics and the tracker run at 10 Hz")
     """Sub-steps per second [Hz]. The metrics and tracker assume 10."""
-    policy_frequency: int = 2
+    policy_frequency: int = checked(2, choices=(2,), note="plans are 8 poses at 0.5 s")
     """Decisions per second [Hz]. Plans have 0.5 s spacing, so this is 2."""
-    expert_target_speed: float = 30.0
+    expert_target_speed: float = checked(30.0, gt=0.0, le=40.0)
     """Desired speed of the IDM expert [m/s]."""
     expert_lane_change: bool | None = None
     """Let the expert change lanes (MOBIL). None: the scenario's rule (``Scenario.expert_lane_change``): yes,
     except on 'two_way' (no overtaking into oncoming traffic)."""
 
     def __post_init__(self) -> None:
+        check_fields(self, "scene")
         if self.scenario not in scenario_names():
             raise ConfigError(f"scene.scenario must be a registered scenario, one of {scenario_names()} (add one "
                               f"with editwm_env.scenarios.register_scenario); got {self.scenario!r}")
-        if self.simulation_frequency != 10 or self.policy_frequency != 2:
-            raise ConfigError(
-                "scene.simulation_frequency must be 10 and scene.policy_frequency 2 (plans are 8 poses at 0.5 s, "
-                f"metrics run at 10 Hz); got {self.simulation_frequency} and {self.policy_frequency}"
-            )
-        if not 1 <= self.lanes <= 6:
-            raise ConfigError(f"scene.lanes must be in 1..6, got {self.lanes}")
-        if self.vehicles < 0:
-            raise ConfigError(f"scene.vehicles must be >= 0, got {self.vehicles}")
-        if not 0.0 <= self.behind_fraction <= 1.0:
-            raise ConfigError(f"scene.behind_fraction must be in [0, 1], got {self.behind_fraction}")
-        if self.duration <= 0:
-            raise ConfigError(f"scene.duration must be > 0 s, got {self.duration}")
-        if self.warmup < 1.5:
-            raise ConfigError(f"scene.warmup must be >= 1.5 s (camera and comfort history), got {self.warmup}")
-        for name in ("ego_speed", "traffic_speed"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
-                raise ConfigError(f"scene.{name} must be (low, high) with 0 <= low <= high, got {(lo, hi)}")
 
     @property
     def decisions(self) -> int:
@@ -109,37 +90,37 @@ class SceneConfig:
 class CandidateConfig:
     """The road-aware lattice of 96 candidate plans (6 lateral modes x 16 longitudinal profiles)."""
 
-    lane_change_time: tuple[float, float] = (3.0, 4.5)
+    lane_change_time: tuple[float, float] = checked((3.0, 4.5), gt=0.0, le=20.0, ordered=True)
     """Fast and slow lane-change durations at the current speed [s]; the lateral move spans the distance driven."""
-    min_lane_change_length: float = 12.0
+    min_lane_change_length: float = checked(12.0, gt=0.0, le=200.0)
     """Shortest lateral-move length, so slow plans do not swerve [m]."""
-    nudge: float = 0.8
+    nudge: float = checked(0.8, ge=0.0, le=2.0, note="half a 4 m lane at most")
     """Lateral offset used inside the lane where an adjacent lane does not exist [m]."""
-    stop_decels: tuple[float, ...] = (8.0, 5.0, 3.0, 1.5)
+    stop_decels: tuple[float, ...] = checked((8.0, 5.0, 3.0, 1.5), gt=0.0, le=15.0)
     """Decelerations of the brake-to-stop profiles [m/s^2]."""
-    speed_deltas: tuple[float, ...] = (-8.0, -5.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 5.0, 8.0)
+    speed_deltas: tuple[float, ...] = checked((-8.0, -5.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 5.0, 8.0),
+                                              ge=-40.0, le=40.0)
     """Target speed changes of the speed-keeping profiles [m/s]."""
-    accel: float = 2.0
+    accel: float = checked(2.0, gt=0.0, le=10.0)
     """Largest acceleration of the speed profiles [m/s^2] (inside nuPlan's 2.40 comfort bound)."""
-    decel: float = 3.5
+    decel: float = checked(3.5, gt=0.0, le=15.0)
     """Largest deceleration of the speed profiles [m/s^2] (inside nuPlan's 4.05 comfort bound)."""
-    max_speed: float = 35.0
+    max_speed: float = checked(35.0, gt=0.0, le=40.0, note="the tracker's top speed is 40 m/s")
     """No profile exceeds this speed [m/s]."""
-    speed_gain: float = 1.0
+    speed_gain: float = checked(1.0, gt=0.0, le=10.0)
     """Speed profiles ask for speed_gain x (target - v), clipped to [-decel, accel] [1/s]."""
-    jerk: float = 4.0
+    jerk: float = checked(4.0, gt=0.0, le=100.0)
     """Largest rate of change of a profile's acceleration [m/s^3] (nuPlan's comfort bound is 4.13)."""
-    emergency_jerk: float = 20.0
+    emergency_jerk: float = checked(20.0, gt=0.0, le=200.0)
     """Jerk of the hard brake-to-stop profiles (decel >= 5 m/s^2) [m/s^3]."""
 
     def __post_init__(self) -> None:
+        check_fields(self, "candidates")
         n = len(self.stop_decels) + len(self.speed_deltas) + 1
         if n != 16:
             raise ConfigError(
                 f"candidates: stop_decels + speed_deltas + 1 follow profile must make 16 profiles, got {n}"
             )
-        if any(d <= 0 for d in self.stop_decels) or self.accel <= 0 or self.decel <= 0:
-            raise ConfigError("candidates: decelerations and accelerations must be > 0 [m/s^2]")
 
 
 @dataclass(frozen=True)
@@ -150,21 +131,18 @@ class EnvConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
-    action_mode: str = "candidate"
+    action_mode: str = checked("candidate", choices=("candidate", "trajectory"))
     """'candidate': action = index into this step's 96 candidates (Discrete(96)).
     'trajectory': action = an (8, 3) float plan in the ego frame (x fwd, y left, heading CCW) at 0.5 .. 4 s."""
     privileged_info: bool = False
     """Put every candidate's and the expert's scores into ``info`` (for labels, oracles and analysis)."""
-    reward: str = "epdms"
+    reward: str = checked("epdms", choices=("epdms", "none"))
     """'epdms': reward = the executed plan's EPDMS; 'none': reward 0 (pure evaluation)."""
     render_cameras: bool = True
     """Render the four camera views (False gives black images; for fast metric-only runs)."""
 
     def __post_init__(self) -> None:
-        if self.action_mode not in ("candidate", "trajectory"):
-            raise ConfigError(f"action_mode must be 'candidate' or 'trajectory', got {self.action_mode!r}")
-        if self.reward not in ("epdms", "none"):
-            raise ConfigError(f"reward must be 'epdms' or 'none', got {self.reward!r}")
+        check_fields(self)
 
 
 def from_dict(cls, data: dict[str, Any] | None, base=None, path: str = ""):

@@ -150,3 +150,106 @@ def test_highway_config_carries_the_scene():
     hc = highway_config(scene)
     assert (hc["lanes_count"], hc["vehicles_count"], hc["duration"]) == (4, 11, 12.0)
     assert (hc["simulation_frequency"], hc["policy_frequency"]) == (10, 2)
+
+
+# -- issue 14, item 1: every value type- and range-checked, the error naming the field path, value and expectation
+@pytest.mark.parametrize(
+    "data, path, words",
+    [
+        ({"privileged_info": "no"}, "privileged_info", ["bool", "'no'"]),
+        ({"render_cameras": 1}, "render_cameras", ["bool", "1"]),
+        ({"scene": {"vehicles": True}}, "scene.vehicles", ["int", "True"]),
+        ({"scene": {"vehicles": 2.5}}, "scene.vehicles", ["int", "2.5"]),
+        ({"scene": {"vehicles": 5.0}}, "scene.vehicles", ["int", "5.0"]),
+        ({"scene": {"vehicles": "5"}}, "scene.vehicles", ["int", "'5'"]),
+        ({"scene": {"vehicles": None}}, "scene.vehicles", ["int", "None"]),
+        ({"scene": {"vehicles": 100000}}, "scene.vehicles", ["<= 200", "100000"]),
+        ({"scene": {"duration": float("nan")}}, "scene.duration", ["finite", "nan"]),
+        ({"scene": {"duration": float("inf")}}, "scene.duration", ["finite", "inf"]),
+        ({"scene": {"duration": 0.2}}, "scene.duration", [">= 0.5", "0.2", "one 0.5 s decision"]),
+        ({"scene": {"warmup": float("nan")}}, "scene.warmup", ["nan"]),
+        ({"tracker": {"length": 0}}, "tracker.length", ["> 0", "0"]),
+        ({"tracker": {"max_jerk": 0.0}}, "tracker.max_jerk", ["> 0"]),
+        ({"tracker": {"min_accel": 1.0}}, "tracker.min_accel", ["< 0"]),
+        ({"scene": {"speed_limit": 0}}, "scene.speed_limit", ["> 0"]),
+        ({"scene": {"expert_target_speed": -5.0}}, "scene.expert_target_speed", ["> 0", "-5.0"]),
+        ({"candidates": {"max_speed": -1}}, "candidates.max_speed", ["> 0", "-1"]),
+        ({"candidates": {"jerk": 0}}, "candidates.jerk", ["> 0"]),
+        ({"candidates": {"nudge": float("nan")}}, "candidates.nudge", ["nan"]),
+        ({"candidates": {"speed_deltas": [0.0] * 10 + [float("nan")]}}, "candidates.speed_deltas[10]", ["nan"]),
+        ({"scene": {"ego_start": 1e9}}, "scene.ego_start", ["<= 1000", "1000000000.0"]),
+        ({"scene": {"ego_speed": [20.0, "25"]}}, "scene.ego_speed[1]", ["'25'"]),
+        ({"scene": {"ego_speed": [20.0]}}, "scene.ego_speed", ["2 values", "1 values"]),
+        ({"scene": {"expert_lane_change": "yes"}}, "scene.expert_lane_change", ["bool", "None", "'yes'"]),
+        ({"camera": {"height": 100000, "width": 100000}}, "camera.height", ["<= 512", "100000"]),
+        ({"camera": {"width": 64.0}}, "camera.width", ["int", "64.0"]),
+        ({"camera": {"grass": [0, 0, 300]}}, "camera.grass[2]", ["<= 255", "300"]),
+        ({"camera": {"light_dir": [0.0, 0.0, 0.0]}}, "camera.light_dir", ["non-zero"]),
+        ({"action_mode": 0}, "action_mode", ["str", "0"]),
+    ],
+)
+def test_values_are_type_and_range_checked(data, path, words):
+    with pytest.raises(ConfigError) as err:
+        from_dict(EnvConfig, data)
+    msg = str(err.value)
+    assert msg.startswith(path + " must be"), msg
+    assert err.value.field == path
+    for w in words:
+        assert w in msg, f"{w!r} missing from: {msg}"
+
+
+def test_ints_are_accepted_for_floats_and_numpy_numbers_for_both():
+    import numpy as np
+
+    cfg = from_dict(EnvConfig, {"scene": {"duration": 10, "ego_speed": [20, 25], "vehicles": np.int64(4)},
+                                "tracker": {"max_accel": np.float32(3.0)}, "privileged_info": np.True_})
+    assert (cfg.scene.duration, cfg.scene.ego_speed, cfg.scene.vehicles) == (10, (20, 25), 4)
+    assert cfg.scene.decisions == 20
+
+
+def test_a_list_given_directly_is_stored_as_a_tuple():
+    scene = SceneConfig(ego_speed=[20.0, 21.0])
+    assert scene.ego_speed == (20.0, 21.0) and isinstance(scene.ego_speed, tuple)
+    hash(scene)
+
+
+def test_the_metric_config_is_checked_too():
+    from editwm_env.metrics.config import MetricConfig
+
+    for kwargs, path in [({"ego_length": float("nan")}, "MetricConfig.ego_length"),
+                         ({"lane_keeping_window": 2.0}, "MetricConfig.lane_keeping_window"),
+                         ({"dt": 0.05}, "MetricConfig.dt"),
+                         ({"ttc_horizons": (0.0, -0.3)}, "MetricConfig.ttc_horizons[1]"),
+                         ({"sg_accel_order": 7}, "MetricConfig.sg_accel_order"),
+                         ({"weight_ep": 0, "weight_ttc": 0, "weight_lk": 0, "weight_hc": 0, "weight_ec": 0},
+                          "MetricConfig.weight_ep")]:
+        with pytest.raises(ConfigError, match=path.replace("[", r"\[").replace("]", r"\]")):
+            MetricConfig(**kwargs)
+
+
+def test_configs_used_in_the_tree_are_accepted():
+    """The presets' data-collection / closed-loop configs, the README's example and the test configs."""
+    from conftest import SMALL_CONFIG
+
+    from agents.editwm.presets import PRESETS
+
+    for p in PRESETS.values():
+        from_dict(EnvConfig, {"camera": {"height": p.image_height, "width": p.image_width},
+                              "scene": {"duration": p.episode_duration}})
+    for data in (SMALL_CONFIG, {"scene": {"vehicles": 10}, "camera": {"height": 32, "width": 64}},
+                 {"privileged_info": True}, {"scene": {"lanes": 1, "vehicles": 0, "duration": 3.0},
+                                             "action_mode": "trajectory", "render_cameras": False},
+                 {"scene": {"vehicles": 4, "duration": 1.0}, "camera": {"height": 16, "width": 32}},
+                 {"scene": {"scenario": "two_way", "lanes": 1}}, {"scene": {"scenario": "merge", "lanes": 2}}):
+        from_dict(EnvConfig, data)
+
+
+def test_gym_make_checks_the_config_before_any_episode():
+    import gymnasium as gym
+
+    import editwm_env  # noqa: F401
+
+    with pytest.raises(ConfigError, match=r"^scene\.vehicles must be an int"):
+        gym.make("EditWM/Highway-v0", config={"scene": {"vehicles": True}})
+    with pytest.raises(ConfigError, match=r"^camera\.height must be an int >= 1 and <= 512"):
+        gym.make("EditWM/Merge-v0", config={"camera": {"height": 100000, "width": 100000}})
