@@ -1,4 +1,5 @@
-"""Reference and naive agents: expert, oracle, constant velocity, keep lane, random."""
+"""Reference and naive agents: expert, oracle, constant velocity, keep lane, random (registered by name in
+agents.registry)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from agents.base import Agent
 from editwm_env.core.candidates import LATERAL_MODES
 from editwm_env.core.tracker import PLAN_DT, PLAN_STEPS
 
-__all__ = ["ExpertAgent", "OracleAgent", "ConstantVelocityAgent", "KeepLaneAgent", "RandomAgent", "BASELINES",
-           "LEARNED", "make_agent", "available_agents", "is_learned", "KEEP_LANE_SAME_SPEED"]
+__all__ = ["ExpertAgent", "OracleAgent", "ConstantVelocityAgent", "KeepLaneAgent", "RandomAgent",
+           "KEEP_LANE_SAME_SPEED"]
 
 # candidate index = 16 * lateral mode + profile; profiles: 4 brake-to-stop, 11 speed deltas, 1 follow
 KEEP_LANE_SAME_SPEED = 16 * LATERAL_MODES.index("keep") + 4 + 5  # keep lane, speed delta 0
@@ -86,52 +87,3 @@ class RandomAgent(Agent):
 
     def act(self, obs, info=None):
         return int(self.rng.integers(len(obs["candidates"])))
-
-
-BASELINES = {
-    "expert": ExpertAgent,
-    "oracle": OracleAgent,
-    "constant_velocity": ConstantVelocityAgent,
-    "keep_lane": KeepLaneAgent,
-    "random": RandomAgent,
-}
-
-
-def _learned(class_name: str):
-    """A factory of the learned agent ``agents.editwm.agent.<class_name>`` that imports agents.editwm.agent only when called:
-    that module pulls in torch and the models, and importing it here would make agents.baselines <->
-    agents.editwm.agent a cycle. Its signature is the agents' (inspectable without the import)."""
-
-    def factory(checkpoints: str = "checkpoints/default", bf16: bool = False, threads: int = 0) -> Agent:
-        import agents.editwm.agent
-
-        return getattr(agents.editwm.agent, class_name)(checkpoints=checkpoints, bf16=bf16, threads=threads)
-
-    factory.__name__ = factory.__qualname__ = class_name
-    factory.__doc__ = f"agents.editwm.agent.{class_name}(checkpoints, bf16, threads), imported on first use."
-    return factory
-
-
-LEARNED = {"nofuture": _learned("NoFutureAgent"), "normal_only": _learned("NormalOnlyAgent"),
-           "editwm": _learned("EditWMAgent")}
-"""The learned planners by name (factories; they take checkpoints= root directory, bf16= and threads=)."""
-
-
-def available_agents() -> list[str]:
-    """Every name :func:`make_agent` knows: the baselines, then the learned planners."""
-    return [*BASELINES, *LEARNED]
-
-
-def is_learned(name: str) -> bool:
-    """True for a learned planner (needs checkpoints and the cameras)."""
-    return name in LEARNED
-
-
-def make_agent(name: str, **kwargs) -> Agent:
-    """An agent by name (see ``BASELINES`` and ``LEARNED``); ``kwargs`` go to its constructor (the baselines take
-    no checkpoints= / bf16=)."""
-    if name in BASELINES:
-        return BASELINES[name](**kwargs)
-    if name in LEARNED:
-        return LEARNED[name](**kwargs)
-    raise ValueError(f"unknown agent {name!r}; available: {', '.join(available_agents())}")

@@ -23,8 +23,14 @@ per scenario and agent: the NAVSIM-style means of the nine components and EPDMS 
 the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
 expert is run for every seed where it is not among the agents).
 
+Agents come from the registry (agents.registry): a registered name, or your own agent as
+``package.module:Attribute`` with options (``--agents 'my_pkg.mod:MyAgent?speed=20'``; the module must be importable
+by the worker processes too: put its folder on ``PYTHONPATH``). Each agent's env is made with the config the agent
+states (``Agent.env_config``: action mode, privileged info, a learned planner's cameras) merged with ``--config``;
+a contradiction stops the run before any episode.
+
 Learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.editwm.agent) load their weights from
-``--checkpoints`` (``--bf16`` for a bfloat16 world model), need the cameras at the encoder's image size, and add
+``--checkpoints`` (``--bf16`` for a bfloat16 world model), get the cameras at the encoder's image size, and add
 ``decision_ms_mean`` / ``decision_ms_p90`` (the agent's own per-decision latency, from its ``latency_summary``) to
 their rows; their rows also record the resolved checkpoint directory and bf16, and a rerun only reuses rows made
 with the same ones::
@@ -47,7 +53,7 @@ import numpy as np
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents import BASELINES, Agent, available_agents, is_learned, make_agent  # noqa: F401
+from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli
 from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
@@ -65,7 +71,8 @@ class Args:
     """Closed-loop evaluation of agents on the same episodes."""
 
     agents: str = "expert,oracle,constant_velocity,keep_lane,random"
-    """Comma-separated agent names (see agents.available_agents(): the baselines and nofuture, normal_only, editwm)."""
+    """Comma-separated agents: registered names (agents.available_agents(): the baselines and nofuture,
+    normal_only, editwm) or your own as package.module:Attribute[?key=value&...] (agents.registry)."""
     scenarios: str = ",".join(scenario_names())
     """Comma-separated registered scenarios (editwm_env.scenarios; built in: highway, merge, two_way)."""
     num_seeds: int = 20
@@ -113,10 +120,9 @@ def episode(env: gym.Env, agent: Agent, seed: int) -> dict:
 
 
 def make_env(scenario: str, agent: Agent, overrides: dict, cameras: bool) -> gym.Env:
-    cfg = json.loads(json.dumps(overrides))
-    cfg["action_mode"] = agent.action_mode
-    cfg["privileged_info"] = bool(agent.privileged)
-    cfg.setdefault("render_cameras", cameras)
+    """``agent``'s env of ``scenario``: the config the agent states merged with ``overrides`` (and
+    ``render_cameras=cameras`` where ``overrides`` does not say); EnvConfigConflict on a contradiction."""
+    cfg = env_config_for(agent, {"render_cameras": cameras, **overrides}, source="--config / --cameras")
     return RecordEpisodeMetrics(gym.make(SCENARIO_IDS[scenario], config=cfg))
 
 
@@ -125,10 +131,11 @@ _WORKER_ENVS: dict = {}
 
 def run_job(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | None = None) -> dict:
     """One (scenario, agent, seed) episode; envs and agents are cached per process (keyed by everything they are
-    built from). Also the worker-process entry point. ``agent_kwargs`` (checkpoints, bf16) go to learned agents
-    only; their rows get ``decision_ms_mean`` / ``decision_ms_p90``."""
+    built from). Also the worker-process entry point. ``agent_kwargs`` (checkpoints, bf16) go to the agents whose
+    spec takes them (the learned planners); rows of agents with ``latency_summary`` get ``decision_ms_mean`` /
+    ``decision_ms_p90``."""
     scenario, name, seed = job
-    kwargs = dict(agent_kwargs or {}) if is_learned(name) else {}
+    kwargs = agent_spec(name).select(agent_kwargs or {})
     key = (scenario, name, json.dumps(overrides, sort_keys=True), bool(cameras), json.dumps(kwargs, sort_keys=True))
     try:
         if key not in _WORKER_ENVS:
@@ -280,32 +287,31 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _check_learned(learned: list[str], scenarios: list[str], overrides: dict, args: Args) -> dict:
-    """Clear errors before any episode for learned agents (cameras off, checkpoints missing or not matching the
-    env's camera size); returns their constructor kwargs (the checkpoint root resolved to an absolute path, so
-    worker processes and Ray workers find it whatever their working directory)."""
-    from agents.editwm.agent import AGENT_VARIANTS, preflight
-
-    if not args.cameras or overrides.get("render_cameras") is False:
-        raise SystemExit(f"learned agents ({', '.join(learned)}) drive from the cameras: drop --no-cameras "
-                         "(and render_cameras=false in --config)")
-    for s in scenarios:
-        env = make_env(s, make_agent("keep_lane"), overrides, args.cameras)
-        cam = env.unwrapped.config.camera
-        env.close()
-        for a in learned:
-            try:
-                preflight(args.checkpoints, AGENT_VARIANTS[a], (cam.height, cam.width))
-            except (FileNotFoundError, ValueError, RuntimeError) as e:
-                raise SystemExit(f"agent {a}: {e}") from e
-    return {"checkpoints": str(Path(args.checkpoints).resolve()), "bf16": bool(args.bf16)}
+def _check_agents(agents: list[str], overrides: dict, args: Args) -> dict:
+    """Clear errors before any episode: every agent is made once here (unknown names, your own agent's import or
+    options, learned planners' missing or mismatched checkpoints) and its env config merged with ``--config`` /
+    ``--cameras`` (a contradiction, e.g. --no-cameras or another camera size for a learned planner). Returns the
+    runner-wide agent options (the checkpoint root resolved to an absolute path, so worker processes and Ray
+    workers find it whatever their working directory, and bf16); each agent gets those its spec takes."""
+    runner = {"checkpoints": str(Path(args.checkpoints).resolve()), "bf16": bool(args.bf16)}
+    for name in agents:
+        try:
+            spec = agent_spec(name)
+            agent = make_agent(spec, **spec.select(runner))
+            env_config_for(agent, {"render_cameras": args.cameras, **overrides}, source="--config / --cameras")
+        except (AgentError, FileNotFoundError, ValueError, RuntimeError, TypeError) as e:
+            raise SystemExit(f"agent {name}: {e}") from e
+    return runner
 
 
-def _same_agent_setup(row: dict, agent_kwargs: dict | None) -> bool:
-    """A learned agent's finished row is reused only if it was made from the same checkpoints and bf16."""
-    if not is_learned(row["agent"]):
-        return True
-    return agent_kwargs is not None and all(row.get(k) == v for k, v in agent_kwargs.items())
+def _same_agent_setup(row: dict, agent_kwargs: dict) -> bool:
+    """A finished row is reused only if its agent was made with the same runner-wide options (a learned planner:
+    the same checkpoints and bf16)."""
+    try:
+        wanted = agent_spec(row["agent"]).select(agent_kwargs)
+    except AgentError:  # an agent of an earlier run that is no longer known: its rows are not this run's
+        return False
+    return all(row.get(k) == v for k, v in wanted.items())
 
 
 def main(argv=None) -> list[dict]:
@@ -313,8 +319,10 @@ def main(argv=None) -> list[dict]:
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     for a in agents:
-        if a not in available_agents():
-            raise SystemExit(f"unknown agent {a!r}; available: {', '.join(available_agents())}")
+        try:
+            agent_spec(a)
+        except AgentError as e:
+            raise SystemExit(str(e)) from e
     for s in scenarios:
         if s not in SCENARIO_IDS:
             raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIO_IDS)}")
@@ -332,8 +340,7 @@ def main(argv=None) -> list[dict]:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
         raise SystemExit(f"--config must be a JSON object: {e}") from e
-    learned = [a for a in agents if is_learned(a)]
-    agent_kwargs = _check_learned(learned, scenarios, overrides, args) if learned else None
+    agent_kwargs = _check_agents(agents, overrides, args)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -368,8 +375,7 @@ def main(argv=None) -> list[dict]:
                 continue
             written.add(key)
             row.update(config=config_key, metric_version=METRIC_VERSION)
-            if is_learned(row["agent"]):
-                row.update(agent_kwargs or {})  # checkpoints (resolved) and bf16: part of the resume key
+            row.update(agent_spec(row["agent"]).select(agent_kwargs))  # e.g. checkpoints, bf16: the resume key
             done[key] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()

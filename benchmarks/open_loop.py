@@ -51,13 +51,14 @@ from agents.cli import dataclass_cli
 from agents.editwm.planner import Planner, autocast, scorer_path, world_model_path
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
+from agents.registry import variants
 from benchmarks.compare import bootstrap_ci, bootstrap_means
 from editwm_env.metrics import COMPONENTS
 
 __all__ = ["Args", "AGENTS", "PLANNERS", "LABELS", "OUTCOMES", "open_dataset", "load_planners", "scene_subset",
            "nearest_candidate", "evaluate_batch", "batch_rows", "summarise", "exploratory", "plot", "main"]
 
-PLANNERS = {"nofuture": "nofuture", "normal_only": "normal", "editwm": "editwm"}  # agent name -> Planner variant
+PLANNERS = variants()  # agent name -> Planner variant, from the agent registry
 AGENTS = (*PLANNERS, "expert", "oracle")
 LABELS = {"nofuture": "NoFuture", "normal_only": "Normal-only", "editwm": "EditWM", "expert": "Expert",
           "oracle": "Oracle"}

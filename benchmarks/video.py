@@ -10,16 +10,16 @@ caption: agent, decision step, chosen candidate index, its predicted score, and 
 decisions so far of the executed plan's true EPDMS, the closed-loop runner's number). A panel whose episode has ended
 (collision or time limit) keeps its last picture, marked END.
 
-Agents come from ``agents.make_agent``; ``--checkpoints`` and ``--bf16`` are passed to those whose constructor takes
-them (the learned nofuture / normal_only / editwm agents) and not to the others (baselines). Envs are made as
-benchmarks.closed_loop makes them (action mode and privileged info from the agent). The video is written by
-editwm_env.render.record.write_video: a .gif, or a .mp4 where imageio-ffmpeg is installed (pip install -e '.[video]').
+Agents come from the registry (agents.registry): registered names or your own ``package.module:Attribute[?k=v&...]``;
+``--checkpoints`` and ``--bf16`` reach only those whose spec takes them (``AgentSpec.takes``: the learned nofuture /
+normal_only / editwm agents). Envs are made as benchmarks.closed_loop makes them (the config each agent states, merged
+with ``--config``; the cameras always on). The video is written by editwm_env.render.record.write_video: a .gif, or a
+.mp4 where imageio-ffmpeg is installed (pip install -e '.[video]').
 """
 
 from __future__ import annotations
 
 import importlib.util
-import inspect
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,12 +28,13 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from agents import AgentError, EnvConfigConflict, agent_spec, make_agent
 from agents.cli import dataclass_cli
 from editwm_env.render.record import FORMATS, write_video
 from editwm_env.core.scene import boxes_from_road
 from editwm_env.render.topdown import compose, render_topdown
 
-__all__ = ["Args", "build_agent", "agent_class", "caption", "render_panel", "record_side_by_side", "main"]
+__all__ = ["Args", "build_agent", "caption", "render_panel", "record_side_by_side", "main"]
 
 DECISION_DT = 0.5  # [s] per decision step (2 Hz)
 GAP = 4  # [px] dark column between panels
@@ -45,7 +46,8 @@ class Args:
     """Record one episode of several agents side by side."""
 
     agents: str = "editwm,normal_only"
-    """Comma-separated agent names (agents.make_agent), one panel each, left to right."""
+    """Comma-separated agents (registered names or package.module:Attribute[?k=v&...]), one panel each, left to
+    right."""
     scenario: str = "highway"
     """highway, merge or two_way."""
     seed: int = 0
@@ -57,9 +59,9 @@ class Args:
     fps: float = 2.0
     """Frames per second of the video (2 = real time)."""
     checkpoints: str = "checkpoints/default"
-    """Checkpoint root of the learned agents (passed where the agent takes it)."""
+    """Checkpoint root of the learned agents (passed to the agents whose spec takes it)."""
     bf16: bool = False
-    """bfloat16 world model for the learned agents (passed where the agent takes it)."""
+    """bfloat16 world model for the learned agents (passed to the agents whose spec takes it)."""
     config: str = "{}"
     """JSON overrides of the environment config, e.g. '{"scene": {"vehicles": 10}}'."""
     faint: float = 0.45
@@ -75,45 +77,14 @@ def parse_args(argv=None) -> Args:
 
 
 # ---------------------------------------------------------------------------------------------------- agents
-def agent_class(name: str):
-    """The class (or factory) registered for ``name`` in the agents package, or None when it is not in a registry
-    this module knows (AGENTS, LEARNED, BASELINES)."""
-    import agents
-
-    for registry in ("AGENTS", "LEARNED", "BASELINES"):
-        reg = getattr(agents, registry, None)
-        if isinstance(reg, dict) and name in reg:
-            return reg[name]
-    return None
-
-
-def _accepted(factory, kwargs: dict) -> dict:
-    """The part of ``kwargs`` that ``factory``'s signature accepts (all of it where it takes ``**kwargs``)."""
+def build_agent(name: str, **runner_options: Any):
+    """The agent of the text ``name`` (agents.registry); of ``runner_options`` (checkpoints=, bf16=) it gets those its
+    spec takes (the learned planners), the others (baselines, your own agents) none. SystemExit naming the agent when
+    it cannot be made (unknown name, import failure, bad options, missing checkpoints)."""
     try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        return kwargs
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return kwargs
-    return {k: v for k, v in kwargs.items() if k in params}
-
-
-def build_agent(name: str, **kwargs: Any):
-    """``agents.make_agent(name, **kwargs)`` with only the keyword arguments the agent's constructor takes: learned
-    agents get ``checkpoints=`` / ``bf16=``, baselines (which take none) get nothing."""
-    from agents import make_agent
-
-    factory = agent_class(name)
-    try:
-        if factory is not None:
-            return make_agent(name, **_accepted(factory, kwargs))
-        try:
-            return make_agent(name, **kwargs)
-        except TypeError as e:  # not in a known registry: a constructor without these arguments
-            if "unexpected keyword" not in str(e):
-                raise
-            return make_agent(name)
-    except (ValueError, FileNotFoundError) as e:  # unknown name, missing checkpoints
+        spec = agent_spec(name)
+        return make_agent(spec, **spec.select(runner_options))
+    except (AgentError, FileNotFoundError, ValueError) as e:
         raise SystemExit(f"cannot make agent {name!r}: {e}") from e
 
 
@@ -191,7 +162,11 @@ def record_side_by_side(args: Args) -> tuple[list[np.ndarray], list[dict]]:
     try:
         for name in names:
             agent = build_agent(name, checkpoints=args.checkpoints, bf16=args.bf16)
-            panels.append(_Panel(name, agent, make_env(args.scenario, agent, overrides, cameras=True)))
+            try:
+                env = make_env(args.scenario, agent, overrides, cameras=True)
+            except EnvConfigConflict as e:
+                raise SystemExit(f"agent {name!r}: {e}") from e
+            panels.append(_Panel(name, agent, env))
         for p in panels:
             p.agent.reset(args.seed)
             p.obs, p.info = p.env.reset(seed=args.seed)

@@ -70,6 +70,15 @@ def test_oracle_needs_privileged_info():
         make_agent("oracle").act(obs, info)
 
 
+@pytest.mark.parametrize("name, mode, privileged", [
+    ("expert", "trajectory", True), ("oracle", "candidate", True), ("constant_velocity", "trajectory", False),
+    ("keep_lane", "candidate", False), ("random", "candidate", False)])
+def test_baselines_state_the_env_config_they_need(name, mode, privileged):
+    """What the runners used to set by hand: the action mode and privileged info, nothing else (no camera need)."""
+    assert make_agent(name).env_config() == {"action_mode": mode, "privileged_info": privileged}
+    assert make_agent("expert", action_mode="candidate").env_config()["action_mode"] == "candidate"
+
+
 def test_unknown_agent():
     with pytest.raises(ValueError, match="available"):
         make_agent("nope")

@@ -243,14 +243,22 @@ def test_closed_loop_with_a_learned_agent(ckpt, tmp_path):
     assert [(x["agent"], x["bf16"]) for x in new] == [("editwm", True)]
 
 
+def test_learned_agents_state_their_cameras(ckpt):
+    """A learned planner needs the cameras at its encoder's image size (32 x 64 in the debug preset)."""
+    assert make_agent("nofuture", checkpoints=str(ckpt)).env_config() == {
+        "action_mode": "candidate", "privileged_info": False, "render_cameras": True,
+        "camera": {"height": 32, "width": 64}}
+
+
 def test_closed_loop_learned_agent_errors(ckpt, tmp_path):
     common = ["--agents", "editwm", "--scenarios", "highway", "--num-seeds", "1", "--out", str(tmp_path)]
     with pytest.raises(SystemExit, match="cameras"):
         closed_loop.main([*common, "--config", json.dumps(TINY), "--checkpoints", str(ckpt), "--no-cameras"])
     with pytest.raises(SystemExit, match="agents.train.encoder"):
         closed_loop.main([*common, "--config", json.dumps(TINY), "--checkpoints", str(tmp_path)])
-    with pytest.raises(SystemExit, match="camera"):  # the env's default 64 x 128 cameras vs the 32 x 64 encoder
-        closed_loop.main([*common, "--checkpoints", str(ckpt)])
+    with pytest.raises(SystemExit, match="camera.height = 32"):  # --config's 16 x 32 cameras vs the 32 x 64 encoder
+        closed_loop.main([*common, "--checkpoints", str(ckpt), "--config", json.dumps(
+            {**TINY, "camera": {"height": 16, "width": 32}})])
     assert not (tmp_path / "episodes.jsonl").exists()
 
 

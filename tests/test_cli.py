@@ -15,7 +15,7 @@ COMMANDS = [
     ("benchmarks.compare", "--metrics"),
     ("benchmarks.speed", "--scenario"),
     ("benchmarks.world_model_speed", "--presets"),
-    ("editwm_env.render.record", "--agent"),
+    ("benchmarks.record", "--agent"),
     ("editwm_env.metrics.golden", "--regenerate"),
     ("agents.data.collect", "--preset"),
     ("agents.train.encoder", "--preset"),

@@ -9,7 +9,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-import agents.baselines
+from agents import registry
 from agents.baselines import KeepLaneAgent
 from benchmarks import video
 from editwm_env.render.topdown import _CHOSEN, render_topdown
@@ -49,7 +49,9 @@ class ScoringAgent(KeepLaneAgent):
 
 
 def test_kwargs_reach_only_agents_that_take_them(monkeypatch):
-    monkeypatch.setitem(agents.baselines.BASELINES, "scoring", ScoringAgent)
+    """--checkpoints / --bf16 reach the agents whose spec takes them (AgentSpec.takes), and no other."""
+    spec = registry.AgentSpec("scoring", ScoringAgent, "test stand-in", takes=("checkpoints", "bf16"))
+    monkeypatch.setitem(registry.REGISTRY, "scoring", spec)
     ScoringAgent.made.clear()
     assert isinstance(video.build_agent("keep_lane", checkpoints="ckpt", bf16=True), KeepLaneAgent)
     agent = video.build_agent("scoring", checkpoints="ckpt", bf16=True)
@@ -63,6 +65,23 @@ def test_kwargs_reach_only_agents_that_take_them(monkeypatch):
     assert len(frames) == 2 and [s["agent"] for s in summary] == ["scoring", "keep_lane"]
     assert ScoringAgent.made[-1] == ("elsewhere", False)
     assert all(0.0 <= s["EPDMS"] <= 1.0 and s["decisions"] == 2 for s in summary)
+
+
+def test_an_agent_with_options_and_clear_errors(monkeypatch):
+    """Agent texts take options (NAME?key=value); unknown names, bad options and contradicting configs fail before
+    any episode, naming the agent."""
+    spec = registry.AgentSpec("scoring", ScoringAgent, "test stand-in", takes=("checkpoints", "bf16"))
+    monkeypatch.setitem(registry.REGISTRY, "scoring", spec)
+    ScoringAgent.made.clear()
+    video.build_agent("scoring?bf16=true", checkpoints="ckpt", bf16=False)
+    assert ScoringAgent.made == [("ckpt", True)]  # the agent's own option wins over the runner's
+    with pytest.raises(SystemExit, match="cannot make agent 'keep_lane[?]speed=3'.*speed"):
+        video.build_agent("keep_lane?speed=3")
+    with pytest.raises(SystemExit, match="no_such_module"):
+        video.main(["--agents", "keep_lane,no_such_module:Agent", "--out", "x.gif"])
+    with pytest.raises(SystemExit, match="needs the env config action_mode"):
+        video.main(["--agents", "keep_lane", "--config", json.dumps({**TINY, "action_mode": "trajectory"}),
+                    "--out", "x.gif", "--no-progress"])
 
 
 def test_caption():

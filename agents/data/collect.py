@@ -62,6 +62,8 @@ from safetensors import safe_open
 from safetensors.numpy import save_file
 from tqdm import tqdm
 
+from agents.base import EnvConfigConflict, merge_env_config
+from agents.baselines import ExpertAgent
 from agents.cli import dataclass_cli
 from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
@@ -111,18 +113,19 @@ def env_config(preset_name: str, overrides: dict) -> dict:
     """The env config dict of a collection: trajectory mode, privileged info, the preset's camera and duration,
     then ``overrides`` (one level of nested sections deep)."""
     preset = get_preset(preset_name)
-    cfg = {"action_mode": "trajectory", "privileged_info": True, "render_cameras": True,
-           "camera": {"height": preset.image_height, "width": preset.image_width},
+    cfg = {"camera": {"height": preset.image_height, "width": preset.image_width},
            "scene": {"duration": preset.episode_duration}}
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(cfg.get(key), dict):
             cfg[key] = {**cfg[key], **value}
         else:
             cfg[key] = value
-    if cfg["action_mode"] != "trajectory" or not cfg["privileged_info"] or not cfg["render_cameras"]:
-        raise SystemExit("--config may not change action_mode, privileged_info or render_cameras (the expert "
-                         "drives in trajectory mode; labels need privileged info; scenes need camera frames)")
-    return cfg
+    needs = {**ExpertAgent().env_config(), "render_cameras": True}  # the expert's config; scenes need the frames
+    try:
+        return merge_env_config(needs, cfg, "the collection (the expert drives in trajectory mode; labels need "
+                                "privileged info; scenes need camera frames)")
+    except EnvConfigConflict as e:
+        raise SystemExit(f"--config may not change action_mode, privileged_info or render_cameras: {e}") from e
 
 
 def episode_jobs(args: Args) -> list[tuple[str, str, int]]:

@@ -41,18 +41,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agents.base import Agent, env_config_for
 from agents.editwm import checkpoint
-from agents.base import Agent
 from agents.editwm.encoder import FrozenEncoder
 from agents.editwm.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
+from agents.registry import variants
 
-__all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "LEARNED_AGENTS", "AGENT_VARIANTS",
+__all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "AGENT_VARIANTS",
            "preflight", "GOAL_MS", "PARTS"]
 
 GOAL_MS = 100.0  # per-decision latency goal [ms]
 PARTS = ("total", "encode", "world_model", "scorer")
-AGENT_VARIANTS = {"nofuture": "nofuture", "normal_only": "normal", "editwm": "editwm"}
-"""Agent name -> planner variant (agents.editwm.planner.VARIANTS)."""
+AGENT_VARIANTS = variants()
+"""Agent name -> planner variant (agents.editwm.planner.VARIANTS), from the registry (agents.registry)."""
 
 _ENCODER_HINT = ("train it with `python -m agents.train.encoder --data <data dir> --preset <preset> --out {out}` "
                  "(or point --checkpoints at a directory that holds encoder/, world_model/ and scorer/)")
@@ -164,6 +165,11 @@ class PlannerAgent(Agent):
         self.cache_hits = self.full_encodes = 0
         self.reset()
 
+    def env_config(self) -> dict:
+        """Candidate mode, no privileged info, the cameras rendered at the encoder's image size."""
+        return {**super().env_config(), "render_cameras": True,
+                "camera": {"height": self.image_hw[0], "width": self.image_hw[1]}}
+
     # -- episode state --------------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
         """New episode: clears the token cache and the latency lists (the planner itself is deterministic)."""
@@ -256,8 +262,6 @@ class EditWMAgent(PlannerAgent):
         super().__init__("editwm", checkpoints, bf16, threads)
 
 
-LEARNED_AGENTS = {"nofuture": NoFutureAgent, "normal_only": NormalOnlyAgent, "editwm": EditWMAgent}
-
 
 # ---------------------------------------------------------------------------------------------------- benchmark
 @dataclass
@@ -305,8 +309,10 @@ def main(argv=None) -> dict:
         raise SystemExit(str(e)) from e
     cfg = json.loads(args.config)
     cfg.setdefault("scene", {})["duration"] = 0.5 * args.decisions
-    cfg.setdefault("camera", {}).update(height=agent.image_hw[0], width=agent.image_hw[1])
-    cfg.update(action_mode="candidate", privileged_info=False, render_cameras=True)
+    try:
+        cfg = env_config_for(agent, cfg)
+    except ValueError as e:
+        raise SystemExit(str(e)) from e
     env = gym.make(ids[args.scenario], config=cfg)
     times: dict[str, list[float]] = {p: [] for p in PARTS}
     cached, env_ms, seeds = [], [], []
