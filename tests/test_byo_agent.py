@@ -11,6 +11,7 @@ import pytest
 from agents import AgentError, AgentSpec, agent_spec, available_agents, make_agent, merge_env_config, variant_of
 from agents.base import EnvConfigConflict
 from benchmarks import closed_loop
+from editwm_env.metrics import COMPONENTS
 
 MODULE = "byo_agents_for_test"
 SOURCE = '''
@@ -66,8 +67,11 @@ def byo_module(tmp_path, monkeypatch):
 
 
 def _metrics(row: dict) -> str:
-    """The row without its agent name and wall time, as text (NaN, e.g. no collision time, equals NaN there)."""
-    return json.dumps({k: v for k, v in row.items() if k not in ("agent", "wall_time")}, sort_keys=True)
+    """What the episode was (its scores and outcomes, not the row's bookkeeping such as agent name, wall time or
+    resume key), as text (NaN, e.g. no collision time, equals NaN there)."""
+    keys = ("scenario", "seed", "decisions", "termination", *COMPONENTS, "EPDMS", "raw_EPDMS", *closed_loop.OUTCOMES)
+    assert set(keys) <= row.keys(), set(keys) - row.keys()
+    return json.dumps({k: row[k] for k in keys}, sort_keys=True)
 
 
 def test_own_agents_run_through_closed_loop_like_the_agents_they_copy(byo_module, tmp_path):
