@@ -1,0 +1,160 @@
+"""Soak: many env steps across every registered scenario with the random and oracle agents; no exception, no
+memory growth.
+
+    python -m benchmarks.soak --steps 10000            # about 10 min on one core, no cameras
+    python -m benchmarks.soak --steps 300 --cameras    # with the four camera views rendered
+    python -m benchmarks.soak --steps 30 --duration 1  # smoke test: 2-step episodes, every pair reset often
+
+Every (scenario, agent) pair gets one env, built before the first step; episodes go round-robin over the pairs
+with seeds ``seed, seed + 1, ...`` and each env is reset when its episode terminates or truncates, until
+``--steps`` env steps are done (the last episode is cut there). The resident set size (RSS, ``/proc/self/statm``;
+``resource.getrusage`` where there is no /proc) is printed after the first episode -- the baseline, every env
+already built and reset once -- every ``--report-every`` steps, and at the end, with the peak
+(``ru_maxrss``).
+
+Exit status 1 when the end RSS exceeds the baseline by more than ``--max-growth`` (5 %), or when any step or
+reset raised or returned a non-finite reward (each is listed; the run goes on with that env rebuilt).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import resource
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+
+import gymnasium as gym
+
+import editwm_env  # noqa: F401  (registers the environments)
+from agents import make_agent
+from agents.cli import dataclass_cli
+from editwm_env.scenarios.registry import get_scenario, scenario_names
+
+__all__ = ["Args", "rss_mib", "peak_rss_mib", "run", "main"]
+
+MIB = 1024.0 * 1024.0
+
+
+@dataclass
+class Args:
+    """Drive env steps over every registered scenario with baseline agents; fail on an exception or RSS growth."""
+
+    steps: int = 10_000
+    """Env steps in total, over all (scenario, agent) pairs (episodes run round-robin over the pairs)."""
+    agents: str = "random,oracle"
+    """Comma-separated baseline agents (agents.make_agent names)."""
+    cameras: bool = False
+    """Render the four camera views (slower; off by default)."""
+    seed: int = 0
+    """Seed of the first episode; episode k uses seed + k."""
+    duration: float = 0.0
+    """Episode length [s] (scene.duration); 0: the scene's default (30 s = 60 steps)."""
+    max_growth: float = 0.05
+    """Largest allowed relative growth of the RSS from after the first episode to the end (0.05 = 5 %)."""
+    report_every: int = 1000
+    """Print the RSS every this many steps (0: only after the first episode and at the end)."""
+
+
+def rss_mib() -> float:
+    """Current resident set size of this process [MiB] (/proc/self/statm; the peak where /proc is missing)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / MIB
+    except (OSError, ValueError, IndexError):
+        return peak_rss_mib()
+
+
+def peak_rss_mib() -> float:
+    """Peak resident set size of this process so far [MiB] (``ru_maxrss``: KiB on Linux, bytes on macOS)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / MIB if sys.platform == "darwin" else peak / 1024.0
+
+
+def _make_env(scenario: str, agent, args: Args) -> gym.Env:
+    cfg = {"action_mode": agent.action_mode, "privileged_info": bool(agent.privileged),
+           "render_cameras": args.cameras}
+    if args.duration:
+        cfg["scene"] = {"duration": args.duration}
+    return gym.make(get_scenario(scenario).env_id, config=cfg)
+
+
+def run(args: Args) -> dict:
+    """The soak loop. Returns {"steps", "episodes", "errors" (list of str), "rss_first", "rss_end",
+    "rss_peak" [MiB], "growth" (relative), "seconds"}."""
+    names = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if args.steps < 1 or not names or not args.max_growth >= 0 or args.report_every < 0 or args.duration < 0:
+        raise SystemExit("--steps must be >= 1, --agents non-empty, --max-growth, --report-every and --duration "
+                         ">= 0")
+    pairs = [(s, name) for s in scenario_names() for name in names]
+    agents = {name: make_agent(name) for name in names}
+    envs = {(s, name): _make_env(s, agents[name], args) for s, name in pairs}
+    for env in envs.values():  # every env built and reset once before the baseline is taken
+        env.reset(seed=args.seed)
+    print(f"soak: {args.steps} steps over {len(pairs)} (scenario, agent) pairs: "
+          f"{', '.join(f'{s}/{a}' for s, a in pairs)}; cameras {'on' if args.cameras else 'off'}")
+    errors: list[str] = []
+    steps = episodes = 0
+    rss_first = None
+    t0 = time.perf_counter()
+    while steps < args.steps:
+        scenario, name = pairs[episodes % len(pairs)]
+        seed = args.seed + episodes
+        agent, env = agents[name], envs[(scenario, name)]
+        try:
+            agent.reset(seed)
+            obs, info = env.reset(seed=seed)
+            while steps < args.steps:
+                obs, reward, terminated, truncated, info = env.step(agent.act(obs, info))
+                steps += 1
+                if not math.isfinite(reward):
+                    errors.append(f"{scenario}/{name} seed {seed} step {steps}: non-finite reward {reward}")
+                if args.report_every and steps % args.report_every == 0:
+                    print(f"  {steps:>6d} steps, {episodes} episodes: RSS {rss_mib():.1f} MiB", flush=True)
+                if terminated or truncated:
+                    break
+        except Exception as e:  # counted, reported, and the env rebuilt: the soak goes on
+            errors.append(f"{scenario}/{name} seed {seed}: {type(e).__name__}: {e}\n"
+                          + "".join(traceback.format_exc(limit=-3)))
+            env.close()
+            envs[(scenario, name)] = _make_env(scenario, agent, args)
+        episodes += 1
+        if rss_first is None:
+            gc.collect()
+            rss_first = rss_mib()
+            print(f"RSS after the first episode ({steps} steps): {rss_first:.1f} MiB", flush=True)
+    gc.collect()
+    rss_end = rss_mib()
+    for env in envs.values():
+        env.close()
+    growth = rss_end / rss_first - 1.0
+    out = {"steps": steps, "episodes": episodes, "errors": errors, "rss_first": rss_first, "rss_end": rss_end,
+           "rss_peak": peak_rss_mib(), "growth": growth, "seconds": time.perf_counter() - t0}
+    print(f"RSS at the end ({steps} steps, {episodes} episodes, {out['seconds']:.0f} s): {rss_end:.1f} MiB "
+          f"({100 * growth:+.1f} % vs after the first episode; limit +{100 * args.max_growth:.0f} %); "
+          f"peak {out['rss_peak']:.1f} MiB")
+    return out
+
+
+def main(argv=None) -> dict:
+    args = dataclass_cli(Args, argv)
+    out = run(args)
+    problems = []
+    if out["errors"]:
+        print(f"\n{len(out['errors'])} error(s):")
+        for e in out["errors"][:20]:
+            print("  " + e.rstrip().replace("\n", "\n    "))
+        problems.append(f"{len(out['errors'])} error(s)")
+    if out["growth"] > args.max_growth:
+        problems.append(f"RSS grew {100 * out['growth']:.1f} % (limit {100 * args.max_growth:.0f} %)")
+    if problems:
+        raise SystemExit("soak FAILED: " + "; ".join(problems))
+    print("soak passed: no exception, no non-finite reward, RSS within the limit")
+    return out
+
+
+if __name__ == "__main__":
+    main()

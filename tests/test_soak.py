@@ -1,0 +1,64 @@
+"""benchmarks.soak: the real command with a tiny step count; an exception or RSS growth makes it fail."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks import soak
+from editwm_env.scenarios.registry import scenario_names
+
+
+def test_smoke_every_scenario_and_agent_resets_and_passes(capsys):
+    out = soak.main(["--steps", "30", "--duration", "2.5", "--report-every", "10"])
+    printed = capsys.readouterr().out
+    assert out["steps"] == 30 and out["episodes"] == 6  # 5-step episodes, round-robin over the pairs
+    assert out["errors"] == [] and 0 < out["rss_first"] <= out["rss_peak"] and out["rss_end"] > 0
+    assert "RSS after the first episode (5 steps)" in printed and "RSS at the end (30 steps, 6 episodes" in printed
+    for s in scenario_names():  # every registered scenario gets an env per agent (built and reset up front)
+        assert f"{s}/random" in printed and f"{s}/oracle" in printed
+    assert "soak passed" in printed
+
+
+def test_an_exception_is_counted_and_fails_the_run(monkeypatch):
+    real = soak.make_agent
+    calls = []
+
+    def flaky(name):
+        agent = real(name)
+        if name == "random":
+            act = agent.act
+
+            def act_once_broken(obs, info=None):
+                calls.append(1)
+                if len(calls) == 3:
+                    raise RuntimeError("simulated agent crash")
+                return act(obs, info)
+
+            agent.act = act_once_broken
+        return agent
+
+    monkeypatch.setattr(soak, "make_agent", flaky)
+    with pytest.raises(SystemExit, match="soak FAILED: 1 error"):
+        soak.main(["--steps", "4", "--duration", "1", "--agents", "random", "--report-every", "0"])
+    assert len(calls) == 5  # the failed episode is left, the next one runs
+
+
+def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
+    sizes = iter(range(100, 100_000, 10))  # 10 MiB more at every reading: far above 5 %
+    monkeypatch.setattr(soak, "rss_mib", lambda: float(next(sizes)))
+    with pytest.raises(SystemExit, match=r"RSS grew .* \(limit 5 %\)"):
+        soak.main(["--steps", "2", "--duration", "1", "--agents", "random", "--report-every", "1"])
+
+
+def test_rss_readings_are_plausible():
+    assert 10.0 < soak.rss_mib() <= soak.peak_rss_mib() * 1.01 + 1.0
+
+
+def test_bad_arguments_exit_before_any_work():
+    with pytest.raises(SystemExit, match="--steps"):
+        soak.main(["--steps", "0"])
+    out = subprocess.run([sys.executable, "-m", "benchmarks.soak", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--max-growth" in out.stdout and "--cameras" in out.stdout
