@@ -1,20 +1,34 @@
-"""Command lines from dataclasses: one ``--flag`` per field, the field's docstring as its help (CleanRL style)."""
+"""Command lines from dataclasses: one ``--flag`` per field, the field's docstring as its help (CleanRL style), and
+the parsers every command shares: comma-separated lists, ``--config`` JSON objects and nested config merges."""
 
 from __future__ import annotations
 
 import argparse
 import ast
+import copy
 import dataclasses
 import inspect
+import json
+import math
+from typing import Any, Callable, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "dataclass_cli"]
+__all__ = ["field_docs", "dataclass_parser", "dataclass_cli", "parse_list", "parse_config", "merge_nested"]
+
+T = TypeVar("T")
+_KINDS = {str: "names", int: "integers", float: "numbers"}
 
 
 def field_docs(cls) -> dict[str, str]:
-    """Field docstrings of a dataclass: the string literal right under each field."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {a.target.id: b.value.value for a, b in zip(body, body[1:])
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
+    """Field docstrings of a dataclass: the string literal right under each field, in ``cls`` and its dataclass
+    bases (a field redeclared without a docstring keeps its base's)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass) or klass is object:
+            continue
+        body = ast.parse(inspect.getsource(klass)).body[0].body
+        docs.update({a.target.id: b.value.value for a, b in zip(body, body[1:])
+                     if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)})
+    return docs
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -41,3 +55,56 @@ def dataclass_parser(cls, description: str | None = None, exclude: tuple[str, ..
 def dataclass_cli(cls, argv=None, description: str | None = None):
     """Parse ``argv`` into an instance of dataclass ``cls``."""
     return cls(**vars(dataclass_parser(cls, description).parse_args(argv)))
+
+
+def parse_list(text: str, flag: str, kind: Callable[[str], T] = str, *, choices=None, item: str = "value",
+               distinct: bool = False, nonempty: bool = True, positive: bool = False) -> list[T]:
+    """``"a, b,,c"`` -> ``[kind("a"), kind("b"), kind("c")]``: comma-separated items, blanks ignored, in order.
+
+    ``flag`` (e.g. ``"--seeds"``) names the option in every error (SystemExit, before any work): an item ``kind``
+    rejects, one not in ``choices`` ("unknown <item> ..."), repeated items with ``distinct``, an empty list with
+    ``nonempty``, and with ``positive`` a value that is not a finite number > 0."""
+    what = _KINDS.get(kind, getattr(kind, "__name__", "values"))
+    items = [t.strip() for t in str(text).split(",") if t.strip()]
+    try:
+        values = [kind(t) for t in items]
+    except ValueError:
+        raise SystemExit(f"{flag} wants comma-separated {what}, got {text!r}") from None
+    if nonempty and not values:
+        raise SystemExit(f"{flag} is empty: give comma-separated {what}")
+    if choices is not None:
+        bad = [v for v in values if v not in choices]
+        if bad:
+            raise SystemExit(f"unknown {item} {', '.join(map(repr, bad))} in {flag}; available: "
+                             f"{', '.join(map(str, choices))}")
+    if distinct and len(set(values)) != len(values):
+        raise SystemExit(f"{flag} must list distinct values, got {text!r}")
+    if positive and not all(v > 0 and math.isfinite(v) for v in values):
+        raise SystemExit(f"{flag} must list finite values > 0, got {text!r}")
+    return values
+
+
+def parse_config(text: str, flag: str = "--config") -> dict[str, Any]:
+    """The env-config overrides of a ``--config``-style option: a JSON object, else SystemExit naming ``flag``,
+    what arrived and the shape expected."""
+    example = '\'{"scene": {"duration": 10}}\''
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"{flag} must be a JSON object such as {example}, got {text!r} ({e})") from None
+    if not isinstance(value, dict):
+        raise SystemExit(f"{flag} must be a JSON object such as {example}, got {type(value).__name__} {text!r}")
+    return value
+
+
+def merge_nested(base: dict, extra: dict | None) -> dict:
+    """A new dict: ``base`` updated with ``extra``, where both hold a dict under the same key the two are merged
+    the same way (so ``{"scene": {"duration": 10}}`` changes one field of the scene section); the inputs are not
+    modified and the result shares no mutable value with them."""
+    out = copy.deepcopy(base)
+    for key, value in (extra or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_nested(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out

@@ -35,7 +35,6 @@ and raw and filtered components) and ``open_loop.png`` (EPDMS and components per
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -52,7 +51,8 @@ from agents.editwm.planner import Planner, autocast, scorer_path, world_model_pa
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 from agents.registry import variants
-from benchmarks.compare import bootstrap_ci, bootstrap_means
+from benchmarks.stats import bootstrap_ci, bootstrap_means
+from editwm_env.io import write_json
 from editwm_env.metrics import COMPONENTS
 
 __all__ = ["Args", "AGENTS", "PLANNERS", "LABELS", "OUTCOMES", "open_dataset", "load_planners", "scene_subset",
@@ -325,12 +325,6 @@ def print_tables(summary: dict, expl: dict, failures: dict) -> None:
             print(f"  batch {f['batch']} (scenes {f['first_scene']}..{f['last_scene']}): {f['error']}")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
-
-
 # ---------------------------------------------------------------------------------------------------- command
 def main(argv=None) -> dict:
     args = parse_args(argv)
@@ -382,11 +376,11 @@ def main(argv=None) -> dict:
     report = {**record, "split": args.split, "agents": list(AGENTS), "labels": LABELS, "alpha": float(wm.alpha),
               "expert_components": "nearest candidate to expert_future (mean x-y pose distance); EPDMS: expert_epdms",
               "failures": failures, "summary": summary, "exploratory": expl}
-    _write_json(out_dir / "scenes.json", rows)
+    write_json(out_dir / "scenes.json", rows, indent=1)
     if rows:
         plot(summary, out_dir / "open_loop.png")
         print_tables(summary, expl, failures)
-    _write_json(out_dir / "open_loop.json", report)
+    write_json(out_dir / "open_loop.json", report, indent=1)
     print(f"\nwrote {out_dir / 'open_loop.json'}, {out_dir / 'scenes.json'}"
           + (f", {out_dir / 'open_loop.png'}" if rows else ""))
     if not rows or failed_scenes > args.max_failure_rate * len(indices):

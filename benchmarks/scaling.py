@@ -45,7 +45,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list
+from editwm_env.io import read_json, write_json
 from agents.editwm.presets import HISTORY_FRAMES
 
 __all__ = ["Args", "PAPER", "closed_loop_run", "collect_run", "project", "main"]
@@ -88,9 +89,7 @@ class Args:
 
 
 def _overrides(args: Args, duration: float) -> dict:
-    cfg = json.loads(args.config)
-    cfg["scene"] = {**cfg.get("scene", {}), "duration": duration}
-    return cfg
+    return merge_nested(parse_config(args.config), {"scene": {"duration": duration}})
 
 
 def closed_loop_run(args: Args, workers: int) -> dict:
@@ -121,7 +120,7 @@ def collect_run(args: Args, workers: int) -> dict:
                 "--fit-episodes", str(args.collect_episodes), "--val-episodes", "0", "--test-episodes", "0",
                 "--config", json.dumps(_overrides(args, args.collect_duration)), "--workers", str(workers)]
         manifest = collect.main(argv)
-        stats = json.loads((Path(tmp) / "collect_stats.json").read_text())
+        stats = read_json(Path(tmp) / "collect_stats.json")
     decisions = sum(s["frames"] - HISTORY_FRAMES for s in manifest["shards"])
     scenes, wall, busy = manifest["scenes"], stats["wall_s"], stats["cpu_s"] / workers
     return {"workers": workers, "episodes": len(manifest["shards"]), "scenes": scenes, "decisions": decisions,
@@ -218,7 +217,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"unknown agent {args.agent!r}; available: {', '.join(BASELINES)}")
     if args.scenario not in SCENARIO_IDS:
         raise SystemExit(f"unknown scenario {args.scenario!r}; available: {', '.join(SCENARIO_IDS)}")
-    counts = sorted({int(w) for w in args.workers.split(",") if w.strip()})
+    counts = sorted(set(parse_list(args.workers, "--workers", int)))
     if not counts or counts[0] != 1:
         raise SystemExit(f"--workers must include 1 (the reference), got {args.workers!r}")
     if args.episodes < 1 or args.collect_episodes < 1:
@@ -245,9 +244,7 @@ def main(argv=None) -> dict:
     result = {**provenance(config={"args": dataclasses.asdict(args)}, seeds=seeds), **result}
     print_report(result)
     if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1))
+        out = write_json(args.out, result, indent=1)
         print(f"\nwrote {out}")
     return result
 

@@ -19,17 +19,16 @@ process make 2-thread calls many times slower).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import statistics
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_list
+from editwm_env.io import write_json
 from agents.editwm.world_model import WorldModel, WorldModelConfig
 
 GOALS_MS = {"debug": 40.0, "default": 40.0, "paper": 100.0}
@@ -144,18 +143,16 @@ def main(argv=None) -> list[dict]:
     print(f"CPU {cpu['model']} (native bf16: {cpu['bf16_native']})")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, K = "
           f"{args.candidates}, load average {load0[0]:.2f}")
-    rows = [r for preset in args.presets.split(",") for r in bench_preset(preset, args)]
+    rows = [r for preset in parse_list(args.presets, "--presets") for r in bench_preset(preset, args)]
     print_table(rows)
     load1 = os.getloadavg()
     print(f"load average after: {load1[0]:.2f} (above {os.cpu_count()} means other processes shared the cores)")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         from editwm_env.provenance import provenance
 
-        Path(args.out).write_text(json.dumps({"args": dataclasses.asdict(args), "threads": torch.get_num_threads(),
-                                              "torch": torch.__version__, "load_average": [load0[0], load1[0]],
-                                              "rows": rows, "provenance": provenance(dataclasses.asdict(args))},
-                                             indent=2, default=str))
+        write_json(args.out, {"args": dataclasses.asdict(args), "threads": torch.get_num_threads(),
+                              "torch": torch.__version__, "load_average": [load0[0], load1[0]], "rows": rows,
+                              "provenance": provenance(dataclasses.asdict(args))}, indent=2, default=str)
     return rows
 
 

@@ -1,4 +1,6 @@
-"""Shared fixtures of the environment tests: a small, fast configuration and an env factory that closes its envs.
+"""Shared fixtures and helpers of the tests: a small, fast env configuration and an env factory that closes its
+envs, one torch thread for tiny-tensor tests, a free TCP port for torchrun workers, closed-loop rows without their
+wall times.
 
 A default ``env.step`` costs ~150-200 ms (forecast + scoring of 96 candidates dominate, both grow with the vehicle
 count); the small config below costs ~50-70 ms and keeps every property that does not depend on scene size.
@@ -7,12 +9,16 @@ count); the small config below costs ~50-70 ms and keeps every property that doe
 from __future__ import annotations
 
 import copy
+import socket
+from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
 import pytest
 
 import editwm_env  # noqa: F401  (registers the ids)
+from agents.cli import merge_nested
+from editwm_env.io import read_json
 
 # 8 vehicles (2 behind, 6 ahead at behind_fraction 0.3), a 5 s episode = 10 decisions, 32 x 64 camera images
 SMALL_CONFIG: dict[str, Any] = {
@@ -22,14 +28,36 @@ SMALL_CONFIG: dict[str, Any] = {
 
 
 def merge_config(base: dict, extra: dict | None) -> dict:
-    """``base`` updated with ``extra``, one level of nested sections deep (a new dict; inputs untouched)."""
-    out = copy.deepcopy(base)
-    for key, value in (extra or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = {**out[key], **value}
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
+    """``base`` updated with ``extra``, nested sections merged (a new dict; inputs untouched): agents.cli.merge_nested."""
+    return merge_nested(base, extra)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free now (for ``torchrun --master_port``)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def episode_rows(out: Path) -> list[dict]:
+    """The rows of a closed-loop run's ``episodes.json`` without their wall times (which differ between runs)."""
+    rows = read_json(Path(out) / "episodes.json")
+    for r in rows:
+        r.pop("wall_time")
+    return rows
+
+
+@pytest.fixture
+def one_thread():
+    """One torch intra-op thread during the test (restored after): tiny tensors run faster on one, and far faster on
+    a loaded machine (no spinning threads). Test modules use it with ``pytestmark =
+    pytest.mark.usefixtures("one_thread")``."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

@@ -23,12 +23,7 @@ D, K, N, L = 32, 6, 64, 4  # the debug preset's d and N; K candidates, L history
 LRS = (1e-3, 3e-3)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class Scenes(Dataset):

@@ -9,15 +9,9 @@ import sys
 import pytest
 
 from benchmarks import closed_loop
+from conftest import episode_rows as _rows
 
 TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}})
-
-
-def _rows(path):
-    rows = json.loads((path / "episodes.json").read_text())
-    for r in rows:
-        r.pop("wall_time")
-    return rows
 
 
 def test_rows_independent_of_workers_and_resumable(tmp_path):

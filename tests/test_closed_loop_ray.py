@@ -13,16 +13,10 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from benchmarks import closed_loop  # noqa: E402
+from conftest import episode_rows as _rows  # noqa: E402
 
 TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}})
 COMMON = ["--agents", "keep_lane,random", "--scenarios", "highway", "--num-seeds", "2", "--config", TINY]
-
-
-def _rows(path):
-    rows = json.loads((path / "episodes.json").read_text())
-    for r in rows:
-        r.pop("wall_time")
-    return rows
 
 
 def _keys(path):

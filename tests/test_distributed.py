@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +24,8 @@ from torch.utils.data import DataLoader, Dataset
 
 from agents.train import distributed
 from agents.editwm.checkpoint import load
+
+from conftest import free_port  # tests/ is on sys.path, under pytest and for the torchrun worker
 
 REPO = Path(__file__).resolve().parents[1]
 FIT, VAL, BATCH = 31, 16, 5  # fit: 6 batches of 5 (shares 3 / 2) and 1 (shares 1 / 0: padded); val: 5, 5, 5, 1
@@ -56,12 +57,6 @@ def run_stages(out: Path, monkeypatch=None) -> None:
     train_world_model.main(["normal", "--epochs", "2", *b])  # resumes from normal_last
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _max_diff(ref: Path, other: Path, suffix: str = "") -> float:
     """Largest absolute difference over the tensors (whose names end with ``suffix``) of two checkpoints."""
     x, _ = load(ref)
@@ -71,12 +66,7 @@ def _max_diff(ref: Path, other: Path, suffix: str = "") -> float:
                for k in x if k.endswith(suffix))
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 # ------------------------------------------------------------------------------------------------ sharding
@@ -144,7 +134,7 @@ def test_two_processes_train_what_one_process_trains(tmp_path, monkeypatch):
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(k, None)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc_per_node", "2",
-           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()), str(Path(__file__)),
+           "--master_addr", "127.0.0.1", "--master_port", str(free_port()), str(Path(__file__)),
            str(tmp_path / "ddp")]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run_stages(tmp_path / "one", monkeypatch)  # the 1-process reference, while the 2 processes run

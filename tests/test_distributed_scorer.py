@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -50,6 +49,8 @@ from safetensors.torch import load_file
 
 from agents.editwm import checkpoint
 from agents.train import distributed
+
+from conftest import free_port  # tests/ is on sys.path, under pytest and for the torchrun worker
 
 REPO = Path(__file__).resolve().parents[1]
 FIT, VAL, BATCH = 21, 11, 5  # fit: 4 batches of 5 (shares 3 / 2) and 1 (1 / 0: padded); val: 5, 5, 1 (1 / 0: skipped)
@@ -98,12 +99,6 @@ def run_encoder(out: Path, data: Path) -> None:
     train_encoder.main([*common, "--out", str(out / "enc_c"), "--steps", "3", "--batch-size", "1"])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _max_diff(ref: Path, other: Path) -> tuple[float, float]:
     """Largest absolute differences over the tensors of two checkpoints (which must hold the same names): over
     everything but the attention key biases, and over those (``in_proj_bias[d:2d]``, see the module docstring)."""
@@ -133,12 +128,7 @@ def _close(a, b, rel: float) -> bool:
     return a == pytest.approx(b, rel=rel, abs=1e-12)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +148,7 @@ def test_two_processes_train_the_scorer_and_encoder_one_process_trains(tmp_path,
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(k, None)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc_per_node", "2",
-           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()), str(Path(__file__)),
+           "--master_addr", "127.0.0.1", "--master_port", str(free_port()), str(Path(__file__)),
            str(tmp_path / "ddp"), str(wm), str(data)]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:  # the 1-process reference, while the 2 processes run

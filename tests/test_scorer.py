@@ -20,13 +20,7 @@ B, K, N, D = 2, 6, CFG.tokens, CFG.d
 T = torch.arange(1, 9) * 0.5  # plan times [s]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models run fastest (and most reproducibly) on one thread, above all on a loaded machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def _inputs(seed: int = 0, b: int = B, k: int = K) -> dict[str, torch.Tensor]:

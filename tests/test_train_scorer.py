@@ -27,13 +27,7 @@ from agents.editwm.world_model import WorldModel, WorldModelConfig, save_world_m
 D, K, N, L = 32, 6, 64, 4  # the debug preset's d and N; K candidates, L history frames
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny tensors: one intra-op thread is faster, and far faster on a loaded machine (no spinning threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class SyntheticScenes(Dataset):

@@ -20,13 +20,7 @@ from agents.editwm.world_model import (WorldModel, WorldModelConfig, calibrate, 
 TINY = WorldModelConfig(d=16, heads=2, wm_layers=1, correction_layers=1, preset="tiny")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny tensors: one intra-op thread is faster, and far faster on a loaded machine (no spinning threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class SyntheticScenes(Dataset):

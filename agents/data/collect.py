@@ -64,9 +64,10 @@ from tqdm import tqdm
 
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_config, parse_list
 from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
+from editwm_env.io import write_json
 from editwm_env.scenarios import get_scenario, scenario_names
 
 __all__ = ["Args", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
@@ -148,11 +149,7 @@ def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
 
 
 def _scenarios(text: str) -> list[str]:
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    for s in names:
-        if s not in scenario_names():
-            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(scenario_names())}")
-    return names
+    return parse_list(text, "--scenarios", choices=scenario_names(), item="scenario")
 
 
 def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
@@ -241,9 +238,7 @@ def shard_meta(path: Path) -> dict:
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_json(path, obj, indent=1, sort_keys=True, newline=True)
 
 
 def file_sha256(path: str | os.PathLike) -> str:
@@ -309,7 +304,7 @@ def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str
     scenes = sum(s["scenes"] for s in splits.values())
     total = sum(s["bytes"] for s in splits.values())
     data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("workers", "max_shards", "out")}
-    data_args["config"] = json.loads(args.config)
+    data_args["config"] = parse_config(args.config)
     return {"format": FORMAT, "metric_version": METRIC_VERSION, "config_hash": config_hash,
             "env_source_sha256": source, "args": data_args,
             "env_config": configs, "splits": splits, "scenes": scenes, "bytes": total,
@@ -332,13 +327,7 @@ def main(argv=None) -> dict | None:
     args = dataclass_cli(Args, argv)
     if not args.out:
         args.out = f"data/{args.preset}"
-    try:
-        overrides = json.loads(args.config)
-    except json.JSONDecodeError as e:
-        raise SystemExit(f"--config must be a JSON object: {e}") from e
-    if not isinstance(overrides, dict):
-        raise SystemExit(f"--config must be a JSON object like '{{\"scene\": {{\"vehicles\": 10}}}}', "
-                         f"got {type(overrides).__name__} {args.config!r}")
+    overrides = parse_config(args.config)
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
     for flag, value, low in (("--fit-episodes", args.fit_episodes, 0), ("--val-episodes", args.val_episodes, -1),

@@ -41,8 +41,6 @@ in float32 (then stored as float16).
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import json
 import math
 import os
@@ -57,13 +55,15 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from agents.editwm import checkpoint
-from agents.train import distributed
+from agents.train import common, distributed
+from agents.train.common import TrainArgs, autocast, make_optimizer, seed_everything
 from agents.cli import dataclass_cli
 from agents.data.dataset import frames_dataset, read_manifest, split_shards, verify_collection
 from agents.train.distributed import is_main
 from agents.editwm.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)
 from agents.editwm.presets import get_preset
+from editwm_env.io import write_json
 
 __all__ = ["Args", "main", "cache_features", "feature_stats", "encoder_hash"]
 
@@ -71,8 +71,9 @@ DEFAULT_STEPS = {"debug": 800, "default": 4000, "paper": 20000}
 
 
 @dataclass
-class Args:
-    """Stage 0: slot-autoencoder pretraining of the frozen visual encoder, then feature caching."""
+class Args(TrainArgs):
+    """Stage 0: slot-autoencoder pretraining of the frozen visual encoder, then feature caching (the shared
+    fields: agents.train.common.TrainArgs)."""
 
     data: str = "data/debug"
     """Collection directory written by agents.data.collect."""
@@ -92,8 +93,6 @@ class Args:
     """AdamW weight decay."""
     warmup: int = 50
     """Warm-up steps."""
-    seed: int = 0
-    """Seed of the initialisation and of the batch order."""
     eval_every: int = 100
     """Validation loss every this many steps."""
     save_every: int = 100
@@ -106,10 +105,6 @@ class Args:
     """Local Hugging Face DINOv2 directory: use it as a frozen backbone (only the pooling head trains)."""
     recon_png: str = ""
     """Where to save the reconstruction figure (default: <out>/recon.png)."""
-    threads: int = 0
-    """torch CPU threads (0: torch's default)."""
-    device: str = "cpu"
-    """cpu | cuda (or cuda:N); under torchrun cuda, each process on GPU LOCAL_RANK (nccl)."""
     bf16: bool = False
     """bfloat16 autocast for the autoencoder's forward passes; float32 weights, optimizer state and loss."""
     fresh: bool = False
@@ -120,11 +115,7 @@ class Args:
 
 def encoder_hash(encoder: SlotEncoder) -> str:
     """SHA-256 of the encoder's weights (names and bytes): tags cached features."""
-    h = hashlib.sha256()
-    for k, v in sorted(encoder.state_dict().items()):
-        h.update(k.encode())
-        h.update(v.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
+    return common.weights_sha256(encoder)
 
 
 def _batch(frames, idx) -> torch.Tensor:
@@ -136,11 +127,6 @@ def _lr(args: Args, step: int, total: int) -> float:
         return args.lr * (step + 1) / args.warmup
     p = (step - args.warmup) / max(1, total - args.warmup)
     return args.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(p, 1.0))))
-
-
-def autocast(device: torch.device | str, enabled: bool):
-    """bfloat16 autocast on ``device``'s type (cpu / cuda) when ``enabled``, else a no-op context."""
-    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
 
 
 def _device(model: torch.nn.Module) -> torch.device:
@@ -238,11 +224,11 @@ def train(args: Args, out: Path) -> bool:
     rank 0 saves (every rank has the same weights)."""
     preset = get_preset(args.preset)
     steps = args.steps or DEFAULT_STEPS.get(preset.name, 1000)
-    torch.manual_seed(args.seed)
+    seed_everything(args.seed)
     enc = DinoV2Encoder(args.dinov2_dir, preset) if args.dinov2_dir else SlotEncoder(encoder_config(preset))
     model = SlotAutoencoder(enc).to(args.device)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+    opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
     fit, val = frames_dataset(args.data, "fit"), frames_dataset(args.data, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
@@ -435,9 +421,7 @@ def _finish(args: Args, out: Path, ckpt: Path, state: dict, cfg: dict, frozen: F
     metrics.update(step=cfg.get("step"), encoder_hash=encoder_hash(frozen.encoder), feature_files_written=written,
                    wall_s=time.perf_counter() - t0)
     checkpoint.save(ckpt, state, {**cfg, "metrics": metrics})
-    tmp = out / "metrics.json.tmp"
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, out / "metrics.json")
+    write_json(out / "metrics.json", metrics, indent=1, newline=True)
     f = metrics["features"]["val"]
     print(f"val PSNR {metrics['val']['psnr']:.2f} dB (mean-image baseline {metrics['psnr_mean_image_baseline']:.2f}); "
           f"val ||Z(t+4s)-Z(t)||^2 per token {f['delta_sq_per_token']:.4g} vs variance per token "

@@ -30,13 +30,13 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
 import shlex
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list
+from editwm_env.io import JSONFileError, read_json, write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
 
@@ -110,12 +110,7 @@ def _closed_loop_config(args: Args) -> str:
 
     p = get_preset(args.preset)
     cfg = {"camera": {"height": p.image_height, "width": p.image_width}, "scene": {"duration": p.episode_duration}}
-    try:
-        extra = json.loads(args.closed_loop_config)
-    except json.JSONDecodeError as e:
-        raise SystemExit(f"--closed-loop-config must be a JSON object: {e}") from e
-    for key, value in extra.items():
-        cfg[key] = {**cfg[key], **value} if isinstance(value, dict) and isinstance(cfg.get(key), dict) else value
+    cfg = merge_nested(cfg, parse_config(args.closed_loop_config, "--closed-loop-config"))
     return json.dumps(cfg, sort_keys=True)
 
 
@@ -179,7 +174,7 @@ def selected(stages: str) -> list[str]:
     if stages == "all":
         return list(ORDER)
     out = []
-    for name in (x.strip() for x in stages.split(",") if x.strip()):
+    for name in parse_list(stages, "--stages"):
         if name in GROUPS:
             out += GROUPS[name]
         elif name in ORDER:
@@ -187,6 +182,14 @@ def selected(stages: str) -> list[str]:
         else:
             raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(ORDER)}; groups: {', '.join(GROUPS)}")
     return [s for s in ORDER if s in out]
+
+
+def _finished(mark: Path) -> dict | None:
+    """What a stage's mark records as finished (module, argv); None without a readable mark."""
+    try:
+        return read_json(mark)
+    except JSONFileError:
+        return None
 
 
 def _run(module: str, argv: list[str]) -> None:
@@ -203,7 +206,7 @@ def main(argv=None) -> dict[str, float]:
         module, stage_argv, output = cmds[stage]
         mark = marks / f"{stage}.json"
         record = {"module": module, "argv": stage_argv}
-        if not args.force and output.exists() and mark.is_file() and json.loads(mark.read_text()) == record:
+        if not args.force and output.exists() and _finished(mark) == record:
             print(f"[{stage}] done ({output}; --force reruns it)")
             continue
         if args.dry_run:
@@ -216,10 +219,7 @@ def main(argv=None) -> dict[str, float]:
         if not output.exists():
             raise SystemExit(f"[{stage}] finished without writing {output}")
         timings[stage] = time.perf_counter() - t0
-        marks.mkdir(parents=True, exist_ok=True)
-        tmp = mark.with_suffix(".tmp")
-        tmp.write_text(json.dumps({**record}, indent=1))
-        os.replace(tmp, mark)  # the stage counts as done only once it returned and wrote its output
+        write_json(mark, record, indent=1)  # the stage counts as done only once it returned and wrote its output
         print(f"[{stage}] {timings[stage]:.0f} s")
     if timings:
         print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()))

@@ -46,7 +46,6 @@ Every stage also runs data-parallel under ``torchrun`` (DistributedDataParallel,
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import time
@@ -57,18 +56,17 @@ from typing import Callable
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader, Dataset, Subset
+from torch.utils.data import Dataset, Subset
 from tqdm import tqdm
 
 from agents.editwm import checkpoint
-from agents.train import distributed
-from agents.cli import dataclass_parser
-from agents.train.distributed import ShardedBatches, is_main
+from agents.train import common, distributed
+from agents.train.common import (StageArgs, autocast, file_fingerprint, init_command, make_optimizer,
+                                 seed_everything, stage_cli)
+from agents.train.distributed import is_main
 from agents.editwm.presets import get_preset
 from agents.editwm.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
-from agents.train.world_model import make_optimizer, seed_everything  # the same AdamW groups and seeding
 from agents.editwm.world_model import WorldModel, load_world_model
-from agents.data.collect import file_sha256
 
 __all__ = ["Args", "STAGES", "STAGE_FILES", "Setup", "setup", "train", "evaluate", "open_datasets", "main",
            "file_fingerprint", "seed_everything"]
@@ -81,71 +79,28 @@ PRINTED = ("train/loss", "val/loss", "val/selected_epdms", "val/oracle_epdms")
 
 
 @dataclass
-class Args:
-    """Train one stage of the scorer."""
+class Args(StageArgs):
+    """Train one stage of the scorer (the shared fields: agents.train.common.StageArgs)."""
 
     stage: str = "nofuture"
     """nofuture (stage 3) | normal | editwm (stage 4)."""
-    data: str = "data/default"
-    """Collection directory (agents.data.collect)."""
-    features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train.encoder --cache-only)."""
-    verify: bool = True
-    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
-    preset: str = "default"
-    """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/scorer"
     """Output directory of every stage's checkpoints and plots (stage 4 reads nofuture.safetensors here)."""
     world_model: str = "checkpoints/default/world_model/editwm.safetensors"
     """Frozen world model of stage 4 (agents.train.world_model editwm); normal uses its Normal predictor."""
-    epochs: int = 10
-    """Training epochs; a rerun with more epochs continues."""
     batch_size: int = 16
     """Scenes per step (all K candidates of each): the GLOBAL batch, split among torchrun's processes."""
-    lr: float = 2e-4
-    """AdamW learning rate."""
-    weight_decay: float = 0.01
-    """AdamW weight decay (matrices only; biases, norms and embeddings of dim < 2 undecayed)."""
-    grad_clip: float = 1.0
-    """Gradient-norm clip."""
-    seed: int = 0
-    """Seeds the initialisation, the fit subset and the shuffling (epoch e uses seed + e)."""
     max_scenes: int = 0
     """Cap on fitting scenes per epoch (0: all): a fixed subset drawn with the seed, the same every epoch."""
     max_val_scenes: int = 0
     """Cap on validation scenes (0: all): a fixed, evenly spaced subset."""
-    fit_split: str = "fit"
-    val_split: str = "val"
-    num_workers: int = 0
-    """DataLoader workers."""
-    threads: int = 0
-    """torch intra-op threads (0: torch's default, one per core)."""
-    device: str = "cpu"
-    """cpu | cuda (or cuda:N); under torchrun cuda, each process on GPU LOCAL_RANK (nccl)."""
     bf16: bool = False
     """Run the frozen world model under bfloat16 autocast (CPU or CUDA) when producing futures."""
-    fresh: bool = False
-    """Ignore a ``<stage>_last`` checkpoint and start the stage over."""
-    max_batches: int = 0
-    """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
-
-
-def file_fingerprint(path: str | Path) -> str:
-    """First 16 hex digits of the SHA-256 of a file's bytes: ties a scorer to the exact checkpoint it read."""
-    return file_sha256(path)[:16]
 
 
 # ------------------------------------------------------------------------------------------------ data
-def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
-    """SceneDatasets (features, no images) of ``splits``; tests replace this function to inject datasets."""
-    from agents.data.dataset import SceneDataset
-
-    if not Path(args.features).is_dir():
-        raise FileNotFoundError(f"feature directory {args.features} not found: cache the encoder features with "
-                                f"`python -m agents.train.encoder --data {args.data} --cache-only` (or pass "
-                                "--features)")
-    return {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
-            for s in splits}
+open_datasets = common.open_feature_datasets  # tests replace this name to inject datasets
+n_batches = common.n_batches
 
 
 def fit_subset(ds: Dataset, args: Args) -> Dataset:
@@ -197,40 +152,17 @@ def _to_device(b: dict, args: Args) -> dict:
 def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
     """Dicts of z_hist (B, L, N, d), ego (B, 8), candidates (B, K, 8, 3), labels (B, K, 9), epdms (B, K) (and
     expert_epdms (B,) where the dataset has it) on args.device (one process: the whole batch)."""
-    gen = torch.Generator().manual_seed(args.seed + epoch)
-    loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
-    for i, b in enumerate(loader):
-        if i == n_batches(ds, args):
-            break
-        yield _to_device(b, args)
+    return common.batches(ds, args, lambda b: _to_device(b, args), shuffle, epoch)
 
 
 def train_batches(ds: Dataset, args: Args, epoch: int):
-    """(n, batch): this process's share of every shuffled global batch and its number of real scenes (n = the
-    whole batch in one process; n = 0 for the one-scene stand-in of an empty share, to be weighted 0)."""
-    if distributed.world() == 1:
-        for b in batches(ds, args, shuffle=True, epoch=epoch):
-            yield len(b["epdms"]), b
-        return
-    sampler = ShardedBatches(len(ds), args.batch_size, True, args.seed + epoch, args.max_batches, pad=True)
-    loader = DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator())
-    for (n, _), b in zip(sampler.sizes, loader):
-        yield n, _to_device(b, args)
+    """(n, total, batch) of :func:`agents.train.common.train_batches`, batches as :func:`batches`."""
+    return common.train_batches(ds, args, epoch, lambda b: _to_device(b, args))
 
 
 def eval_batches(ds: Dataset, args: Args):
     """This process's (non-empty) shares of the unshuffled batches; evaluation all-reduces their sums."""
-    if distributed.world() == 1:
-        yield from batches(ds, args, shuffle=False)
-        return
-    sampler = ShardedBatches(len(ds), args.batch_size, False, args.seed, args.max_batches, pad=False)
-    for b in DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator()):
-        yield _to_device(b, args)
-
-
-def n_batches(ds: Dataset, args: Args) -> int:
-    n = math.ceil(len(ds) / args.batch_size)
-    return min(n, args.max_batches) if args.max_batches else n
+    return common.eval_batches(ds, args, lambda b: _to_device(b, args))
 
 
 # ------------------------------------------------------------------------------------------------ models
@@ -242,11 +174,6 @@ class Setup:
     scorer: Scorer
     world_model: WorldModel | None
     config: dict
-
-
-def autocast(device: str, enabled: bool):
-    """bfloat16 autocast on ``device``'s type (cpu / cuda) when ``enabled``, else a no-op context."""
-    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
 
 
 def _pretrained(args: Args, cfg: ScorerConfig) -> tuple[Scorer, dict]:
@@ -382,15 +309,19 @@ def evaluate(scorer: Scorer, ds: Dataset, args: Args, futures: Callable[[dict], 
 # ------------------------------------------------------------------------------------------------ checkpoints
 def save_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, state: dict, config: dict,
                 args: Args) -> None:
-    tensors, skeleton = checkpoint.flatten_state(opt.state_dict(), prefix="optim")
+    tensors, skeleton = common.optimizer_tensors(opt)
     checkpoint.save(path, {**scorer.state_dict(), **tensors},
                     {**config, **state, "optim": skeleton, "args": dataclasses.asdict(args)})
 
 
 def try_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: dict, args: Args) -> dict | None:
     """Restores scorer weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
-    if args.fresh or not path.is_file():
-        return None
+    return common.try_resume(path, args.fresh, lambda p: _restore(p, scorer, opt, config))
+
+
+def _restore(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: dict) -> dict:
+    """Loads the weights and optimizer state of the ``<stage>_last`` checkpoint ``path`` after checking that it
+    continues this run (same ScorerConfig, NoFuture start and world model); returns its config."""
     saved, last = checkpoint.load(path)
     if last.get("scorer") != config["scorer"]:
         raise ValueError(f"{path} was trained with ScorerConfig {last.get('scorer')}, not {config['scorer']}; "
@@ -403,34 +334,17 @@ def try_resume(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: d
     scorer.load_state_dict({k: saved[k] for k in own})
     opt.load_state_dict(checkpoint.unflatten_state({k: v for k, v in saved.items() if k not in own},
                                                    last["optim"]))
-    if is_main():
-        print(f"resuming {path} at epoch {last['epoch']}")
-    return {k: last[k] for k in ("epoch", "best", "history")}
+    return last
 
 
 def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    fig, (ax_loss, ax_sel) = plt.subplots(1, 2, figsize=(10, 4))
-    for name in ("train/loss", "val/loss"):
-        if name in history:
-            ax_loss.plot(range(1, len(history[name]) + 1), history[name], marker="o", label=name)
-    ax_loss.set(xlabel="epoch", ylabel="BCE", title=title, yscale="log")
-    for name, style in (("val/selected_epdms", "-o"), ("val/oracle_epdms", "--"), ("val/expert_epdms", ":"),
-                        ("val/mean_epdms", "-.")):
-        if name in history:
-            ax_sel.plot(range(1, len(history[name]) + 1), history[name], style, label=name)
-    ax_sel.set(xlabel="epoch", ylabel="EPDMS", title="open-loop selection (validation)")
-    for ax in (ax_loss, ax_sel):
-        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """Loss curves (log scale) and the validation selection's EPDMS, per epoch."""
+    styles = {"train/loss": "-o", "val/loss": "-o", "val/selected_epdms": "-o", "val/oracle_epdms": "--",
+              "val/expert_epdms": ":", "val/mean_epdms": "-."}
+    curves = {k: (history[k], style) for k, style in styles.items() if k in history}
+    common.plot_curves([common.Panel({k: v for k, v in curves.items() if "loss" in k}, "BCE", title, log=True),
+                        common.Panel({k: v for k, v in curves.items() if "epdms" in k}, "EPDMS",
+                                     "open-loop selection (validation)")], path)
 
 
 # ------------------------------------------------------------------------------------------------ training
@@ -477,7 +391,7 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         total, count = 0.0, 0
         bar = tqdm(train_batches(fit, args, epoch), total=n_batches(fit, args),
                    desc=f"{args.stage} {epoch + 1}/{args.epochs}", leave=False, disable=not is_main())
-        for i, (n, b) in enumerate(bar):
+        for i, (n, _, b) in enumerate(bar):
             z = futures(b)  # (B, K, N, d) or None; frozen world model, no gradient
             logits = net(b["candidates"], b["z_hist"][:, -1], b["ego"], z)  # (B, K, 9)
             loss, _ = scorer_loss(logits, b["labels"])  # NaN labels are masked inside
@@ -517,18 +431,13 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
 
 
 def parse_args(argv=None) -> Args:
-    p = dataclass_parser(Args, __doc__, exclude=("stage",))
-    p.add_argument("stage", choices=list(STAGES), help="which stage to run")
-    return Args(**vars(p.parse_args(argv)))
+    return stage_cli(Args, STAGES, argv, __doc__)
 
 
 def main(argv=None) -> Path:
     """One stage; under torchrun every process runs this (the process group is joined here, left at exit)."""
     args = parse_args(argv)
-    distributed.init(args.device)
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    init_command(args)
     ds = open_datasets(args, [args.fit_split, args.val_split])
     path = train(args, ds[args.fit_split], ds[args.val_split])
     if is_main():

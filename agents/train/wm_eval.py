@@ -15,8 +15,6 @@ split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes impr
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_list
 from agents.train.world_model import STAGE_FILES, batches, n_batches
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 
@@ -214,7 +212,7 @@ def main(argv=None) -> dict:
     corrected = config.get("stage") == "editwm"
     from agents.data.dataset import SceneDataset
 
-    splits = [s for s in args.splits.split(",") if s]
+    splits = parse_list(args.splits, "--splits")
     datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
                 for s in splits}
     results = evaluate(model, datasets, args, corrected)
@@ -225,13 +223,12 @@ def main(argv=None) -> dict:
               "targets": TARGETS, "args": dataclasses.asdict(args), "splits": results,
               "target_check": {"split": splits[-1], "rows": [dict(zip(("what", "value", "goal", "passed", "margin"),
                                                                       r)) for r in target_rows(results[splits[-1]])]}}
+    from editwm_env.io import write_json
     from editwm_env.provenance import provenance
 
     report["provenance"] = provenance(config={"args": dataclasses.asdict(args), "model": config},
                                       seeds={"splits": splits})
-    tmp = out / "wm_eval.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2, default=str))
-    os.replace(tmp, out / "wm_eval.json")
+    write_json(out / "wm_eval.json", report, indent=2, default=str)
     print(f"wrote {out / 'wm_eval.json'}")
     return report
 

@@ -37,11 +37,8 @@ alpha sweep; CPU or CUDA). Weights, optimizer state, losses and statistics stay 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import hashlib
 import math
-import random
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,9 +47,9 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
-from agents.train import distributed
-from agents.cli import dataclass_parser
-from agents.train.distributed import ShardedBatches, is_main
+from agents.train import common, distributed
+from agents.train.common import StageArgs, init_command, make_optimizer, seed_everything, stage_cli
+from agents.train.distributed import is_main
 from agents.editwm.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
                                 load_world_model, save_world_model)
 
@@ -60,115 +57,51 @@ __all__ = ["Args", "train_normal", "run_calibration", "train_editwm", "main", "s
 
 
 @dataclass
-class Args:
-    """Train one stage of the world model."""
+class Args(StageArgs):
+    """Train one stage of the world model (the shared fields: agents.train.common.StageArgs)."""
 
     stage: str = "normal"
     """normal | calibrate | editwm."""
-    data: str = "data/default"
-    """Collection directory (agents.data.collect)."""
-    features: str = "checkpoints/default/encoder/features"
-    """Encoder feature directory (agents.train.encoder --cache-only)."""
-    verify: bool = True
-    """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
-    preset: str = "default"
-    """Model sizes (agents.editwm.presets): debug | default | paper."""
     out: str = "checkpoints/default/world_model"
     """Output directory of every stage's checkpoints and plots."""
     epochs: int = 30
     """Training epochs (normal, editwm); a rerun with more epochs continues."""
     batch_size: int = 32
     """Scenes per step: the GLOBAL batch, split among torchrun's processes (each takes batch_size / N)."""
-    lr: float = 2e-4
-    """AdamW learning rate."""
-    weight_decay: float = 0.01
-    """AdamW weight decay (matrices only; biases, norms and buffers undecayed)."""
-    grad_clip: float = 1.0
-    """Gradient-norm clip."""
-    seed: int = 0
-    """Seeds model init and the shuffling (epoch e uses seed + e)."""
-    fit_split: str = "fit"
-    val_split: str = "val"
-    num_workers: int = 0
-    """DataLoader workers."""
-    device: str = "cpu"
-    """cpu | cuda (under torchrun each process takes GPU LOCAL_RANK and the processes talk over nccl)."""
-    bf16: bool = False
-    """bfloat16 autocast for the forward passes (training and evaluation); float32 weights and losses."""
-    threads: int = 0
-    """torch intra-op threads (0: torch's default, one per core)."""
-    max_batches: int = 0
-    """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
-    fresh: bool = False
-    """Ignore a ``<stage>_last`` checkpoint and start the stage over."""
 
 
 STAGE_FILES = {"normal": "normal.safetensors", "calibrate": "calibrated.safetensors", "editwm": "editwm.safetensors"}
 ALPHA_GRID = [round(0.1 * i, 1) for i in range(11)]
 
 
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
+open_datasets = common.open_feature_datasets  # tests replace this name to inject datasets
+n_batches = common.n_batches
 
 
-def open_datasets(args: Args, splits: list[str]) -> dict[str, Dataset]:
-    from agents.data.dataset import SceneDataset
-
-    return {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
-            for s in splits}
-
-
-def _tensors(b: dict, args: Args) -> tuple[torch.Tensor, ...]:
-    return tuple(t.to(args.device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
+def _tensors(b: dict, device: str) -> tuple[torch.Tensor, ...]:
+    """(z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) of a collated batch on
+    ``device``."""
+    return tuple(t.to(device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
 
 
 def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
-    """Batches of (z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) on args.device
-    (one process: the whole batch)."""
-    gen = torch.Generator().manual_seed(args.seed + epoch)
-    loader = DataLoader(ds, batch_size=args.batch_size, shuffle=shuffle, generator=gen, num_workers=args.num_workers)
-    total = len(loader) if not args.max_batches else min(len(loader), args.max_batches)
-    for i, b in enumerate(loader):
-        if i == total:
-            break
-        yield _tensors(b, args)
+    """Batches of (z_hist, ego, expert, z_future) (see :func:`_tensors`) of one process (the whole batch)."""
+    return common.batches(ds, args, lambda b: _tensors(b, args.device), shuffle, epoch)
 
 
 def train_batches(ds: Dataset, args: Args, epoch: int):
-    """(n, total, batch): this process's share of every shuffled global batch, with its real scenes n of the
-    global batch's total (n = total in one process; n = 0 for the one-scene stand-in of an empty share)."""
-    if distributed.world() == 1:
-        for b in batches(ds, args, shuffle=True, epoch=epoch):
-            yield len(b[0]), len(b[0]), b
-        return
-    sampler = ShardedBatches(len(ds), args.batch_size, True, args.seed + epoch, args.max_batches, pad=True)
-    loader = DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator())
-    for (n, total), b in zip(sampler.sizes, loader):
-        yield n, total, _tensors(b, args)
+    """(n, total, batch) of :func:`agents.train.common.train_batches`, batches as :func:`_tensors`."""
+    return common.train_batches(ds, args, epoch, lambda b: _tensors(b, args.device))
 
 
 def eval_batches(ds: Dataset, args: Args):
     """This process's (non-empty) shares of the unshuffled batches; their sums are then all-reduced."""
-    if distributed.world() == 1:
-        yield from batches(ds, args, shuffle=False)
-        return
-    sampler = ShardedBatches(len(ds), args.batch_size, False, args.seed, args.max_batches, pad=False)
-    for b in DataLoader(ds, batch_sampler=sampler, num_workers=args.num_workers, generator=torch.Generator()):
-        yield _tensors(b, args)
+    return common.eval_batches(ds, args, lambda b: _tensors(b, args.device))
 
 
 def autocast(args: Args):
     """bfloat16 autocast on args.device with ``--bf16``, else a no-op context."""
-    if not args.bf16:
-        return contextlib.nullcontext()
-    return torch.autocast("cuda" if args.device.startswith("cuda") else "cpu", dtype=torch.bfloat16)
-
-
-def n_batches(ds: Dataset, args: Args) -> int:
-    n = math.ceil(len(ds) / args.batch_size)
-    return min(n, args.max_batches) if args.max_batches else n
+    return common.autocast(args.device, args.bf16)
 
 
 def input_stats(ds: Dataset, max_scenes: int = 4096, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -182,36 +115,27 @@ def input_stats(ds: Dataset, max_scenes: int = 4096, seed: int = 0) -> dict[str,
     return {"ego_mean": ego.mean(0), "ego_std": ego.std(0), "traj_mean": traj.mean(0), "traj_std": traj.std(0)}
 
 
-def make_optimizer(module: torch.nn.Module, args: Args) -> torch.optim.AdamW:
-    params = [p for p in module.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": args.weight_decay},
-              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=args.lr)
-
-
 def fingerprint(module: torch.nn.Module) -> str:
     """Short SHA-256 of a module's weights: ties a calibration and a correction to the Normal they were fit on."""
-    h = hashlib.sha256()
-    for k, v in sorted(module.state_dict().items()):
-        h.update(k.encode())
-        h.update(v.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()[:16]
+    return common.weights_sha256(module)[:16]
 
 
 def save_resume(path: Path, model: WorldModel, opt, state: dict, args: Args) -> None:
-    from agents.editwm.checkpoint import flatten_state
-
-    tensors, skeleton = flatten_state(opt.state_dict(), prefix="optim")
+    tensors, skeleton = common.optimizer_tensors(opt)
     save_world_model(path, model, {**state, "normal_fingerprint": fingerprint(model.normal), "optim": skeleton,
                                    "args": dataclasses.asdict(args)}, tensors)
 
 
 def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
     """Restores model weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
+    return common.try_resume(path, args.fresh, lambda p: _restore(p, model, opt))
+
+
+def _restore(path: Path, model: WorldModel, opt) -> dict:
+    """Loads the weights and optimizer state of the ``<stage>_last`` checkpoint ``path`` after checking that it
+    continues this model (same config; a correction: the same Normal); returns its config."""
     from agents.editwm.checkpoint import unflatten_state
 
-    if args.fresh or not path.is_file():
-        return None
     saved, config, extra = load_world_model(path)
     if config["model"] != dataclasses.asdict(model.cfg):
         raise ValueError(f"{path} was trained with {config['model']}, not {dataclasses.asdict(model.cfg)}; "
@@ -221,27 +145,7 @@ def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
                          "--fresh")
     model.load_state_dict(saved.state_dict())
     opt.load_state_dict(unflatten_state(extra, config["optim"]))
-    if is_main():
-        print(f"resuming {path} at epoch {config['epoch']}")
-    return {k: config[k] for k in ("epoch", "best", "history")}
-
-
-def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, values in history.items():
-        ax.plot(range(1, len(values) + 1), values, marker="o", label=name)
-    ax.set(xlabel="epoch", ylabel="loss", title=title, yscale="log")
-    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return config
 
 
 def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Dataset, stage: str, step, validate,
@@ -286,8 +190,9 @@ def train_loop(args: Args, model: WorldModel, module: torch.nn.Module, fit: Data
             save_resume(last, model, opt, state, args)
             print(f"{stage} epoch {epoch + 1}: " + ", ".join(f"{k} {v:.5f}" for k, v in metrics.items()))
     if is_main():
-        plot_curves({k: v for k, v in state["history"].items() if "loss" in k}, out / f"{stage}_loss.png",
-                    f"{stage}: {args.preset}")
+        losses = {k: (v, "-o") for k, v in state["history"].items() if "loss" in k}
+        common.plot_curves([common.Panel(losses, "loss", f"{stage}: {args.preset}", log=True)],
+                           out / f"{stage}_loss.png")
     distributed.barrier()  # rank 0's checkpoints exist before any rank reads them
     return state
 
@@ -462,18 +367,13 @@ STAGES = {
 
 
 def parse_args(argv=None) -> Args:
-    p = dataclass_parser(Args, __doc__, exclude=("stage",))
-    p.add_argument("stage", choices=list(STAGES), help="which stage to run")
-    return Args(**vars(p.parse_args(argv)))
+    return stage_cli(Args, STAGES, argv, __doc__)
 
 
 def main(argv=None) -> Path:
     """One stage; under torchrun every process runs this (the process group is joined here, left at exit)."""
     args = parse_args(argv)
-    distributed.init(args.device)
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    init_command(args)
     seed_everything(args.seed)
     splits = [args.fit_split] + ([args.val_split] if args.stage != "calibrate" else [])
     path = STAGES[args.stage](args, open_datasets(args, splits))

@@ -1,0 +1,119 @@
+"""Interval estimates shared by the benchmarks: bootstrap intervals of a mean (percentile and BCa), the
+two-level (training seed x test scene) bootstrap of a crossed design, and the Student-t interval over seeds.
+
+``benchmarks.compare`` (closed-loop episodes), ``benchmarks.open_loop`` (the exploratory table) and
+``benchmarks.ablation`` (seeds x scenes) use these; every resample is drawn from a generator seeded by the caller,
+so an interval is the same on every rerun. Resamples are drawn in chunks of at most ``_BOOTSTRAP_CELLS`` indices,
+so memory stays bounded for long arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["bootstrap_ci", "bootstrap_means", "paired_bootstrap", "hierarchical_means", "hierarchical_bootstrap",
+           "scene_bootstrap", "seed_t_interval", "t_quantile", "BCA_MAX_CELL", "LEVEL"]
+
+LEVEL = 0.95
+_BOOTSTRAP_CELLS = 4_000_000  # resample indices drawn at once (bounds the memory of a bootstrap)
+
+BCA_MAX_CELL = 100  # cells of at most this many values get BCa intervals under method="auto"
+
+
+def bootstrap_ci(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
+                 method: str = "auto") -> tuple[float, float]:
+    """Bootstrap interval of the mean of ``values (P,)`` from ``n`` resamples with replacement (seed ``seed``).
+
+    ``method``: 'percentile' (quantiles of the resampled means, drawn in chunks so memory stays bounded), 'bca'
+    (bias-corrected and accelerated, ``scipy.stats.bootstrap``: better coverage for small cells such as 20
+    episodes), or 'auto' (BCa for P <= ``BCA_MAX_CELL``, percentile above). (nan, nan) for an empty array; a
+    constant array (to 1e-12, where BCa is undefined) falls back to the percentile method.
+    """
+    if method not in ("auto", "bca", "percentile"):
+        raise ValueError(f"method must be 'auto', 'bca' or 'percentile', got {method!r}")
+    x = np.asarray(values, dtype=np.float64)
+    if method == "auto":
+        method = "bca" if x.ndim == 1 and len(x) <= BCA_MAX_CELL else "percentile"
+    if method == "bca" and x.ndim == 1 and len(x) > 1 and np.ptp(x) > 1e-12 * max(1.0, np.abs(x).max()):
+        from scipy.stats import bootstrap
+
+        res = bootstrap((x,), np.mean, n_resamples=n, confidence_level=level, method="BCa",
+                        rng=np.random.default_rng(seed), vectorized=True, batch=max(1, _BOOTSTRAP_CELLS // len(x)))
+        return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    means = bootstrap_means(x, n, np.random.default_rng(seed))
+    if means is None:
+        return float("nan"), float("nan")
+    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
+
+
+def bootstrap_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """Means (n,) of ``n`` resamples with replacement of ``values (P,)`` drawn from ``rng`` (in chunks of at most
+    a few million indices); None for an empty array."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1:
+        raise ValueError(f"values must be 1-D (P,), got shape {values.shape}")
+    if not len(values):
+        return None
+    chunk = max(1, _BOOTSTRAP_CELLS // len(values))
+    return np.concatenate([values[rng.integers(0, len(values), size=(min(chunk, n - i), len(values)))].mean(axis=1)
+                           for i in range(0, n, chunk)])  # (n,)
+
+
+def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
+                     method: str = "auto") -> tuple[float, float]:
+    """Bootstrap interval of the mean of paired differences ``diff (P,)`` (see :func:`bootstrap_ci`)."""
+    return bootstrap_ci(diff, n, seed, level, method)
+
+
+def hierarchical_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Grand means (n,) of ``n`` two-level resamples of ``values (S, P)`` (training seed x test scene): each draws
+    S seeds and P scenes with replacement; the drawn scenes are the same for every drawn seed (the seeds score the
+    same scenes: a crossed design)."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 2 or 0 in values.shape:
+        raise ValueError(f"values must be a non-empty (seeds, scenes) matrix, got shape {values.shape}")
+    S, P = values.shape
+    chunk = max(1, _BOOTSTRAP_CELLS // (S * P))
+    means = []
+    for i in range(0, n, chunk):
+        m = min(chunk, n - i)
+        seeds = rng.integers(0, S, size=(m, S))
+        scenes = rng.integers(0, P, size=(m, P))
+        per_seed = values[:, scenes].mean(-1).T  # (m, S): each seed's mean over the drawn scenes
+        means.append(np.take_along_axis(per_seed, seeds, axis=1).mean(1))
+    return np.concatenate(means)
+
+
+def hierarchical_bootstrap(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = LEVEL
+                           ) -> tuple[float, float]:
+    """Percentile interval of the grand mean of ``values (S, P)`` under :func:`hierarchical_means`."""
+    lo, hi = np.quantile(hierarchical_means(values, n, np.random.default_rng(seed)),
+                         [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
+
+
+def scene_bootstrap(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = LEVEL
+                    ) -> tuple[float, float]:
+    """The naive interval: the seeds held fixed, the bootstrap over scenes of the seed-averaged values (S, P)."""
+    return bootstrap_ci(np.asarray(values, dtype=np.float64).mean(0), n, seed, level)
+
+
+def t_quantile(level: float, df: int) -> float:
+    """The two-sided Student-t quantile t((1 + level) / 2, df) (scipy.stats.t.ppf), rounded to 3 decimals as
+    printed t-tables give it (t(0.975, 2) = 4.303), so intervals match the table this replaces."""
+    from scipy.stats import t
+
+    return round(float(t.ppf((1 + level) / 2, df)), 3)
+
+
+def seed_t_interval(values: np.ndarray, level: float = LEVEL) -> tuple[float, float]:
+    """Student-t interval (``level``, default 95 %) of the mean of the per-seed means of ``values (S, P)``, the
+    scenes held fixed; (nan, nan) with fewer than 2 seeds."""
+    m = np.asarray(values, dtype=np.float64).mean(1)
+    if len(m) < 2:
+        return float("nan"), float("nan")
+    half = t_quantile(level, len(m) - 1) * m.std(ddof=1) / math.sqrt(len(m))
+    return float(m.mean() - half), float(m.mean() + half)
