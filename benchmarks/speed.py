@@ -30,12 +30,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 import importlib.metadata
-import json
 import os
 import platform
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import gymnasium as gym
@@ -44,11 +42,12 @@ from highway_env.road.road import Road
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents.cli import dataclass_parser
+from agents.cli import dataclass_parser, parse_config, parse_list
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
 from editwm_env.scenarios import ENV_ID_BY_NAME
+from editwm_env.io import write_json
 
 SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 PHASES = ("simulate", "cameras", "forecast", "candidates", "scoring")
@@ -89,18 +88,12 @@ class Args:
 def parse_args(argv=None) -> Args:
     p = dataclass_parser(Args)
     args = Args(**vars(p.parse_args(argv)))
-    try:
-        [float(m) for m in args.sweep_margins.split(",")]
-    except ValueError:
-        p.error(f"--sweep-margins must be comma-separated numbers, got {args.sweep_margins!r}")
+    parse_list(args.sweep_margins, "--sweep-margins", float)
     if args.scenario not in SCENARIO_IDS and args.scenario not in SCENARIO_IDS.values():
         p.error(f"--scenario must be one of {', '.join(SCENARIO_IDS)} or their ids, got {args.scenario!r}")
     if args.steps < 1:
         p.error(f"--steps must be >= 1, got {args.steps}")
-    try:
-        json.loads(args.config)
-    except json.JSONDecodeError as e:
-        p.error(f"--config must be a JSON object: {e}")
+    parse_config(args.config)
     return args
 
 
@@ -193,7 +186,7 @@ def stats(values) -> dict:
 # -- the run --------------------------------------------------------------------------------------------------------
 def run(args: Args) -> dict:
     env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
-    cfg = json.loads(args.config)
+    cfg = parse_config(args.config)
     cfg.setdefault("privileged_info", True)  # the oracle's choice needs every candidate's score (scored anyway)
     env = gym.make(env_id, config=cfg)
     u = env.unwrapped
@@ -275,8 +268,8 @@ def run(args: Args) -> dict:
 # -- pruning fidelity over many states ------------------------------------------------------------------------------
 def sweep(args: Args) -> dict:
     """Largest pruned-vs-full error (near vehicles, expert) per scenario, driver and margin; forecast ms."""
-    margins = [float(m) for m in args.sweep_margins.split(",")]
-    overrides = json.loads(args.config)
+    margins = parse_list(args.sweep_margins, "--sweep-margins", float)
+    overrides = parse_config(args.config)
     rows = []
     for name, env_id in SCENARIO_IDS.items():
         for driver in ("expert", "keep_lane"):
@@ -411,14 +404,10 @@ def main(argv=None) -> dict:
         result = run(args)
         print(table(result))
     if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
         from editwm_env.provenance import provenance
 
         record = {**result, "provenance": provenance(config=dataclasses.asdict(args))}
-        tmp.write_text(json.dumps(record, indent=2, default=str))
-        os.replace(tmp, out)
+        out = write_json(args.json, record, indent=2, default=str)
         print(f"wrote {out}")
     return result
 
