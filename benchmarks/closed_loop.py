@@ -16,12 +16,18 @@ With ``--backend ray`` every episode is a Ray task (one CPU each); a worker that
 retried by Ray (twice), an episode whose retries are exhausted is written as a failed row (retried by the next
 rerun), and no episode is written twice.
 
-Writes one row per episode to ``<out>/episodes.jsonl`` as each episode ends (a rerun with the same ``--out``
-skips episodes already there and retries failed ones; an episode that raises or scores NaN is counted, reported and
-makes the run exit non-zero beyond ``--max-failure-rate``), then ``episodes.csv``, ``episodes.json`` and ``summary.json``, and prints a table
-per scenario and agent: the NAVSIM-style means of the nine components and EPDMS (after the human filter), and
-the realised outcomes. ``progress_ratio`` is an episode's progress over the expert's on the same seed (the
-expert is run for every seed where it is not among the agents).
+Writes one row per episode to ``<out>/episodes.jsonl`` as each episode ends (an episode that raises or scores NaN is
+counted, reported and makes the run exit non-zero beyond ``--max-failure-rate``), then ``episodes.csv``,
+``episodes.json`` and ``summary.json``, and prints a table per scenario and agent: the NAVSIM-style means of the
+nine components and EPDMS (after the human filter), and the realised outcomes. ``progress_ratio`` is an episode's
+progress over the expert's on the same seed (the expert is run for every seed where it is not among the agents).
+
+Resumable (benchmarks.results): a rerun with the same ``--out`` reuses a finished row only if its ``setup`` key
+matches - the agent env's resolved config, the metric and source versions, the agent and its options, the content
+hashes of the checkpoint files it loads - and runs the rest (failed rows included); ``summary.json``'s ``resume``
+lists the reused rows. A torn last line (a kill mid-write) is skipped with a warning and repaired. ``--fresh`` moves
+the earlier files aside (``episodes.<UTC time>.jsonl`` ...). Ctrl-C (SIGINT) stops within seconds: the workers are
+terminated and every finished episode is already on disk.
 
 Agents come from the registry (agents.registry): a registered name, or your own agent as
 ``package.module:Attribute`` with options (``--agents 'my_pkg.mod:MyAgent?speed=20'``; the module must be importable
@@ -32,8 +38,7 @@ a contradiction stops the run before any episode.
 Learned planners (``nofuture``, ``normal_only``, ``editwm``; agents.editwm.agent) load their weights from
 ``--checkpoints`` (``--bf16`` for a bfloat16 world model), get the cameras at the encoder's image size, and add
 ``decision_ms_mean`` / ``decision_ms_p90`` (the agent's own per-decision latency, from its ``latency_summary``) to
-their rows; their rows also record the resolved checkpoint directory and bf16, and a rerun only reuses rows made
-with the same ones::
+their rows; their rows also record the resolved checkpoint directory and bf16::
 
     python -m benchmarks.closed_loop --agents editwm,normal_only,nofuture,oracle --checkpoints checkpoints/default
 """
@@ -55,6 +60,7 @@ from tqdm import tqdm
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli
+from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.config import to_dict
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
@@ -86,7 +92,7 @@ class Args:
     cameras: bool = True
     """Render the cameras (baselines do not look at them; turning them off changes no score)."""
     fresh: bool = False
-    """Ignore rows already in the output directory."""
+    """Run every episode again; the earlier files are moved aside (episodes.<UTC time>.jsonl, ...), never deleted."""
     workers: int = 1
     """Parallel worker processes (episodes are independent: the rows do not depend on this number)."""
     max_failure_rate: float = 0.0
@@ -157,13 +163,27 @@ def run_job(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | Non
 
 
 def _init_worker() -> None:
+    import signal
+
     import torch
 
     torch.set_num_threads(1)  # one core per worker
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle: it terminates us
+
+
+def _stop_pool(pool) -> None:
+    """Terminate a ProcessPoolExecutor's workers now (their running episodes are lost) and cancel what is queued."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, agent_kwargs: dict | None = None):
-    """Yield finished rows, in completion order, from ``workers`` processes (or this one)."""
+    """Yield finished rows, in completion order, from ``workers`` processes (or this one).
+
+    On KeyboardInterrupt (SIGINT) the episodes that finished but were not yielded yet are yielded first, then the
+    workers are terminated (within a second, not after their episodes) and the interrupt is re-raised."""
     if workers <= 1:
         for job in todo:
             yield run_job(job, overrides, cameras, agent_kwargs)
@@ -171,10 +191,30 @@ def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, ag
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+    interrupted = False
+    try:
         futures = [pool.submit(run_job, job, overrides, cameras, agent_kwargs) for job in todo]
-        for fut in as_completed(futures):
-            yield fut.result()
+        unseen = set(futures)
+        try:
+            for fut in as_completed(futures):
+                unseen.discard(fut)
+                yield fut.result()
+        except KeyboardInterrupt:
+            interrupted = True
+            finished = [f for f in futures if f in unseen and f.done() and not f.cancelled() and not f.exception()]
+            _stop_pool(pool)
+            for fut in finished:
+                yield fut.result()
+            raise
+    except BaseException:  # an interrupt, or the consumer closing this generator: stop now
+        interrupted = True
+        raise
+    finally:
+        if interrupted:
+            _stop_pool(pool)
+        else:
+            pool.shutdown(wait=True)
 
 
 RAY_MAX_RETRIES = 2  # a worker that dies mid-episode (killed, out of memory) has its episode run again
@@ -304,16 +344,6 @@ def _check_agents(agents: list[str], overrides: dict, args: Args) -> dict:
     return runner
 
 
-def _same_agent_setup(row: dict, agent_kwargs: dict) -> bool:
-    """A finished row is reused only if its agent was made with the same runner-wide options (a learned planner:
-    the same checkpoints and bf16)."""
-    try:
-        wanted = agent_spec(row["agent"]).select(agent_kwargs)
-    except AgentError:  # an agent of an earlier run that is no longer known: its rows are not this run's
-        return False
-    return all(row.get(k) == v for k, v in wanted.items())
-
-
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
@@ -336,29 +366,31 @@ def main(argv=None) -> list[dict]:
         raise SystemExit("--address needs --backend ray")
     if args.backend == "ray":
         _import_ray()  # a clear error before any work when Ray is missing
+    check_run_args(args.seed_start, args.max_failure_rate, args.out)
     try:
         overrides = json.loads(args.config)
     except json.JSONDecodeError as e:
         raise SystemExit(f"--config must be a JSON object: {e}") from e
     agent_kwargs = _check_agents(agents, overrides, args)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
+    run_agents = agents if "expert" in agents else ["expert", *agents]
+    setups, versions = row_setups(scenarios, run_agents, lambda s, agent: make_env(s, agent, overrides, args.cameras),
+                                  args.config, agent_kwargs, args.cameras)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    log = out / "episodes.jsonl"
+    log = out / ROWS
     config_key = json.dumps(overrides, sort_keys=True)
     done = {}
-    if log.exists() and not args.fresh:
-        for line in log.read_text().splitlines():
-            if line.strip():
-                r = json.loads(line)
-                # failed episodes are run again
-                if r.get("config") == config_key and r.get("metric_version") == METRIC_VERSION \
-                        and not r.get("failed") and _same_agent_setup(r, agent_kwargs):
-                    done[(r["scenario"], r["agent"], r["seed"])] = r
-    elif args.fresh and log.exists():
-        log.unlink()
+    if args.fresh:
+        for moved in move_aside(out):
+            print(f"--fresh: kept the previous results as {moved}")
+    for r in read_rows(log):
+        key = (r["scenario"], r["agent"], r["seed"])
+        # reused only if made with the same setup (resume key); failed episodes are run again
+        if setups.get(key[:2]) == r.get("setup") and not r.get("failed"):
+            done[key] = r
+    reused = sorted(done)
 
-    run_agents = agents if "expert" in agents else ["expert", *agents]
     jobs = [(s, a, seed) for s in scenarios for a in run_agents for seed in seeds]
     todo = [j for j in jobs if j not in done]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep")
@@ -368,13 +400,27 @@ def main(argv=None) -> list[dict]:
     else:
         results = run_jobs(todo, overrides, args.cameras, args.workers, agent_kwargs)
     written = set()
+    try:
+        _write_rows(log, results, written, done, setups, config_key, agent_kwargs, bar)
+    except KeyboardInterrupt:
+        results.close()  # terminates the workers now (a no-op when the interrupt arrived inside the generator)
+        bar.close()
+        raise SystemExit(f"interrupted: {len(written)} episodes finished in this run are kept in {log} (no summary "
+                         "written); rerun the same command to continue") from None
+    bar.close()
+    return _summarise_run(args, agents, scenarios, seeds, jobs, done, reused, versions, overrides, out)
+
+
+def _write_rows(log: Path, results, written: set, done: dict, setups: dict, config_key: str, agent_kwargs: dict,
+                bar) -> None:
+    """Append every finished row to ``log`` as it arrives (flushed: a kill keeps what finished)."""
     with log.open("a") as fh:
         for row in results:
             key = (row["scenario"], row["agent"], row["seed"])
             if key in written:  # never write an episode twice (a retried task reports once, but be sure)
                 continue
             written.add(key)
-            row.update(config=config_key, metric_version=METRIC_VERSION)
+            row.update(config=config_key, metric_version=METRIC_VERSION, setup=setups[key[:2]])
             row.update(agent_spec(row["agent"]).select(agent_kwargs))  # e.g. checkpoints, bf16: the resume key
             done[key] = row
             fh.write(json.dumps(row) + "\n")
@@ -382,8 +428,11 @@ def main(argv=None) -> list[dict]:
             bar.set_postfix(agent=row["agent"], scenario=row["scenario"],
                             EPDMS="FAILED" if row.get("failed") else f"{row['EPDMS']:.3f}")
             bar.update(1)
-    bar.close()
 
+
+def _summarise_run(args: Args, agents: list[str], scenarios: list[str], seeds: list[int], jobs: list[tuple],
+                   done: dict, reused: list[tuple], versions: dict, overrides: dict, out: Path) -> list[dict]:
+    """episodes.csv / .json and summary.json (which says which rows were reused from earlier runs), the table."""
     rows = []
     for scenario, name, seed in jobs:
         r = dict(done[(scenario, name, seed)])
@@ -402,11 +451,11 @@ def main(argv=None) -> list[dict]:
         w.writerows(rows)
     os.replace(tmp, out / "episodes.csv")
     _write_atomic(out / "episodes.json", json.dumps(rows, indent=1))
-    resolved = {s: to_dict(make_env(s, make_agent("expert"), overrides, args.cameras).unwrapped.config)
-                for s in scenarios}
-    record = provenance(config={"overrides": overrides, "resolved": resolved, "args": dataclasses.asdict(args)},
-                        seeds=seeds)
-    _write_atomic(out / "summary.json", json.dumps({**record, "summary": summary}, indent=1))
+    record = provenance(config={"overrides": overrides, "resolved": versions["resolved"],
+                                "args": dataclasses.asdict(args)}, seeds=seeds)
+    resume = {"source_version": versions["source_version"], "reused": len(reused), "ran": len(jobs) - len(reused),
+              "reused_rows": [list(k) for k in reused]}
+    _write_atomic(out / "summary.json", json.dumps({**record, "resume": resume, "summary": summary}, indent=1))
     print_table(summary)
     print(f"\nrows: {out / 'episodes.csv'}  summary: {out / 'summary.json'}")
     if failed:
