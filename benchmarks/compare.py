@@ -26,13 +26,14 @@ Both modes refuse to put numbers from different metric versions in one table.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from agents.cli import parse_list
+from benchmarks.stats import bootstrap_ci, bootstrap_means, paired_bootstrap
+from editwm_env.io import JSONFileError, read_json, write_json
 from editwm_env.metrics import COMPONENTS
 
 __all__ = ["load_rows", "bootstrap_ci", "bootstrap_means", "paired_bootstrap", "compare", "agent_table", "paired_stats",
@@ -42,7 +43,6 @@ __all__ = ["load_rows", "bootstrap_ci", "bootstrap_means", "paired_bootstrap", "
 REFERENCES = ("oracle", "expert")  # privileged agents: the gap of every planner to them is reported
 ALL = "all"  # the scenario label of statistics over every scenario
 DEFAULT_METRICS = ("EPDMS", *COMPONENTS)
-_BOOTSTRAP_CELLS = 4_000_000  # resample indices drawn at once (bounds the memory of a bootstrap)
 
 
 def load_rows(path: str | Path) -> tuple[list[dict], str]:
@@ -51,7 +51,10 @@ def load_rows(path: str | Path) -> tuple[list[dict], str]:
     rows_path = p / "episodes.json" if p.is_dir() else p
     if not rows_path.exists():
         raise SystemExit(f"{rows_path} not found: expected a closed-loop output directory or its episodes.json")
-    rows = json.loads(rows_path.read_text())
+    try:
+        rows = read_json(rows_path)
+    except JSONFileError as e:
+        raise SystemExit(str(e)) from None
     if not rows:
         raise SystemExit(f"{rows_path} holds no episodes")
     versions = {r.get("metric_version") for r in rows}
@@ -60,62 +63,20 @@ def load_rows(path: str | Path) -> tuple[list[dict], str]:
     return rows, versions.pop()
 
 
-BCA_MAX_CELL = 100  # cells of at most this many values get BCa intervals under method="auto"
-
-
-def bootstrap_ci(values: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
-                 method: str = "auto") -> tuple[float, float]:
-    """Bootstrap interval of the mean of ``values (P,)`` from ``n`` resamples with replacement (seed ``seed``).
-
-    ``method``: 'percentile' (quantiles of the resampled means, drawn in chunks so memory stays bounded), 'bca'
-    (bias-corrected and accelerated, ``scipy.stats.bootstrap``: better coverage for small cells such as 20
-    episodes), or 'auto' (BCa for P <= ``BCA_MAX_CELL``, percentile above). (nan, nan) for an empty array; a
-    constant array (to 1e-12, where BCa is undefined) falls back to the percentile method.
-    """
-    if method not in ("auto", "bca", "percentile"):
-        raise ValueError(f"method must be 'auto', 'bca' or 'percentile', got {method!r}")
-    x = np.asarray(values, dtype=np.float64)
-    if method == "auto":
-        method = "bca" if x.ndim == 1 and len(x) <= BCA_MAX_CELL else "percentile"
-    if method == "bca" and x.ndim == 1 and len(x) > 1 and np.ptp(x) > 1e-12 * max(1.0, np.abs(x).max()):
-        from scipy.stats import bootstrap
-
-        res = bootstrap((x,), np.mean, n_resamples=n, confidence_level=level, method="BCa",
-                        rng=np.random.default_rng(seed), vectorized=True, batch=max(1, _BOOTSTRAP_CELLS // len(x)))
-        return float(res.confidence_interval.low), float(res.confidence_interval.high)
-    means = bootstrap_means(x, n, np.random.default_rng(seed))
-    if means is None:
-        return float("nan"), float("nan")
-    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
-    return float(lo), float(hi)
-
-
-def bootstrap_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
-    """Means (n,) of ``n`` resamples with replacement of ``values (P,)`` drawn from ``rng`` (in chunks of at most
-    a few million indices); None for an empty array."""
-    values = np.asarray(values, dtype=np.float64)
-    if values.ndim != 1:
-        raise ValueError(f"values must be 1-D (P,), got shape {values.shape}")
-    if not len(values):
-        return None
-    chunk = max(1, _BOOTSTRAP_CELLS // len(values))
-    return np.concatenate([values[rng.integers(0, len(values), size=(min(chunk, n - i), len(values)))].mean(axis=1)
-                           for i in range(0, n, chunk)])  # (n,)
-
-
-def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,
-                     method: str = "auto") -> tuple[float, float]:
-    """Bootstrap interval of the mean of paired differences ``diff (P,)`` (see :func:`bootstrap_ci`)."""
-    return bootstrap_ci(diff, n, seed, level, method)
-
-
 def _index(rows: list[dict], agent: str) -> dict[tuple, dict]:
     """Non-failed episodes of ``agent`` by (scenario, seed)."""
     return {(r["scenario"], r["seed"]): r for r in rows if r["agent"] == agent and not r.get("failed")}
 
 
 def _values(index: dict[tuple, dict], keys: list[tuple], metric: str) -> np.ndarray:
-    return np.array([float(index[k].get(metric, np.nan)) for k in keys], dtype=np.float64)
+    return np.array([_number(index[k], metric) for k in keys], dtype=np.float64)
+
+
+def _number(row: dict, metric: str) -> float:
+    """``row[metric]`` as a float; NaN where it is missing or null (result files write non-finite numbers as
+    null, editwm_env.io)."""
+    value = row.get(metric)
+    return float("nan") if value is None else float(value)
 
 
 def _paired(a: dict[tuple, dict], b: dict[tuple, dict], keys: list[tuple], metric: str, n_boot: int) -> dict:
@@ -168,7 +129,7 @@ def agent_table(rows: list[dict], agents: list[str], metrics: list[str], n_boot:
             ok = [r for r in rs if not r.get("failed")]
             entry = {"scenario": scenario, "agent": agent, "episodes": len(ok), "failed": len(rs) - len(ok)}
             for m in metrics:
-                v = np.array([float(r.get(m, np.nan)) for r in ok], dtype=np.float64)
+                v = np.array([_number(r, m) for r in ok], dtype=np.float64)
                 v = v[np.isfinite(v)]
                 lo, hi = bootstrap_ci(v, n_boot)
                 entry[m] = {"mean": float(v.mean()) if len(v) else float("nan"), "ci_low": lo, "ci_high": hi,
@@ -216,9 +177,7 @@ def reference_gaps(rows: list[dict], agents: list[str], metric: str = "EPDMS", n
 def parse_pairs(text: str, agents: list[str]) -> list[tuple[str, str]]:
     """'a-b,c-d' -> [('a', 'b'), ('c', 'd')]; every name must be one of ``agents`` (names hold no '-')."""
     pairs = []
-    for item in (t.strip() for t in text.split(",")):
-        if not item:
-            continue
+    for item in parse_list(text, "--pairs", nonempty=False):
         parts = item.split("-")
         if len(parts) != 2 or not all(parts):
             raise SystemExit(f"--pairs wants comma-separated A-B items (difference A - B), got {item!r}")
@@ -335,12 +294,6 @@ def print_agents(result: dict, metrics: list[str]) -> None:
                   f"{g['gap']:+.4f} [{g['ci_low']:+.4f}, {g['ci_high']:+.4f}]")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    os.replace(tmp, path)
-
-
 def _agents_in(rows: list[dict]) -> list[str]:
     return list(dict.fromkeys(r["agent"] for r in rows))
 
@@ -348,7 +301,7 @@ def _agents_in(rows: list[dict]) -> list[str]:
 def _one_directory(args, metrics: list[str]) -> dict:
     rows, version = load_rows(args.dirs[0])
     present = _agents_in(rows)
-    agents = [a.strip() for a in args.agents.split(",") if a.strip()] if args.agents else present
+    agents = parse_list(args.agents, "--agents") if args.agents else present
     for a in agents:
         if a not in present:
             raise SystemExit(f"agent {a!r} has no episodes in {args.dirs[0]}; present: {', '.join(present)}")
@@ -365,10 +318,10 @@ def _one_directory(args, metrics: list[str]) -> dict:
         for a, b in pairs:
             plots.append(plot_pair(rows, a, b, out / f"pair_{a}_vs_{b}.png").name)
         record = provenance(config={"args": vars(args)}, seeds=sorted({r["seed"] for r in rows}))
-        _write_json(out / "compare.json", {**record, "source": {"path": str(args.dirs[0]), "metric_version": version},
-                                           "metrics": metrics, "pairs_order": [f"{a}-{b}" for a, b in pairs],
-                                           "bootstrap": {"resamples": args.bootstrap, "level": 0.95, "seed": 0},
-                                           **result, "plots": plots})
+        report = {**record, "source": {"path": str(args.dirs[0]), "metric_version": version}, "metrics": metrics,
+                  "pairs_order": [f"{a}-{b}" for a, b in pairs],
+                  "bootstrap": {"resamples": args.bootstrap, "level": 0.95, "seed": 0}, **result, "plots": plots}
+        write_json(out / "compare.json", report, default=float)
         print(f"\nwrote {out / 'compare.json'} and {', '.join(plots)}")
     return result
 
@@ -399,10 +352,10 @@ def _two_directories(args, metrics: list[str]) -> list[dict]:
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        _write_json(out / "compare.json", {**provenance(config={"args": vars(args)}),
-                                           "source": {"a": str(args.dirs[0]), "b": str(args.dirs[1]),
-                                                      "metric_version": va},
-                                           "agent_a": agent_a, "agent_b": agent_b, "stats": stats})
+        report = {**provenance(config={"args": vars(args)}),
+                  "source": {"a": str(args.dirs[0]), "b": str(args.dirs[1]), "metric_version": va},
+                  "agent_a": agent_a, "agent_b": agent_b, "stats": stats}
+        write_json(out / "compare.json", report, default=float)
     return stats
 
 
@@ -425,9 +378,7 @@ def main(argv=None):
     p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated row fields")
     p.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap resamples (percentile CI, seed 0)")
     args = p.parse_args(argv)
-    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
-    if not metrics:
-        raise SystemExit("--metrics is empty")
+    metrics = parse_list(args.metrics, "--metrics")
     if args.bootstrap < 1:
         raise SystemExit("--bootstrap must be >= 1")
     if len(args.dirs) == 1:
