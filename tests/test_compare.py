@@ -145,3 +145,91 @@ def test_bca_interval_for_small_cells_and_percentile_kept():
     assert compare.bootstrap_ci(np.full(5, 0.2), method="bca") == (pytest.approx(0.2), pytest.approx(0.2))
     with pytest.raises(ValueError, match="'auto', 'bca' or 'percentile'"):
         compare.bootstrap_ci(x, method="normal")
+
+
+# ------------------------------------------------------------------ refusals (issue 14, item 5): settings, rows, CLI
+def _run_dir(path, agent, values, config=None, resolved=None, seeds=None):
+    """A result directory: episodes.json rows (highway, seeds 0.. unless given, optional raw --config) and, with
+    ``resolved``, a summary.json holding it as the resolved env config."""
+    rows = [{"agent": agent, "scenario": "highway", "seed": s, "metric_version": "v1", "EPDMS": v, "config": config}
+            for s, v in zip(seeds or range(len(values)), values)]
+    path.mkdir()
+    (path / "episodes.json").write_text(json.dumps(rows))
+    if resolved is not None:
+        (path / "summary.json").write_text(json.dumps({"config": {"resolved": {"highway": resolved}}}))
+    return path
+
+
+def test_refuses_runs_of_different_env_configs(tmp_path):
+    a = _run_dir(tmp_path / "a", "normal", [0.5, 0.6], resolved={"scene": {"vehicles": 20}, "render_cameras": True})
+    b = _run_dir(tmp_path / "b", "editwm", [0.6, 0.7], resolved={"scene": {"vehicles": 10}, "render_cameras": False})
+    with pytest.raises(SystemExit, match=r"different env configs .*highway\.scene\.vehicles: 20 vs 10"):
+        compare.main([str(a), str(b)])
+    c = _run_dir(tmp_path / "c", "editwm", [0.6, 0.7], resolved={"scene": {"vehicles": 20}, "render_cameras": False})
+    (s,) = compare.main([str(a), str(c), "--metrics", "EPDMS"])  # cameras change no score: not a difference
+    assert s["pairs"] == 2
+    d = _run_dir(tmp_path / "d", "normal", [0.5], config='{"scene": {"vehicles": 9}}')
+    e = _run_dir(tmp_path / "e", "editwm", [0.6], config="{}")
+    with pytest.raises(SystemExit, match="different env configs"):
+        compare.main([str(d), str(e)])
+
+
+def test_refuses_rows_of_several_configs_in_one_directory(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"agent": "editwm", "scenario": "highway", "seed": 1, "metric_version": "v1", "EPDMS": 0.5, "config": c}
+            for c in ("{}", '{"scene": {"vehicles": 9}}')]
+    rows[1]["agent"] = "normal_only"
+    (run / "episodes.json").write_text(json.dumps(rows))
+    with pytest.raises(SystemExit, match="2 different --config values"):
+        compare.main([str(run)])
+
+
+def test_refuses_different_seeds(tmp_path):
+    a = _run_dir(tmp_path / "a", "normal", [0.5, 0.6], seeds=[10000, 10001])
+    b = _run_dir(tmp_path / "b", "editwm", [0.6, 0.7], seeds=[10002, 10003])
+    with pytest.raises(SystemExit, match=r"different episodes: 2 \(scenario, seed\) only in A"):
+        compare.main([str(a), str(b)])
+
+
+def test_duplicated_rows_are_dropped_or_refused(tmp_path, capsys):
+    a = _write(tmp_path / "a", "normal", "v1", [0.5, 0.6])
+    b = _write(tmp_path / "b", "editwm", "v1", [0.6, 0.8])
+    rows = json.loads((b / "episodes.json").read_text())
+    (b / "episodes.json").write_text(json.dumps(rows + rows))  # every episode twice: n 2 -> 4 before
+    (s,) = compare.main([str(a), str(b), "--metrics", "EPDMS"])
+    assert s["pairs"] == 2 and "dropped an exact duplicate row" in capsys.readouterr().err
+    (b / "episodes.json").write_text(json.dumps(rows + [{**rows[0], "EPDMS": 0.1}]))
+    with pytest.raises(SystemExit, match=r"episode \('highway', 'editwm', 0\) appears twice with different values"):
+        compare.main([str(a), str(b)])
+
+
+def test_unknown_metric_is_an_error(tmp_path):
+    a = _write(tmp_path / "a", "normal", "v1", [0.5])
+    b = _write(tmp_path / "b", "editwm", "v1", [0.6])
+    with pytest.raises(SystemExit, match="unknown metric 'EPMDS' in --metrics.*available: EPDMS"):
+        compare.main([str(a), str(b), "--metrics", "EPMDS"])
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "episodes.json").write_text(json.dumps(_multi_agent_rows(seeds=2)))
+    with pytest.raises(SystemExit, match="unknown metric 'nope'"):
+        compare.main([str(run), "--metrics", "EPDMS,nope"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[{"agent": "editwm", "scenario": "highway", "seed": 1, "metr', "not valid JSON"),  # truncated by a kill
+    ('{"agent": "editwm"}', "expected a JSON list of episode rows"),
+    ('[{"agent": "editwm", "seed": 1}]', "expected a JSON list of episode rows"),
+])
+def test_truncated_or_malformed_episodes_json_is_one_clear_line(tmp_path, text, message):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "episodes.json").write_text(text)
+    with pytest.raises(SystemExit, match=message):
+        compare.main([str(tmp_path / "r")])
+
+
+def test_out_that_is_a_file_fails_before_any_work(tmp_path):
+    a = _write(tmp_path / "a", "normal", "v1", [0.5])
+    (tmp_path / "f").write_text("a file")
+    with pytest.raises(SystemExit, match="--out .* is a file; expected a directory"):
+        compare.main([str(a), str(a), "--out", str(tmp_path / "f")])

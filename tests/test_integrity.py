@@ -147,3 +147,16 @@ def test_training_refuses_a_corrupted_shard_unless_no_verify(tiny_data, tmp_path
         train_encoder.main(base)
     assert not calls
     assert train_encoder.main([*base, "--no-verify"]) == {} and len(calls) == 1
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--fit-episodes", "-3"], "--fit-episodes must be >= 0"),
+    (["--val-episodes", "-2"], "--val-episodes must be >= -1"),
+    (["--max-shards", "-1"], "--max-shards must be >= 0"),
+    (["--config", "[1]"], "--config must be a JSON object"),
+])
+def test_collect_bad_arguments_fail_before_any_work(tmp_path, extra, message):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit, match=message):
+        collect(["--preset", "debug", "--out", str(out), *extra])
+    assert not out.exists()
