@@ -20,7 +20,10 @@ the y = x line, coloured by scenario). Failed episodes (``failed`` rows) are cou
 Two directories: the mean of each side, the paired difference B - A with a 95 % bootstrap CI, and how many pairs
 were found and missing (``--out`` also writes ``compare.json``).
 
-Both modes refuse to put numbers from different metric versions in one table.
+Both modes refuse to put numbers from different metric versions in one table, rows of different env configs
+(``summary.json``'s resolved configs, else the rows' ``--config``), two different rows of one episode (an exact
+duplicate is dropped with a warning) and a metric no row holds; two directories must hold the same episodes
+(scenario, seed) of the two agents.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.cli import parse_list
+from benchmarks.results import check_metrics, checked_rows, run_config
 from benchmarks.stats import bootstrap_ci, bootstrap_means, paired_bootstrap
 from editwm_env.io import JSONFileError, read_json, write_json
 from editwm_env.metrics import COMPONENTS
@@ -52,7 +56,7 @@ def load_rows(path: str | Path) -> tuple[list[dict], str]:
     if not rows_path.exists():
         raise SystemExit(f"{rows_path} not found: expected a closed-loop output directory or its episodes.json")
     try:
-        rows = read_json(rows_path)
+        rows = checked_rows(read_json(rows_path), rows_path)
     except JSONFileError as e:
         raise SystemExit(str(e)) from None
     if not rows:
@@ -300,6 +304,8 @@ def _agents_in(rows: list[dict]) -> list[str]:
 
 def _one_directory(args, metrics: list[str]) -> dict:
     rows, version = load_rows(args.dirs[0])
+    run_config(args.dirs[0], rows)  # refuses rows of several --config values
+    check_metrics(rows, metrics, args.dirs[0])
     present = _agents_in(rows)
     agents = parse_list(args.agents, "--agents") if args.agents else present
     for a in agents:
@@ -340,6 +346,9 @@ def _two_directories(args, metrics: list[str]) -> list[dict]:
         return given or agents[0]
 
     agent_a, agent_b = only(rows_a, args.agent_a, "A"), only(rows_b, args.agent_b, "B")
+    _same_setting(args.dirs, rows_a, rows_b, agent_a, agent_b)
+    for d, rows in zip(args.dirs, (rows_a, rows_b)):
+        check_metrics(rows, metrics, d)
     stats = compare(rows_a, rows_b, agent_a, agent_b, metrics)
     print(f"{agent_b} (B) - {agent_a} (A), metric version {va}, paired by (scenario, seed); 95 % bootstrap CI")
     print(f"{'scenario':9s} {'metric':8s} {'pairs':>5s} {'A':>7s} {'B':>7s} {'B-A':>8s} {'95% CI':>19s}")
@@ -357,6 +366,36 @@ def _two_directories(args, metrics: list[str]) -> list[dict]:
                   "agent_a": agent_a, "agent_b": agent_b, "stats": stats}
         write_json(out / "compare.json", report, default=float)
     return stats
+
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    """Dotted paths where two nested config values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str) for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [f"{prefix[:-1]}: {a!r} vs {b!r}"]
+
+
+def _same_setting(dirs: list[str], rows_a: list[dict], rows_b: list[dict], agent_a: str, agent_b: str) -> None:
+    """SystemExit unless A and B were run with the same env config (on their common scenarios) and hold the same
+    episodes (scenario, seed) of ``agent_a`` / ``agent_b``: a paired difference of other settings measures them."""
+    ca, cb = run_config(dirs[0], rows_a), run_config(dirs[1], rows_b)
+    if ("overrides" in ca) == ("overrides" in cb):
+        common = sorted(set(ca) & set(cb))
+        diff = _differences({k: ca[k] for k in common}, {k: cb[k] for k in common})
+        if diff:
+            raise SystemExit(f"refusing to pair runs made with different env configs ({dirs[0]} vs {dirs[1]}): "
+                             f"{'; '.join(diff[:5])}{' ...' if len(diff) > 5 else ''}; rerun one side with the "
+                             "other's --config")
+    else:
+        print(f"warning: only one of {dirs[0]} and {dirs[1]} has a summary.json: their env configs were not "
+              "compared", file=sys.stderr)
+    ka = {(r["scenario"], r["seed"]) for r in rows_a if r["agent"] == agent_a}
+    kb = {(r["scenario"], r["seed"]) for r in rows_b if r["agent"] == agent_b}
+    if ka and kb and ka != kb:
+        only = sorted(ka ^ kb)
+        raise SystemExit(f"refusing to pair different episodes: {len(ka - kb)} (scenario, seed) only in A "
+                         f"({dirs[0]}), {len(kb - ka)} only in B ({dirs[1]}), e.g. {only[:3]}; run both with the "
+                         "same --scenarios, --seed-start and --num-seeds")
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -381,6 +420,8 @@ def main(argv=None):
     metrics = parse_list(args.metrics, "--metrics")
     if args.bootstrap < 1:
         raise SystemExit("--bootstrap must be >= 1")
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise SystemExit(f"--out {args.out} is a file; expected a directory for compare.json (and the plots)")
     if len(args.dirs) == 1:
         if args.agent_a or args.agent_b:
             raise SystemExit("--agent-a / --agent-b are for two directories; with one, use --agents and --pairs")
