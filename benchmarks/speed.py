@@ -83,6 +83,10 @@ class Args:
     """Episodes per scenario and driver for --sweep (seeds --seed ... --seed + N - 1)."""
     sweep_every: int = 5
     """--sweep compares the forecasts at every this many decisions."""
+    rl_steps: int = 30
+    """Steps of the RL-throughput rows (EditWM with kinematics observations and no privileged info -- the reward's
+    fast path -- and with the full 96-candidate scoring, beside highway-env's highway-v0 at the same 2 Hz decisions,
+    10 Hz simulation, lanes and vehicle count; random actions, resets not timed); 0 skips them."""
 
 
 def parse_args(argv=None) -> Args:
@@ -395,6 +399,33 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def rl_throughput(args: Args) -> dict:
+    """Env steps/s of the RL setting against highway-env's highway-v0 at the same decision rate and traffic."""
+    env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
+    scene = gym.make(env_id).unwrapped.config.scene
+    highway = {"simulation_frequency": 10, "policy_frequency": 2, "lanes_count": scene.lanes,
+               "vehicles_count": scene.vehicles, "duration": scene.duration}
+    variants = {"editwm_kinematics_fast_reward": (env_id, {"observation": {"type": "kinematics"}}),
+                "editwm_full_scoring_no_cameras": (env_id, {"render_cameras": False}),
+                "highway_env_highway_v0": ("highway-v0", highway)}
+    out = {}
+    for name, (gid, cfg) in variants.items():
+        env = gym.make(gid, config=cfg)
+        env.action_space.seed(args.seed)
+        env.reset(seed=args.seed)
+        spent = 0.0
+        for k in range(args.rl_steps):
+            a = env.action_space.sample()
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(a)
+            spent += time.perf_counter() - t0
+            if terminated or truncated:
+                env.reset(seed=args.seed + 1 + k)
+        env.close()
+        out[name] = args.rl_steps / spent
+    return out
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.sweep:
@@ -403,6 +434,10 @@ def main(argv=None) -> dict:
     else:
         result = run(args)
         print(table(result))
+        if args.rl_steps:
+            result["rl_steps_per_s"] = rl = rl_throughput(args)
+            print("RL throughput, env steps/s (random actions, same decision rate and traffic): "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in rl.items()))
     if args.json:
         from editwm_env.provenance import provenance
 

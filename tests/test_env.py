@@ -107,12 +107,26 @@ ALLOWED_CHECK_ENV_WARNINGS = (
 )
 
 
-@pytest.mark.parametrize("env_id, render_mode", [(i, None) for i in ENV_IDS] + [("EditWM/Highway-v0", "rgb_array")])
-def test_check_env(make_env, env_id, render_mode):
-    env = make_env(env_id, render_mode=render_mode)
+OBSERVATION_VARIANTS = {"cameras": {}, "no_cameras": {"render_cameras": False},
+                        "kinematics": {"observation": {"type": "kinematics"}}}
+
+
+ACTION_MODES = ("candidate", "trajectory", "trajectory_params")
+# every id (default and the RL setting), and on Highway every action mode x observation type (the full product,
+# 27 checks, costs minutes and adds nothing: the spaces do not depend on the scenario)
+CHECK_ENV_CASES = sorted({(i, None, a, o) for i in ENV_IDS for a, o in (("candidate", "cameras"),
+                                                                          ("trajectory_params", "kinematics"))}
+                         | {("EditWM/Highway-v0", None, a, o) for a in ACTION_MODES for o in OBSERVATION_VARIANTS},
+                         key=str) + [("EditWM/Highway-v0", "rgb_array", "candidate", "cameras")]
+
+
+@pytest.mark.parametrize("env_id, render_mode, action_mode, observation", CHECK_ENV_CASES)
+def test_check_env(make_env, env_id, render_mode, action_mode, observation):
+    """Every registered id, every action mode and every observation type (raw 'trajectory' samples valid plans)."""
+    env = make_env(env_id, {"action_mode": action_mode, **OBSERVATION_VARIANTS[observation]}, render_mode=render_mode)
     unbounded = {k for k, s in env.observation_space.spaces.items()
                  if not (np.all(np.isfinite(s.low)) and np.all(np.isfinite(s.high)))}
-    assert unbounded == {"ego", "candidates"}
+    assert unbounded == ({"ego", "candidates", "vehicles"} if observation == "kinematics" else {"ego", "candidates"})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
@@ -490,12 +504,13 @@ def test_expert_has_no_at_fault_collision(make_env, env_id, seed):
 
 # -- configuration through gym.make -------------------------------------------------------------------------------
 def test_config_override_takes_effect(make_env):
-    env = make_env("EditWM/Highway-v0", {"camera": {"height": 24, "width": 40}, "scene": {"lanes": 4},
-                                         "render_cameras": False})
+    env = make_env("EditWM/Highway-v0", {"camera": {"height": 24, "width": 40}, "scene": {"lanes": 4}})
     assert env.observation_space["cameras"].shape == (4, 4, 24, 40, 3)
     obs, info = env.reset(seed=0)
-    assert obs["cameras"].shape == (4, 4, 24, 40, 3)
-    assert not obs["cameras"].any()  # render_cameras=False: black images
+    assert obs["cameras"].shape == (4, 4, 24, 40, 3) and obs["cameras"].any()
+    off = make_env("EditWM/Highway-v0", {"render_cameras": False})
+    assert "cameras" not in off.observation_space.spaces  # render_cameras=False: no cameras, not black frames
+    assert "cameras" not in off.reset(seed=0)[0]
     cfg = env.unwrapped.config
     assert isinstance(cfg, EnvConfig) and cfg.scene.lanes == 4 and cfg.scene.vehicles == 8
     assert len(env.unwrapped.world.road.network.graph["0"]["1"]) == 4
