@@ -8,8 +8,9 @@ Per decision step, on the same world:
 * **raw highway-env**: 0.5 s of simulation (5 sub-steps of ``road.act(); road.step(0.1)``) on a deep copy of the
   env's world with the same vehicles, on highway-env's own ``Road``;
 * **EditWM env.step**, timed by wrapping the env's own pieces (in this process only; env.py is not changed):
-  simulate (the 5 tracked sub-steps), cameras, forecast (``run_forecast``), candidates (``generate_candidates``),
-  scoring (``score_plans``), and the rest ("other": action checks, observation, info);
+  simulate (the 5 tracked sub-steps), cameras, forecast (the expert planner's ``run_forecast`` and the
+  forecaster), candidates (``generate_candidates``), scoring (``score_plans``), and the rest ("other": action
+  checks, observation, info);
 * **the forecast before / after**: highway-env's loop on a deep copy of the whole env (``accelerated=False``, what
   the forecast was) against the default (accelerated road, pruning), on the same states, plus the accelerated
   road without pruning, which must agree with highway-env bit for bit;
@@ -83,10 +84,6 @@ class Args:
     """Episodes per scenario and driver for --sweep (seeds --seed ... --seed + N - 1)."""
     sweep_every: int = 5
     """--sweep compares the forecasts at every this many decisions."""
-    rl_steps: int = 30
-    """Steps of the RL-throughput rows (EditWM with kinematics observations and no privileged info -- the reward's
-    fast path -- and with the full 96-candidate scoring, beside highway-env's highway-v0 at the same 2 Hz decisions,
-    10 Hz simulation, lanes and vehicle count; random actions, resets not timed); 0 skips them."""
 
 
 def parse_args(argv=None) -> Args:
@@ -121,8 +118,10 @@ class Timers:
 def instrument(env, timers: Timers) -> Callable[[], None]:
     """Wrap the env's phases with timers (this env instance and env.py's module globals); returns an undo."""
     u = env.unwrapped
-    saved = {name: getattr(env_module, name) for name in ("run_forecast", "generate_candidates", "score_plans")}
-    env_module.run_forecast = timers.wrap("forecast", saved["run_forecast"])
+    saved = {name: getattr(env_module, name) for name in ("generate_candidates", "score_plans")}
+    planner, forecaster = u._expert_planner, u._forecaster  # the expert rollout and the forecast: one phase
+    planner.plan = timers.wrap("forecast", planner.plan)
+    forecaster.forecast = timers.wrap("forecast", forecaster.forecast)
     env_module.generate_candidates = timers.wrap("candidates", saved["generate_candidates"])
     env_module.score_plans = timers.wrap("scoring", saved["score_plans"])
     u._simulate = timers.wrap("simulate", u._simulate)
@@ -131,7 +130,7 @@ def instrument(env, timers: Timers) -> Callable[[], None]:
     def undo() -> None:
         for name, fn in saved.items():
             setattr(env_module, name, fn)
-        del u._simulate, u._render_cameras
+        del u._simulate, u._render_cameras, planner.plan, forecaster.forecast
     return undo
 
 
@@ -399,33 +398,6 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def rl_throughput(args: Args) -> dict:
-    """Env steps/s of the RL setting against highway-env's highway-v0 at the same decision rate and traffic."""
-    env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
-    scene = gym.make(env_id).unwrapped.config.scene
-    highway = {"simulation_frequency": 10, "policy_frequency": 2, "lanes_count": scene.lanes,
-               "vehicles_count": scene.vehicles, "duration": scene.duration}
-    variants = {"editwm_kinematics_fast_reward": (env_id, {"observation": {"type": "kinematics"}}),
-                "editwm_full_scoring_no_cameras": (env_id, {"render_cameras": False}),
-                "highway_env_highway_v0": ("highway-v0", highway)}
-    out = {}
-    for name, (gid, cfg) in variants.items():
-        env = gym.make(gid, config=cfg)
-        env.action_space.seed(args.seed)
-        env.reset(seed=args.seed)
-        spent = 0.0
-        for k in range(args.rl_steps):
-            a = env.action_space.sample()
-            t0 = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(a)
-            spent += time.perf_counter() - t0
-            if terminated or truncated:
-                env.reset(seed=args.seed + 1 + k)
-        env.close()
-        out[name] = args.rl_steps / spent
-    return out
-
-
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.sweep:
@@ -434,10 +406,6 @@ def main(argv=None) -> dict:
     else:
         result = run(args)
         print(table(result))
-        if args.rl_steps:
-            result["rl_steps_per_s"] = rl = rl_throughput(args)
-            print("RL throughput, env steps/s (random actions, same decision rate and traffic): "
-                  + ", ".join(f"{k} {v:.1f}" for k, v in rl.items()))
     if args.json:
         from editwm_env.provenance import provenance
 

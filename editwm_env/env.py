@@ -18,18 +18,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
-from editwm_env.actions import TrajectoryParams, action_space, params_to_plan
 from editwm_env.render.cameras import VIEW_NAMES, CameraRig
 from editwm_env.core.candidates import NUM_CANDIDATES, generate_candidates
 from editwm_env.config import ConfigError, EnvConfig, from_dict
-from editwm_env.forecast import ExpertIntent, run_forecast
+from editwm_env.forecast import ExpertPlan, ExpertPlanner, Forecast, make_forecaster
 from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
-from editwm_env.metrics.score import current_accel
-from editwm_env.observation import has_cameras, kinematics_table, observation_space
+from editwm_env.metrics.score import ScoringInputs, current_accel
 from editwm_env.outcomes import classify_collision, substep_outcome
-from editwm_env.reward import score_executed
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScenarioError, get_scenario
 from editwm_env.core.scene import boxes_from_road, ego_state_of
@@ -125,23 +123,29 @@ class EditWMEnv(gym.Env):
         self.config: EnvConfig = from_dict(EnvConfig, config, base)
         self.render_mode = render_mode
         self.metric_config = MetricConfig()
+        # the expert plan and the other road users' futures, each from one place (editwm_env.forecast)
+        sc = self.config.scene
+        self._expert_planner = ExpertPlanner(sc.expert_target_speed, sc.lane_change_expert)
+        try:
+            self._forecaster = make_forecaster(self.config.forecast)
+        except ValueError as e:
+            raise ConfigError(f"config key 'forecast': {e}") from e
         cam = self.config.camera
-        obs_cfg = self.config.observation
-        self._cameras_on = has_cameras(obs_cfg.type, self.config.render_cameras)
-        self.observation_space = observation_space(
-            obs_cfg.type, self.config.render_cameras, (HISTORY_FRAMES, len(VIEW_NAMES), cam.height, cam.width, 3),
-            len(EGO_FIELDS), (NUM_CANDIDATES, PLAN_STEPS, 3), obs_cfg.vehicles_count)
-        # a raw 'trajectory' Box cannot express "no reversing" between poses: its samples may be plans that
-        # validate_plan rejects ('trajectory_params' is the space in which every sample is valid)
-        low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING]), (PLAN_STEPS, 1))
-        high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING]), (PLAN_STEPS, 1))
-        self.action_space = action_space(self.config.action_mode, low, high)
-        self.trajectory_params = TrajectoryParams()
-        # score all 96 candidates only where someone reads them (privileged info, the rendered colours, the
-        # cameras-type observation as before); else only the executed plan
-        # (editwm_env.reward: the same reward)
-        self._score_every_candidate = (self.config.privileged_info or render_mode is not None
-                                       or obs_cfg.type != "kinematics")
+        self.observation_space = spaces.Dict(
+            {
+                "cameras": spaces.Box(0, 255, (HISTORY_FRAMES, len(VIEW_NAMES), cam.height, cam.width, 3), np.uint8),
+                "ego": spaces.Box(-np.inf, np.inf, (len(EGO_FIELDS),), np.float32),
+                "candidates": spaces.Box(-np.inf, np.inf, (NUM_CANDIDATES, PLAN_STEPS, 3), np.float32),
+            }
+        )
+        if self.config.action_mode == "candidate":
+            self.action_space = spaces.Discrete(NUM_CANDIDATES)
+        else:
+            # a Box cannot express "no reversing" between poses: action_space.sample() may give plans that
+            # validate_plan rejects; sample from obs["candidates"] instead
+            low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING], np.float32), (PLAN_STEPS, 1))
+            high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING], np.float32), (PLAN_STEPS, 1))
+            self.action_space = spaces.Box(low, high, dtype=np.float32)
         if self.config.scene.scenario != spec.name:
             raise ConfigError(
                 f"scene.scenario {self.config.scene.scenario!r} contradicts the environment's scenario {scenario!r}; "
@@ -152,28 +156,17 @@ class EditWMEnv(gym.Env):
         self._ego = None  # highway-env builds a scene on construction; ours starts at reset()
 
     # -- Gymnasium API --------------------------------------------------------------------------------------------
-    @classmethod
-    def default_config(cls) -> dict:
-        """The default configuration as a plain nested dict (highway-env's convention): edit and pass it as
-        ``gym.make(id, config=...)``. The scene section is the 'highway' scenario's; other ids override it."""
-        from editwm_env.config import to_dict
-
-        return to_dict(EnvConfig())
-
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if options:  # None and {} are the only options: configure the env when making it
-            raise ValueError(f"unknown reset option(s) {sorted(options)!r}: EditWMEnv.reset takes no options "
-                             "(pass None or {}); set the configuration with gym.make(id, config={...})")
         super().reset(seed=seed)
         self.world.reset(seed=int(self.np_random.integers(2**31 - 1)))
         self._reset_state()
         self.roadmap = RoadMap.from_network(self.world.road.network)
-        self.rig = CameraRig(self.config.camera, self.roadmap) if self._cameras_on else None
+        self.rig = CameraRig(self.config.camera, self.roadmap) if self.config.render_cameras else None
         self._record_state()
         self._frames.append(self._render_cameras())
         for _ in range(int(round(self.config.scene.warmup * self.config.scene.policy_frequency))):
             self._decide(score=False)
-            plan = self._forecast.expert_plan_ego()
+            plan = self._expert.plan_ego()
             self._simulate(plan)
             self._frames.append(self._render_cameras())
         self._prev_states = None  # the first scored decision has no previous plan (EC = 1)
@@ -202,7 +195,6 @@ class EditWMEnv(gym.Env):
         info["metrics"] = executed["metrics"]
         info["metrics_raw"] = executed["metrics_raw"]
         info["collision"] = collision
-        info["crashed"] = collision is not None  # highway-env's key: the ego collided in this step
         info["realised"] = self._realised
         info["termination"] = (
             ("collision_at_fault" if collision["at_fault"] else "collision_not_at_fault") if terminated
@@ -219,7 +211,7 @@ class EditWMEnv(gym.Env):
         top = render_topdown(
             self.roadmap, ego[:3], boxes_from_road(self.world.road, exclude=self._ego),
             plans_ego=self._candidates, scores=self._scores.epdms,
-            chosen=self._chosen_plan, expert=self._forecast.expert_plan_ego(),
+            chosen=self._chosen_plan, expert=self._expert.plan_ego(),
         )
         return compose(top, self._frames[-1], title=f"t = {self._t * 0.5:.1f} s")
 
@@ -233,7 +225,9 @@ class EditWMEnv(gym.Env):
         self._done = False
         self._frames: deque = deque(maxlen=HISTORY_FRAMES)
         self._history: deque = deque(maxlen=HISTORY_STATES)
-        self._intent: ExpertIntent | None = None
+        self._expert_planner.reset()
+        self._forecaster.reset()
+        self._expert: ExpertPlan | None = None
         self._prev_states = None
         self._chosen_plan = None
         self._forecast = None
@@ -257,27 +251,48 @@ class EditWMEnv(gym.Env):
             if not 0 <= i < NUM_CANDIDATES:
                 raise InvalidActionError(f"candidate index must be in [0, {NUM_CANDIDATES}), got {i}")
             return self._candidates[i].astype(np.float64), i
-        if self.config.action_mode == "trajectory_params":
-            try:
-                return validate_plan(params_to_plan(action, self._ego.speed, self.trajectory_params)), None
-            except ValueError as e:
-                raise InvalidActionError(str(e)) from e
         return validate_plan(action), None
 
+    def scoring_inputs(self) -> ScoringInputs:
+        """What this decision's candidates are scored with (candidates, ego state, history, forecast, the plan
+        executed 0.5 s ago, map, metric and tracker configs): ``score_plans(**env.scoring_inputs().kwargs())`` gives
+        the scores of ``info["candidate_scores"]``. Valid after ``reset()`` and after every ``step()``."""
+        if self._candidates is None:
+            raise RuntimeError("call reset() before scoring_inputs()")
+        return ScoringInputs(
+            plans_ego=self._candidates.astype(np.float64), ego_state=ego_state_of(self._ego),
+            history=self._history_array(), forecast=self._forecast, roadmap=self.roadmap,
+            prev_states=self._prev_states, cfg=self.metric_config, tracker_cfg=self.config.tracker,
+        )
+
+    @property
+    def _intent(self):
+        """The expert's intent carried to the next decision (its planner's; for tests and benchmarks)."""
+        return self._expert_planner.intent
+
+    def _plans_world(self, extra: np.ndarray | None = None) -> np.ndarray:
+        """(K + 1 + E, 8, 3) world poses of the rows ``score_plans`` scores: candidates, the expert plan, extras."""
+        state = ego_state_of(self._ego)
+        to_world = lambda p: pose_ego_to_world(np.asarray(p, np.float64), state[:2], state[2])  # noqa: E731
+        rows = [to_world(self._candidates), self._expert.plan_world()[None]]
+        return np.concatenate(rows + ([] if extra is None else [to_world(extra)]))
+
+    def _forecast_rows(self, extra: np.ndarray | None = None) -> Forecast:
+        """The forecaster's futures for this decision's rows (a per-plan forecaster gets the plans, in row order)."""
+        plans = self._plans_world(extra) if self._forecaster.per_plan else None
+        return self._forecaster.forecast(self.world, self._ego, plans, self._expert)
+
     def _score_all(self, extra: np.ndarray | None = None):
+        # a per-plan forecast has no future for an extra plan yet: ask again with it as the last row
+        forecast = self._forecast if extra is None or not self._forecast.per_plan else self._forecast_rows(extra)
         return score_plans(
-            self._candidates, ego_state_of(self._ego), self._history_array(), self._forecast, self.roadmap,
+            self._candidates, ego_state_of(self._ego), self._history_array(), forecast, self.roadmap,
             cfg=self.metric_config, tracker_cfg=self.config.tracker, prev_states=self._prev_states,
             extra_plans_ego=extra,
         )
 
     def _score_executed(self, plan: np.ndarray, row: int | None) -> dict:
-        if not self._score_every_candidate:  # the reward's fast path: the same values, for this row only
-            e = score_executed(self._candidates, row, plan, ego_state_of(self._ego), self._history_array(),
-                               self._forecast, self.roadmap, self.metric_config, self.config.tracker,
-                               self._prev_states)
-            filtered, raw, epdms, states = e["filtered"], e["raw"], e["epdms"], e["states"]
-        elif row is not None:
+        if row is not None:
             s = self._scores
             filtered, raw, epdms, states = s.filtered[row], s.raw[row], s.epdms[row], s.states[row]
         else:
@@ -289,11 +304,10 @@ class EditWMEnv(gym.Env):
         return {"metrics": metrics, "metrics_raw": metrics_raw, "epdms": float(epdms), "states": states}
 
     def _decide(self, score: bool = True) -> None:
-        """Everything the next decision needs: forecast (and expert plan), candidates, and their scores."""
+        """Everything the next decision needs: expert plan, candidates, the forecast for them, and their scores."""
         world, ego = self.world, self._ego
         sc = self.config.scene
-        self._forecast, self._intent = run_forecast(world, ego, sc.expert_target_speed, sc.lane_change_expert,
-                                                    self._intent)
+        self._expert = self._expert_planner.plan(world, ego)
         lane_index = world.road.network.get_closest_lane_index(ego.position, ego.heading)
         side = world.road.network.side_lanes(lane_index)
         self._lane_index = lane_index
@@ -305,7 +319,8 @@ class EditWMEnv(gym.Env):
             boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
             accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)),
         )
-        self._scores = self._score_all() if self._score_every_candidate else None
+        self._forecast = self._forecast_rows()
+        self._scores = self._score_all()
 
     def _simulate(self, plan_ego: np.ndarray) -> dict | None:
         """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None; the realised
@@ -372,23 +387,18 @@ class EditWMEnv(gym.Env):
         return np.concatenate([[v, accel, v * yaw_rate, yaw_rate], cmd]).astype(np.float32)
 
     def _observation(self) -> dict:
-        """The observation of :mod:`editwm_env.observation`'s type (keys in the space's order)."""
-        obs: dict[str, np.ndarray] = {}
-        if self._cameras_on:
-            obs["cameras"] = np.stack(list(self._frames))
-        if self.config.observation.type == "kinematics":
-            boxes = boxes_from_road(self.world.road, exclude=self._ego)
-            obs["vehicles"] = kinematics_table(boxes, ego_state_of(self._ego), self.config.observation.vehicles_count)
-        obs["ego"] = self._ego_vector()
-        obs["candidates"] = self._candidates.copy()
-        return obs
+        return {
+            "cameras": np.stack(list(self._frames)),
+            "ego": self._ego_vector(),
+            "candidates": self._candidates.copy(),
+        }
 
     def _info(self, reset: bool = False) -> dict:
         s = self._scores
         info: dict[str, Any] = {
             "time": self._t * 0.5,  # [s] since the first decision
             "decision": self._t,
-            "expert_plan": self._forecast.expert_plan_ego().astype(np.float32),
+            "expert_plan": self._expert.plan_ego().astype(np.float32),
             "ego_state_world": ego_state_of(self._ego),
             "speed": float(self._ego.speed),
             "lane_index": self._lane_index,

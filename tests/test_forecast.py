@@ -23,18 +23,8 @@ from highway_env.vehicle.objects import Landmark
 import editwm_env  # noqa: F401
 from editwm_env.config import SceneConfig, from_dict
 from editwm_env.env import SCENARIO_DEFAULTS
-from editwm_env.forecast import (
-    _FAST_CLASSES,
-    PRUNE_MARGIN,
-    Forecast,
-    _fast_class,
-    _ForecastNetwork,
-    _ForecastRoad,
-    _Frame,
-    max_position_error,
-    prune_radius,
-    run_forecast,
-)
+from editwm_env.forecast import PRUNE_MARGIN, Forecast, max_position_error, prune_radius, run_forecast
+from editwm_env.forecast.fast_road import _FAST_CLASSES, _fast_class, _ForecastNetwork, _ForecastRoad, _Frame
 from editwm_env.scenarios import SceneWorld
 from editwm_env.core.scene import Boxes, boxes_from_road
 from editwm_env.core.tracker import DENSE_STEPS

@@ -13,16 +13,27 @@ highway-env's ``direction_lateral`` (the driver's right on a straight lane). ``l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
-from highway_env.road.road import LaneIndex, RoadNetwork
 
 from editwm_env.core.frames import wrap_angle
+
+if TYPE_CHECKING:  # highway-env is imported where lanes are read, so scoring given arrays never loads it
+    from highway_env.road.lane import AbstractLane
+    from highway_env.road.road import LaneIndex, RoadNetwork
 
 __all__ = ["LaneGeometry", "RoadMap", "LineType"]
 
 _STRAIGHT, _SINE, _CIRCULAR = 0, 1, 2
+
+
+def __getattr__(name: str):  # LineType, re-exported from highway-env on first use
+    if name == "LineType":
+        from highway_env.road.lane import LineType
+
+        return LineType
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -52,6 +63,8 @@ class LaneGeometry:
 
     @staticmethod
     def from_lane(index: LaneIndex, lane: AbstractLane) -> "LaneGeometry":
+        from highway_env.road.lane import CircularLane, SineLane, StraightLane
+
         common = dict(
             index=tuple(index),
             length=float(lane.length),

@@ -4,7 +4,9 @@ Data flow: :func:`score_plans` converts plans to the world frame, simulates ever
 (:mod:`editwm_env.core.tracker`), computes the nine components -- one module per concept: :mod:`.collision` (NC),
 :mod:`.drivable` (DAC), :mod:`.direction` (DDC), :mod:`.traffic_lights` (TL), :mod:`.progress` (EP), :mod:`.ttc`
 (TTC), :mod:`.lane_keeping` (LK), :mod:`.comfort` (HC, EC) on the geometry of :mod:`.geometry` -- applies the
-human filter and combines them in :mod:`.epdms`. Thresholds live in :class:`MetricConfig`.
+human filter and combines them in :mod:`.epdms`. Thresholds live in :class:`MetricConfig`. The forecast is one
+future shared by every plan or one future per plan (plan r scored against future r; :mod:`editwm_env.forecast.base`,
+the only forecast module imported here: scoring given arrays needs no highway-env).
 
 Where this proxy departs from NAVSIM v2, and why:
 
@@ -39,7 +41,7 @@ from editwm_env.metrics.epdms import (
     multiplier_product,
     weighted_mean,
 )
-from editwm_env.metrics.score import PlanScores, RowDetails, score_plans
+from editwm_env.metrics.score import PlanScores, RowDetails, ScoringInputs, score_plans
 
 __all__ = [
     "METRIC_VERSION",
@@ -56,4 +58,5 @@ __all__ = [
     "score_plans",
     "PlanScores",
     "RowDetails",
+    "ScoringInputs",
 ]

@@ -13,7 +13,7 @@ import time
 import numpy as np
 from highway_env.road.road import RoadNetwork
 
-from editwm_env.forecast import Forecast
+from editwm_env.forecast.base import Forecast
 from editwm_env.metrics.score import score_plans
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.tracker import DENSE_STEPS, SIM_DT

@@ -3,9 +3,10 @@
     python -m editwm_env.metrics.golden            # exit 1 on any difference
     python -m editwm_env.metrics.golden --regenerate   # only after an intended metric change (bump METRIC_VERSION)
 
-The scenes (``golden_scenes.npz`` beside this file) are decision points recorded from the environments --
-candidates, ego state and history, the forecast, the previous plan and the road network (highway-env's lane
-configs, as JSON) -- together with the scores that ``score_plans`` gave when they were recorded. Scoring is a pure
+The scenes (``golden_scenes.npz`` beside this file) are decision points recorded from the environments through
+their public ``EditWMEnv.scoring_inputs()`` -- candidates, ego state and history, the (shared) forecast, the
+previous plan and the road network (highway-env's lane configs, as JSON) -- together with the scores that
+``score_plans`` gave when they were recorded. Scoring is a pure
 function of those inputs, so any difference means a metric rule, the tracker or a dependency (numpy, highway-env's
 lane geometry) changed the numbers: the day a dependency upgrade moves a score, this fails loudly.
 """
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from editwm_env.forecast import Forecast
+from editwm_env.forecast.base import Forecast
 from editwm_env.metrics.config import METRIC_VERSION
 from editwm_env.metrics.score import score_plans
 from editwm_env.core.roadmap import RoadMap
@@ -94,9 +95,10 @@ def regenerate(path: Path = GOLDEN_PATH) -> None:
         obs, info = env.reset(seed=seed)
         for _ in range(drive):
             obs, *_, info = env.step(info["expert_plan"])
-        inputs = dict(plans_ego=obs["candidates"].astype(np.float64), ego_state=info["ego_state_world"],
-                      history=env._history_array(), forecast=env._forecast, prev_states=env._prev_states)
-        out = score_plans(roadmap=env.roadmap, **inputs)
+        scene = env.scoring_inputs()
+        inputs = dict(plans_ego=scene.plans_ego, ego_state=scene.ego_state, history=scene.history,
+                      forecast=scene.forecast, prev_states=scene.prev_states)
+        out = score_plans(roadmap=scene.roadmap, **inputs)
         p = f"{i}/"
         arrays[p + "name"] = np.array(f"{env_id.split('/')[1]} seed {seed} step {drive}")
         for k in ("plans_ego", "ego_state", "history"):

@@ -4,15 +4,19 @@ Every row (candidates, then the expert, then extras) is densified and simulated 
 ego's current state, then scored on its 41 simulated states against the forecast and the map. The score of a row
 depends only on (its plan, forecast, map, history, previous plan) -- except EP, whose normaliser is the best
 admissible progress among the candidates and the expert (NAVSIM's pool normalisation).
+
+The forecast is shared by every row or holds one future per row (:mod:`editwm_env.forecast.base`): then row r --
+in the order candidates, expert, extras -- is scored against future r, and R identical futures score exactly like
+the shared one.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-from editwm_env.forecast import Forecast
+from editwm_env.forecast.base import Forecast
 from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics.collision import no_at_fault_collision
 from editwm_env.metrics.comfort import extended_comfort, history_comfort
@@ -28,7 +32,8 @@ from editwm_env.metrics.ttc import time_to_collision
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_STEPS, TrackerConfig, densify_plan, rollout
 
-__all__ = ["RowDetails", "PlanScores", "score_plans", "simulate_plans", "current_accel", "raw_components"]
+__all__ = ["RowDetails", "PlanScores", "ScoringInputs", "score_plans", "simulate_plans", "current_accel",
+           "raw_components"]
 
 _NC = len(COMPONENTS)
 
@@ -209,7 +214,9 @@ def score_plans(
         plans_ego: (K, 8, 3) candidate poses (x, y, heading) at 0.5 .. 4 s in the ego frame at t (x forward, y left).
         ego_state: (4,) current world state (x, y, heading, speed).
         history: (16, 4) world states at t - 1.5 .. t, 0.1 s apart; the last row is ``ego_state``.
-        forecast: other objects' boxes at t .. t + 4 s and the expert's states (its plan is scored like the rest).
+        forecast: other objects' boxes at t .. t + 4 s and the expert's states (its plan is scored like the rest);
+            shared by every row, or per plan with K + 1 + E futures (candidates, expert, extras: row r against
+            future r).
         roadmap: lane geometry of the scene.
         cfg: metric thresholds; tracker_cfg: the tracker that simulates every plan.
         prev_states: (41, 4) simulated states of the plan executed at the previous decision (0.5 s ago), or None.
@@ -235,6 +242,11 @@ def score_plans(
         prev_states = _array(prev_states, "prev_states", (DENSE_STEPS, 4), "the previous decision's simulated states")
     expert_world = _array(forecast.expert_plan_world(), "forecast.expert_plan_world()", (PLAN_STEPS, 3), "world poses")
     K, E = plans_ego.shape[0], extra.shape[0]
+    if forecast.per_plan and forecast.num_plans != K + 1 + E:
+        raise ValueError(
+            f"a per-plan forecast needs one future per scored row, in the order candidates, expert, extras: "
+            f"{K} + 1 + {E} = {K + 1 + E}, got {forecast.num_plans} futures"
+        )
 
     # -- all rows: candidates, expert, extras -> world -> one vectorised simulation
     to_world = lambda p: pose_ego_to_world(p, ego_state[:2], ego_state[2])  # noqa: E731
@@ -266,3 +278,39 @@ def score_plans(
         progress_normaliser=best,
         details=RowDetails(**det),
     )
+
+@dataclass(frozen=True)
+class ScoringInputs:
+    """What one decision's candidates are scored with: :func:`score_plans`' arguments as one value (the env's
+    ``EditWMEnv.scoring_inputs()``; the golden scenes store them).
+
+    plans_ego: (K, 8, 3) candidates in the ego frame (x fwd, y left, heading CCW) at 0.5 .. 4 s [m, m, rad].
+    ego_state: (4,) world (x, y, heading, speed); history: (16, 4) world states at t - 1.5 .. t, the last = ego_state.
+    forecast: the other road users' futures (shared or per plan) and the expert's states.
+    prev_states: (41, 4) simulated states of the plan executed 0.5 s ago, or None (the first decision).
+    """
+
+    plans_ego: np.ndarray
+    ego_state: np.ndarray
+    history: np.ndarray
+    forecast: Forecast
+    roadmap: RoadMap
+    prev_states: np.ndarray | None
+    cfg: MetricConfig = MetricConfig()
+    tracker_cfg: TrackerConfig = TrackerConfig()
+
+    def __post_init__(self) -> None:
+        for name, want in (("plans_ego", (None, PLAN_STEPS, 3)), ("ego_state", (4,)), ("history", (None, 4))):
+            shape = np.shape(getattr(self, name))
+            if len(shape) != len(want) or any(w is not None and w != n for w, n in zip(want, shape)):
+                raise ValueError(f"ScoringInputs.{name} must have shape {want} (None: any), got {shape}")
+        if not isinstance(self.forecast, Forecast):
+            raise TypeError(f"ScoringInputs.forecast must be a Forecast, got {type(self.forecast).__name__}")
+
+    def kwargs(self) -> dict:
+        """The keyword arguments of :func:`score_plans`."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def score(self, extra_plans_ego: np.ndarray | None = None) -> PlanScores:
+        """:func:`score_plans` of these inputs (and ``extra_plans_ego (E, 8, 3)``)."""
+        return score_plans(**self.kwargs(), extra_plans_ego=extra_plans_ego)

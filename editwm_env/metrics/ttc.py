@@ -6,6 +6,7 @@ slower than 0.005 m/s are skipped, and for every (plan, vehicle) only the first 
 order, is classified: it is at fault -- TTC = 0 -- if the vehicle centre is within 30 deg of the ego heading, or
 if the ego straddles lanes (or is off-road) and the vehicle is not behind (bearing <= 150 deg); otherwise the
 vehicle is ignored from then on. Vehicles touched without fault by NC are ignored from their contact state on.
+Against a per-plan forecast plan k is projected against the vehicles of future k only.
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from editwm_env.forecast import Forecast
-from editwm_env.metrics.collision import STATIC
+from editwm_env.forecast.base import Forecast
+from editwm_env.metrics.collision import STATIC, object_overlaps
 from editwm_env.metrics.config import MetricConfig
-from editwm_env.metrics.geometry import EgoAreas, first_per_pair, first_per_row, overlap_triples, relative_bearing
+from editwm_env.metrics.geometry import EgoAreas, first_per_pair, first_per_row, relative_bearing
 
 __all__ = ["TTCResult", "time_to_collision"]
 
@@ -47,7 +48,8 @@ def time_to_collision(
 
     Args:
         states: (K, T, 4) simulated ego states, T = 41 at the forecast's times.
-        forecast: other objects at the same times; only vehicles (kind 0) count.
+        forecast: other objects at the same times, shared or K futures (plan k against future k); only vehicles
+            (kind 0) count.
         areas: ego areas of the same states, fields (K, T).
         ignore_from: (K, M) first state from which each object is ignored (NC's not-at-fault contacts; T = never).
         cfg: thresholds; ``ttc_steps`` (0, 3, 6, 9) and ``ttc_num_states`` (32).
@@ -74,16 +76,10 @@ def time_to_collision(
     ego_h = np.repeat(ego[..., 2], H, axis=1)  # (K, S * H)
     t_obj = (np.arange(S)[:, None] + steps[None, :]).reshape(-1)  # (S * H,) object time of each slot
     vehicles = np.broadcast_to(forecast.kind != STATIC, (S * H, M))
-    k, n, m = overlap_triples(
-        ego_xy,
-        ego_h,
-        cfg.ego_length,
-        cfg.ego_width,
-        forecast.xy[t_obj],
-        forecast.heading[t_obj],
-        forecast.length,
-        forecast.width,
-        active=vehicles,
+    obj_xy = forecast.xy[..., t_obj, :, :]  # (S * H, M, 2), or (K, S * H, M, 2) per plan
+    obj_h = forecast.heading[..., t_obj, :]  # (S * H, M), or (K, S * H, M)
+    k, n, m = object_overlaps(
+        ego_xy, ego_h, obj_xy, obj_h, forecast, cfg, active=vehicles
     )  # every projected overlap (plan, slot, vehicle)
     i = n // H
     moving = ego[..., 3] >= cfg.ttc_stopped_speed_threshold  # (K, S)
@@ -92,7 +88,8 @@ def time_to_collision(
         return TTCResult(score, time_index, horizon)
     kk, nn, mm = first_per_pair(k[valid], n[valid], m[valid])  # (Q,) first valid overlap per (plan, vehicle)
     ii = nn // H  # (Q,) state of that slot
-    bearing = relative_bearing(states[kk, ii, :2], states[kk, ii, 2], forecast.xy[t_obj[nn], mm])  # (Q,) [deg]
+    obj_at = forecast.objects_at(kk, t_obj[nn], mm)[0]  # (Q, 2)
+    bearing = relative_bearing(states[kk, ii, :2], states[kk, ii, 2], obj_at)  # (Q,) [deg]
     at_fault = (bearing < cfg.ahead_angle) | (areas.straddling[kk, ii] & ~(bearing > cfg.behind_angle))
     score[kk[at_fault]] = 0.0
     if at_fault.any():
