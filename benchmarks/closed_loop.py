@@ -48,6 +48,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -59,9 +60,10 @@ from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_config, parse_list
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.config import to_dict
+from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
 from editwm_env.scenarios import ENV_ID_BY_NAME, scenario_names
@@ -321,10 +323,11 @@ def print_table(summary: list[dict]) -> None:
         print(f"{s['scenario']:9s} {s['agent']:18s} {s['episodes']:>3d} {s['failed']:>4d} " + " ".join(cells))
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _restored(row: dict) -> dict:
+    """A row read back from episodes.jsonl: the files write a non-finite number as null (editwm_env.io), so null
+    becomes the float it was: +inf for ``min_ttc`` (no vehicle ever closing in), NaN elsewhere (e.g.
+    ``collision_time`` of an episode without a collision). Older logs' NaN tokens are read as they are."""
+    return {k: (math.inf if k == "min_ttc" else math.nan) if v is None else v for k, v in row.items()}
 
 
 def _check_agents(agents: list[str], overrides: dict, args: Args) -> dict:
@@ -346,16 +349,13 @@ def _check_agents(agents: list[str], overrides: dict, args: Args) -> dict:
 
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
-    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    agents = parse_list(args.agents, "--agents")
+    scenarios = parse_list(args.scenarios, "--scenarios", choices=list(SCENARIO_IDS), item="scenario")
     for a in agents:
         try:
             agent_spec(a)
         except AgentError as e:
             raise SystemExit(str(e)) from e
-    for s in scenarios:
-        if s not in SCENARIO_IDS:
-            raise SystemExit(f"unknown scenario {s!r}; available: {', '.join(SCENARIO_IDS)}")
     if args.num_seeds < 1:
         raise SystemExit("--num-seeds must be >= 1")
     if args.workers < 1:
@@ -367,10 +367,7 @@ def main(argv=None) -> list[dict]:
     if args.backend == "ray":
         _import_ray()  # a clear error before any work when Ray is missing
     check_run_args(args.seed_start, args.max_failure_rate, args.out)
-    try:
-        overrides = json.loads(args.config)
-    except json.JSONDecodeError as e:
-        raise SystemExit(f"--config must be a JSON object: {e}") from e
+    overrides = parse_config(args.config)
     agent_kwargs = _check_agents(agents, overrides, args)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
     run_agents = agents if "expert" in agents else ["expert", *agents]
@@ -384,7 +381,7 @@ def main(argv=None) -> list[dict]:
     if args.fresh:
         for moved in move_aside(out):
             print(f"--fresh: kept the previous results as {moved}")
-    for r in read_rows(log):
+    for r in map(_restored, read_rows(log)):
         key = (r["scenario"], r["agent"], r["seed"])
         # reused only if made with the same setup (resume key); failed episodes are run again
         if setups.get(key[:2]) == r.get("setup") and not r.get("failed"):
@@ -423,7 +420,7 @@ def _write_rows(log: Path, results, written: set, done: dict, setups: dict, conf
             row.update(config=config_key, metric_version=METRIC_VERSION, setup=setups[key[:2]])
             row.update(agent_spec(row["agent"]).select(agent_kwargs))  # e.g. checkpoints, bf16: the resume key
             done[key] = row
-            fh.write(json.dumps(row) + "\n")
+            fh.write(dumps(row) + "\n")  # standard JSON: non-finite numbers as null
             fh.flush()
             bar.set_postfix(agent=row["agent"], scenario=row["scenario"],
                             EPDMS="FAILED" if row.get("failed") else f"{row['EPDMS']:.3f}")
@@ -450,12 +447,12 @@ def _summarise_run(args: Args, agents: list[str], scenarios: list[str], seeds: l
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, out / "episodes.csv")
-    _write_atomic(out / "episodes.json", json.dumps(rows, indent=1))
+    write_json(out / "episodes.json", rows, indent=1)
     record = provenance(config={"overrides": overrides, "resolved": versions["resolved"],
                                 "args": dataclasses.asdict(args)}, seeds=seeds)
     resume = {"source_version": versions["source_version"], "reused": len(reused), "ran": len(jobs) - len(reused),
               "reused_rows": [list(k) for k in reused]}
-    _write_atomic(out / "summary.json", json.dumps({**record, "resume": resume, "summary": summary}, indent=1))
+    write_json(out / "summary.json", {**record, "resume": resume, "summary": summary}, indent=1)
     print_table(summary)
     print(f"\nrows: {out / 'episodes.csv'}  summary: {out / 'summary.json'}")
     if failed:
