@@ -166,14 +166,14 @@ def test_nan_labels_are_masked_and_nan_losses_raise(tmp_path):
 def test_bad_inputs_say_what_to_fix(tmp_path):
     with pytest.raises(ValueError, match=r"width d = 32"):
         train(tiny_args(tmp_path), SyntheticScenes(16, 0, d=16), VAL)
-    with pytest.raises(FileNotFoundError, match="train_encoder"):
+    with pytest.raises(FileNotFoundError, match=r"agents\.train\.encoder"):
         main(["nofuture", "--features", str(tmp_path / "nowhere"), "--out", str(tmp_path)])
 
 
 # ------------------------------------------------------------------------------------------------ stage 4
 def test_stage4_needs_the_pretrained_scorer_and_names_the_command(tmp_path):
     tiny_world_model(tmp_path / "wm.safetensors")
-    with pytest.raises(FileNotFoundError, match=r"python -m agents\.train_scorer nofuture"):
+    with pytest.raises(FileNotFoundError, match=r"python -m agents\.train\.scorer nofuture"):
         train(tiny_args(tmp_path, "normal"), FIT, VAL)
 
 
