@@ -180,6 +180,7 @@ class EditWMEnv(gym.Env):
             raise RuntimeError("the episode has ended (terminated or truncated); call reset()")
         plan, row = self._resolve(action)
         executed = self._score_executed(plan, row)
+        self._expert_driven = self._expert_driven and self._is_expert_plan(plan)
         self._prev_states = executed["states"]
         self._chosen_plan = plan
         collision = self._simulate(plan)
@@ -234,6 +235,7 @@ class EditWMEnv(gym.Env):
         self._candidates = None
         self._scores = None
         self._realised = None
+        self._expert_driven = True  # every plan executed since reset was the expert's (the warm-up is)
 
     def _record_state(self) -> None:
         self._history.append(ego_state_of(self._ego))
@@ -263,6 +265,7 @@ class EditWMEnv(gym.Env):
             plans_ego=self._candidates.astype(np.float64), ego_state=ego_state_of(self._ego),
             history=self._history_array(), forecast=self._forecast, roadmap=self.roadmap,
             prev_states=self._prev_states, cfg=self.metric_config, tracker_cfg=self.config.tracker,
+            apply_human_filter=self._human_filter_applies(),
         )
 
     @property
@@ -288,8 +291,19 @@ class EditWMEnv(gym.Env):
         return score_plans(
             self._candidates, ego_state_of(self._ego), self._history_array(), forecast, self.roadmap,
             cfg=self.metric_config, tracker_cfg=self.config.tracker, prev_states=self._prev_states,
-            extra_plans_ego=extra,
+            extra_plans_ego=extra, apply_human_filter=self._human_filter_applies(),
         )
+
+    def _human_filter_applies(self) -> bool:
+        """The human filter rule (``config.human_filter``) at this decision: 'expert_states' filters only while
+        the ego's state is the expert's own (:meth:`_is_expert_plan` held for every executed plan since reset)."""
+        mode = self.config.human_filter
+        return mode == "always" or (mode == "expert_states" and self._expert_driven)
+
+    def _is_expert_plan(self, plan: np.ndarray) -> bool:
+        """Whether an executed (8, 3) ego-frame plan is this decision's expert plan, to 0.1 mm / 0.1 mrad (the
+        float32 rounding of ``info["expert_plan"]``, which is what the expert agent and data collection play)."""
+        return bool(np.allclose(plan, self._expert.plan_ego(), rtol=0.0, atol=1e-4))
 
     def _score_executed(self, plan: np.ndarray, row: int | None) -> dict:
         if row is not None:
@@ -333,8 +347,9 @@ class EditWMEnv(gym.Env):
         collision = None
         # the command in force, exactly as the metrics' rollout sees it (jerk limiting continues from it)
         accel = np.array([current_accel(self._history_array(), SIM_DT)])
+        boxes = boxes_from_road(road, exclude=ego)  # highway-env's crash rule looks one sub-step back
         for k in range(SUBSTEPS):
-            prev = ego_state_of(ego)
+            prev, prev_boxes = ego_state_of(ego), boxes
             accel, d = control(self.config.tracker, prev[None], ref, k, prev_accel=accel)
             ego.act({"acceleration": float(accel[0]), "steering": float(d[0])})
             road.act()
@@ -344,9 +359,10 @@ class EditWMEnv(gym.Env):
             self._record_state()
             now = ego_state_of(ego)
             states.append(now)
-            outcomes.append(substep_outcome(prev, now, boxes_from_road(road, exclude=ego), self.roadmap))
+            boxes = boxes_from_road(road, exclude=ego)
+            outcomes.append(substep_outcome(prev, now, boxes, self.roadmap))
             if ego.crashed:
-                collision = self._collision_record(k)
+                collision = self._collision_record(k, prev, prev_boxes)
                 break
         self._realised = {
             "states": np.array(states),
@@ -357,11 +373,13 @@ class EditWMEnv(gym.Env):
         }
         return collision
 
-    def _collision_record(self, substep: int) -> dict:
-        """Who the ego hit in the real world, and whether it was at fault (NAVSIM's rules, on the actual state)."""
+    def _collision_record(self, substep: int, prev: np.ndarray, prev_boxes) -> dict:
+        """Who the ego hit in the real world, and whether it was at fault (NAVSIM's rules, on the actual state;
+        ``prev`` / ``prev_boxes``: the sub-step before, where highway-env's crash look-ahead may have fired)."""
         ego = self._ego
         boxes = boxes_from_road(self.world.road, exclude=ego)
-        at_fault, other = classify_collision(ego_state_of(ego), boxes, self.roadmap, self.metric_config)
+        at_fault, other = classify_collision(ego_state_of(ego), boxes, self.roadmap, self.metric_config,
+                                             prev=(prev, prev_boxes))
         return {"time": self._t * 0.5 + (substep + 1) * SIM_DT, "at_fault": bool(at_fault), "object": other}
 
     def _history_array(self) -> np.ndarray:
@@ -402,6 +420,8 @@ class EditWMEnv(gym.Env):
             "ego_state_world": ego_state_of(self._ego),
             "speed": float(self._ego.speed),
             "lane_index": self._lane_index,
+            "expert_driven": self._expert_driven,  # every plan executed since reset was the expert plan
+            "human_filter_applied": self._human_filter_applies(),  # in this decision's scores (config.human_filter)
         }
         if self.config.privileged_info:
             info["candidate_scores"] = s.filtered.astype(np.float32)

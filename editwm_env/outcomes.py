@@ -78,19 +78,38 @@ def substep_outcome(prev: np.ndarray, ego: np.ndarray, boxes: Boxes, roadmap: Ro
 
 
 def classify_collision(ego: np.ndarray, boxes: Boxes, roadmap: RoadMap, cfg: MetricConfig = MetricConfig(),
-                       window: float = 0.1) -> tuple[bool, int]:
-    """Was a real (highway-env) collision the ego's fault? NC's rules (nuPlan's classification) applied to the
-    actual state: highway-env reports a crash when two boxes will touch within the next sub-step, so ego and
-    objects are extrapolated at constant velocity over ``window`` [s] and the first contact is classified.
+                       window: float = 0.1, prev: tuple[np.ndarray, Boxes] | None = None) -> tuple[bool, int]:
+    """Was a real (highway-env) collision the ego's fault? NC's rules (nuPlan's classification, and NC's contact
+    rule ``cfg.contact_rule``) applied to the actual state: ego and objects are extrapolated at constant velocity
+    over ``window`` [s] and the first contact is classified.
+
+    highway-env reports a crash when two boxes overlap, or -- one sub-step later -- when its look-ahead found at
+    the previous sub-step that they *will* intersect within 0.1 s (it then pushes them apart). Under the
+    'highway_env' contact rule that previous state, ``prev``, is classified first, since that is where the
+    simulator's own test fired.
 
     Args:
         ego: (4,) world state at the crash; boxes: the other road users then.
+        prev: optional (ego state (4,), boxes) one sub-step (0.1 s) before the crash.
 
     Returns:
         (at_fault, index of the object in ``boxes``; -1 when no contact is found, which counts as at fault).
     """
+    looks = [(ego, boxes)]
+    if prev is not None and cfg.contact_rule == "highway_env":
+        looks.insert(0, prev)
+    for state, objects in looks:
+        found = _first_contact(np.asarray(state, dtype=np.float64), objects, roadmap, cfg, window)
+        if found is not None:
+            return found
+    return True, -1
+
+
+def _first_contact(ego: np.ndarray, boxes: Boxes, roadmap: RoadMap, cfg: MetricConfig,
+                   window: float) -> tuple[bool, int] | None:
+    """(at_fault, object) of the first contact within ``window`` [s] of ``ego (4,)`` at constant velocity, or None."""
     if len(boxes) == 0:
-        return True, -1
+        return None
     T = 41
     tau = np.linspace(0.0, window, T)  # (T,)
     ego_dir = np.array([np.cos(ego[2]), np.sin(ego[2])])
@@ -108,4 +127,4 @@ def classify_collision(ego: np.ndarray, boxes: Boxes, roadmap: RoadMap, cfg: Met
     touched = np.flatnonzero(result.ignore_from[0] < T)
     if touched.size:  # a contact, not at fault (stopped ego, hit from behind, lateral hit inside the lane)
         return False, int(touched[0])
-    return True, -1
+    return None

@@ -161,6 +161,19 @@ def convex_overlap(p: list, q: list) -> bool:
     return True
 
 
+def swept_overlap(p: list, q: list, disp: tuple[float, float]) -> bool:
+    """highway-env's "will intersect" test (``utils.are_polygons_intersecting``) of convex polygons ``p``, ``q``
+    with ``disp`` = p's displacement minus q's: on every edge normal of p and q, p's projection stretched by the
+    displacement's projection meets q's. Touching counts."""
+    for ax, ay in _axes(p) + _axes(q):
+        pp = [x * ax + y * ay for x, y in p]
+        qq = [x * ax + y * ay for x, y in q]
+        d = disp[0] * ax + disp[1] * ay
+        if max(pp) + max(d, 0.0) < min(qq) or max(qq) < min(pp) + min(d, 0.0):
+            return False
+    return True
+
+
 def _lanes(network: RoadNetwork) -> list:
     return [lane for tos in network.graph.values() for ids in tos.values() for lane in ids]
 
@@ -234,8 +247,17 @@ def reference_row(
                 continue
             ox, oy = forecast.xy[t, m]
             obj = _corners(ox, oy, forecast.heading[t, m], forecast.length[m], forecast.width[m])
-            if not convex_overlap(corners[t], obj):
-                continue
+            if cfg.contact_rule == "highway_env":  # highway-env's pre-check, then its swept test over 0.1 s
+                om, vm = forecast.heading[t, m], forecast.speed[t, m]
+                disp = ((v * math.cos(h) - vm * math.cos(om)) * cfg.dt, (v * math.sin(h) - vm * math.sin(om)) * cfg.dt)
+                reach = math.hypot(L, W) / 2 + math.hypot(forecast.length[m], forecast.width[m]) / 2 + v * cfg.dt
+                touches = lambda a, b: swept_overlap(a, b, disp)  # noqa: E731
+                if math.hypot(ox - x, oy - y) > reach + 1e-6 or not touches(corners[t], obj):
+                    continue
+            else:
+                touches = convex_overlap
+                if not touches(corners[t], obj):
+                    continue
             static = forecast.kind[m] == 1
             front = [corners[t][0], corners[t][1]]
             if v <= cfg.stopped_speed_threshold:
@@ -244,7 +266,7 @@ def reference_row(
                 fault = True
             elif _bearing(x, y, h, ox, oy) > cfg.behind_angle:
                 fault = False
-            elif convex_overlap(front, obj):
+            elif touches(front, obj):
                 fault = True
             else:
                 fault = straddling[t]

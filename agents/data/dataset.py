@@ -43,7 +43,7 @@ from agents.data.collect import file_sha256
 from agents.data.integrity import confined
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
-           "verify_shards", "verify_collection", "SCENE_KEYS"]
+           "verify_shards", "verify_collection", "check_metric_version", "SCENE_KEYS"]
 
 SCENE_KEYS = ("ego", "expert_future", "candidates", "labels", "labels_raw", "epdms", "expert_epdms")
 SPLITS = ("fit", "val", "test")
@@ -155,6 +155,24 @@ class _Shards:
             raise ShardError(f"{self.paths[i]}: unreadable metadata ({e})") from e
 
 
+def check_metric_version(root: str | os.PathLike) -> None:
+    """Refuse a collection whose labels were scored under another metric version than the code's
+    (``editwm_env.metrics.METRIC_VERSION``): a scorer trained on them would learn the old rules. Raises
+    :class:`ShardError` saying how to recollect."""
+    from editwm_env.metrics import METRIC_VERSION
+
+    manifest = read_manifest(root)
+    found = manifest.get("metric_version")
+    if found != METRIC_VERSION:
+        args = manifest.get("args", {})
+        config = f" --config '{json.dumps(args['config'])}'" if args.get("config") else ""
+        raise ShardError(
+            f"{Path(root) / 'manifest.json'}: its labels were scored with metric version {found!r}, this code scores "
+            f"with {METRIC_VERSION!r}; recollect into a new directory with the same settings, e.g. `python -m "
+            f"agents.data.collect --preset {args.get('preset', '<preset>')}{config} --out {root}-{METRIC_VERSION}`, "
+            "and train on that")
+
+
 class SceneDataset(Dataset):
     """Labelled scenes of one split (see the module docstring for the item's keys and shapes).
 
@@ -170,6 +188,7 @@ class SceneDataset(Dataset):
     def __init__(self, root: str | os.PathLike, split: str, features: str | os.PathLike | None = None,
                  load_images: bool = True, verify: bool = False):
         self.root, self.split, self.load_images = Path(root), split, load_images
+        check_metric_version(root)
         if verify:
             verify_shards(root, split)
         self.entries = split_shards(root, split)

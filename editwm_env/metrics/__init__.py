@@ -27,6 +27,13 @@ Where this proxy departs from NAVSIM v2, and why:
   (our states have no acceleration), lateral acceleration is speed x yaw rate, and the acceleration smoothing
   window is 7 instead of nuPlan's 8 (odd windows keep the filter centred). No rounding to 8 decimals.
 * **TL** is always 1: highway-env has no traffic lights.
+* **Contact rule.** :attr:`MetricConfig.contact_rule` 'highway_env' counts, besides box overlap at the 10 Hz states
+  (NAVSIM), highway-env's own crash criterion: boxes that will intersect within the next 0.1 s at constant
+  velocity, tested on the four box axes (:mod:`.collision`), so that NC = 1 means no simulator crash against the
+  forecast.
+* **Human filter rule.** :func:`score_plans` filters only when told the ego's state is the expert's own
+  (``apply_human_filter``; NAVSIM filters original log frames only); the env decides per decision from
+  ``EnvConfig.human_filter``.
 """
 
 from editwm_env.metrics.config import METRIC_VERSION, MetricConfig

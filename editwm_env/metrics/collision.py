@@ -11,6 +11,13 @@ the plan's ignore list, and an at-fault contact already sets the score), in nuPl
 
 An at-fault contact scores 0 with a vehicle and 0.5 with a static object; NC is the minimum over objects.
 
+What counts as a contact is :attr:`MetricConfig.contact_rule`: ``"overlap"``, the boxes overlap at a 10 Hz state
+(NAVSIM), or ``"highway_env"``, the simulator's own crash rule -- at a state, the boxes *will* intersect within the
+next 0.1 s at constant velocity (``RoadObject.handle_collisions`` / ``utils.are_polygons_intersecting``, see
+:func:`~editwm_env.metrics.geometry.boxes_overlap`), which also holds wherever they overlap. Under the second rule a
+plan with NC = 1 is one highway-env would not call a crash against the forecast; the front-edge test of rule 4 is
+swept the same way.
+
 Against a per-plan forecast (one future per plan, see :mod:`editwm_env.forecast.base`) plan k meets the objects of
 future k only; against a shared one every plan meets the same objects.
 """
@@ -29,11 +36,10 @@ from editwm_env.metrics.geometry import (
     first_per_pair,
     first_per_row,
     overlap_triples,
-    pairwise_overlaps,
     relative_bearing,
 )
 
-__all__ = ["CollisionResult", "contacts", "object_overlaps", "no_at_fault_collision"]
+__all__ = ["CollisionResult", "contacts", "contact_sweeps", "object_overlaps", "no_at_fault_collision"]
 
 STATIC = 1  # Forecast.kind of a static obstacle
 
@@ -63,6 +69,8 @@ def object_overlaps(
     forecast: Forecast,
     cfg: MetricConfig,
     active: np.ndarray | None = None,
+    ego_sweep: np.ndarray | None = None,
+    obj_sweep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`~editwm_env.metrics.geometry.overlap_triples` of K ego boxes against the forecast's objects, shared
     or per plan.
@@ -72,6 +80,8 @@ def object_overlaps(
         obj_xy: the objects at the same slots, (N, M, 2) shared or (K, N, M, 2) per plan; obj_heading: (N, M) or
             (K, N, M). Sizes from ``forecast`` (M,).
         active: optional (N, M) bool; objects outside it are never reported.
+        ego_sweep, obj_sweep: optional displacements over highway-env's look-ahead, laid out like ``ego_xy`` and
+            ``obj_xy`` (:func:`contact_sweeps`): then a triple is a contact under highway-env's crash rule.
 
     Returns:
         k, n, m: (Q,) indices of the overlapping (plan, slot, object) triples, in no particular order.
@@ -79,7 +89,7 @@ def object_overlaps(
     size = (cfg.ego_length, cfg.ego_width)
     if obj_heading.ndim == 2:
         return overlap_triples(ego_xy, ego_heading, *size, obj_xy, obj_heading, forecast.length, forecast.width,
-                               active=active)
+                               active=active, ego_sweep=ego_sweep, obj_sweep=obj_sweep)
     K, N = ego_heading.shape
     M = forecast.num_objects
     if obj_heading.shape != (K, N, M):
@@ -87,27 +97,38 @@ def object_overlaps(
                          f"{obj_heading.shape} (expected ({K}, {N}, {M}))")
     # every (plan, slot) becomes a slot of its own, holding that plan's objects
     act = None if active is None else np.broadcast_to(active, (K, N, M)).reshape(K * N, M)
+    sweeps = {} if ego_sweep is None else dict(ego_sweep=ego_sweep.reshape(1, K * N, 2),
+                                               obj_sweep=obj_sweep.reshape(K * N, M, 2))
     _, n, m = overlap_triples(ego_xy.reshape(1, K * N, 2), ego_heading.reshape(1, K * N), *size,
                               obj_xy.reshape(K * N, M, 2), obj_heading.reshape(K * N, M), forecast.length,
-                              forecast.width, active=act)
+                              forecast.width, active=act, **sweeps)
     return n // N, n % N, m
 
 
+def contact_sweeps(states: np.ndarray, forecast: Forecast, cfg: MetricConfig) -> tuple:
+    """The displacements of highway-env's crash look-ahead when ``cfg.contact_rule == "highway_env"``, else
+    ``(None, None)``: every box moved at its velocity (speed along heading, as highway-env's ``velocity``) for
+    one sub-step ``cfg.dt`` = 0.1 s (the ``dt`` of highway-env's ``Road.step``).
+
+    Args:
+        states: (K, T, 4) ego states; forecast: objects at the same T states, shared or per plan.
+
+    Returns:
+        ego (K, T, 2) and objects (T, M, 2) -- or (K, T, M, 2) per plan -- displacements [m].
+    """
+    if cfg.contact_rule != "highway_env":
+        return None, None
+    ego = (cfg.dt * states[..., 3])[..., None] * np.stack([np.cos(states[..., 2]), np.sin(states[..., 2])], -1)
+    obj = (cfg.dt * forecast.speed)[..., None] * np.stack([np.cos(forecast.heading), np.sin(forecast.heading)], -1)
+    return ego, obj
+
+
 def contacts(states: np.ndarray, forecast: Forecast, cfg: MetricConfig) -> np.ndarray:
-    """Ego box vs every object box at the same time. ``states (K, T, 4)`` with T = 41 -> ``(K, T, M)`` bool."""
-    if not forecast.per_plan:
-        return pairwise_overlaps(
-            states[..., :2],
-            states[..., 2],
-            cfg.ego_length,
-            cfg.ego_width,
-            forecast.xy,
-            forecast.heading,
-            forecast.length,
-            forecast.width,
-        )
+    """Contacts of every plan with every object under ``cfg.contact_rule``, before any classification.
+    ``states (K, T, 4)`` with T = 41 -> ``(K, T, M)`` bool."""
     out = np.zeros(states.shape[:2] + (forecast.num_objects,), dtype=bool)
-    out[object_overlaps(states[..., :2], states[..., 2], forecast.xy, forecast.heading, forecast, cfg)] = True
+    out[object_overlaps(states[..., :2], states[..., 2], forecast.xy, forecast.heading, forecast, cfg,
+                        None, *contact_sweeps(states, forecast, cfg))] = True
     return out
 
 
@@ -131,8 +152,9 @@ def no_at_fault_collision(
     time_index = np.full(K, -1)
     object_index = np.full(K, -1)
     ignore_from = np.full((K, M), T)
+    ego_sweep, obj_sweep = contact_sweeps(states, forecast, cfg)
     k, t, m = object_overlaps(
-        states[..., :2], states[..., 2], forecast.xy, forecast.heading, forecast, cfg
+        states[..., :2], states[..., 2], forecast.xy, forecast.heading, forecast, cfg, None, ego_sweep, obj_sweep
     )  # every contact (plan, state, object)
     if k.size == 0:
         return CollisionResult(score, time_index, object_index, ignore_from)
@@ -145,8 +167,12 @@ def no_at_fault_collision(
     obj_stopped = static | (obj_v <= cfg.stopped_speed_threshold)
     behind = relative_bearing(ego[:, :2], ego[:, 2], obj_xy) > cfg.behind_angle
     front_centre = ego[:, :2] + (cfg.ego_length / 2) * np.stack([np.cos(ego[:, 2]), np.sin(ego[:, 2])], axis=-1)
+    sweep = None  # the front edge's displacement relative to the object's over the look-ahead (highway-env rule)
+    if ego_sweep is not None:
+        sweep = ego_sweep[kk, tt] - (cfg.dt * obj_v)[:, None] * np.stack([np.cos(obj_h), np.sin(obj_h)], axis=-1)
     front = boxes_overlap(
-        obj_xy - front_centre, ego[:, 2], 0.0, cfg.ego_width / 2, obj_h, forecast.length[mm] / 2, forecast.width[mm] / 2
+        obj_xy - front_centre, ego[:, 2], 0.0, cfg.ego_width / 2, obj_h, forecast.length[mm] / 2,
+        forecast.width[mm] / 2, sweep=sweep,
     )
     lateral_fault = areas.straddling[kk, tt]
     at_fault = ~ego_stopped & (obj_stopped | (~behind & (front | lateral_fault)))  # (Q,)

@@ -43,6 +43,11 @@ class MetricConfig:
     behind_angle: float = checked(150.0, ge=0.0, le=180.0)
     """An object whose centre lies more than this angle from the ego heading is *behind* [deg]
     (nuPlan ``is_agent_behind``, ``angle_tolerance = 150``)."""
+    contact_rule: str = checked("overlap", choices=("overlap", "highway_env"))
+    """What NC counts as a contact. 'overlap': the boxes overlap at a 10 Hz state (NAVSIM). 'highway_env': the
+    simulator's crash rule -- at a state, the boxes will intersect within the next ``dt`` at constant velocity
+    (highway-env 1.12.1 ``RoadObject.handle_collisions`` with ``Road.step``'s dt; its four-axis swept test counts
+    some passes a few centimetres wide as crashes), so NC = 1 means no simulator crash against the forecast."""
 
     # -- DDC: driving direction compliance -------------------------------------------------------------------------
     ddc_window: float = checked(1.0, ge=0.1, le=10.0)

@@ -55,12 +55,20 @@ def boxes_overlap(
     heading_b: np.ndarray,
     half_length_b: np.ndarray | float,
     half_width_b: np.ndarray | float,
+    sweep: np.ndarray | None = None,
 ) -> np.ndarray:
     """Separating-axis test of two oriented rectangles; touching counts as overlapping (like shapely's
     ``intersects``). A half length of 0 makes box A a segment across its heading (e.g. the ego's front edge).
 
+    With ``sweep`` it is highway-env's *will intersect* test instead (``utils.are_polygons_intersecting``, which
+    ``RoadObject.handle_collisions`` turns into a crash): on each of the four edge normals of A and B, A's
+    projection is stretched by the projection of ``sweep`` (A's displacement minus B's over the look-ahead) and
+    must meet B's. Only these four axes are tested -- not the normal of the motion -- so a box that passes a
+    corner by a few centimetres while moving obliquely counts as touching, exactly as the simulator counts it.
+
     Args:
         d: (..., 2) centre of B minus centre of A [m]. Every other argument broadcasts against ``d[..., 0]``.
+        sweep: optional (..., 2) displacement of A relative to B [m]; None (or zeros) is the plain overlap test.
 
     Returns:
         (...) bool.
@@ -69,12 +77,27 @@ def boxes_overlap(
     cos_ab = np.abs(ca * cb + sa * sb)  # |cos(ha - hb)|
     sin_ab = np.abs(sa * cb - ca * sb)  # |sin(ha - hb)|
     dx, dy = d[..., 0], d[..., 1]
-    return (
-        (np.abs(dx * ca + dy * sa) <= half_length_a + half_length_b * cos_ab + half_width_b * sin_ab)
-        & (np.abs(dy * ca - dx * sa) <= half_width_a + half_length_b * sin_ab + half_width_b * cos_ab)
-        & (np.abs(dx * cb + dy * sb) <= half_length_b + half_length_a * cos_ab + half_width_a * sin_ab)
-        & (np.abs(dy * cb - dx * sb) <= half_width_b + half_length_a * sin_ab + half_width_a * cos_ab)
+    bounds = (
+        half_length_a + half_length_b * cos_ab + half_width_b * sin_ab,  # A's forward axis
+        half_width_a + half_length_b * sin_ab + half_width_b * cos_ab,  # A's lateral axis
+        half_length_b + half_length_a * cos_ab + half_width_a * sin_ab,  # B's forward axis
+        half_width_b + half_length_a * sin_ab + half_width_a * cos_ab,  # B's lateral axis
     )
+    if sweep is None:
+        return (
+            (np.abs(dx * ca + dy * sa) <= bounds[0])
+            & (np.abs(dy * ca - dx * sa) <= bounds[1])
+            & (np.abs(dx * cb + dy * sb) <= bounds[2])
+            & (np.abs(dy * cb - dx * sb) <= bounds[3])
+        )
+    # A's interval [-b, b] (about A's centre) stretched by p on one side is [-b + min(p, 0), b + max(p, 0)]: it
+    # meets B's centre offset delta iff |delta - p / 2| <= b + |p| / 2
+    px, py = sweep[..., 0], sweep[..., 1]
+    out = np.ones(np.broadcast(dx, px).shape, dtype=bool)
+    for (ux, uy), bound in zip(((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)), bounds):
+        p = px * ux + py * uy
+        out &= np.abs(dx * ux + dy * uy - p / 2) <= bound + np.abs(p) / 2
+    return out
 
 
 def overlap_triples(
@@ -87,30 +110,46 @@ def overlap_triples(
     obj_length: np.ndarray,
     obj_width: np.ndarray,
     active: np.ndarray | None = None,
+    ego_sweep: np.ndarray | None = None,
+    obj_sweep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Overlap of every ego box with every object box at the same time slot, vectorised with two culls.
 
     The boxes that can touch are found first per (slot, object) against the bounding box of all K ego positions
     at that slot, then per (plan, slot, object) by circumscribed circles; the exact test runs on the survivors.
 
+    With sweeps it is highway-env's crash test instead (``RoadObject._is_colliding`` with the ego as ``self``, the
+    first vehicle on the road): the circle cull becomes the simulator's own pre-check (half diagonals plus the
+    ego's displacement; the object's is not added, as there) and the exact test is :func:`boxes_overlap`'s swept
+    form on ``ego_sweep - obj_sweep``.
+
     Args:
         ego_xy: (K, N, 2) ego centres; ego_heading: (K, N); ego_length, ego_width: ego box [m].
         obj_xy: (N, M, 2) object centres at the same N slots; obj_heading: (N, M).
         obj_length, obj_width: (M,) object boxes [m].
         active: optional (N, M) bool; objects outside it are never reported.
+        ego_sweep: optional (K, N, 2) ego displacement over the look-ahead (velocity x 0.1 s) [m].
+        obj_sweep: optional (N, M, 2) object displacement over the same look-ahead [m]; both sweeps or neither.
 
     Returns:
         k, n, m: (Q,) int indices of the overlapping (plan, slot, object) triples, in no particular order.
     """
     K, N = ego_heading.shape
     M = obj_length.shape[0]
+    if (ego_sweep is None) != (obj_sweep is None):
+        raise ValueError("overlap_triples needs both ego_sweep (K, N, 2) and obj_sweep (N, M, 2), or neither")
     none = (np.zeros(0, dtype=np.intp),) * 3
     if K == 0 or N == 0 or M == 0:
         return none
     reach = np.hypot(ego_length, ego_width) / 2 + np.hypot(obj_length, obj_width) / 2 + 1e-6  # (M,)
+    if ego_sweep is None:
+        slot_reach = reach[None, :, None]  # (1, M, 1)
+    else:
+        ego_travel = np.hypot(ego_sweep[..., 0], ego_sweep[..., 1])  # (K, N) [m]
+        slot_reach = (reach[None, :] + ego_travel.max(axis=0)[:, None])[..., None]  # (N, M, 1)
     lo, hi = ego_xy.min(axis=0), ego_xy.max(axis=0)  # (N, 2)
     near = np.all(
-        (obj_xy >= lo[:, None, :] - reach[None, :, None]) & (obj_xy <= hi[:, None, :] + reach[None, :, None]), axis=-1
+        (obj_xy >= lo[:, None, :] - slot_reach) & (obj_xy <= hi[:, None, :] + slot_reach), axis=-1
     )  # (N, M)
     if active is not None:
         near &= active
@@ -118,11 +157,13 @@ def overlap_triples(
     if n_idx.size == 0:
         return none
     d = obj_xy[n_idx, m_idx][None] - ego_xy[:, n_idx]  # (K, P, 2)
-    close = d[..., 0] ** 2 + d[..., 1] ** 2 <= reach[m_idx] ** 2  # (K, P)
+    radius = reach[m_idx] if ego_sweep is None else reach[m_idx] + ego_travel[:, n_idx]  # (P,) or (K, P)
+    close = d[..., 0] ** 2 + d[..., 1] ** 2 <= radius**2  # (K, P)
     kk, pp = np.nonzero(close)  # (Q,)
     if kk.size == 0:
         return none
     n_q, m_q = n_idx[pp], m_idx[pp]
+    sweep = None if ego_sweep is None else ego_sweep[kk, n_q] - obj_sweep[n_q, m_q]  # (Q, 2) relative displacement
     hit = boxes_overlap(
         d[kk, pp],
         ego_heading[kk, n_q],
@@ -131,6 +172,7 @@ def overlap_triples(
         obj_heading[n_q, m_q],
         obj_length[m_q] / 2,
         obj_width[m_q] / 2,
+        sweep=sweep,
     )
     return kk[hit], n_q[hit], m_q[hit]
 

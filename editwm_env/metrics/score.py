@@ -67,8 +67,9 @@ class PlanScores:
     """Proxy EPDMS of K candidates, the expert and E extra plans. Sub-score columns are :data:`COMPONENTS`.
 
     ``raw`` rows are scored without the human filter (EP normalised among rows with non-zero raw multipliers);
-    ``filtered`` rows have the human filter applied with the expert's raw row as reference (EP normalised among
-    rows with non-zero filtered multipliers) -- the official score is ``epdms``, computed from ``filtered``.
+    ``filtered`` rows are the official ones: the human filter applied with the expert's raw row as reference
+    where ``human_filter_applied`` (EP normalised among rows with non-zero filtered multipliers), else equal to
+    ``raw`` -- the official score is ``epdms``, computed from ``filtered``.
     """
 
     raw: np.ndarray  # (K, 9)
@@ -88,6 +89,7 @@ class PlanScores:
     extra_states: np.ndarray  # (E, 41, 4)
     progress_normaliser: float  # [m] best admissible (filtered) progress; EP is 1 for all if <= 5 m
     details: RowDetails  # per-row diagnostics, R = K + 1 + E rows
+    human_filter_applied: bool = True  # False: the ego's state was not the expert's own, filtered == raw
 
     @property
     def num_candidates(self) -> int:
@@ -207,6 +209,7 @@ def score_plans(
     tracker_cfg: TrackerConfig = TrackerConfig(),
     prev_states: np.ndarray | None = None,
     extra_plans_ego: np.ndarray | None = None,
+    apply_human_filter: bool = True,
 ) -> PlanScores:
     """Proxy EPDMS of K candidate plans (and the expert, and E extra plans), vectorised over all of them.
 
@@ -222,10 +225,15 @@ def score_plans(
         prev_states: (41, 4) simulated states of the plan executed at the previous decision (0.5 s ago), or None.
         extra_plans_ego: (E, 8, 3) more plans in the ego frame (e.g. an externally supplied executed trajectory):
             scored with the candidates' EP normaliser, never setting it.
+        apply_human_filter: whether the expert plan is a human reference here, i.e. the ego's state is the
+            expert's own (NAVSIM filters original log frames only): True for expert-driven scenes, False on states
+            an agent drove to (the env decides, see ``EnvConfig.human_filter``). False: ``filtered`` equals ``raw``.
 
     Returns:
         :class:`PlanScores`.
     """
+    if not isinstance(apply_human_filter, (bool, np.bool_)):
+        raise TypeError(f"apply_human_filter must be a bool, got {apply_human_filter!r}")
     ego_state = _array(ego_state, "ego_state", (4,), "world x, y, heading, speed")
     plans_ego = _array(plans_ego, "plans_ego", (None, PLAN_STEPS, 3), "ego-frame x, y, heading at 0.5 .. 4 s")
     extra = (
@@ -256,7 +264,8 @@ def score_plans(
     sub, det = raw_components(states, forecast, roadmap, history, prev_states, ego_state, cfg)
     e = K  # the expert's row
     raw, _ = _with_progress(sub, det["progress"], K + 1, cfg)
-    flt, best = _with_progress(human_filter(sub, sub[e]), det["progress"], K + 1, cfg)
+    official = human_filter(sub, sub[e]) if apply_human_filter else sub
+    flt, best = _with_progress(official, det["progress"], K + 1, cfg)
     score_raw, score_flt = epdms(raw, cfg), epdms(flt, cfg)
     ex = slice(K + 1, K + 1 + E)
     return PlanScores(
@@ -277,7 +286,9 @@ def score_plans(
         extra_states=states[ex],
         progress_normaliser=best,
         details=RowDetails(**det),
+        human_filter_applied=bool(apply_human_filter),
     )
+
 
 @dataclass(frozen=True)
 class ScoringInputs:
@@ -298,6 +309,8 @@ class ScoringInputs:
     prev_states: np.ndarray | None
     cfg: MetricConfig = MetricConfig()
     tracker_cfg: TrackerConfig = TrackerConfig()
+    apply_human_filter: bool = True
+    """Whether the ego's state is the expert's own, so the expert plan is a human reference (see score_plans)."""
 
     def __post_init__(self) -> None:
         for name, want in (("plans_ego", (None, PLAN_STEPS, 3)), ("ego_state", (4,)), ("history", (None, 4))):
