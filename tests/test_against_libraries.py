@@ -41,3 +41,11 @@ def test_box_overlap_agrees_with_shapely():
         for i in range(n)])
     assert 0.2 < ref.mean() < 0.8  # both outcomes well represented
     np.testing.assert_array_equal(ours, ref)
+
+
+def test_libraries_benchmark_smoke(capsys):
+    from benchmarks import libraries
+
+    rows = libraries.main(["--plans", "4", "--pairs", "20", "--repeats", "1"])
+    assert set(rows) >= {"savgol"} and all(v["ours_s"] > 0 and v["library_s"] > 0 for v in rows.values())
+    assert "library / ours" in capsys.readouterr().out
