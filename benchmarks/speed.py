@@ -84,6 +84,9 @@ class Args:
     """Episodes per scenario and driver for --sweep (seeds --seed ... --seed + N - 1)."""
     sweep_every: int = 5
     """--sweep compares the forecasts at every this many decisions."""
+    forecasts: str = "reactive"
+    """Other forecast modes (editwm_env.forecast.FORECASTERS) whose full env.step is also timed, each beside raw
+    highway-env on its own states (same seed and steps, the oracle driving); empty skips them."""
 
 
 def parse_args(argv=None) -> Args:
@@ -398,6 +401,32 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def forecast_modes(args: Args) -> dict:
+    """Per mode in ``--forecasts``: medians of the full privileged env.step, of raw highway-env on the same states
+    and of the forecaster's own call [ms], and the step / raw ratio."""
+    env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
+    out = {}
+    for mode in parse_list(args.forecasts, "--forecasts", str, nonempty=False):
+        env = gym.make(env_id, config={**parse_config(args.config), "privileged_info": True, "forecast": mode})
+        u, timers = env.unwrapped, Timers()
+        u._forecaster.forecast = timers.wrap("forecaster", u._forecaster.forecast)
+        _, info = env.reset(seed=args.seed)
+        rows: dict[str, list] = {"step": [], "raw": [], "forecaster": []}
+        for k in range(args.steps):
+            rows["raw"].append(raw_step_ms(u.world))
+            timers.now = {}
+            t, (_, _, terminated, truncated, info) = time_ms(env.step, int(np.argmax(info["candidate_epdms"])))
+            rows["step"].append(t)
+            rows["forecaster"].append(timers.now.get("forecaster", 0.0) * 1e3)
+            if terminated or truncated:
+                _, info = env.reset(seed=args.seed + 1000 + k)
+        env.close()
+        med = {k: float(np.median(v)) for k, v in rows.items()}
+        out[mode] = {"step_ms": med["step"], "raw_ms": med["raw"], "forecaster_ms": med["forecaster"],
+                     "ratio_full_vs_raw": med["step"] / med["raw"]}
+    return out
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.sweep:
@@ -406,6 +435,12 @@ def main(argv=None) -> dict:
     else:
         result = run(args)
         print(table(result))
+        if args.forecasts:
+            result["forecast_modes"] = modes = forecast_modes(args)
+            for mode, m in modes.items():
+                print(f"forecast {mode!r}: env.step {m['step_ms']:.2f} ms (forecaster {m['forecaster_ms']:.2f} ms), raw "
+                      f"highway-env {m['raw_ms']:.2f} ms on the same states: {m['ratio_full_vs_raw']:.2f}x "
+                      f"(default forecast above: {result['ratio_full_vs_raw']:.2f}x)")
     if args.json:
         from editwm_env.provenance import provenance
 

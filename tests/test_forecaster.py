@@ -139,9 +139,9 @@ def test_forecast_shapes_stack_repeat_rows():
 def test_registry_has_the_expert_forecaster_and_names_the_choices(make_env):
     f = make_forecaster("expert")
     assert type(f) is ExpertForecaster and not f.per_plan
-    with pytest.raises(ValueError, match="registered: expert"):
+    with pytest.raises(ValueError, match="registered: .*expert"):
         make_forecaster("psychic")
-    with pytest.raises(ConfigError, match="'forecast'.*registered: expert"):
+    with pytest.raises(ConfigError, match="'forecast'.*registered: .*expert"):
         make_env("EditWM/Highway-v0", {"forecast": "psychic"})
 
 

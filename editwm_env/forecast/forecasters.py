@@ -18,7 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
+from editwm_env.forecast.exact import ExactForecaster
 from editwm_env.forecast.expert import ExpertIntent
+from editwm_env.forecast.reactive import ReactiveForecaster
 from editwm_env.forecast.rollout import PRUNE_MARGIN, run_forecast
 
 __all__ = ["ExpertPlanner", "ExpertForecaster", "FORECASTERS", "make_forecaster"]
@@ -67,6 +69,8 @@ class ExpertForecaster(Forecaster):
 
 FORECASTERS: dict[str, type[Forecaster]] = {
     "expert": ExpertForecaster,
+    "reactive": ReactiveForecaster,  # one future per plan: IDM / MOBIL reacting to each plan's ego (numpy)
+    "exact": ExactForecaster,  # one highway-env rollout per plan with the ego tracking it (ground truth, slow)
 }
 """Forecaster name (the env's ``forecast`` config field) -> class, constructed without arguments."""
 

@@ -1,0 +1,438 @@
+"""``forecast: "reactive"`` -- one future per plan in which the other vehicles react to the ego driving that plan.
+
+Vectorised over plans R and vehicles in numpy, starting from the shared expert future (the world rolled 4 s with
+the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForecaster`):
+
+1. **The ego of every plan** is simulated with the metrics' tracker (``densify_plan`` + ``rollout``, the same
+   bicycle the env's ``_simulate`` drives): ``(R, 41, 4)``.
+2. **Lanes.** Every object's lane at every state is highway-env's ``get_closest_lane_index(position, heading)``
+   written for arrays (:class:`~editwm_env.core.roadmap.RoadMap`); lane changes are read off the shared future.
+3. **MOBIL sees the ego.** highway-env's MOBIL refuses a lane change that makes the ego the new follower in the
+   target lane (the ego is a plain ``Vehicle`` without a desired speed, so the braking MOBIL predicts for it is
+   unbounded), and the scenes' ``TrafficVehicle`` aborts one under way for the same reason. Where the ego of plan r
+   is the nearest follower in the target lane when the change starts (or, for a ``TrafficVehicle``, before it
+   crosses into the lane), the vehicle stays in (returns to) its lane in future r.
+4. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
+   0.1 s the leader is the nearest road user ahead on the vehicle's lane (and on its target lane during a lane
+   change; highway-env takes the smaller acceleration) among the others and *the ego of plan r*, and the
+   acceleration changes by ``IDM(plan r's scene) - IDM(shared scene with the expert ego)`` with
+   highway-env's IDM (``IDMVehicle``: ``COMFORT_ACC_MAX``/``MIN``, ``DISTANCE_WANTED``, ``TIME_WANTED``, ``DELTA``,
+   ``ACC_MAX``, each vehicle's ``target_speed`` under its lane's speed limit). Chains follow: a vehicle whose
+   leader slowed in future r slows too.
+
+A vehicle whose IDM inputs never differ from the shared scene's keeps the shared future exactly (bit for bit), so
+vehicles far from the ego, static obstacles, scripted vehicles (their events drive them) and pruned ghosts are the
+shared future's. What is not modelled: lane changes the plan would newly trigger (e.g. overtaking a slow ego) and
+a plan's ego crashing (it keeps its plan). ``benchmarks.forecast_fidelity`` measures it against ``exact``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from editwm_env.core.frames import wrap_angle
+from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.scene import ego_state_of, road_users
+from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
+from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
+from editwm_env.forecast.exact import accel_in_force
+
+__all__ = ["ReactiveForecaster", "TrafficParams", "react", "REACT_RADIUS", "CANDIDATE_REACH", "ON_LANE_MARGIN"]
+
+REACT_RADIUS = 200.0
+"""[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
+CANDIDATE_REACH = 150.0
+"""[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
+ON_LANE_MARGIN = 1.0
+"""[m] highway-env's neighbour search counts a road user on a lane within width / 2 + this of its centreline."""
+_NOT_ZERO = 1e-2  # highway_env.utils.not_zero's eps
+
+
+class TrafficParams:
+    """Per road user (M, in forecast order) what the re-integration needs, read from the highway-env objects.
+
+    Fields, each ``(M,)``: ``idm`` bool (an IDM driver to re-integrate: ``IDMVehicle``, not crashed, not scripted),
+    ``abort`` bool (aborts a lane change when the ego becomes its new follower: the scenes' ``TrafficVehicle``),
+    ``target_speed`` [m/s], ``acc_max``, ``comfort_max``, ``comfort_min`` [m/s^2], ``distance_wanted`` [m],
+    ``time_wanted`` [s], ``delta`` [], ``min_gain`` [m/s^2] MOBIL's ``LANE_CHANGE_MIN_ACC_GAIN``, ``lc_delay`` [s]
+    its ``LANE_CHANGE_DELAY``; ``tau_back`` [s] how fast an aborted lane change returns to its lane.
+    """
+
+    FIELDS = ("idm", "abort", "target_speed", "acc_max", "comfort_max", "comfort_min", "distance_wanted",
+              "time_wanted", "delta", "min_gain", "lc_delay", "tau_back")
+
+    def __init__(self, **arrays: np.ndarray):
+        if set(arrays) != set(self.FIELDS):
+            raise ValueError(f"TrafficParams needs exactly {self.FIELDS}, got {sorted(arrays)}")
+        shapes = {np.shape(a) for a in arrays.values()}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 1:
+            raise ValueError(f"TrafficParams fields must all be (M,), got shapes {sorted(shapes)}")
+        for k, v in arrays.items():
+            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort") else np.float64))
+
+    @staticmethod
+    def from_road(road, ego) -> "TrafficParams":
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        from editwm_env.scenarios.world import TrafficVehicle
+
+        users = road_users(road, exclude=ego)
+        get = lambda name, default=0.0: np.array([float(getattr(u, name, default) or 0.0) for u in users])  # noqa
+        return TrafficParams(
+            idm=np.array([isinstance(u, IDMVehicle) and not u.crashed and getattr(u, "script", None) is None
+                          for u in users], dtype=bool),
+            abort=np.array([isinstance(u, TrafficVehicle) for u in users], dtype=bool),
+            target_speed=get("target_speed"), acc_max=get("ACC_MAX"), comfort_max=get("COMFORT_ACC_MAX"),
+            comfort_min=get("COMFORT_ACC_MIN", -5.0), distance_wanted=get("DISTANCE_WANTED"),
+            time_wanted=get("TIME_WANTED"), delta=get("DELTA", 4.0), min_gain=get("LANE_CHANGE_MIN_ACC_GAIN", 0.2),
+            lc_delay=get("LANE_CHANGE_DELAY", 1.0),
+            tau_back=get("TAU_LATERAL", 0.6) + get("TAU_HEADING", 0.2),
+        )
+
+
+class _Lanes:
+    """The shared scene in lane coordinates: every object and ego position in every lane (L lanes)."""
+
+    def __init__(self, roadmap: RoadMap, speed_limits: np.ndarray):
+        self.map = roadmap
+        self.half = np.array([g.width / 2 for g in roadmap.lanes]) + ON_LANE_MARGIN  # (L,)
+        self.length = np.array([g.length for g in roadmap.lanes])
+        self.limit = speed_limits  # (L,) [m/s], inf where the lane has none
+        segments = {g.index[:2]: None for g in roadmap.lanes}
+        ids = {seg: i for i, seg in enumerate(segments)}
+        self.segment = np.array([ids[g.index[:2]] for g in roadmap.lanes])  # (L,) road segment (from, to) id
+
+    def closest(self, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """highway-env's ``get_closest_lane_index`` for ``xy (..., 2)``, ``heading (...)``: lane ``(...)`` int, and
+        ``s``, ``r``, lane heading, each ``(L, ...)`` for every lane."""
+        s, r = self.map.local_all(xy)
+        lh = np.stack([g.heading_at(s[i]) for i, g in enumerate(self.map.lanes)])
+        length = self.length.reshape((-1,) + (1,) * (s.ndim - 1))
+        dist = np.abs(r) + np.maximum(s - length, 0) + np.maximum(-s, 0) + np.abs(wrap_angle(heading[None] - lh))
+        return dist.argmin(axis=0), s, r, lh
+
+
+def _not_zero(x: np.ndarray) -> np.ndarray:
+    return np.where(np.abs(x) > _NOT_ZERO, x, np.where(x >= 0, _NOT_ZERO, -_NOT_ZERO))
+
+
+def _idm(p: TrafficParams, u: np.ndarray, v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_front: np.ndarray,
+         has_front: np.ndarray) -> np.ndarray:
+    """highway-env's ``IDMVehicle.acceleration`` for vehicles ``u (U,)`` (broadcast with the rest, (..., U)):
+    own speed ``v``, desired speed ``v0`` [m/s], centre gap along the lane to the front ``gap`` [m], the front's
+    speed along the vehicle's direction ``v_front`` [m/s] (used where ``has_front``)."""
+    ca, cmin = p.comfort_max[u], p.comfort_min[u]
+    acc = ca * (1 - np.power(np.maximum(v, 0) / np.abs(_not_zero(v0)), p.delta[u]))
+    d_star = p.distance_wanted[u] + v * p.time_wanted[u] + v * (v - v_front) / (2 * np.sqrt(-ca * cmin))
+    return acc - np.where(has_front, ca * np.power(d_star / _not_zero(gap), 2), 0.0)
+
+
+def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
+    """The first lane change of each vehicle ``U`` in the shared future and the plans whose ego vetoes it.
+
+    Returns ``tgt (T, U)`` the lane each vehicle steers to in the shared future (its next lane from the start of
+    the change to the crossing), the changes ``[(k, l1, l2, td)]`` (td: the state MOBIL decided at), and the
+    safety vetoes ``[(k, l1, ta (R,) first vetoed state, -1 for none)]``.
+    """
+    T, M = lane.shape
+    tgt = lane[:, U].copy()
+    vetoes, events = [], []
+    for k, u in enumerate(U):
+        lu = lane[:, u]
+        change = np.flatnonzero((lu[1:] != lu[:-1]) & (lanes.segment[lu[1:]] == lanes.segment[lu[:-1]])) + 1
+        if change.size == 0:
+            continue
+        tc = int(change[0])
+        l1, l2 = lu[tc - 1], lu[tc]
+        toward = np.sign(Rl[l1, tc, u] - Rl[l1, tc - 1, u])
+        td = tc - 1  # the decision: the last state before the lateral motion towards l2 started
+        while td > 0 and (Rl[l1, td, u] - Rl[l1, td - 1, u]) * toward > 0.005:
+            td -= 1
+        tgt[td:tc, k] = l2
+        events.append((k, l1, l2, td))
+        window = np.arange(td, tc if params.abort[u] else td + 1)  # MOBIL decides once; TrafficVehicle re-checks
+        s_u = S[l2, window, u]  # (W,)
+        behind = (np.abs(Re[l2][:, window]) <= lanes.half[l2]) & (Se[l2][:, window] < s_u)  # (R, W)
+        on2 = (np.abs(Rl[l2, window]) <= lanes.half[l2]) & (np.arange(M) != u)  # (W, M)
+        between = on2[None] & (S[l2, window][None] > Se[l2][:, window, None]) & (S[l2, window][None] < s_u[:, None])
+        veto = behind & ~between.any(axis=-1)  # (R, W): plan r's ego is the new follower in l2
+        if veto.any():
+            vetoes.append((k, l1, np.where(veto.any(axis=1), window[veto.argmax(axis=1)], -1)))
+    return tgt, events, vetoes
+
+
+def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes):
+    """Possible leaders of each vehicle: road users ever on one of its lanes, from 1 m behind it to
+    :data:`CANDIDATE_REACH` ahead. Returns ``cand (U, C)`` object indices (padded with the vehicle itself),
+    ``pad (U, C)`` and ``used (U, L)`` (the lanes each vehicle is on or steers to)."""
+    T = lane.shape[0]
+    nU = U.size
+    used = np.zeros((nU, len(lanes.half)), bool)
+    used[np.repeat(np.arange(nU), T), lane[:, U].T.ravel()] = True
+    used[np.repeat(np.arange(nU), T), tgt.T.ravel()] = True
+    on_any = np.abs(Rl) <= lanes.half[:, None, None] + 0.5  # (L, T, M)
+    gap = S[:, :, None, :] - S[:, :, U, None]  # (L, T, U, M) along each lane, from u
+    reach = on_any[:, :, None, :] & (gap >= -1.0) & (gap <= CANDIDATE_REACH)
+    mask = (reach & used.T[:, None, :, None]).any(axis=(0, 1))  # (U, M)
+    mask[np.arange(nU), U] = False
+    cand = np.tile(U[:, None], (1, max(1, int(mask.sum(axis=1).max()))))
+    for k in range(nU):
+        c = np.flatnonzero(mask[k])
+        cand[k, :c.size] = c
+    return cand, cand == U[:, None], used
+
+
+def _ego_ahead(Se, Re, S, U, used, lanes: _Lanes) -> np.ndarray:
+    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, ahead within reach."""
+    out = np.zeros((Se.shape[1], U.size), bool)
+    for l in np.flatnonzero(used.any(axis=0)):
+        g = Se[l][:, :, None] - S[l][None, :, U]  # (R, T, U)
+        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -1.0) & (g <= CANDIDATE_REACH)
+        out |= m.any(axis=1) & used[:, l][None]
+    return out
+
+
+def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: _Lanes,
+          radius: float = REACT_RADIUS) -> Forecast:
+    """The per-plan futures: ``shared`` (the expert's, one future) with the IDM vehicles re-integrated against
+    the ego of every plan, ``ego_states (R, 41, 4)`` world (x, y, heading, speed). Returns R futures."""
+    if shared.per_plan:
+        raise ValueError("react() starts from the shared expert future; got a per-plan forecast")
+    ego_states = np.asarray(ego_states, dtype=np.float64)
+    T, M = DENSE_STEPS, shared.num_objects
+    if ego_states.ndim != 3 or ego_states.shape[1:] != (T, 4):
+        raise ValueError(f"ego_states must be (R, {T}, 4), got {ego_states.shape}")
+    if np.shape(params.idm) != (M,):
+        raise ValueError(f"params describe {np.shape(params.idm)[0]} road users, the forecast {M}")
+    R = ego_states.shape[0]
+    xy, hd, sp = shared.xy, shared.heading, shared.speed
+    out_xy, out_h, out_v = (np.repeat(a[None], R, axis=0) for a in (xy, hd, sp))
+    result = lambda: Forecast(out_xy, out_h, out_v, shared.length, shared.width, shared.kind,  # noqa: E731
+                              shared.expert_states, shared.pruned)
+    pruned = np.zeros(M, bool) if shared.pruned is None else shared.pruned
+    near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= radius) if M else np.zeros(0, bool)
+    U = np.flatnonzero(params.idm & (shared.kind == 0) & ~pruned & near)
+    if U.size == 0:
+        return result()
+    nU, ts = U.size, np.arange(T)
+    lane, S, Rl, LH = lanes.closest(xy, hd)  # (T, M), (L, T, M) x 3
+    Se, Re = lanes.map.local_all(ego_states[..., :2])  # (L, R, T)
+    Sx, Rx = lanes.map.local_all(shared.expert_states[:, :2])  # (L, T)
+    C = np.cos(hd[None] - LH)  # (L, T, M): how an object's own motion projects on each lane
+
+    tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
+    cand, pad, used = _candidates(lane, tgt, S, Rl, U, lanes)
+
+    S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
+    Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
+
+    def scene(t, l_q, uu, cc, padv, ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e):
+        """IDM inputs at state t of vehicles ``uu (P,)`` on lanes ``l_q (P,)``, candidates ``cc (P, C)`` and the
+        ego (``s_e, r_e`` on that lane, speed ``v_e``, heading ``h_e``, each (P,)), with the plan's corrections
+        ``ds_c, dv_c, dr_c (P, C)``, ``ds_u (P,)`` -> gap [m] (inf: none), front speed along the vehicle [m/s],
+        has front, the front is the ego; all (P,)."""
+        fc = l_q[:, None] * M + cc
+        fu = l_q * M + uu
+        c_c = C_t[t].take(fc)
+        s_self = S_t[t].take(fu) + ds_u * C_t[t].take(fu)
+        s_all = np.concatenate([S_t[t].take(fc) + ds_c * c_c, s_e[:, None]], axis=1)
+        r_all = np.concatenate([R_t[t].take(fc) + dr_c * c_c + padv, r_e[:, None]], axis=1)
+        ok = (np.abs(r_all) <= lanes.half[l_q][:, None]) & (s_all >= s_self[:, None])
+        d = np.where(ok, s_all - s_self[:, None], np.inf)
+        j = d.argmin(axis=1)
+        rows = np.arange(j.size)
+        gap = d[rows, j]
+        ego = j == cc.shape[1]
+        jc = np.minimum(j, cc.shape[1] - 1)
+        obj = cc[rows, jc]
+        v_f = np.where(ego, v_e, sp[t].take(obj) + dv_c[rows, jc])
+        h_f = np.where(ego, h_e, hd[t].take(obj))
+        has = np.isfinite(gap)
+        return gap, np.where(has, v_f * np.cos(h_f - hd[t].take(uu)), 0.0), has, ego & has
+
+    def accel(uu, l_cur, cur, tgt_inputs, v, changing):
+        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l_cur])
+        a = _idm(params, uu, v, v0, *cur[:3])
+        if tgt_inputs is not None:
+            a = np.where(changing, np.minimum(a, _idm(params, uu, v, v0, *tgt_inputs[:3])), a)
+        return np.clip(a, -params.acc_max[uu], params.acc_max[uu])
+
+    pad_inf = np.where(pad, np.inf, 0.0)
+    # MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the vehicle's
+    # front on its lane or on the target lane when it decided, the change happens in plan r only if it still gains
+    # LANE_CHANGE_MIN_ACC_GAIN (POLITENESS is 0 in highway-env)
+    for k, l1, l2, td in events:
+        uu, cc, pv = np.full(R, U[k]), np.tile(cand[k], (R, 1)), np.tile(pad_inf[k], (R, 1))
+        z = np.zeros(cc.shape)
+        ins = [scene(td, np.full(R, l), uu, cc, pv, z, np.zeros(R), z, z, Se_t[td].take(l * R + np.arange(R)),
+                     Re_t[td].take(l * R + np.arange(R)), ego_states[:, td, 3], ego_states[:, td, 2])
+               for l in (l1, l2)]
+        expert_front = any(scene(td, np.array([l]), uu[:1], cc[:1], pv[:1], z[:1], np.zeros(1), z[:1], z[:1],
+                                 Sx[l, td:td + 1], Rx[l, td:td + 1], shared.expert_states[td:td + 1, 3],
+                                 shared.expert_states[td:td + 1, 2])[3][0] for l in (l1, l2))
+        ego_front = ins[0][3] | ins[1][3] | expert_front
+        if not ego_front.any():
+            continue
+        v, v0 = sp[td, U[k]], min(max(params.target_speed[U[k]], 0.0), lanes.limit[l1])
+        gain = _idm(params, U[k], v, v0, *ins[1][:3]) - _idm(params, U[k], v, v0, *ins[0][:3])
+        refuse = ego_front & (gain < params.min_gain[U[k]])
+        if refuse.any():
+            vetoes.append((k, l1, np.where(refuse, td, -1)))
+
+    def _may_change(r: int, k: int, t: int, l1: int, l2: int) -> bool:
+        """MOBIL for vehicle k at state t in plan r, where only the ego differs from the shared decision: not
+        when the ego would be the new follower on l2, nor when the ego in front takes the gain away."""
+        u, z = U[k], np.zeros((1, cand.shape[1]))
+        s_u, se, re = S[l2, t, u], Se[l2, r, t], Re[l2, r, t]
+        if abs(re) <= lanes.half[l2] and se < s_u:
+            others = (np.abs(Rl[l2, t]) <= lanes.half[l2]) & (S[l2, t] > se) & (S[l2, t] < s_u)
+            others[u] = False
+            if not others.any():
+                return False
+        ins = [scene(t, np.array([l]), np.array([u]), cand[k:k + 1], pad_inf[k:k + 1], z, np.zeros(1), z, z,
+                     np.array([Se[l, r, t]]), np.array([Re[l, r, t]]), ego_states[r:r + 1, t, 3],
+                     ego_states[r:r + 1, t, 2]) for l in (l1, l2)]
+        if not (ins[0][3][0] or ins[1][3][0]):
+            return True
+        v, v0 = sp[t, u], min(max(params.target_speed[u], 0.0), lanes.limit[l1])
+        return bool(_idm(params, u, v, v0, *ins[1][:3]) - _idm(params, u, v, v0, *ins[0][:3]) >= params.min_gain[u])
+
+    # -- the (plan, vehicle) pairs that can differ from the shared future: the plan's or the expert's ego is ever
+    # a possible leader, a lane change is vetoed, or (chains) a possible leader is such a vehicle
+    active = _ego_ahead(Se, Re, S, U, used, lanes) | _ego_ahead(Sx[:, None], Rx[:, None], S, U, used, lanes)
+    dR = np.zeros((R, T, M))  # lateral correction [m] of a vetoed lane change
+    lane_q_all = np.repeat(lane[None][:, :, U], R, axis=0)  # (R, T, U)
+    tgt_q_all = np.repeat(tgt[None], R, axis=0)
+    first: dict[int, tuple] = {}  # k -> (l1, first vetoed state per plan)
+    for k, l1, ta in vetoes:
+        if k in first:
+            old = first[k][1]
+            ta = np.where((old >= 0) & ((ta < 0) | (old < ta)), old, ta)
+        first[k] = (l1, ta)
+    changes = {k: (l2, td) for k, _, l2, td in events}
+    for k, (l1, ta) in first.items():
+        u = U[k]
+        l2, td = changes[k]
+        for r in np.flatnonzero(ta >= 0):
+            after = ts >= ta[r]
+            lane_q_all[r, after, k] = tgt_q_all[r, after, k] = l1
+            back = Rl[l1, ta[r], u] * np.exp(-(ts[after] - ta[r]) * SIM_DT / params.tau_back[u])
+            dR[r, after, u] = back - Rl[l1, after, u]
+            active[r, k] = True
+            # MOBIL looks again every LANE_CHANGE_DELAY: the change starts over (the shared one, delayed) once
+            # plan r's ego neither is the new follower nor takes the gain away
+            step = max(1, int(round(params.lc_delay[u] / SIM_DT)))
+            for t2 in range(td + step, T, step):
+                if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not _may_change(r, k, t2, l1, l2):
+                    continue
+                later, src = ts >= t2, ts[ts >= t2] - (t2 - td)
+                lane_q_all[r, later, k], tgt_q_all[r, later, k] = lane[src, u], tgt[src, k]
+                dR[r, later, u] = Rl[l1, src, u] - Rl[l1, later, u]
+                break
+    leads = (cand[:, :, None] == U[None, None, :]).any(axis=1).astype(np.int64)  # (U, U): k is a leader of k'
+    while True:
+        grown = active | ((active.astype(np.int64) @ leads.T) > 0)
+        if (grown == active).all():
+            break
+        active = grown
+    r_q, k_q = np.nonzero(active)
+    if r_q.size == 0:
+        return result()
+    u_q, c_q = U[k_q], cand[k_q]  # (Q,), (Q, C)
+    lane_q, tgt_q = lane_q_all[r_q, :, k_q], tgt_q_all[r_q, :, k_q]  # (Q, T)
+    rc = r_q[:, None] * M + c_q  # flat (plan, object) of the candidates
+    ru = r_q * M + u_q
+
+    zc, zu = np.zeros(cand.shape), np.zeros(nU)
+    ds, dv = np.zeros(R * M), np.zeros(R * M)  # flat (plan, object) corrections: along the lane [m], speed [m/s]
+    dR_flat = dR.transpose(1, 0, 2).reshape(T, R * M)
+    out_ds, out_dv = np.zeros((r_q.size, T)), np.zeros((r_q.size, T))
+    a_shared_all = (sp[1:] - sp[:-1]) / SIM_DT  # (T - 1, M) what highway-env applied
+    for t in range(T - 1):
+        # the shared scene (the expert is the ego), for every vehicle of U
+        lc, lt = lane[t, U], tgt[t]
+        ve, he = shared.expert_states[t, 3], shared.expert_states[t, 2]
+        x_in = lambda l: scene(t, l, U, cand, pad_inf, zc, zu, zc, zc, Sx[l, t], Rx[l, t],  # noqa: E731
+                               np.full(nU, ve), np.full(nU, he))
+        sh_changing = lt != lc
+        sh_cur, sh_tgt = x_in(lc), (x_in(lt) if sh_changing.any() else None)
+        a_sh = accel(U, lc, sh_cur, sh_tgt, sp[t, U], sh_changing)
+        # plan r's scene, for the active pairs
+        lcq, ltq = lane_q[:, t], tgt_q[:, t]
+        ds_c, dv_c, dr_c = ds.take(rc), dv.take(rc), dR_flat[t].take(rc)
+        ds_u, dv_u = ds.take(ru), dv.take(ru)
+        ve_q, he_q = ego_states[r_q, t, 3], ego_states[r_q, t, 2]
+        p_in = lambda l: scene(t, l, u_q, c_q, pad_inf[k_q], ds_c, ds_u, dv_c, dr_c,  # noqa: E731
+                               Se_t[t].take(l * R + r_q), Re_t[t].take(l * R + r_q), ve_q, he_q)
+        pr_changing = ltq != lcq
+        pr_cur, pr_tgt = p_in(lcq), (p_in(ltq) if pr_changing.any() else None)
+        a_pr = accel(u_q, lcq, pr_cur, pr_tgt, sp[t, u_q] + dv_u, pr_changing)
+        # unchanged inputs leave the shared acceleration exactly as it was
+        same = (lcq == lc[k_q]) & (ltq == lt[k_q]) & (ds_u == 0) & (dv_u == 0) & (dR_flat[t].take(ru) == 0)
+        for x, y in ((pr_cur, sh_cur), (pr_tgt, sh_tgt)):
+            if x is None or y is None:
+                same &= ~(pr_changing if x is not None else sh_changing[k_q])
+            else:
+                same &= (x[0] == y[0][k_q]) & (x[1] == y[1][k_q]) & (x[2] == y[2][k_q])
+        a_s = a_shared_all[t, u_q]
+        lim = params.acc_max[u_q]
+        da = np.where(same, 0.0, np.clip(a_s + a_pr - a_sh[k_q], -lim, lim) - a_s)
+        ds[ru] = ds_u + dv_u * SIM_DT
+        dv[ru] = np.maximum(dv_u + da * SIM_DT, -sp[t + 1, u_q])  # never reversing
+        out_ds[:, t + 1], out_dv[:, t + 1] = ds[ru], dv[ru]
+
+    # -- the futures: shifted along the lane by ds, across it by dR, at the shared speed + dv
+    h_lane = LH[lane[:, u_q], ts[:, None], u_q].T  # (Q, T) lane heading at the shared position
+    along = np.stack([np.cos(h_lane), np.sin(h_lane)], -1)
+    across = np.stack([-np.sin(h_lane), np.cos(h_lane)], -1)  # highway-env's direction_lateral
+    dr_q = dR[r_q, :, u_q]  # (Q, T)
+    out_xy[r_q, :, u_q] += out_ds[..., None] * along + dr_q[..., None] * across
+    out_v[r_q, :, u_q] += out_dv
+    vetoed = dr_q != 0
+    if vetoed.any():
+        out_h[r_q, :, u_q] = np.where(vetoed, LH[lane_q, ts[None], u_q[:, None]], out_h[r_q, :, u_q])
+    return result()
+
+
+class ReactiveForecaster(Forecaster):
+    """One future per plan: the shared expert future with the IDM / MOBIL traffic reacting to each plan's ego.
+
+    Args:
+        tracker_cfg: the tracker simulating each plan's ego (the env's ``config.tracker``; the registry builds the
+            default one).
+        radius: IDM vehicles within this distance of the ego are re-integrated [m].
+    """
+
+    per_plan = True
+
+    def __init__(self, tracker_cfg: TrackerConfig | None = None, radius: float = REACT_RADIUS):
+        self.tracker_cfg = tracker_cfg if tracker_cfg is not None else TrackerConfig()
+        self.radius = float(radius)
+        self._lanes: tuple | None = None  # (network, _Lanes) of the current scene
+
+    def reset(self) -> None:
+        self._lanes = None
+
+    def lanes_of(self, network) -> _Lanes:
+        if self._lanes is None or self._lanes[0] is not network:
+            limits = []
+            for a, tos in network.graph.items():
+                for b, group in tos.items():
+                    limits += [np.inf if ln.speed_limit is None else float(ln.speed_limit) for ln in group]
+            self._lanes = (network, _Lanes(RoadMap.from_network(network), np.array(limits)))
+        return self._lanes[1]
+
+    def forecast(self, world, ego, plans_world: np.ndarray | None, expert: ExpertPlan) -> Forecast:
+        if plans_world is None or np.ndim(plans_world) != 3 or np.shape(plans_world)[1:] != (8, 3):
+            raise ValueError(f"ReactiveForecaster needs plans_world (R, 8, 3), got "
+                             f"{None if plans_world is None else np.shape(plans_world)}")
+        if expert.world_future is None:
+            raise ValueError("ReactiveForecaster starts from the expert planner's shared future, but this ExpertPlan "
+                             "has no world_future; plan with editwm_env.forecast.ExpertPlanner")
+        state = ego_state_of(ego)
+        R = plans_world.shape[0]
+        ref = densify_plan(plans_world, state[:3], state[3])
+        ego_states, _, _ = rollout(self.tracker_cfg, np.broadcast_to(state, (R, 4)).copy(), ref,
+                                   accel0=accel_in_force(ego))
+        return react(expert.world_future, ego_states, TrafficParams.from_road(world.road, ego),
+                     self.lanes_of(world.road.network), self.radius)

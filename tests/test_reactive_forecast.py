@@ -1,0 +1,184 @@
+"""The per-plan forecasters: ``reactive`` (numpy IDM / MOBIL reacting to each plan's ego) and ``exact`` (a highway-env
+copy rolled per plan, the ground truth), on hand-built highway-env scenes with known answers, and in the env.
+
+* a follower brakes for a plan that brakes in front of it, not for one that accelerates away (reactive and exact
+  agree on how much);
+* a vehicle far from the ego keeps the shared future exactly, in every plan;
+* MOBIL sees the ego: a vehicle does not change lanes in front of the ego (highway-env refuses a change whose new
+  follower is the ego), although it does in the expert's shared future;
+* the exact rollout's ego is the metrics' simulated plan; per-plan shapes; the env runs with both modes;
+* the fidelity benchmark's smoke run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from highway_env.road.road import Road, RoadNetwork
+
+from editwm_env.core.scene import ego_state_of
+from editwm_env.core.tracker import DENSE_STEPS, TrackerConfig, densify_plan, rollout
+from editwm_env.forecast import FORECASTERS, ExpertPlanner, make_forecaster
+from editwm_env.forecast.exact import ExactForecaster, rollout_plan
+from editwm_env.forecast.reactive import ReactiveForecaster
+from editwm_env.scenarios.world import EgoVehicle, TrafficVehicle
+
+
+class _World:
+    """The part of a highway-env env the forecasters read: ``road``."""
+
+    def __init__(self, road):
+        self.road = road
+
+
+def scene(others: list[tuple[float, int, float, float]], ego_x: float = 100.0, ego_lane: int = 1,
+          ego_speed: float = 20.0, lanes: int = 3):
+    """A straight road (lanes at y = 4 i), the ego, and ``others`` = [(x, lane, speed, target speed)], each a
+    TrafficVehicle."""
+    net = RoadNetwork.straight_road_network(lanes=lanes, length=2000.0)
+    road = Road(network=net, np_random=np.random.RandomState(0))
+    ego = EgoVehicle(road, net.get_lane(("0", "1", ego_lane)).position(ego_x, 0), heading=0.0, speed=ego_speed)
+    road.vehicles.append(ego)
+    for x, lane, speed, target in others:
+        v = TrafficVehicle(road, net.get_lane(("0", "1", lane)).position(x, 0), heading=0.0, speed=speed,
+                           target_lane_index=("0", "1", lane), target_speed=target)
+        road.vehicles.append(v)
+    return _World(road), ego
+
+
+def straight_plan(ego, accel: float, dy: float = 0.0) -> np.ndarray:
+    """(8, 3) world poses: constant acceleration from the ego's speed (never reversing), ``dy`` sideways by 4 s."""
+    t = np.arange(1, 9) * 0.5
+    v0 = float(ego.speed)
+    t_stop = np.inf if accel >= 0 else v0 / -accel
+    tt = np.minimum(t, t_stop)
+    x = ego.position[0] + v0 * tt + 0.5 * accel * tt**2
+    y = ego.position[1] + dy * np.clip(t / 3.0, 0, 1) ** 2 * (3 - 2 * np.clip(t / 3.0, 0, 1))
+    return np.stack([x, y, np.zeros(8)], axis=1)
+
+
+def forecasts(world, ego, plans, *, exact: bool = True):
+    expert = ExpertPlanner(target_speed=20.0, enable_lane_change=False).plan(world, ego)
+    reactive = ReactiveForecaster().forecast(world, ego, plans, expert)
+    truth = ExactForecaster().forecast(world, ego, plans, expert) if exact else None
+    return expert.world_future, reactive, truth
+
+
+# -- car-following ---------------------------------------------------------------------------------------------------
+def test_a_follower_brakes_for_a_plan_that_brakes_in_front_of_it_and_not_for_one_that_accelerates_away():
+    # one lane (no overtaking): the follower 45 m behind the ego, both at 20 m/s
+    world, ego = scene([(55.0, 0, 20.0, 20.0), (900.0, 0, 20.0, 20.0)], ego_lane=0, lanes=1)
+    plans = np.stack([straight_plan(ego, -4.0), straight_plan(ego, 2.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    follower = 0
+    v_shared = shared.speed[-1, follower]  # behind the expert, which holds about 20 m/s
+    v_brake, v_away = reactive.speed[0, -1, follower], reactive.speed[1, -1, follower]
+    assert reactive.per_plan and reactive.num_plans == 2
+    assert v_brake < v_shared - 5.0  # brakes hard behind a plan that stops from 20 m/s at 4 m/s^2 within 5 s
+    assert v_away > v_shared + 1.0 and v_away > 19.0  # nothing to brake for: back to its 20 m/s
+    # as much as highway-env itself (the exact rollouts): on a straight lane the same IDM, to rounding
+    assert exact.speed[0, -1, follower] < v_shared - 5.0 and exact.speed[1, -1, follower] > 19.0
+    np.testing.assert_allclose(reactive.xy[:, :, follower], exact.xy[:, :, follower], atol=1e-6)
+    np.testing.assert_allclose(reactive.speed[:, :, follower], exact.speed[:, :, follower], atol=1e-6)
+
+
+def test_vehicles_far_from_the_ego_keep_the_shared_future_exactly():
+    world, ego = scene([(75.0, 1, 20.0, 20.0), (900.0, 0, 20.0, 20.0), (1500.0, 2, 25.0, 25.0)])
+    plans = np.stack([straight_plan(ego, -4.0), straight_plan(ego, 2.0), straight_plan(ego, 0.0, dy=-4.0)])
+    shared, reactive, _ = forecasts(world, ego, plans, exact=False)
+    for m in (1, 2):
+        for r in range(len(plans)):
+            np.testing.assert_array_equal(reactive.xy[r, :, m], shared.xy[:, m])
+            np.testing.assert_array_equal(reactive.speed[r, :, m], shared.speed[:, m])
+            np.testing.assert_array_equal(reactive.heading[r, :, m], shared.heading[:, m])
+
+
+def test_per_plan_shapes_and_the_objects_are_the_shared_ones():
+    world, ego = scene([(75.0, 1, 20.0, 20.0), (130.0, 2, 18.0, 25.0)])
+    plans = np.stack([straight_plan(ego, a) for a in (-3.0, -1.0, 0.0, 1.0, 2.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    M = shared.num_objects
+    for f in (reactive, exact):
+        assert f.per_plan and f.num_plans == 5
+        assert f.xy.shape == (5, DENSE_STEPS, M, 2) and f.speed.shape == f.heading.shape == (5, DENSE_STEPS, M)
+        np.testing.assert_array_equal(f.length, shared.length)
+        np.testing.assert_array_equal(f.kind, shared.kind)
+        np.testing.assert_array_equal(f.expert_states, shared.expert_states)
+        np.testing.assert_array_equal(f.xy[:, 0], np.repeat(shared.xy[None, 0], 5, axis=0))  # now is now
+    with pytest.raises(ValueError, match=r"plans_world \(R, 8, 3\)"):
+        ReactiveForecaster().forecast(world, ego, None, ExpertPlanner(20.0, False).plan(world, ego))
+
+
+# -- MOBIL sees the ego ----------------------------------------------------------------------------------------------
+def test_no_lane_change_in_front_of_the_ego_although_the_shared_future_has_one():
+    # V (lane 2 at y = 8, 20 m/s, wants 30) is behind a slow car (12 m/s) and moves into lane 1 (y = 4) 70 m ahead
+    # of the ego: the expert (an IDM driver) lets it in, but highway-env's MOBIL refuses a change whose new
+    # follower is the ego (a plain Vehicle, no desired speed). Plan 0 keeps lane 1: V stays in lane 2. Plan 1
+    # leaves for lane 0: V's next MOBIL check (1 s later) finds lane 1 free and V changes then.
+    world, ego = scene([(170.0, 2, 20.0, 30.0), (205.0, 2, 12.0, 12.0)], ego_speed=20.0)
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, 0.0, dy=-4.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    v = 0
+    assert shared.xy[-1, v, 1] < 4.5, "the shared future has V change into the ego's lane (y = 4)"
+    assert exact.xy[0, -1, v, 1] == pytest.approx(8.0, abs=0.1), "highway-env: no change in front of the ego"
+    assert reactive.xy[0, -1, v, 1] == pytest.approx(8.0, abs=0.1)
+    assert exact.xy[1, -1, v, 1] < 5.0 and reactive.xy[1, -1, v, 1] < 5.0  # changed, later than in the shared
+    assert reactive.xy[1, 20, v, 1] > shared.xy[20, v, 1] + 2.0
+    np.testing.assert_allclose(reactive.xy[:, -1, v], exact.xy[:, -1, v], atol=1.0)
+
+
+# -- exact --------------------------------------------------------------------------------------------------------
+def test_the_exact_rollouts_ego_is_the_metrics_simulated_plan():
+    world, ego = scene([(300.0, 0, 20.0, 20.0)])
+    cfg = TrackerConfig()
+    plan = straight_plan(ego, 1.0, dy=-4.0)
+    _, _, _, ego_states = rollout_plan(world, ego, plan, cfg, accel0=0.0)
+    state = ego_state_of(ego)
+    sim, _, _ = rollout(cfg, state[None], densify_plan(plan[None], state[:3], state[3]), accel0=0.0)
+    np.testing.assert_allclose(ego_states, sim[0], atol=1e-9)
+    assert ego_state_of(ego).tolist() == state.tolist()  # the real ego is not moved
+
+
+# -- registry and env ------------------------------------------------------------------------------------------------
+def test_the_registry_names_both_modes():
+    assert FORECASTERS["reactive"] is ReactiveForecaster and FORECASTERS["exact"] is ExactForecaster
+    assert make_forecaster("reactive").per_plan and make_forecaster("exact").per_plan
+
+
+@pytest.mark.parametrize("mode", ["reactive", "exact"])
+def test_the_env_scores_every_plan_against_its_own_future(mode):
+    import gymnasium as gym
+
+    import editwm_env  # noqa: F401  (registers the ids)
+
+    env = gym.make("EditWM/Highway-v0", config={"forecast": mode, "privileged_info": True, "render_cameras": False,
+                                                "scene": {"vehicles": 4}})
+    _, info = env.reset(seed=3)
+    u = env.unwrapped
+    f = u.scoring_inputs().forecast
+    assert f.per_plan and f.num_plans == 97
+    _, reward, *_ = env.step(int(np.argmax(info["candidate_epdms"])))
+    assert 0.0 <= reward <= 1.0 and u.scoring_inputs().forecast.num_plans == 97
+    env.close()
+
+
+def test_fidelity_benchmark_smoke(tmp_path):
+    from benchmarks import forecast_fidelity
+
+    out = tmp_path / "fidelity.json"
+    s = forecast_fidelity.main(["--pairs", "4", "--plans-per-state", "2", "--states-per-episode", "1",
+                                "--scenarios", "highway,merge", "--no-progress", "--json", str(out)])
+    assert s["pairs"] == 4 and out.exists()
+    for key in ("all/reactive", "all/expert"):
+        assert 0.0 <= s[key]["nc_agreement"] <= 1.0 and 0.0 <= s[key]["ttc_agreement"] <= 1.0
+        assert s[key]["err_median_m"] >= 0.0
+
+
+def test_oracle_modes_crosses_the_forecast_modes_with_the_filter_settings():
+    from benchmarks.oracle_modes import Args, runs
+
+    r = runs(Args(modes="expert,reactive", human_filters="expert_states,always", config='{"scene": {"vehicles": 5}}'))
+    assert [name for name, _, _ in r] == ["expert_expert_states", "expert_always", "reactive_expert_states",
+                                          "reactive_always"]
+    assert r[1][1] == "expert" and r[1][2] == {"scene": {"vehicles": 5}, "forecast": "expert", "human_filter": "always"}
+    assert [name for name, _, _ in runs(Args(modes="reactive"))] == ["reactive"]
