@@ -143,7 +143,7 @@ class EnvConfig:
     forecast: str = "expert"
     """The forecaster that predicts the other road users for scoring, a name in ``editwm_env.forecast.FORECASTERS``:
     'expert' = one future shared by every plan, the world rolled 4 s with the expert driving the ego (non-reactive)."""
-    human_filter: str = checked("always", choices=("expert_states", "always", "never"))
+    human_filter: str = checked("expert_states", choices=("expert_states", "always", "never"))
     """Where the human filter (NAVSIM v2's: a rule the expert plan breaks too is not held against a candidate)
     applies. 'expert_states': only while the ego's state is the expert's own -- every plan executed since reset was
     the expert plan (``info["expert_plan"]``, as data collection drives), like NAVSIM's original log frames; never

@@ -122,7 +122,7 @@ def test_properties_of_epdms_and_the_filter(sub, expert):
 
 def test_config_holds_the_navsim_numbers():
     c = MetricConfig()
-    assert METRIC_VERSION == "epdms-proxy-1"
+    assert METRIC_VERSION == "epdms-proxy-2" and c.contact_rule == "highway_env"  # issue 13
     assert (c.stopped_speed_threshold, c.static_collision_value, c.ttc_stopped_speed_threshold) == (0.05, 0.5, 0.005)
     assert (c.ddc_window, c.ddc_compliance_threshold, c.ddc_violation_threshold) == (1.0, 2.0, 6.0)
     assert c.ttc_steps == (0, 3, 6, 9) and c.ttc_num_states == 32 and c.ahead_angle == 30.0

@@ -14,8 +14,12 @@ from editwm_env.fields import ConfigError, check_fields, checked
 
 __all__ = ["MetricConfig", "METRIC_VERSION"]
 
-METRIC_VERSION = "epdms-proxy-1"
-"""Bumped whenever a rule or default below changes the scores (datasets and tables record it)."""
+METRIC_VERSION = "epdms-proxy-2"
+"""Bumped whenever a rule or default below (or the env's ``human_filter`` default) changes the scores (datasets and
+tables record it). History: ``epdms-proxy-1`` the first proxy; ``epdms-proxy-2`` (issue 13) NC counts highway-env's
+own crash rule (``contact_rule = "highway_env"``: boxes that will intersect within 0.1 s, the 2 cm pass of seed
+10013), and the env applies the human filter only on expert states (``EnvConfig.human_filter = "expert_states"``),
+never on states an agent drove to."""
 
 
 @dataclass(frozen=True)
@@ -43,7 +47,7 @@ class MetricConfig:
     behind_angle: float = checked(150.0, ge=0.0, le=180.0)
     """An object whose centre lies more than this angle from the ego heading is *behind* [deg]
     (nuPlan ``is_agent_behind``, ``angle_tolerance = 150``)."""
-    contact_rule: str = checked("overlap", choices=("overlap", "highway_env"))
+    contact_rule: str = checked("highway_env", choices=("overlap", "highway_env"))
     """What NC counts as a contact. 'overlap': the boxes overlap at a 10 Hz state (NAVSIM). 'highway_env': the
     simulator's crash rule -- at a state, the boxes will intersect within the next ``dt`` at constant velocity
     (highway-env 1.12.1 ``RoadObject.handle_collisions`` with ``Road.step``'s dt; its four-axis swept test counts
