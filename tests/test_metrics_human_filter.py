@@ -101,9 +101,10 @@ def test_always_and_never(make_env, mode, applied):
 
 
 def test_reward_fast_path_follows_the_rule(make_env):
-    """Without privileged info the env scores the executed plan alone: the same rewards as the full pass, with the
-    filter on (expert states) and off (after the agent drove)."""
-    cfg = {"action_mode": "trajectory", "human_filter": "expert_states", "render_cameras": False}
+    """Kinematics observations without privileged info score the executed plan alone (editwm_env.reward): the
+    same rewards as the full pass, with the filter on (expert states) and off (after the agent drove)."""
+    cfg = {"action_mode": "trajectory", "human_filter": "expert_states", "render_cameras": False,
+           "observation": {"type": "kinematics"}}
     env_a = make_env(ID, {**cfg, "privileged_info": True})
     env_b = make_env(ID, {**cfg, "privileged_info": False})
     _, ia = env_a.reset(seed=3)
