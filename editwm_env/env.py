@@ -183,6 +183,7 @@ class EditWMEnv(gym.Env):
         self._expert_driven = self._expert_driven and self._is_expert_plan(plan)
         self._prev_states = executed["states"]
         self._chosen_plan = plan
+        n_events = len(self.world.events)
         collision = self._simulate(plan)
         self._frames.append(self._render_cameras())
         self._t += 1
@@ -201,6 +202,9 @@ class EditWMEnv(gym.Env):
             ("collision_at_fault" if collision["at_fault"] else "collision_not_at_fault") if terminated
             else ("time_limit" if truncated else None)
         )
+        # events the scenario started in this step: {"type", "vehicle" (object index, as in info["collision"]),
+        # "time" [s, info["time"]'s clock], ...} (editwm_env.scenarios.world.SceneWorld.record_event)
+        info["events"] = [dict(e) for e in self.world.events[n_events:]]
         return self._observation(), reward, terminated, truncated, info
 
     def render(self):
@@ -356,6 +360,7 @@ class EditWMEnv(gym.Env):
             road.step(SIM_DT)
             self.world.steps += 1
             self.world.time += SIM_DT
+            self.world.after_substep()  # the scenario's step hooks (event scenarios start their events there)
             self._record_state()
             now = ego_state_of(ego)
             states.append(now)

@@ -11,6 +11,7 @@ At the end of an episode ``info["episode_metrics"]`` holds two kinds of number:
   ``decisions`` and ``duration`` [s].
 
 The progress ratio to the expert on the same seed needs the expert's episode; the closed-loop runner adds it.
+Next to it, ``info["episode_events"]`` lists the episode's scripted events (every step's ``info["events"]``).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class RecordEpisodeMetrics(gym.Wrapper):
         self._oncoming = 0.0
         self._progress = 0.0
         self._min_ttc = float("inf")
+        self._events: list[dict] = []
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -65,8 +67,10 @@ class RecordEpisodeMetrics(gym.Wrapper):
         self._oncoming += r["oncoming_distance"]
         self._progress += r["progress"]
         self._min_ttc = min(self._min_ttc, r["min_ttc"])
+        self._events.extend(info.get("events", ()))
         if terminated or truncated:
             info["episode_metrics"] = self._summary(info)
+            info["episode_events"] = list(self._events)
         return obs, reward, terminated, truncated, info
 
     def _summary(self, info: dict) -> dict:

@@ -136,8 +136,9 @@ def test_check_env(make_env, env_id, render_mode, action_mode, observation):
 
 
 def test_registered_ids_fix_the_scenario():
-    assert set(ENV_IDS) == {"EditWM/Highway-v0", "EditWM/Merge-v0", "EditWM/TwoWay-v0"}
-    expected = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way"}
+    expected = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way",
+                "EditWM/CutIn-v0": "cut_in", "EditWM/SuddenBrake-v0": "sudden_brake"}
+    assert set(ENV_IDS) == set(expected)
     for env_id in ENV_IDS:
         assert env_id in gym.registry
         env = gym.make(env_id, config=SMALL_CONFIG)

@@ -39,7 +39,8 @@ from editwm_env.scenarios import (
 
 NAME, ENV_ID, LABEL = "test_straight", "EditWMTest/Straight-v0", 7
 BUILTIN = (("highway", "EditWM/Highway-v0", 0, 3, True), ("merge", "EditWM/Merge-v0", 1, 2, True),
-           ("two_way", "EditWM/TwoWay-v0", 2, 1, False))  # name, id, data label, lanes, expert may change lanes
+           ("two_way", "EditWM/TwoWay-v0", 2, 1, False), ("cut_in", "EditWM/CutIn-v0", 3, 3, True),
+           ("sudden_brake", "EditWM/SuddenBrake-v0", 4, 3, True))  # name, id, data label, lanes, expert changes lanes
 ROAD_LENGTH = 2000.0  # [m]
 CHECK_ENV_WARNINGS = (re.compile(r"A Box observation space (minimum|maximum) value is -?infinity"),)  # see test_env
 
@@ -68,7 +69,7 @@ def straight():
 # -- the built-in scenarios -------------------------------------------------------------------------------------
 def test_builtin_entries_keep_their_ids_labels_and_defaults():
     assert editwm_env.ENV_IDS == tuple(b[1] for b in BUILTIN)
-    assert scenario_names()[:3] == tuple(b[0] for b in BUILTIN)
+    assert scenario_names()[:len(BUILTIN)] == tuple(b[0] for b in BUILTIN)
     for name, env_id, label, lanes, lane_change in BUILTIN:
         s = get_scenario(name)
         assert (s.env_id, s.label, dict(s.defaults), s.expert_lane_change) == (env_id, label, {"lanes": lanes},

@@ -8,6 +8,9 @@ loop, so highway-env's own ``step``, observation and reward are never used.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.road.lane import StraightLane
@@ -18,7 +21,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from editwm_env.config import SceneConfig, highway_config
 from editwm_env.scenarios.registry import get_scenario
 
-__all__ = ["EgoVehicle", "TrafficVehicle", "SceneWorld", "make_world", "LANE_WIDTH"]
+__all__ = ["EgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH"]
 
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # [m]
 
@@ -61,12 +64,43 @@ class TrafficVehicle(IDMVehicle):
         super().change_lane_policy()
 
 
+class ScriptedVehicle(TrafficVehicle):
+    """A :class:`TrafficVehicle` that follows ``script`` while it has one; with ``script`` None it is exactly a
+    TrafficVehicle. A step hook turns the one vehicle an event needs into one (``__class__`` swap, the same object:
+    :func:`editwm_env.scenarios.events.script_vehicle`).
+
+    A script (:class:`editwm_env.scenarios.events.Script`) has ``longitudinal(vehicle, dt)``, the acceleration
+    [m/s^2] to apply this sub-step instead of IDM's (None: keep IDM's), ``clock`` [s], ``done`` and
+    ``release(vehicle)``.
+    Only ``step`` is overridden, so forecast copies keep their accelerated IDM for it, and a deep copy of the world
+    carries the script: every forecast made after an event started plays the rest of it.
+    """
+
+    script = None
+
+    def step(self, dt: float) -> None:
+        script = self.script
+        if script is not None and not self.crashed:
+            accel = script.longitudinal(self, dt)
+            if accel is not None:
+                self.action["acceleration"] = float(accel)
+            script.clock += dt
+            if script.done:
+                script.release(self)
+                self.script = None
+        super().step(dt)
+
+
 class SceneWorld(AbstractEnv):
     """A highway-env world built from a :class:`SceneConfig`. ``scene`` must be set before ``reset``.
 
     ``reset`` calls the builder of the registered scenario ``scene.scenario`` (:mod:`editwm_env.scenarios.registry`),
     which sets ``road`` and places the ego and traffic with the public helpers below; every random draw comes from
     ``self.np_random`` (seeded by ``reset``), so a builder that draws in a fixed order gives the same scene per seed.
+
+    A builder may also install ``step_hooks``: callables of the world that :meth:`after_substep` runs after every
+    0.1 s sub-step of the real world (e.g. a script that starts events), and log what they do with
+    :meth:`record_event`. Both are emptied by ``reset``.
     """
 
     scene: SceneConfig
@@ -74,11 +108,37 @@ class SceneWorld(AbstractEnv):
     def __init__(self, scene: SceneConfig) -> None:
         self.scene = scene
         self.ego: EgoVehicle | None = None
+        self.step_hooks: list[Callable[[SceneWorld], None]] = []
+        self.events: list[dict[str, Any]] = []  # this episode's events, in order (see record_event)
         super().__init__(config=highway_config(scene))
 
     # -- AbstractEnv hooks ----------------------------------------------------------------------------------------
     def _reset(self) -> None:
+        self.step_hooks, self.events = [], []
         get_scenario(self.scene.scenario).builder(self)  # the road and vehicles of the registered scenario
+
+    # -- the per-sub-step hook point and the event log -------------------------------------------------------------
+    def after_substep(self) -> None:
+        """Run the ``step_hooks`` once. The EditWM env calls this after each 0.1 s sub-step of the real world
+        (``road.act()``, ``road.step(0.1)``, ``time`` advanced); forecast copies are rolled without it, so a hook
+        acts on the real world only (what it sets on a vehicle is copied into later forecasts)."""
+        for hook in self.step_hooks:
+            hook(self)
+
+    def record_event(self, kind: str, vehicle, **details: Any) -> dict[str, Any]:
+        """Log an event of this episode in ``events`` and return it: ``{"type": kind, "vehicle": index, "time":
+        t, **details}``, where ``index`` is the vehicle's row among the road users other than the ego (the order
+        of ``boxes_from_road(road, exclude=ego)``: the object index of ``info["collision"]`` and of the forecast)
+        and ``t`` [s] counts from the first decision (``info["time"]``'s clock; negative during warm-up)."""
+        others = [v for v in self.road.vehicles if v is not self.ego]
+        index = next((i for i, v in enumerate(others) if v is vehicle), None)
+        if index is None:
+            raise ValueError(f"record_event({kind!r}): the vehicle must be one of the road's vehicles other than "
+                             f"the ego; got {vehicle!r}")
+        warmup = round(self.scene.warmup * self.scene.policy_frequency) / self.scene.policy_frequency  # [s]
+        event = {"type": str(kind), "vehicle": index, "time": round(float(self.time) - warmup, 6), **details}
+        self.events.append(event)
+        return event
 
     def _is_terminated(self) -> bool:  # not used: the EditWM env decides
         return False
