@@ -10,7 +10,6 @@ take their contiguous share of it.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import math
 import random
@@ -26,7 +25,7 @@ from agents.cli import dataclass_parser
 from agents.train import distributed
 from agents.train.distributed import ShardedBatches, is_main
 
-__all__ = ["TrainArgs", "StageArgs", "Panel", "seed_everything", "make_optimizer", "autocast", "init_command",
+__all__ = ["TrainArgs", "StageArgs", "Panel", "run_command", "wrote", "seed_everything", "make_optimizer", "autocast", "init_command",
            "stage_cli", "open_feature_datasets", "n_batches", "batches", "train_batches", "eval_batches",
            "try_resume", "optimizer_tensors", "weights_sha256", "file_fingerprint", "plot_curves", "RESUME_KEYS"]
 
@@ -81,6 +80,22 @@ class StageArgs(TrainArgs):
     """DataLoader workers."""
     max_batches: int = 0
     """Cap on batches per epoch and per evaluation (0: all); for smoke runs."""
+
+
+def run_command(main: Callable[[], Any]) -> None:
+    """A training command's ``__main__``: run ``main()`` and leave torchrun's process group however it ends."""
+    try:
+        main()
+    finally:
+        distributed.cleanup()
+
+
+def wrote(path: Path) -> Path:
+    """After a stage: every process waits for rank 0's files (a no-op in one process); rank 0 says where they are."""
+    distributed.barrier()
+    if is_main():
+        print(f"wrote {path}")
+    return path
 
 
 def seed_everything(seed: int) -> None:

@@ -56,7 +56,7 @@ from tqdm import tqdm
 
 from agents.editwm import checkpoint
 from agents.train import common, distributed
-from agents.train.common import TrainArgs, autocast, make_optimizer, seed_everything
+from agents.train.common import TrainArgs, autocast, make_optimizer, run_command, seed_everything
 from agents.cli import dataclass_cli
 from agents.data.dataset import frames_dataset, read_manifest, split_shards, verify_collection
 from agents.train.distributed import is_main
@@ -429,7 +429,4 @@ def _finish(args: Args, out: Path, ckpt: Path, state: dict, cfg: dict, frozen: F
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    finally:
-        distributed.cleanup()
+    run_command(main)

@@ -61,8 +61,8 @@ from tqdm import tqdm
 
 from agents.editwm import checkpoint
 from agents.train import common, distributed
-from agents.train.common import (StageArgs, autocast, file_fingerprint, init_command, make_optimizer,
-                                 seed_everything, stage_cli)
+from agents.train.common import (StageArgs, autocast, file_fingerprint, init_command, make_optimizer, run_command,
+                                 seed_everything, stage_cli, wrote)
 from agents.train.distributed import is_main
 from agents.editwm.presets import get_preset
 from agents.editwm.scorer import COMPONENTS, PLAN_STEPS, Scorer, ScorerConfig, scorer_loss
@@ -439,14 +439,8 @@ def main(argv=None) -> Path:
     args = parse_args(argv)
     init_command(args)
     ds = open_datasets(args, [args.fit_split, args.val_split])
-    path = train(args, ds[args.fit_split], ds[args.val_split])
-    if is_main():
-        print(f"wrote {path}")
-    return path
+    return wrote(train(args, ds[args.fit_split], ds[args.val_split]))
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    finally:
-        distributed.cleanup()
+    run_command(main)

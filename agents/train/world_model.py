@@ -48,7 +48,8 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
 from agents.train import common, distributed
-from agents.train.common import StageArgs, init_command, make_optimizer, seed_everything, stage_cli
+from agents.train.common import (StageArgs, init_command, make_optimizer, run_command, seed_everything, stage_cli,
+                                 wrote)
 from agents.train.distributed import is_main
 from agents.editwm.world_model import (Calibrator, WorldModel, WorldModelConfig, editwm_loss, feature_errors, feature_loss,
                                 load_world_model, save_world_model)
@@ -376,15 +377,8 @@ def main(argv=None) -> Path:
     init_command(args)
     seed_everything(args.seed)
     splits = [args.fit_split] + ([args.val_split] if args.stage != "calibrate" else [])
-    path = STAGES[args.stage](args, open_datasets(args, splits))
-    distributed.barrier()  # every process returns once rank 0 has written the stage's files
-    if is_main():
-        print(f"wrote {path}")
-    return path
+    return wrote(STAGES[args.stage](args, open_datasets(args, splits)))  # once rank 0 has written the files
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    finally:
-        distributed.cleanup()
+    run_command(main)

@@ -37,6 +37,7 @@ Where this proxy departs from NAVSIM v2, and why:
 """
 
 from editwm_env.metrics.config import METRIC_VERSION, MetricConfig
+from editwm_env.metrics import epdms as _epdms_module  # before the function epdms takes the name
 from editwm_env.metrics.epdms import (
     COMPONENTS,
     FILTERED,
@@ -53,15 +54,7 @@ from editwm_env.metrics.score import PlanScores, RowDetails, ScoringInputs, scor
 __all__ = [
     "METRIC_VERSION",
     "MetricConfig",
-    "COMPONENTS",
-    "MULTIPLIERS",
-    "WEIGHTED",
-    "FILTERED",
-    "INDEX",
-    "multiplier_product",
-    "weighted_mean",
-    "epdms",
-    "human_filter",
+    *_epdms_module.__all__,
     "score_plans",
     "PlanScores",
     "RowDetails",

@@ -14,6 +14,7 @@ from typing import Any
 
 from editwm_env.scenarios import highway, merge, two_way  # noqa: F401  (each registers its scenario)
 from editwm_env.scenarios import cut_in, sudden_brake  # noqa: F401, I001  (labels 3, 4: after the roads)
+from editwm_env.scenarios import registry as _registry
 from editwm_env.scenarios.registry import (
     ENV_ID_BY_NAME,
     SCENE_DEFAULTS_BY_NAME,
@@ -29,19 +30,7 @@ from editwm_env.scenarios.registry import (
 
 _WORLD_NAMES = ("EgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH")
 
-__all__ = [
-    "Scenario",
-    "UnknownScenarioError",
-    "register_scenario",
-    "unregister_scenario",
-    "get_scenario",
-    "scenarios",
-    "scenario_names",
-    "env_ids",
-    "ENV_ID_BY_NAME",
-    "SCENE_DEFAULTS_BY_NAME",
-    *_WORLD_NAMES,
-]
+__all__ = [*_registry.__all__, *_WORLD_NAMES]
 
 
 def __getattr__(name: str) -> Any:
