@@ -19,11 +19,11 @@ from gymnasium.utils.env_checker import check_env
 import editwm_env  # noqa: F401  (registers the ids)
 from agents.baselines import ExpertAgent
 from editwm_env.scenarios import cut_in, get_scenario, sudden_brake
-from editwm_env.scenarios.events import longitudinal_gap
+from editwm_env.scenarios.events import EventSchedule, longitudinal_gap
 from editwm_env.wrappers import RecordEpisodeMetrics
 
 IDS = {"cut_in": "EditWM/CutIn-v0", "sudden_brake": "EditWM/SuddenBrake-v0"}
-SEED = {"cut_in": 20000, "sudden_brake": 20002}  # first event ~2.4 s / ~3.1 s after the first decision
+SEED = {"cut_in": 20004, "sudden_brake": 20002}  # first event 4.3 s / 3.1 s after the first decision
 FAST = {"action_mode": "trajectory", "observation": {"type": "kinematics"}, "render_cameras": False}
 CHECK_ENV_WARNINGS = (re.compile(r"A Box observation space (minimum|maximum) value is -?infinity"),)  # see test_env
 
@@ -52,6 +52,23 @@ def test_registry_entries():
         assert (s.env_id, s.label, dict(s.defaults)) == (env_id, label, {"lanes": 3})
         assert get_scenario(env_id) is s and get_scenario(label) is s
         assert gym.registry[env_id].kwargs == {"scenario": name}
+
+
+def test_schedule_is_seeded_spaced_and_endless():
+    class World:  # what EventSchedule reads of a SceneWorld
+        def __init__(self, seed):
+            self.np_random = np.random.default_rng(seed)
+
+    def events(seed, n):
+        schedule = EventSchedule(World(seed), (1.0, 3.0), (4.0, 7.0), {"gap": (6.0, 12.0), "drop": (0.5, 3.0)})
+        return [schedule.next() for _ in range(n)]
+
+    a = events(5, 1000)
+    assert events(5, 3) == a[:3] and events(6, 3) != a[:3]  # seeded; the first events do not depend on how many
+    times = np.array([e["time"] for e in a])
+    assert 1.0 <= times[0] <= 3.0 and np.all((np.diff(times) >= 4.0) & (np.diff(times) <= 7.0))
+    assert times[-1] > 3600.0  # events for an episode of any allowed length
+    assert all(6.0 <= e["gap"] <= 12.0 and 0.5 <= e["drop"] <= 3.0 for e in a)
 
 
 @pytest.mark.parametrize("name", sorted(IDS))

@@ -30,9 +30,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from editwm_env.scenarios.events import (
+    EventSchedule,
     Script,
     event_clock,
-    event_times,
     in_lane,
     is_free,
     longitudinal_gap,
@@ -45,9 +45,9 @@ if TYPE_CHECKING:
 
 __all__ = ["build_cut_in", "CutInDirector", "CutInScript", "SCHEDULE", "CUT_IN"]
 
-SCHEDULE = {"first": (1.0, 3.0), "spacing": (4.0, 7.0), "count": 16}
-"""Event times [s since the first decision]: the first uniform in ``first``, then spaced uniformly in ``spacing``
-(``count`` drawn whatever the episode length, so the draws keep one order)."""
+SCHEDULE = {"first": (1.0, 3.0), "spacing": (4.0, 7.0)}
+"""Event times [s since the first decision] (:class:`~editwm_env.scenarios.events.EventSchedule`): the first
+uniform in ``first``, then spaced uniformly in ``spacing``; an event due while an approach runs waits for it."""
 SLOT = (7.0, 11.0)  # [m] the slot: bumper gap ahead of the ego that the approach aims at
 CUT_GAP = (6.0, 12.0)  # [m] bumper gaps ahead of the ego at which the cut-in may start
 SPEED_MATCH = (-3.5, 1.5)  # [m/s] its speed minus the ego's for the cut-in to start
@@ -131,19 +131,12 @@ def _room_ahead(road, lane, ego, v) -> bool:
     return True
 
 
-@dataclass(frozen=True)
-class _Event:
-    time: float  # [s since the first decision]
-    slot: float  # [m]
-    drop: float  # [m/s]
-    hold: float  # [s]
-
-
 class CutInDirector:
     """The 'cut_in' step hook: starts the scheduled events (one approach at a time) and logs their cut-ins."""
 
-    def __init__(self, events: list[_Event]):
-        self.pending = list(events)
+    def __init__(self, schedule: EventSchedule):
+        self.schedule = schedule
+        self.upcoming = schedule.next()  # {"time" [s], "slot" [m], "drop" [m/s], "hold" [s]}
         self.active = None  # (vehicle, its CutInScript) while it approaches the slot
 
     def __call__(self, world: SceneWorld) -> None:
@@ -157,19 +150,20 @@ class CutInDirector:
                 return
             self.active = None  # (a crashed vehicle's script no longer runs; it stays out of later events)
         t = event_clock(world)
-        while self.pending and t - self.pending[0].time > ARM_TIMEOUT:
-            self.pending.pop(0)  # nothing to script in time
-        if not self.pending or t < self.pending[0].time:
+        while t - self.upcoming["time"] > ARM_TIMEOUT:
+            self.upcoming = self.schedule.next()  # nothing to script in time: dropped
+        if t < self.upcoming["time"]:
             return
         ego = world.ego
         if not in_lane(world.road, ego, tolerance=1.0):
             return
-        v = self._pick(world, ego.lane_index, self.pending[0].slot)
+        e = self.upcoming
+        v = self._pick(world, ego.lane_index, e["slot"])
         if v is None:
             return
-        e = self.pending.pop(0)
+        self.upcoming = self.schedule.next()
         script = CutInScript(restore_target_speed=float(v.target_speed), restore_lane_change=bool(v.enable_lane_change),
-                             ego_index=world.road.vehicles.index(ego), slot=e.slot, drop=e.drop, hold=e.hold)
+                             ego_index=world.road.vehicles.index(ego), slot=e["slot"], drop=e["drop"], hold=e["hold"])
         script_vehicle(v, script)
         v.target_speed = float(v.lane.speed_limit or v.target_speed)  # its IDM must not cap the approach
         self.active = (v, script)
@@ -200,12 +194,9 @@ def build_cut_in(world: SceneWorld) -> None:
     from editwm_env.scenarios.highway import build_highway
 
     build_highway(world)
-    n = SCHEDULE["count"]
-    times = event_times(world, SCHEDULE["first"], SCHEDULE["spacing"], n)
-    rng = world.np_random
-    slots, drops, holds = rng.uniform(*SLOT, size=n), rng.uniform(*SPEED_DROP, size=n), rng.uniform(*HOLD, size=n)
-    world.step_hooks.append(CutInDirector([_Event(float(t), float(g), float(d), float(h))
-                                           for t, g, d, h in zip(times, slots, drops, holds)]))
+    schedule = EventSchedule(world, SCHEDULE["first"], SCHEDULE["spacing"],
+                             {"slot": SLOT, "drop": SPEED_DROP, "hold": HOLD})
+    world.step_hooks.append(CutInDirector(schedule))
 
 
 CUT_IN = register_scenario("cut_in", env_id="EditWM/CutIn-v0", label=3, builder=build_cut_in,

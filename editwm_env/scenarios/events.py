@@ -2,7 +2,7 @@
 of event times, and the lane geometry their directors read.
 
 An event scenario builds the 'highway' scene (:func:`~editwm_env.scenarios.highway.build_highway`: a seed gives
-the same road and traffic as 'highway'), then draws its whole event schedule from ``world.np_random`` and installs
+the same road and traffic as 'highway'), then seeds its :class:`EventSchedule` from ``world.np_random`` and installs
 a *director* in ``world.step_hooks``. After every real sub-step the director checks whether an event is due and,
 when the scene allows it, picks the event vehicle and hands it a :class:`Script`. Only that vehicle is scripted: it
 becomes a :class:`~editwm_env.scenarios.world.ScriptedVehicle` (the same object), which drives with highway-env's
@@ -10,8 +10,8 @@ IDM/MOBIL except where its script says otherwise; all other traffic is untouched
 
 The script travels with its vehicle, so the forecast's deep copy of the world plays the rest of a started event
 exactly as the real world will; the *start* of an event is decided by the director, which forecasts never run, so
-no forecast sees an event before it starts. Directors draw nothing at run time: the same seed gives the same
-events, bit for bit.
+no forecast sees an event before it starts. Directors draw only from their schedule's own generator: the same seed
+gives the same events, bit for bit.
 
 This module imports neither highway-env nor the world (registering a scenario stays light).
 """
@@ -26,7 +26,7 @@ import numpy as np
 if TYPE_CHECKING:
     from editwm_env.scenarios.world import SceneWorld, ScriptedVehicle
 
-__all__ = ["Script", "script_vehicle", "is_free", "event_times", "event_clock", "longitudinal_gap", "lane_offset",
+__all__ = ["Script", "script_vehicle", "is_free", "EventSchedule", "event_clock", "longitudinal_gap", "lane_offset",
            "in_lane"]
 
 
@@ -76,14 +76,26 @@ def is_free(vehicle) -> bool:
     return isinstance(vehicle, TrafficVehicle) and getattr(vehicle, "script", None) is None and not vehicle.crashed
 
 
-def event_times(world: SceneWorld, first: tuple[float, float], spacing: tuple[float, float],
-                count: int) -> np.ndarray:
-    """(count,) seeded event times [s since the first decision]: the first uniform in ``first``, each next one
-    a uniform draw from ``spacing`` later. Draws exactly ``count`` values from ``world.np_random``."""
-    u = world.np_random.uniform(0.0, 1.0, size=count)
-    lo = np.array([first[0]] + [spacing[0]] * (count - 1))
-    hi = np.array([first[1]] + [spacing[1]] * (count - 1))
-    return np.cumsum(lo + u * (hi - lo))
+class EventSchedule:
+    """Seeded event times and parameters, one event at a time, for an episode of any length.
+
+    The first event comes uniformly in ``first`` [s since the first decision], each next one a uniform draw from
+    ``spacing`` later; each event also draws every entry of ``params`` (name -> (low, high), uniform), in sorted
+    order. The draws come from a generator of its own, seeded at build time by one draw of ``world.np_random``:
+    the same seed gives the same events, and the first events do not depend on how long the episode is.
+    """
+
+    def __init__(self, world: SceneWorld, first: tuple[float, float], spacing: tuple[float, float],
+                 params: dict[str, tuple[float, float]]):
+        self._rng = np.random.default_rng(int(world.np_random.integers(2**63 - 1)))
+        self.first, self.spacing, self.params = first, spacing, dict(params)
+        self._last: float | None = None
+
+    def next(self) -> dict[str, float]:
+        """The next event: ``{"time": t, **params}``."""
+        lo, hi = self.first if self._last is None else self.spacing
+        self._last = (0.0 if self._last is None else self._last) + float(self._rng.uniform(lo, hi))
+        return {"time": self._last, **{k: float(self._rng.uniform(*self.params[k])) for k in sorted(self.params)}}
 
 
 def event_clock(world: SceneWorld) -> float:

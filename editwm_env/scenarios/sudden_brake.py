@@ -17,8 +17,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from editwm_env.scenarios.events import Script, event_clock, event_times, in_lane, is_free, longitudinal_gap, \
-    script_vehicle
+from editwm_env.scenarios.events import (
+    EventSchedule,
+    Script,
+    event_clock,
+    in_lane,
+    is_free,
+    longitudinal_gap,
+    script_vehicle,
+)
 from editwm_env.scenarios.registry import register_scenario
 
 if TYPE_CHECKING:
@@ -26,9 +33,9 @@ if TYPE_CHECKING:
 
 __all__ = ["build_sudden_brake", "BrakeDirector", "BrakeScript", "SCHEDULE", "SUDDEN_BRAKE"]
 
-SCHEDULE = {"first": (1.0, 4.0), "spacing": (6.0, 9.0), "count": 12}
-"""Event times [s since the first decision]: the first uniform in ``first``, then spaced uniformly in ``spacing``
-(``count`` drawn whatever the episode length, so the draws keep one order)."""
+SCHEDULE = {"first": (1.0, 4.0), "spacing": (6.0, 9.0)}
+"""Event times [s since the first decision] (:class:`~editwm_env.scenarios.events.EventSchedule`): the first
+uniform in ``first``, then spaced uniformly in ``spacing``."""
 DECEL = (5.0, 8.0)  # [m/s^2] braking of the lead
 LOW_SPEED = (2.0, 8.0)  # [m/s] the speed it brakes to
 HOLD = (1.0, 3.0)  # [s] at the low speed before it drives on
@@ -66,43 +73,31 @@ class BrakeScript(Script):
         return min(idm, HOLD_GAIN * (self.low_speed - vehicle.speed))
 
 
-@dataclass(frozen=True)
-class _Event:
-    time: float  # [s since the first decision]
-    decel: float  # [m/s^2]
-    low_speed: float  # [m/s]
-    hold: float  # [s]
-
-
 class BrakeDirector:
     """The 'sudden_brake' step hook: arms the scheduled events one at a time and scripts the brakes."""
 
-    def __init__(self, events: list[_Event]):
-        self.pending = list(events)
-        self.armed: _Event | None = None
-        self.armed_at = 0.0  # [s]
+    def __init__(self, schedule: EventSchedule):
+        self.schedule = schedule
+        self.upcoming = schedule.next()  # {"time" [s], "decel" [m/s^2], "low_speed" [m/s], "hold" [s]}
 
     def __call__(self, world: SceneWorld) -> None:
         t = event_clock(world)
-        if self.armed is None:
-            if not self.pending or t < self.pending[0].time:
-                return
-            self.armed, self.armed_at = self.pending.pop(0), t
-        if t - self.armed_at > ARM_TIMEOUT:
-            self.armed = None
+        while t - self.upcoming["time"] > ARM_TIMEOUT:
+            self.upcoming = self.schedule.next()  # no lead to brake in time: dropped
+        e = self.upcoming
+        if t < e["time"]:
             return
-        lead, gap = self._lead(world, self.armed)
+        lead, gap = self._lead(world, e["low_speed"])
         if lead is not None:
-            e = self.armed
             script_vehicle(lead, BrakeScript(restore_target_speed=float(lead.target_speed),
-                                             restore_lane_change=bool(lead.enable_lane_change), decel=e.decel,
-                                             low_speed=e.low_speed, hold=e.hold))
-            world.record_event("sudden_brake", lead, decel=round(e.decel, 3), speed=round(e.low_speed, 3),
+                                             restore_lane_change=bool(lead.enable_lane_change), decel=e["decel"],
+                                             low_speed=e["low_speed"], hold=e["hold"]))
+            world.record_event("sudden_brake", lead, decel=round(e["decel"], 3), speed=round(e["low_speed"], 3),
                                gap=round(gap, 3))
-            self.armed = None
+            self.upcoming = self.schedule.next()
 
     @staticmethod
-    def _lead(world: SceneWorld, event: _Event):
+    def _lead(world: SceneWorld, low_speed: float):
         """The ego's lead vehicle and its bumper gap [m] if a brake may start now, else (None, nan)."""
         ego = world.ego
         lane = ego.lane_index
@@ -113,7 +108,7 @@ class BrakeDirector:
             return None, float("nan")
         gap = longitudinal_gap(world.road, lane, ego, lead)
         lo = max(GAP[0], MIN_HEADWAY * float(ego.speed))
-        if lo <= gap <= GAP[1] and lead.speed >= event.low_speed + MIN_DROP:
+        if lo <= gap <= GAP[1] and lead.speed >= low_speed + MIN_DROP:
             return lead, gap
         return None, float("nan")
 
@@ -123,12 +118,9 @@ def build_sudden_brake(world: SceneWorld) -> None:
     from editwm_env.scenarios.highway import build_highway
 
     build_highway(world)
-    n = SCHEDULE["count"]
-    times = event_times(world, SCHEDULE["first"], SCHEDULE["spacing"], n)
-    rng = world.np_random
-    decels, lows, holds = rng.uniform(*DECEL, size=n), rng.uniform(*LOW_SPEED, size=n), rng.uniform(*HOLD, size=n)
-    world.step_hooks.append(BrakeDirector([_Event(float(t), float(d), float(v), float(h))
-                                           for t, d, v, h in zip(times, decels, lows, holds)]))
+    schedule = EventSchedule(world, SCHEDULE["first"], SCHEDULE["spacing"],
+                             {"decel": DECEL, "low_speed": LOW_SPEED, "hold": HOLD})
+    world.step_hooks.append(BrakeDirector(schedule))
 
 
 SUDDEN_BRAKE = register_scenario("sudden_brake", env_id="EditWM/SuddenBrake-v0", label=4,
