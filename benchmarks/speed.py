@@ -47,8 +47,8 @@ from agents.cli import dataclass_parser, parse_config, parse_list
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
-from editwm_env.scenarios import ENV_ID_BY_NAME
 from editwm_env.io import write_json
+from editwm_env.scenarios import ENV_ID_BY_NAME
 
 SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 PHASES = ("simulate", "cameras", "forecast", "candidates", "scoring")
@@ -87,6 +87,10 @@ class Args:
     forecasts: str = "reactive"
     """Other forecast modes (editwm_env.forecast.FORECASTERS) whose full env.step is also timed, each beside raw
     highway-env on its own states (same seed and steps, the oracle driving); empty skips them."""
+    rl_steps: int = 30
+    """Steps of the RL-throughput rows (EditWM with kinematics observations and no privileged info -- the reward's
+    fast path -- and with the full 96-candidate scoring, beside highway-env's highway-v0 at the same 2 Hz decisions,
+    10 Hz simulation, lanes and vehicle count; random actions, resets not timed); 0 skips them."""
 
 
 def parse_args(argv=None) -> Args:
@@ -401,6 +405,33 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def rl_throughput(args: Args) -> dict:
+    """Env steps/s of the RL setting against highway-env's highway-v0 at the same decision rate and traffic."""
+    env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
+    scene = gym.make(env_id).unwrapped.config.scene
+    highway = {"simulation_frequency": 10, "policy_frequency": 2, "lanes_count": scene.lanes,
+               "vehicles_count": scene.vehicles, "duration": scene.duration}
+    variants = {"editwm_kinematics_fast_reward": (env_id, {"observation": {"type": "kinematics"}}),
+                "editwm_full_scoring_no_cameras": (env_id, {"render_cameras": False}),
+                "highway_env_highway_v0": ("highway-v0", highway)}
+    out = {}
+    for name, (gid, cfg) in variants.items():
+        env = gym.make(gid, config=cfg)
+        env.action_space.seed(args.seed)
+        env.reset(seed=args.seed)
+        spent = 0.0
+        for k in range(args.rl_steps):
+            a = env.action_space.sample()
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(a)
+            spent += time.perf_counter() - t0
+            if terminated or truncated:
+                env.reset(seed=args.seed + 1 + k)
+        env.close()
+        out[name] = args.rl_steps / spent
+    return out
+
+
 def forecast_modes(args: Args) -> dict:
     """Per mode in ``--forecasts``: medians of the full privileged env.step, of raw highway-env on the same states
     and of the forecaster's own call [ms], and the step / raw ratio."""
@@ -441,6 +472,10 @@ def main(argv=None) -> dict:
                 print(f"forecast {mode!r}: env.step {m['step_ms']:.2f} ms (forecaster {m['forecaster_ms']:.2f} ms), raw "
                       f"highway-env {m['raw_ms']:.2f} ms on the same states: {m['ratio_full_vs_raw']:.2f}x "
                       f"(default forecast above: {result['ratio_full_vs_raw']:.2f}x)")
+        if args.rl_steps:
+            result["rl_steps_per_s"] = rl = rl_throughput(args)
+            print("RL throughput, env steps/s (random actions, same decision rate and traffic): "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in rl.items()))
     if args.json:
         from editwm_env.provenance import provenance
 

@@ -23,6 +23,7 @@ __all__ = [
     "ConfigError",
     "SceneConfig",
     "CandidateConfig",
+    "ObservationConfig",
     "EnvConfig",
     "from_dict",
     "to_dict",
@@ -124,6 +125,21 @@ class CandidateConfig:
 
 
 @dataclass(frozen=True)
+class ObservationConfig:
+    """What the observation holds (highway-env style ``{"observation": {"type": ...}}``; editwm_env.observation)."""
+
+    type: str = checked("cameras", choices=("cameras", "kinematics"))
+    """'cameras': {cameras, ego, candidates} (no ``cameras`` key when ``render_cameras`` is False);
+    'kinematics': {vehicles, ego, candidates}, a table of the nearest road users instead of cameras (nothing is
+    rendered; with ``privileged_info`` off only the executed plan is scored: the same reward, faster)."""
+    vehicles_count: int = checked(10, ge=0, le=200)
+    """Rows of the kinematics table: the road users nearest to the ego, zero-padded (presence 0)."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, "observation")
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """Everything that defines an EditWM environment."""
 
@@ -131,15 +147,18 @@ class EnvConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
-    action_mode: str = checked("candidate", choices=("candidate", "trajectory"))
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    action_mode: str = checked("candidate", choices=("candidate", "trajectory", "trajectory_params"))
     """'candidate': action = index into this step's 96 candidates (Discrete(96)).
-    'trajectory': action = an (8, 3) float plan in the ego frame (x fwd, y left, heading CCW) at 0.5 .. 4 s."""
+    'trajectory': action = an (8, 3) float plan in the ego frame (x fwd, y left, heading CCW) at 0.5 .. 4 s.
+    'trajectory_params': action = (8, 2) controls in [-1, 1] mapped to a plan that is always valid
+    (editwm_env.actions)."""
     privileged_info: bool = False
     """Put every candidate's and the expert's scores into ``info`` (for labels, oracles and analysis)."""
     reward: str = checked("epdms", choices=("epdms", "none"))
     """'epdms': reward = the executed plan's EPDMS; 'none': reward 0 (pure evaluation)."""
     render_cameras: bool = True
-    """Render the four camera views (False gives black images; for fast metric-only runs)."""
+    """Render the four camera views (False: no ``cameras`` in the observation; for fast metric-only runs)."""
     forecast: str = "expert"
     """The forecaster that predicts the other road users for scoring, a name in ``editwm_env.forecast.FORECASTERS``:
     'expert' = one future shared by every plan, the world rolled 4 s with the expert driving the ego (non-reactive)."""

@@ -18,8 +18,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
+from editwm_env.actions import TrajectoryParams, action_space, params_to_plan
 from editwm_env.render.cameras import VIEW_NAMES, CameraRig
 from editwm_env.core.candidates import NUM_CANDIDATES, generate_candidates
 from editwm_env.config import ConfigError, EnvConfig, from_dict
@@ -27,7 +27,9 @@ from editwm_env.forecast import ExpertPlan, ExpertPlanner, Forecast, make_foreca
 from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import ScoringInputs, current_accel
+from editwm_env.observation import has_cameras, kinematics_table, observation_space
 from editwm_env.outcomes import classify_collision, substep_outcome
+from editwm_env.reward import score_executed
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScenarioError, get_scenario
 from editwm_env.core.scene import boxes_from_road, ego_state_of
@@ -131,21 +133,22 @@ class EditWMEnv(gym.Env):
         except ValueError as e:
             raise ConfigError(f"config key 'forecast': {e}") from e
         cam = self.config.camera
-        self.observation_space = spaces.Dict(
-            {
-                "cameras": spaces.Box(0, 255, (HISTORY_FRAMES, len(VIEW_NAMES), cam.height, cam.width, 3), np.uint8),
-                "ego": spaces.Box(-np.inf, np.inf, (len(EGO_FIELDS),), np.float32),
-                "candidates": spaces.Box(-np.inf, np.inf, (NUM_CANDIDATES, PLAN_STEPS, 3), np.float32),
-            }
-        )
-        if self.config.action_mode == "candidate":
-            self.action_space = spaces.Discrete(NUM_CANDIDATES)
-        else:
-            # a Box cannot express "no reversing" between poses: action_space.sample() may give plans that
-            # validate_plan rejects; sample from obs["candidates"] instead
-            low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING], np.float32), (PLAN_STEPS, 1))
-            high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING], np.float32), (PLAN_STEPS, 1))
-            self.action_space = spaces.Box(low, high, dtype=np.float32)
+        obs_cfg = self.config.observation
+        self._cameras_on = has_cameras(obs_cfg.type, self.config.render_cameras)
+        self.observation_space = observation_space(
+            obs_cfg.type, self.config.render_cameras, (HISTORY_FRAMES, len(VIEW_NAMES), cam.height, cam.width, 3),
+            len(EGO_FIELDS), (NUM_CANDIDATES, PLAN_STEPS, 3), obs_cfg.vehicles_count)
+        # a raw 'trajectory' Box cannot express "no reversing" between poses: its samples may be plans that
+        # validate_plan rejects ('trajectory_params' is the space in which every sample is valid)
+        low = np.tile(np.array([-_MAX_BACKWARD, -_MAX_LATERAL, -_MAX_HEADING]), (PLAN_STEPS, 1))
+        high = np.tile(np.array([_MAX_PLAN_SPEED * 4.0, _MAX_LATERAL, _MAX_HEADING]), (PLAN_STEPS, 1))
+        self.action_space = action_space(self.config.action_mode, low, high)
+        self.trajectory_params = TrajectoryParams()
+        # score all 96 candidates only where someone reads them (privileged info, the rendered colours, the
+        # cameras-type observation as before) or a per-plan forecast ties the rows together; else only the
+        # executed plan (editwm_env.reward: the same reward)
+        self._score_every_candidate = (self.config.privileged_info or render_mode is not None
+                                       or obs_cfg.type != "kinematics" or self._forecaster.per_plan)
         if self.config.scene.scenario != spec.name:
             raise ConfigError(
                 f"scene.scenario {self.config.scene.scenario!r} contradicts the environment's scenario {scenario!r}; "
@@ -156,12 +159,23 @@ class EditWMEnv(gym.Env):
         self._ego = None  # highway-env builds a scene on construction; ours starts at reset()
 
     # -- Gymnasium API --------------------------------------------------------------------------------------------
+    @classmethod
+    def default_config(cls) -> dict:
+        """The default configuration as a plain nested dict (highway-env's convention): edit and pass it as
+        ``gym.make(id, config=...)``. The scene section is the 'highway' scenario's; other ids override it."""
+        from editwm_env.config import to_dict
+
+        return to_dict(EnvConfig())
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options:  # None and {} are the only options: configure the env when making it
+            raise ValueError(f"unknown reset option(s) {sorted(options)!r}: EditWMEnv.reset takes no options "
+                             "(pass None or {}); set the configuration with gym.make(id, config={...})")
         super().reset(seed=seed)
         self.world.reset(seed=int(self.np_random.integers(2**31 - 1)))
         self._reset_state()
         self.roadmap = RoadMap.from_network(self.world.road.network)
-        self.rig = CameraRig(self.config.camera, self.roadmap) if self.config.render_cameras else None
+        self.rig = CameraRig(self.config.camera, self.roadmap) if self._cameras_on else None
         self._record_state()
         self._frames.append(self._render_cameras())
         for _ in range(int(round(self.config.scene.warmup * self.config.scene.policy_frequency))):
@@ -197,6 +211,7 @@ class EditWMEnv(gym.Env):
         info["metrics"] = executed["metrics"]
         info["metrics_raw"] = executed["metrics_raw"]
         info["collision"] = collision
+        info["crashed"] = collision is not None  # highway-env's key: the ego collided in this step
         info["realised"] = self._realised
         info["termination"] = (
             ("collision_at_fault" if collision["at_fault"] else "collision_not_at_fault") if terminated
@@ -257,6 +272,11 @@ class EditWMEnv(gym.Env):
             if not 0 <= i < NUM_CANDIDATES:
                 raise InvalidActionError(f"candidate index must be in [0, {NUM_CANDIDATES}), got {i}")
             return self._candidates[i].astype(np.float64), i
+        if self.config.action_mode == "trajectory_params":
+            try:
+                return validate_plan(params_to_plan(action, self._ego.speed, self.trajectory_params)), None
+            except ValueError as e:
+                raise InvalidActionError(str(e)) from e
         return validate_plan(action), None
 
     def scoring_inputs(self) -> ScoringInputs:
@@ -310,7 +330,12 @@ class EditWMEnv(gym.Env):
         return bool(np.allclose(plan, self._expert.plan_ego(), rtol=0.0, atol=1e-4))
 
     def _score_executed(self, plan: np.ndarray, row: int | None) -> dict:
-        if row is not None:
+        if not self._score_every_candidate:  # the reward's fast path: the same values, for this row only
+            e = score_executed(self._candidates, row, plan, ego_state_of(self._ego), self._history_array(),
+                               self._forecast, self.roadmap, self.metric_config, self.config.tracker,
+                               self._prev_states, apply_human_filter=self._human_filter_applies())
+            filtered, raw, epdms, states = e["filtered"], e["raw"], e["epdms"], e["states"]
+        elif row is not None:
             s = self._scores
             filtered, raw, epdms, states = s.filtered[row], s.raw[row], s.epdms[row], s.states[row]
         else:
@@ -338,7 +363,7 @@ class EditWMEnv(gym.Env):
             accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)),
         )
         self._forecast = self._forecast_rows()
-        self._scores = self._score_all()
+        self._scores = self._score_all() if self._score_every_candidate else None
 
     def _simulate(self, plan_ego: np.ndarray) -> dict | None:
         """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None; the realised
@@ -410,11 +435,16 @@ class EditWMEnv(gym.Env):
         return np.concatenate([[v, accel, v * yaw_rate, yaw_rate], cmd]).astype(np.float32)
 
     def _observation(self) -> dict:
-        return {
-            "cameras": np.stack(list(self._frames)),
-            "ego": self._ego_vector(),
-            "candidates": self._candidates.copy(),
-        }
+        """The observation of :mod:`editwm_env.observation`'s type (keys in the space's order)."""
+        obs: dict[str, np.ndarray] = {}
+        if self._cameras_on:
+            obs["cameras"] = np.stack(list(self._frames))
+        if self.config.observation.type == "kinematics":
+            boxes = boxes_from_road(self.world.road, exclude=self._ego)
+            obs["vehicles"] = kinematics_table(boxes, ego_state_of(self._ego), self.config.observation.vehicles_count)
+        obs["ego"] = self._ego_vector()
+        obs["candidates"] = self._candidates.copy()
+        return obs
 
     def _info(self, reset: bool = False) -> dict:
         s = self._scores
