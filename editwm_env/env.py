@@ -129,7 +129,7 @@ class EditWMEnv(gym.Env):
         sc = self.config.scene
         self._expert_planner = ExpertPlanner(sc.expert_target_speed, sc.lane_change_expert)
         try:
-            self._forecaster = make_forecaster(self.config.forecast)
+            self._forecaster = make_forecaster(self.config.forecast, self.config.tracker)
         except ValueError as e:
             raise ConfigError(f"config key 'forecast': {e}") from e
         cam = self.config.camera

@@ -182,3 +182,12 @@ def test_oracle_modes_crosses_the_forecast_modes_with_the_filter_settings():
                                           "reactive_always"]
     assert r[1][1] == "expert" and r[1][2] == {"scene": {"vehicles": 5}, "forecast": "expert", "human_filter": "always"}
     assert [name for name, _, _ in runs(Args(modes="reactive"))] == ["reactive"]
+
+
+@pytest.mark.parametrize("mode", ["reactive", "exact"])
+def test_the_env_gives_its_tracker_config_to_forecasters_that_drive_the_ego(mode):
+    from editwm_env.env import EditWMEnv
+
+    env = EditWMEnv("highway", config={"forecast": mode, "tracker": {"min_lookahead": 4.0}})
+    assert env._forecaster.tracker_cfg == env.config.tracker and env._forecaster.tracker_cfg.min_lookahead == 4.0
+    env.close()

@@ -106,6 +106,7 @@ class ExactForecaster(Forecaster):
     """
 
     per_plan = True
+    simulates_ego = True
 
     def __init__(self, tracker_cfg: TrackerConfig | None = None):
         self.tracker_cfg = tracker_cfg if tracker_cfg is not None else TrackerConfig()

@@ -75,10 +75,11 @@ FORECASTERS: dict[str, type[Forecaster]] = {
 """Forecaster name (the env's ``forecast`` config field) -> class, constructed without arguments."""
 
 
-def make_forecaster(name: str) -> Forecaster:
-    """The forecaster registered as ``name``. Raises ValueError naming the registered ones."""
+def make_forecaster(name: str, tracker_cfg=None) -> Forecaster:
+    """The forecaster registered as ``name`` (given the env's ``tracker_cfg`` where it drives the ego itself).
+    Raises ValueError naming the registered ones."""
     cls = FORECASTERS.get(name)
     if cls is None:
         raise ValueError(f"unknown forecaster {name!r}; registered: {', '.join(sorted(FORECASTERS))} "
                          "(add one in editwm_env.forecast.forecasters.FORECASTERS)")
-    return cls()
+    return cls(tracker_cfg=tracker_cfg) if cls.simulates_ego else cls()

@@ -404,6 +404,7 @@ class ReactiveForecaster(Forecaster):
     """
 
     per_plan = True
+    simulates_ego = True
 
     def __init__(self, tracker_cfg: TrackerConfig | None = None, radius: float = REACT_RADIUS):
         self.tracker_cfg = tracker_cfg if tracker_cfg is not None else TrackerConfig()
