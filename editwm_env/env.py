@@ -1,6 +1,6 @@
 """The EditWM closed-loop environment: highway-env traffic presented the way NAVSIM presents real logs.
 
-One decision step (0.5 s = 5 simulation sub-steps at 10 Hz), see DESIGN.md section 2::
+One decision step (0.5 s = 5 simulation sub-steps at 10 Hz), see docs/DESIGN.md section 2::
 
     step(action) -> plan -> tracker x 5 sub-steps (highway-env road.act / road.step) -> cameras
                  -> forecast (expert look-ahead) -> 96 candidates -> proxy EPDMS of every candidate

@@ -1,4 +1,4 @@
-"""The learned planners as agents: NoFuture, Normal-only and EditWM (DESIGN.md sections 5-6).
+"""The learned planners as agents: NoFuture, Normal-only and EditWM (docs/DESIGN.md sections 5-6).
 
     agent = make_agent("editwm", checkpoints="checkpoints/default")   # or NoFutureAgent(...), NormalOnlyAgent(...)
     agent.reset(seed)

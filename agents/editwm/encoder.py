@@ -1,6 +1,6 @@
 """The frozen visual encoder (DINOv2 stand-in): cameras -> N = 64 slot tokens of width d per frame.
 
-Per camera (DESIGN.md section 5)::
+Per camera (docs/DESIGN.md section 5)::
 
     image (H, W, 3) uint8 -> patch encoder -> patch tokens (P, d) + view embedding -> slot pooling -> (16, d)
     4 cameras -> tokens Z (64, d), token n = view * 16 + slot, views in editwm_env.render.cameras.VIEW_NAMES order

@@ -1,6 +1,6 @@
 """The EditWM planner core: frozen world model + nine-head scorer, scoring all K candidates of a scene at once.
 
-Three variants share one interface (DESIGN.md section 6):
+Three variants share one interface (docs/DESIGN.md section 5):
 
 * ``nofuture``  the scorer pretrained without futures (stage 3);
 * ``normal``    the scorer adapted on Normal futures ``Z^N`` (stage 4, Normal-only agent);

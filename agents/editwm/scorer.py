@@ -1,4 +1,4 @@
-"""The nine-head trajectory scorer of DESIGN.md section 5, with candidate-specific future attention.
+"""The nine-head trajectory scorer of docs/DESIGN.md section 5, with candidate-specific future attention.
 
 For one scene (current tokens ``Z_t (N, d)``, ego state ``e``) and K candidate plans ``tau_i (8, 3)``::
 

@@ -1,6 +1,6 @@
 """The EditWM world model: a Normal predictor (WoTE-style state-action Transformer) and a gated, bounded correction.
 
-DESIGN.md section 5, in its notation. Shapes: B scenes, K candidate trajectories per scene, L = 4 history frames,
+docs/DESIGN.md section 5, in its notation. Shapes: B scenes, K candidate trajectories per scene, L = 4 history frames,
 N = 64 tokens per frame (token n is slot n % 16 of camera n // 16: front, left, right, rear), d channels,
 H = 8 waypoints (0.5 .. 4 s), M = 4 transitions of two waypoints each, e = the (8,) ego state.
 

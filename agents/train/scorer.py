@@ -1,4 +1,5 @@
-r"""Stages 3 and 4 of DESIGN.md's staged learning: the nine-head scorer without futures, then adapted on futures.
+r"""Stages 3 and 4 of the staged learning (docs/DESIGN.md section 6): the nine-head scorer without futures, then
+adapted on futures.
 
     python -m agents.train.scorer nofuture --data data/default --features checkpoints/default/encoder/features \
         --preset default --out checkpoints/default/scorer

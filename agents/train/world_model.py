@@ -1,4 +1,5 @@
-"""Stages 1 and 2 of DESIGN.md's staged learning: Normal predictor, calibration, EditWM correction and alpha.
+"""Stages 1 and 2 of the staged learning (docs/DESIGN.md section 6): Normal predictor, calibration, EditWM correction
+and alpha.
 
     python -m agents.train.world_model normal    --data data/default --features checkpoints/default/encoder/features \
         --preset default --out checkpoints/default/world_model

@@ -1,4 +1,4 @@
-"""Proxy EPDMS: NAVSIM v2's extended PDM score, adapted to highway-env (DESIGN.md section 4).
+"""Proxy EPDMS: NAVSIM v2's extended PDM score, adapted to highway-env (docs/DESIGN.md section 4).
 
 Data flow: :func:`score_plans` converts plans to the world frame, simulates every row with the tracker
 (:mod:`editwm_env.core.tracker`), computes the nine components -- one module per concept: :mod:`.collision` (NC),

@@ -3,7 +3,7 @@
 Provenance tags: *NAVSIM v2* is ``navsim/planning/simulation/planner/pdm_planner/scoring/pdm_scorer.py`` and its
 ``PDMScorerConfig``; *nuPlan* is ``nuplan/planning/metrics`` (collision classification, comfort bounds and the
 Savitzky-Golay derivatives of ``state_extractors.py``), which NAVSIM reuses. *highway-env* marks values that come
-from the simulator instead (ego box, time step). See DESIGN.md section 4 for the metric table.
+from the simulator instead (ego box, time step). See docs/DESIGN.md section 4 for the metric table.
 """
 
 from __future__ import annotations
