@@ -57,6 +57,10 @@ SETTINGS = {
               "closed_loop_seeds": 20, "eval_max_scenes": 0},
 }
 
+# the scenarios the shipped checkpoints were collected on and evaluated in (the registry has more: cut_in,
+# sudden_brake; pass --scenarios to include them)
+RECIPE_SCENARIOS = "highway,merge,two_way"
+
 GROUPS = {
     "data": ["collect"],
     "encoder": ["encoder"],
@@ -90,6 +94,8 @@ class Args:
     """torch threads for the training stages (0: torch's default)."""
     closed_loop_seeds: int = 0
     """Closed-loop episodes per scenario and agent (0: the preset's setting)."""
+    scenarios: str = RECIPE_SCENARIOS
+    """Comma-separated registered scenarios to collect and evaluate (the shipped recipe's three by default)."""
     collect_config: str = "{}"
     """JSON environment overrides for the collection (e.g. a shorter scene for smoke runs)."""
     closed_loop_config: str = "{}"
@@ -129,7 +135,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
            "--steps", str(s["encoder_steps"]), *threads]
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
-                                       "--config", args.collect_config], data / "manifest.json"),
+                                            "--scenarios", args.scenarios, "--config", args.collect_config],
+                    data / "manifest.json"),
         "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
         "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
                                                 "--epochs", str(s["normal_epochs"]), *threads],
@@ -145,7 +152,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
                       runs / "open_loop" / "open_loop.json"),
-        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--num-seeds", str(seeds),
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", args.scenarios,
+                                                   "--num-seeds", str(seeds),
                                                    "--checkpoints", str(root), "--workers", str(args.workers),
                                                    "--config", closed_cfg, "--out", str(runs / "closed_loop")],
                         runs / "closed_loop" / "summary.json"),
