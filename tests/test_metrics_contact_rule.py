@@ -14,17 +14,8 @@ import math
 import numpy as np
 import pytest
 from highway_env.vehicle.kinematics import Vehicle
-from metrics_reference import (
-    _corners,
-    convex_overlap,
-    expert_states_from_plan,
-    history_for,
-    lateral_plan,
-    make_forecast,
-    straight_network,
-    straight_states,
-    vehicle,
-)
+from metrics_reference import (_corners, convex_overlap, expert_states_from_plan, history_for, lateral_plan,
+                                make_forecast, straight_network, straight_states, vehicle)
 
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.scene import Boxes

@@ -17,15 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from editwm_env.scenarios.events import (
-    EventSchedule,
-    Script,
-    event_clock,
-    in_lane,
-    is_free,
-    longitudinal_gap,
-    script_vehicle,
-)
+from editwm_env.scenarios.events import (EventSchedule, Script, event_clock, in_lane, is_free, longitudinal_gap,
+                                         script_vehicle)
 from editwm_env.scenarios.registry import register_scenario
 
 if TYPE_CHECKING:
