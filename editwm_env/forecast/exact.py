@@ -22,7 +22,8 @@ from highway_env.road.road import Road
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, control, densify_plan
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
-from editwm_env.forecast.fast_road import _fast_class, _ForecastNetwork, _ForecastRoad
+from editwm_env.forecast.fast_road import accelerate, copy_road
+from editwm_env.forecast.rollout import FutureRecorder
 
 __all__ = ["ExactForecaster", "rollout_plan", "accel_in_force"]
 
@@ -40,13 +41,8 @@ def _copy_road(world):
     """A copy of ``world.road`` to roll, and whether it is the accelerated one (a plain ``Road`` only)."""
     if type(world.road) is not Road:  # a Road subclass keeps its own loop: copy the whole world
         return copy.deepcopy(world).road
-    network = world.road.network
-    road = copy.deepcopy(world.road, {id(network): _ForecastNetwork(network)})
-    road.__class__ = _ForecastRoad
-    for v in road.vehicles:
-        fast = _fast_class(type(v))
-        if fast is not None:
-            v.__class__ = fast
+    road = copy_road(world)
+    accelerate(road)
     return road
 
 
@@ -76,25 +72,15 @@ def rollout_plan(world, ego, plan_world: np.ndarray, tracker_cfg: TrackerConfig 
     a0 = accel_in_force(ego) if accel0 is None else float(accel0)
     accel = None if a0 is None else np.array([a0])
     others = road_users(road, exclude=me)
-    T, M = DENSE_STEPS, len(others)
-    xy, heading, speed = np.empty((T, M, 2)), np.empty((T, M)), np.empty((T, M))
-    states = np.empty((T, 4))
-
-    def record(i: int) -> None:
-        if M:
-            xy[i] = [o.position for o in others]
-            heading[i] = [o.heading for o in others]
-            speed[i] = [o.speed for o in others]
-        states[i] = ego_state_of(me)
-
-    record(0)
-    for k in range(T - 1):  # the env's _simulate, 40 times
+    future = FutureRecorder(others, me)
+    future.record(0)
+    for k in range(DENSE_STEPS - 1):  # the env's _simulate, 40 times
         accel, d = control(tracker_cfg, ego_state_of(me)[None], ref, k, prev_accel=accel)
         me.act({"acceleration": float(accel[0]), "steering": float(d[0])})
         road.act()
         road.step(SIM_DT)
-        record(k + 1)
-    return xy, heading, speed, states
+        future.record(k + 1)
+    return future.xy, future.heading, future.speed, future.states
 
 
 class ExactForecaster(Forecaster):

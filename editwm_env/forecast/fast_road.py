@@ -9,6 +9,7 @@ checks both.
 
 from __future__ import annotations
 
+import copy
 import importlib.metadata
 import math
 
@@ -21,7 +22,7 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-__all__: list[str] = []  # internals of editwm_env.forecast.rollout.run_forecast (and its tests)
+__all__ = ["copy_road", "accelerate"]  # the rest: internals of the rollouts (rollout.py, exact.py) and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative
@@ -362,3 +363,21 @@ class _ForecastRoad(Road):
                     entries.append((s_v, k))
                     break
         return entries
+
+
+def copy_road(world) -> Road:
+    """A copy of ``world.road`` to roll on :class:`_ForecastRoad`: the road and its vehicles deep-copied, the
+    read-only network shared through :class:`_ForecastNetwork`. Call :func:`accelerate` once the copy's vehicles
+    are final (the caller may swap the ego for another driver first)."""
+    network = world.road.network
+    road = copy.deepcopy(world.road, {id(network): _ForecastNetwork(network)})
+    road.__class__ = _ForecastRoad
+    return road
+
+
+def accelerate(road: Road) -> None:
+    """Give every vehicle of a :func:`copy_road` copy the bit-exact fast class of its behaviour (where one exists)."""
+    for v in road.vehicles:
+        fast = _fast_class(type(v))
+        if fast is not None:
+            v.__class__ = fast

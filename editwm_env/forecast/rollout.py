@@ -24,7 +24,7 @@ from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
 from editwm_env.forecast.expert import ExpertIntent, make_expert
-from editwm_env.forecast.fast_road import _fast_class, _ForecastNetwork, _ForecastRoad
+from editwm_env.forecast.fast_road import accelerate, copy_road
 
 __all__ = ["run_forecast", "prune_radius", "max_position_error", "PRUNE_MARGIN", "HORIZON"]
 
@@ -80,9 +80,7 @@ def run_forecast(
     if type(world.road) is not Road:  # a Road subclass (e.g. with traffic rules) keeps its own loop, unpruned
         accelerated, prune_margin = False, None
     if accelerated:
-        network = world.road.network
-        road = copy.deepcopy(world.road, {id(network): _ForecastNetwork(network)})
-        road.__class__ = _ForecastRoad
+        road = copy_road(world)
     else:
         sim = copy.deepcopy(world)
         road = sim.road
@@ -92,35 +90,21 @@ def run_forecast(
     if not accelerated and sim.controlled_vehicles:
         sim.controlled_vehicles = [expert]
     if accelerated:
-        for v in road.vehicles:
-            fast = _fast_class(type(v))
-            if fast is not None:
-                v.__class__ = fast
+        accelerate(road)  # after the swap: the expert gets its fast class too
     if prune_margin is not None:
         radius = prune_radius(expert, road.vehicles, prune_margin)
         road.make_ghosts([v for v in road.vehicles
                           if v is not expert and np.hypot(*(v.position - expert.position)) > radius])
     others = road_users(road, exclude=expert)
-    T, M = DENSE_STEPS, len(others)
-    xy = np.empty((T, M, 2))
-    heading = np.empty((T, M))
-    speed = np.empty((T, M))
-    states = np.empty((T, 4))
+    future = FutureRecorder(others, expert)
+    xy, heading, speed, states = future.xy, future.heading, future.speed, future.states
     next_intent = ExpertIntent()
-
-    def record(i: int) -> None:
-        if M:
-            xy[i] = [o.position for o in others]
-            heading[i] = [o.heading for o in others]
-            speed[i] = [o.speed for o in others]
-        states[i] = ego_state_of(expert)
-
-    record(0)
+    future.record(0)
     crashed_at = None
-    for i in range(1, T):
+    for i in range(1, DENSE_STEPS):
         road.act()
         road.step(SIM_DT)
-        record(i)
+        future.record(i)
         if crashed_at is None and expert.crashed:
             crashed_at = i
         if i == int(round(PLAN_DT / SIM_DT)):
@@ -133,6 +117,27 @@ def run_forecast(
     pruned = np.array([id(o) in road._ghosts for o in others], dtype=bool) if prune_margin is not None else None
     forecast = Forecast(xy, heading, speed, b.length, b.width, b.kind, states, pruned)
     return forecast, next_intent
+
+
+class FutureRecorder:
+    """The 41 states of a rollout, recorded in place: every other road user's pose and speed, and the ego's state.
+
+    ``xy (T, M, 2)``, ``heading (T, M)``, ``speed (T, M)`` of ``others`` (world frame) and ``states (T, 4)`` of ``ego``
+    (x, y, heading, speed); :meth:`record` fills row ``i`` from the vehicles as they are now.
+    """
+
+    def __init__(self, others: list, ego):
+        T, M = DENSE_STEPS, len(others)
+        self.others, self.ego = others, ego
+        self.xy, self.heading, self.speed = np.empty((T, M, 2)), np.empty((T, M)), np.empty((T, M))
+        self.states = np.empty((T, 4))
+
+    def record(self, i: int) -> None:
+        if self.others:
+            self.xy[i] = [o.position for o in self.others]
+            self.heading[i] = [o.heading for o in self.others]
+            self.speed[i] = [o.speed for o in self.others]
+        self.states[i] = ego_state_of(self.ego)
 
 
 def max_position_error(reference: Forecast, other: Forecast, near: float = 30.0) -> tuple[float, float]:
