@@ -62,7 +62,6 @@ import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli, parse_config, parse_list
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
-from editwm_env.config import to_dict
 from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
@@ -330,21 +329,23 @@ def _restored(row: dict) -> dict:
     return {k: (math.inf if k == "min_ttc" else math.nan) if v is None else v for k, v in row.items()}
 
 
-def _check_agents(agents: list[str], overrides: dict, args: Args) -> dict:
+def _check_agents(agents: list[str], overrides: dict, args: Args) -> tuple[dict, dict]:
     """Clear errors before any episode: every agent is made once here (unknown names, your own agent's import or
     options, learned planners' missing or mismatched checkpoints) and its env config merged with ``--config`` /
     ``--cameras`` (a contradiction, e.g. --no-cameras or another camera size for a learned planner). Returns the
     runner-wide agent options (the checkpoint root resolved to an absolute path, so worker processes and Ray
-    workers find it whatever their working directory, and bf16); each agent gets those its spec takes."""
+    workers find it whatever their working directory, and bf16; each agent gets those its spec takes) and the
+    agents made, by name (the resume keys are computed from them)."""
     runner = {"checkpoints": str(Path(args.checkpoints).resolve()), "bf16": bool(args.bf16)}
+    made = {}
     for name in agents:
         try:
             spec = agent_spec(name)
-            agent = make_agent(spec, **spec.select(runner))
-            env_config_for(agent, {"render_cameras": args.cameras, **overrides}, source="--config / --cameras")
+            made[name] = make_agent(spec, **spec.select(runner))
+            env_config_for(made[name], {"render_cameras": args.cameras, **overrides}, source="--config / --cameras")
         except (AgentError, FileNotFoundError, ValueError, RuntimeError, TypeError) as e:
             raise SystemExit(f"agent {name}: {e}") from e
-    return runner
+    return runner, made
 
 
 def main(argv=None) -> list[dict]:
@@ -368,10 +369,10 @@ def main(argv=None) -> list[dict]:
         _import_ray()  # a clear error before any work when Ray is missing
     check_run_args(args.seed_start, args.max_failure_rate, args.out)
     overrides = parse_config(args.config)
-    agent_kwargs = _check_agents(agents, overrides, args)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
     run_agents = agents if "expert" in agents else ["expert", *agents]
-    setups, versions = row_setups(scenarios, run_agents, lambda s, agent: make_env(s, agent, overrides, args.cameras),
+    agent_kwargs, made = _check_agents(run_agents, overrides, args)
+    setups, versions = row_setups(scenarios, made, lambda s, agent: make_env(s, agent, overrides, args.cameras),
                                   args.config, agent_kwargs, args.cameras)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

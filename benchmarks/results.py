@@ -83,27 +83,27 @@ def checkpoint_files(spec, options: dict) -> list[Path]:
     return [encoder_path(root), world_model_path(root), scorer_path(root, spec.variant)]
 
 
-def row_setups(scenarios: list[str], agents: list[str], make_env: Callable, config_text: str, runner: dict,
+def row_setups(scenarios: list[str], agents: dict, make_env: Callable, config_text: str, runner: dict,
                cameras: bool) -> tuple[dict, dict]:
     """The resume key of every (scenario, agent) and the resolved env config of every scenario's expert env.
 
     Args:
+        agents: name -> the agent made from it (with its share of ``runner``), as benchmarks.closed_loop checked it.
         make_env: ``make_env(scenario, agent) -> env`` (benchmarks.closed_loop's, with --config and --cameras).
         config_text: the raw ``--config`` (for the error message).
         runner: the runner-wide agent options (checkpoints, bf16, ...); each agent takes its share.
 
     Returns ``({(scenario, agent): setup_key}, {"source_version": ..., "resolved": {scenario: config}})``. Every env
     is made here, before any episode, so a ``--config`` the env rejects is one clear error (SystemExit)."""
-    from agents import agent_spec, make_agent
+    from agents import agent_spec
     from editwm_env.config import to_dict
     from editwm_env.metrics import METRIC_VERSION
 
     source = source_version()
     setups, resolved = {}, {}
-    for name in agents:
+    for name, agent in agents.items():
         spec = agent_spec(name)
         options = spec.select(runner)
-        agent = make_agent(spec, **options)
         weights = checkpoint_hashes(checkpoint_files(spec, options))
         for s in scenarios:
             try:
