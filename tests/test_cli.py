@@ -28,6 +28,11 @@ COMMANDS = [
     ("benchmarks.video", "--agents"),
     ("benchmarks.ablation", "--skip-train"),
     ("benchmarks.scaling", "--workers"),
+    ("benchmarks.soak", "--steps"),
+    ("benchmarks.rl", "--algo"),
+    ("benchmarks.libraries", "--pairs"),
+    ("benchmarks.forecast_fidelity", "--pairs"),
+    ("benchmarks.oracle_modes", "--modes"),
 ]
 
 
