@@ -39,7 +39,8 @@ import numpy as np
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents.adapters.sb3 import MODEL_FILE, NORMALISER_FILE, RL_CONFIG
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_config
+from editwm_env.io import write_json
 from editwm_env.metrics import COMPONENTS
 from editwm_env.wrappers import RecordEpisodeMetrics
 
@@ -96,9 +97,7 @@ class Args:
 
 def env_config(args: Args) -> dict:
     """The env config of training and evaluation: kinematics observations, no privileged info, ``--config``."""
-    cfg = json.loads(args.config)
-    if not isinstance(cfg, dict):
-        raise SystemExit(f"--config must be a JSON object, got {args.config!r}")
+    cfg = parse_config(args.config)
     for key in ("action_mode", "observation", "privileged_info"):
         if key in cfg:
             raise SystemExit(f"--config may not set {key!r}: benchmarks.rl sets it (use --action-mode, "
@@ -201,7 +200,7 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = env_config(args)
-    recipe = {**RECIPES[args.algo], **json.loads(args.recipe)}
+    recipe = {**RECIPES[args.algo], **parse_config(args.recipe, "--recipe")}
     env_id = SCENARIO_IDS[args.scenario]
     venv = VecNormalize(make_vec_env(env_id, cfg, args.workers, args.seed), norm_obs=True, norm_reward=False)
     algo = {"ppo": PPO, "dqn": DQN}[args.algo]
@@ -216,7 +215,7 @@ def main(argv=None) -> dict:
     venv.close()
     meta = {"algo": args.algo, "env_id": env_id, "env_config": {**cfg, "observation": cfg["observation"]},
             "recipe": recipe, "args": dataclasses.asdict(args)}
-    (out / RL_CONFIG).write_text(json.dumps(meta, indent=1))
+    write_json(out / RL_CONFIG, meta)
     if callback.rows:
         with (out / "episodes.csv").open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(callback.rows[0]))
@@ -225,7 +224,7 @@ def main(argv=None) -> dict:
     plot_curve(callback.rows, out / "learning_curve.png", f"{args.algo.upper()} on {env_id} ({args.action_mode})")
     stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "steps_per_s": model.num_timesteps / wall,
              "workers": args.workers, "episodes": len(callback.rows)}
-    (out / "train_stats.json").write_text(json.dumps(stats, indent=1))
+    write_json(out / "train_stats.json", stats)
     print(f"trained {args.algo} for {model.num_timesteps} steps in {wall:.0f} s ({stats['steps_per_s']:.1f} "
           f"steps/s, {args.workers} workers, {len(callback.rows)} episodes) -> {out / MODEL_FILE}")
     result = {"train": stats, "out": str(out)}

@@ -31,7 +31,7 @@ import gymnasium as gym
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import make_agent
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_list
 from editwm_env.scenarios.registry import get_scenario, scenario_names
 
 __all__ = ["Args", "rss_mib", "peak_rss_mib", "run", "main"]
@@ -85,7 +85,7 @@ def _make_env(scenario: str, agent, args: Args) -> gym.Env:
 def run(args: Args) -> dict:
     """The soak loop. Returns {"steps", "episodes", "errors" (list of str), "rss_first", "rss_end",
     "rss_peak" [MiB], "growth" (relative), "seconds"}."""
-    names = [a.strip() for a in args.agents.split(",") if a.strip()]
+    names = parse_list(args.agents, "--agents", nonempty=False, item="agent")
     if args.steps < 1 or not names or not args.max_growth >= 0 or args.report_every < 0 or args.duration < 0:
         raise SystemExit("--steps must be >= 1, --agents non-empty, --max-growth, --report-every and --duration "
                          ">= 0")

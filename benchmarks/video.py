@@ -20,7 +20,6 @@ with ``--config``; the cameras always on). The video is written by editwm_env.re
 from __future__ import annotations
 
 import importlib.util
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents import AgentError, EnvConfigConflict, agent_spec, make_agent
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, parse_config, parse_list
 from editwm_env.render.record import FORMATS, write_video
 from editwm_env.core.scene import boxes_from_road
 from editwm_env.render.topdown import compose, render_topdown
@@ -156,8 +155,8 @@ def record_side_by_side(args: Args) -> tuple[list[np.ndarray], list[dict]]:
     summary {agent, decisions, EPDMS (running mean at the end), ended}."""
     from benchmarks.closed_loop import make_env
 
-    names = [a.strip() for a in args.agents.split(",") if a.strip()]
-    overrides = json.loads(args.config)
+    names = parse_list(args.agents, "--agents", item="agent")
+    overrides = parse_config(args.config)
     panels = []
     try:
         for name in names:
@@ -215,16 +214,11 @@ def check_args(args: Args) -> None:
                          "imageio-ffmpeg); or write a .gif")
     if args.scenario not in SCENARIO_IDS:
         raise SystemExit(f"unknown scenario {args.scenario!r}; available: {', '.join(SCENARIO_IDS)}")
-    if not [a for a in args.agents.split(",") if a.strip()]:
-        raise SystemExit("--agents is empty")
+    parse_list(args.agents, "--agents", item="agent")  # SystemExit when empty
     if not args.fps > 0 or args.duration < 0 or not 0.0 <= args.faint <= 1.0:
         raise SystemExit(f"need --fps > 0, --duration >= 0 and --faint in [0, 1]; got {args.fps}, {args.duration}, "
                          f"{args.faint}")
-    try:
-        if not isinstance(json.loads(args.config), dict):
-            raise ValueError("not an object")
-    except ValueError as e:
-        raise SystemExit(f"--config must be a JSON object: {e}") from None
+    parse_config(args.config)  # SystemExit unless a JSON object
 
 
 def main(argv=None) -> Path:

@@ -31,7 +31,6 @@ Latency benchmark (one Highway episode's first N decisions, cameras at the encod
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections import deque
@@ -291,7 +290,7 @@ def main(argv=None) -> dict:
     import gymnasium as gym
 
     import editwm_env  # noqa: F401  (registers the environments)
-    from agents.cli import dataclass_cli
+    from agents.cli import dataclass_cli, parse_config
 
     args = dataclass_cli(BenchArgs, argv)
     variant = AGENT_VARIANTS.get(args.variant, args.variant)
@@ -307,7 +306,7 @@ def main(argv=None) -> dict:
         agent = PlannerAgent(variant, args.checkpoints, args.bf16, args.threads)
     except (FileNotFoundError, ValueError, checkpoint.CheckpointError) as e:
         raise SystemExit(str(e)) from e
-    cfg = json.loads(args.config)
+    cfg = parse_config(args.config)
     cfg.setdefault("scene", {})["duration"] = 0.5 * args.decisions
     try:
         cfg = env_config_for(agent, cfg)
