@@ -9,9 +9,16 @@ count); the small config below costs ~50-70 ms and keeps every property that doe
 from __future__ import annotations
 
 import copy
+import os
 import socket
 from pathlib import Path
 from typing import Any, Callable
+
+# The suite runs on two pytest-xdist workers (pyproject's addopts): one intra-op thread per worker, set before torch
+# is imported anywhere (subprocesses inherit it), so two workers never oversubscribe two cores.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 import gymnasium as gym
 import pytest
@@ -20,9 +27,10 @@ import editwm_env  # noqa: F401  (registers the ids)
 from agents.cli import merge_nested
 from editwm_env.io import read_json
 
-# 8 vehicles (2 behind, 6 ahead at behind_fraction 0.3), a 5 s episode = 10 decisions, 32 x 64 camera images
+# 8 vehicles (2 behind, 6 ahead at behind_fraction 0.3), the shortest warm-up (1.5 s: 3 expert decisions before the
+# first scored one, instead of 6), a 5 s episode = 10 decisions, 32 x 64 camera images
 SMALL_CONFIG: dict[str, Any] = {
-    "scene": {"vehicles": 8, "duration": 5.0},
+    "scene": {"vehicles": 8, "duration": 5.0, "warmup": 1.5},
     "camera": {"height": 32, "width": 64},
 }
 
@@ -45,6 +53,17 @@ def episode_rows(out: Path) -> list[dict]:
     for r in rows:
         r.pop("wall_time")
     return rows
+
+
+# Tests that start processes of their own (torchrun workers, a local Ray cluster) run one after another on one xdist
+# worker, so they never share the two cores with each other or race for a free port.
+_MULTIPROCESS_MODULES = {"test_closed_loop_ray.py", "test_distributed.py", "test_distributed_scorer.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in _MULTIPROCESS_MODULES:
+            item.add_marker(pytest.mark.xdist_group("multiprocess"))
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -36,11 +37,41 @@ COMMANDS = [
 ]
 
 
-@pytest.mark.parametrize("module, flag", COMMANDS)
-def test_help(module, flag):
-    out = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
+# Every command's ``--help`` runs in one subprocess (one import of torch and highway-env, not 22): each module is run as
+# ``__main__`` with ``--help`` and its exit code and output are reported back as JSON.
+_HELP_SCRIPT = r"""
+import contextlib, io, json, runpy, sys, warnings
+warnings.simplefilter("ignore", RuntimeWarning)  # runpy: "found in sys.modules after import of package"
+results = {}
+for module in sys.argv[1:]:
+    out, err = io.StringIO(), io.StringIO()
+    sys.argv = [module, "--help"]
+    code = "returned without exiting"
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
+        except SystemExit as e:
+            code = e.code or 0
+        except BaseException as e:  # noqa: BLE001  (reported to the test)
+            code = repr(e)
+    results[module] = [code, out.getvalue(), err.getvalue()[-2000:]]
+sys.__stdout__.write(json.dumps(results))
+"""
+
+
+@pytest.fixture(scope="module")
+def helps() -> dict[str, list]:
+    modules = [m for m, _ in COMMANDS]
+    out = subprocess.run([sys.executable, "-c", _HELP_SCRIPT, *modules], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert flag in out.stdout
+    return json.loads(out.stdout)
+
+
+@pytest.mark.parametrize("module, flag", COMMANDS)
+def test_help(helps, module, flag):
+    code, stdout, stderr = helps[module]
+    assert code == 0, stderr
+    assert flag in stdout
 
 
 @dataclass

@@ -1,20 +1,17 @@
 """The event scenarios 'cut_in' and 'sudden_brake' (editwm_env.scenarios.cut_in / .sudden_brake).
 
 Short expert-driven episodes on fixed seeds (tuning seeds 20000+, outside the benchmark's 10000-10019) whose first
-event comes early: Gymnasium's checker, the same seed giving the same episode bit for bit, the events being
-recorded in ``info`` (and by the episode wrapper), the cut-in vehicle ending up just ahead of the ego in its lane,
-the brake lying in the stated deceleration range, and the scene before the first event being the highway's.
+event comes early: the same seed giving the same episode bit for bit, the events being recorded in ``info`` (and by
+the episode wrapper), the cut-in vehicle ending up just ahead of the ego in its lane, the brake lying in the stated
+deceleration range, and the scene before the first event being the highway's. (Gymnasium's checker runs on every
+registered id in test_env.)
 """
 
 from __future__ import annotations
 
-import re
-import warnings
-
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import editwm_env  # noqa: F401  (registers the ids)
 from agents.baselines import ExpertAgent
@@ -25,7 +22,6 @@ from editwm_env.wrappers import RecordEpisodeMetrics
 IDS = {"cut_in": "EditWM/CutIn-v0", "sudden_brake": "EditWM/SuddenBrake-v0"}
 SEED = {"cut_in": 20004, "sudden_brake": 20002}  # first event 4.3 s / 3.1 s after the first decision
 FAST = {"action_mode": "trajectory", "observation": {"type": "kinematics"}, "render_cameras": False}
-CHECK_ENV_WARNINGS = (re.compile(r"A Box observation space (minimum|maximum) value is -?infinity"),)  # see test_env
 
 
 def _object(env, index: int):
@@ -69,17 +65,6 @@ def test_schedule_is_seeded_spaced_and_endless():
     assert 1.0 <= times[0] <= 3.0 and np.all((np.diff(times) >= 4.0) & (np.diff(times) <= 7.0))
     assert times[-1] > 3600.0  # events for an episode of any allowed length
     assert all(6.0 <= e["gap"] <= 12.0 and 0.5 <= e["drop"] <= 3.0 for e in a)
-
-
-@pytest.mark.parametrize("name", sorted(IDS))
-def test_check_env(name):
-    env = gym.make(IDS[name], config={"scene": {"duration": 2.0}, "camera": {"height": 16, "width": 32}})
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env.unwrapped)
-    unexplained = [str(w.message) for w in caught if not any(p.search(str(w.message)) for p in CHECK_ENV_WARNINGS)]
-    assert not unexplained, f"check_env warned: {unexplained}"
-    env.close()
 
 
 @pytest.mark.parametrize("name", sorted(IDS))
