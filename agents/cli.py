@@ -1,5 +1,6 @@
 """Command lines from dataclasses: one ``--flag`` per field, the field's docstring as its help (CleanRL style), and
-the parsers every command shares: comma-separated lists, ``--config`` JSON objects and nested config merges."""
+the parsers every command shares: comma-separated lists, ``--config`` JSON objects and nested config merges, and
+:func:`run_cli`, every command's ``__main__``: bad input ends in one line naming it, never a traceback."""
 
 from __future__ import annotations
 
@@ -10,9 +11,12 @@ import dataclasses
 import inspect
 import json
 import math
+import os
+import sys
 from typing import Any, Callable, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "dataclass_cli", "parse_list", "parse_config", "merge_nested"]
+__all__ = ["field_docs", "dataclass_parser", "dataclass_cli", "parse_list", "parse_config", "merge_nested",
+           "run_cli", "USER_ERRORS"]
 
 T = TypeVar("T")
 _KINDS = {str: "names", int: "integers", float: "numbers"}
@@ -108,3 +112,41 @@ def merge_nested(base: dict, extra: dict | None) -> dict:
         else:
             out[key] = copy.deepcopy(value)
     return out
+
+
+USER_ERRORS: dict[str, tuple[str, ...]] = {
+    "editwm_env.fields": ("ConfigError",),  # a config value out of its type or range
+    "editwm_env.io": ("JSONFileError",),  # a result or metadata file that is not the JSON it should be
+    "editwm_env.scenarios.registry": ("UnknownScenarioError",),
+    "editwm_env.render.record": ("RecordError",),
+    "agents.base": ("EnvConfigConflict",),  # an agent's env config contradicts --config
+    "agents.registry": ("AgentError",),  # an unknown agent, or options it does not take
+    "agents.editwm.presets": ("PresetError",),
+    "agents.editwm.checkpoint": ("CheckpointError",),  # missing, poisoned or mismatched weights
+    "agents.data.dataset": ("ShardError",),  # a data shard that fails its checksum or shape checks
+}
+"""The errors that describe a user's input rather than a bug: module -> class names. :func:`run_cli` prints them (and
+FileNotFoundError, whose message names the path) as one line. A module that was never imported cannot have raised
+its error, so only imported ones are looked up: naming an error here imports nothing."""
+
+
+def _user_error_types() -> tuple[type, ...]:
+    found: list[type] = [FileNotFoundError]
+    for module, names in USER_ERRORS.items():
+        mod = sys.modules.get(module)
+        found += [getattr(mod, n) for n in names if mod is not None and hasattr(mod, n)]
+    return tuple(found)
+
+
+def run_cli(main: Callable[[], Any]) -> Any:
+    """Run a command's ``main()``. An error in :data:`USER_ERRORS` (bad config, unknown preset / agent / scenario,
+    missing or corrupt file) exits with status 1 and one line, ``error: <message>``, on stderr; anything else is a
+    bug and keeps its traceback. ``EDITWM_TRACEBACK=1`` keeps the traceback for user errors too."""
+    try:
+        return main()
+    except Exception as e:  # noqa: BLE001  (re-raised unless it is a user error)
+        if os.environ.get("EDITWM_TRACEBACK") == "1" or not isinstance(e, _user_error_types()):
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(1) from None
+

@@ -60,7 +60,7 @@ from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
-from agents.cli import dataclass_cli, parse_config, parse_list
+from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
@@ -467,4 +467,4 @@ def _summarise_run(args: Args, agents: list[str], scenarios: list[str], seeds: l
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

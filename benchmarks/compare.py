@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.cli import parse_list
+from agents.cli import parse_list, run_cli
 from benchmarks.results import check_metrics, checked_rows, run_config
 from benchmarks.stats import bootstrap_ci, bootstrap_means, paired_bootstrap
 from editwm_env.io import JSONFileError, read_json, write_json
@@ -434,4 +434,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(lambda: main(sys.argv[1:]))

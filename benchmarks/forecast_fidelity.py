@@ -29,7 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents.cli import dataclass_parser, parse_list
+from agents.cli import dataclass_parser, parse_list, run_cli
 from editwm_env.forecast import Forecast
 from editwm_env.forecast.exact import ExactForecaster
 from editwm_env.forecast.reactive import ReactiveForecaster
@@ -202,4 +202,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -19,6 +19,7 @@ import time
 import numpy as np
 from scipy.signal import savgol_filter
 
+from agents.cli import run_cli
 from editwm_env.metrics.comfort import savgol_matrix
 from editwm_env.metrics.geometry import box_corners, boxes_overlap
 from editwm_env.provenance import cpu_info
@@ -75,4 +76,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -46,7 +46,7 @@ from torch.utils.data import default_collate
 from tqdm import tqdm
 
 from agents.editwm import checkpoint
-from agents.cli import dataclass_cli
+from agents.cli import dataclass_cli, run_cli
 from agents.editwm.planner import Planner, autocast, scorer_path, world_model_path
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
@@ -390,4 +390,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -20,7 +20,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli, parse_config, parse_list
+from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
 from editwm_env.scenarios import scenario_names
 
 __all__ = ["Args", "main", "COLUMNS"]
@@ -96,4 +96,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import numpy as np
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for
 from agents import make_agent as _make
+from agents.cli import run_cli
 from editwm_env.render.record import FORMATS, RecordError, record_episode, write_png, write_video
 
 __all__ = ["RecordArgs", "RecordError", "parse_args", "check_args", "make_agent", "record", "main", "AGENT_ALIASES"]
@@ -168,8 +168,4 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except RecordError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+    run_cli(main)

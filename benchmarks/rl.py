@@ -39,9 +39,10 @@ import numpy as np
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents.adapters.sb3 import MODEL_FILE, NORMALISER_FILE, RL_CONFIG
-from agents.cli import dataclass_cli, parse_config
+from agents.cli import dataclass_cli, parse_config, run_cli
 from editwm_env.io import write_json
 from editwm_env.metrics import COMPONENTS
+from editwm_env.scenarios import ENV_ID_BY_NAME
 from editwm_env.wrappers import RecordEpisodeMetrics
 
 try:
@@ -51,7 +52,7 @@ except ImportError as e:  # pragma: no cover
 
 __all__ = ["Args", "RECIPES", "EPISODE_KEYS", "env_config", "make_vec_env", "EpisodeMetricsCallback", "main"]
 
-SCENARIO_IDS = {"highway": "EditWM/Highway-v0", "merge": "EditWM/Merge-v0", "two_way": "EditWM/TwoWay-v0"}
+SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 EPISODE_KEYS = ("EPDMS", *COMPONENTS, "collision", "collision_at_fault", "progress", "offroad_time", "decisions")
 """Episode metrics (editwm_env.wrappers.RecordEpisodeMetrics) logged under ``episode/`` per finished episode."""
 
@@ -78,7 +79,7 @@ class Args:
     out: str = "runs/rl/ppo"
     """Output directory (model, logs, curve, evaluation)."""
     scenario: str = "highway"
-    """Scenario to train and evaluate on: highway, merge or two_way."""
+    """Scenario to train and evaluate on (a registered one: highway, merge, two_way, cut_in, sudden_brake, ...)."""
     action_mode: str = "candidate"
     """candidate (Discrete(96): PPO and DQN) or trajectory_params (Box(-1, 1, (8, 2)): PPO only)."""
     workers: int = 2
@@ -187,7 +188,7 @@ def main(argv=None) -> dict:
     if args.algo == "dqn" and args.action_mode != "candidate":
         raise SystemExit("DQN needs a discrete action: --action-mode candidate")
     if args.scenario not in SCENARIO_IDS:
-        raise SystemExit(f"--scenario must be one of {sorted(SCENARIO_IDS)}, got {args.scenario!r}")
+        raise SystemExit(f"--scenario must be one of {', '.join(SCENARIO_IDS)}, got {args.scenario!r}")
     if args.timesteps < 1 or args.workers < 1 or args.eval_seeds < 0:
         raise SystemExit("--timesteps and --workers must be >= 1, --eval-seeds >= 0")
     import torch
@@ -243,4 +244,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

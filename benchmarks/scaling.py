@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, run_cli
 from editwm_env.io import read_json, write_json
 from agents.editwm.presets import HISTORY_FRAMES
 
@@ -250,4 +250,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -31,7 +31,7 @@ import gymnasium as gym
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import make_agent
-from agents.cli import dataclass_cli, parse_list
+from agents.cli import dataclass_cli, parse_list, run_cli
 from editwm_env.scenarios.registry import get_scenario, scenario_names
 
 __all__ = ["Args", "rss_mib", "peak_rss_mib", "run", "main"]
@@ -157,4 +157,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -43,7 +43,7 @@ from highway_env.road.road import Road
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents.cli import dataclass_parser, parse_config, parse_list
+from agents.cli import dataclass_parser, parse_config, parse_list, run_cli
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
@@ -102,6 +102,9 @@ def parse_args(argv=None) -> Args:
     if args.steps < 1:
         p.error(f"--steps must be >= 1, got {args.steps}")
     parse_config(args.config)
+    from editwm_env.forecast import FORECASTERS
+
+    parse_list(args.forecasts, "--forecasts", str, nonempty=False, choices=sorted(FORECASTERS), item="forecast")
     return args
 
 
@@ -486,4 +489,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

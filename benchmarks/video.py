@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents import AgentError, EnvConfigConflict, agent_spec, make_agent
-from agents.cli import dataclass_cli, parse_config, parse_list
+from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
 from editwm_env.render.record import FORMATS, write_video
 from editwm_env.core.scene import boxes_from_road
 from editwm_env.render.topdown import compose, render_topdown
@@ -235,4 +235,4 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from agents.cli import dataclass_cli, parse_list
+from agents.cli import dataclass_cli, parse_list, run_cli
 from editwm_env.io import write_json
 from agents.editwm.world_model import WorldModel, WorldModelConfig
 
@@ -157,4 +157,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

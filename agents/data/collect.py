@@ -64,7 +64,7 @@ from tqdm import tqdm
 
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
-from agents.cli import dataclass_cli, parse_config, parse_list
+from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
 from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
 from editwm_env.io import write_json
@@ -410,4 +410,4 @@ def main(argv=None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

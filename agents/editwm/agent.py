@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from agents.base import Agent, env_config_for
+from agents.cli import run_cli
 from agents.editwm import checkpoint
 from agents.editwm.encoder import FrozenEncoder
 from agents.editwm.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
@@ -350,4 +351,4 @@ def main(argv=None) -> dict:
     return {**summary, "cached": steady, "env_step": _stats(env_ms), "seeds": seeds}
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

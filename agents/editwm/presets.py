@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Preset", "PRESETS", "get_preset", "HISTORY_FRAMES", "NUM_VIEWS", "SLOTS_PER_VIEW", "NUM_CANDIDATES"]
+__all__ = ["Preset", "PRESETS", "PresetError", "get_preset", "HISTORY_FRAMES", "NUM_VIEWS", "SLOTS_PER_VIEW", "NUM_CANDIDATES"]
 
 HISTORY_FRAMES = 4  # L: camera frames t - 1.5 s .. t
 NUM_VIEWS = 4  # front, left, right, rear
@@ -63,7 +63,11 @@ PRESETS = {
 }
 
 
+class PresetError(ValueError):
+    """An unknown preset name."""
+
+
 def get_preset(name: str) -> Preset:
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}")
+        raise PresetError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}")
     return PRESETS[name]

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from agents.cli import dataclass_parser
+from agents.cli import dataclass_parser, run_cli
 from agents.train import distributed
 from agents.train.distributed import ShardedBatches, is_main
 
@@ -83,9 +83,10 @@ class StageArgs(TrainArgs):
 
 
 def run_command(main: Callable[[], Any]) -> None:
-    """A training command's ``__main__``: run ``main()`` and leave torchrun's process group however it ends."""
+    """A training command's ``__main__``: run ``main()`` (bad input ends in one line: agents.cli.run_cli) and leave
+    torchrun's process group however it ends."""
     try:
-        main()
+        run_cli(main)
     finally:
         distributed.cleanup()
 

@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, run_cli
 from editwm_env.io import JSONFileError, read_json, write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
@@ -235,4 +235,4 @@ def main(argv=None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

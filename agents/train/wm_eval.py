@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.cli import dataclass_cli, parse_list
+from agents.cli import dataclass_cli, parse_list, run_cli
 from agents.train.world_model import STAGE_FILES, batches, n_batches
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 
@@ -234,4 +234,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)
