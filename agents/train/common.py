@@ -10,6 +10,7 @@ take their contiguous share of it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import math
 import random
@@ -26,7 +27,7 @@ from agents.train import distributed
 from agents.train.distributed import ShardedBatches, is_main
 
 __all__ = ["TrainArgs", "StageArgs", "Panel", "run_command", "wrote", "seed_everything", "make_optimizer", "autocast", "init_command",
-           "stage_cli", "open_feature_datasets", "n_batches", "batches", "train_batches", "eval_batches",
+           "stage_cli", "check_args", "open_feature_datasets", "n_batches", "batches", "train_batches", "eval_batches",
            "try_resume", "optimizer_tensors", "weights_sha256", "file_fingerprint", "plot_curves", "RESUME_KEYS"]
 
 RESUME_KEYS = ("epoch", "best", "history")  # what a ``<stage>_last`` checkpoint carries besides weights
@@ -132,10 +133,31 @@ def init_command(args: TrainArgs) -> None:
 
 
 def stage_cli(cls, stages, argv=None, description: str | None = None):
-    """Parse ``argv`` into ``cls`` with the stage as the positional argument (one of ``stages``)."""
+    """Parse ``argv`` into ``cls`` with the stage as the positional argument (one of ``stages``), checked by
+    :func:`check_args`."""
     p = dataclass_parser(cls, description, exclude=("stage",))
     p.add_argument("stage", choices=list(stages), help="which stage to run")
-    return cls(**vars(p.parse_args(argv)))
+    return check_args(cls(**vars(p.parse_args(argv))))
+
+
+def check_args(args: TrainArgs) -> TrainArgs:
+    """A training command's flags, checked before any work (SystemExit naming the flag): counts are integers >= 0
+    (``--batch-size`` >= 1), numbers are finite and >= 0 (``--lr`` > 0), ``--preset`` is a known preset."""
+    from agents.editwm.presets import get_preset
+
+    for f in dataclasses.fields(args):
+        v, flag = getattr(args, f.name), "--" + f.name.replace("_", "-")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        if not (math.isfinite(v) and v >= 0):
+            raise SystemExit(f"{flag} must be a finite number >= 0, got {v}")
+    if getattr(args, "batch_size", 1) < 1:
+        raise SystemExit(f"--batch-size must be >= 1, got {args.batch_size}")
+    if getattr(args, "lr", 1.0) <= 0:
+        raise SystemExit(f"--lr must be > 0, got {args.lr}")
+    if hasattr(args, "preset"):
+        get_preset(args.preset)  # PresetError: one line by run_cli
+    return args
 
 
 def open_feature_datasets(args: StageArgs, splits: list[str]) -> dict[str, Dataset]:

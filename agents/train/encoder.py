@@ -56,7 +56,7 @@ from tqdm import tqdm
 
 from agents.editwm import checkpoint
 from agents.train import common, distributed
-from agents.train.common import TrainArgs, autocast, make_optimizer, run_command, seed_everything
+from agents.train.common import TrainArgs, autocast, check_args, make_optimizer, run_command, seed_everything
 from agents.cli import dataclass_cli
 from agents.data.dataset import frames_dataset, read_manifest, split_shards, verify_collection
 from agents.train.distributed import is_main
@@ -361,7 +361,7 @@ def feature_stats(data: str | Path, features: Path, split: str) -> dict:
 def main(argv=None) -> dict:
     """Train (unless --cache-only), evaluate, cache the features; under torchrun every process runs this (the
     process group is joined here, left at exit) and only rank 0 returns the metrics (the others ``{}``)."""
-    args = dataclass_cli(Args, argv)
+    args = check_args(dataclass_cli(Args, argv))
     distributed.init(args.device)
     threads = torch.get_num_threads()
     if args.threads:
