@@ -31,6 +31,7 @@ from editwm_env.observation import has_cameras, kinematics_table, observation_sp
 from editwm_env.outcomes import classify_collision, substep_outcome
 from editwm_env.reward import score_executed
 from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.route import COMMANDS, route_command
 from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScenarioError, get_scenario
 from editwm_env.core.scene import boxes_from_road, ego_state_of
 from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
@@ -174,7 +175,10 @@ class EditWMEnv(gym.Env):
         super().reset(seed=seed)
         self.world.reset(seed=int(self.np_random.integers(2**31 - 1)))
         self._reset_state()
-        self.roadmap = RoadMap.from_network(self.world.road.network)
+        # a scenario with an ego route (the junctions) puts it and its junction connectors on the map (EP along the
+        # route, DDC ignoring the connectors); the others have neither
+        self.roadmap = RoadMap.from_network(self.world.road.network, route=self.world.ego_route or None,
+                                            junction=self.world.junction_lanes)
         self.rig = CameraRig(self.config.camera, self.roadmap) if self._cameras_on else None
         self._record_state()
         self._frames.append(self._render_cameras())
@@ -351,7 +355,7 @@ class EditWMEnv(gym.Env):
         world, ego = self.world, self._ego
         sc = self.config.scene
         self._expert = self._expert_planner.plan(world, ego)
-        lane_index = world.road.network.get_closest_lane_index(ego.position, ego.heading)
+        lane_index = world.ego_lane_index()
         side = world.road.network.side_lanes(lane_index)
         self._lane_index = lane_index
         if not score:  # warm-up: the expert drives; nothing is chosen or scored
@@ -360,7 +364,7 @@ class EditWMEnv(gym.Env):
         self._candidates = generate_candidates(
             self.config.candidates, self.roadmap, lane_index, side, ego_state_of(ego),
             boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
-            accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)),
+            accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)), route=self.roadmap.route_path,
         )
         self._forecast = self._forecast_rows()
         self._scores = self._score_all() if self._score_every_candidate else None
@@ -430,9 +434,20 @@ class EditWMEnv(gym.Env):
         v = h[-1, 3]
         accel = (h[-1, 3] - h[-2, 3]) / SIM_DT
         yaw_rate = -wrap_angle(h[-1, 2] - h[-2, 2]) / SIM_DT  # world heading is clockwise; ego frame is CCW
-        lane = self.roadmap.lane(self._lane_index)
-        cmd = np.array([1.0, 0.0, 0.0, 0.0]) if lane.forbidden else np.array([0.0, 1.0, 0.0, 0.0])
+        cmd = np.zeros(len(COMMANDS))
+        cmd[COMMANDS.index(self._command())] = 1.0
         return np.concatenate([[v, accel, v * yaw_rate, yaw_rate], cmd]).astype(np.float32)
+
+    def _command(self) -> str:
+        """NAVSIM's driving command now (one of :data:`editwm_env.core.route.COMMANDS`): along a route, the turn it
+        takes through the junction until the ego has left the junction, then 'straight'
+        (:func:`~editwm_env.core.route.route_command`); without a route, 'left' on a forbidden lane (a merge ramp)
+        and 'straight' elsewhere."""
+        path = self.roadmap.route_path
+        if path is not None:
+            s, _ = path.local_coordinates(self._ego.position)
+            return route_command(path, float(s))
+        return "left" if self.roadmap.lane(self._lane_index).forbidden else "straight"
 
     def _observation(self) -> dict:
         """The observation of :mod:`editwm_env.observation`'s type (keys in the space's order)."""

@@ -13,6 +13,15 @@
   change it at a bounded jerk.
 
 Plans are deterministic functions of the state, never reverse, and are returned in the ego frame.
+
+**Along a route** (the junction scenarios give the ego one, :class:`editwm_env.core.route.RoutePath`) the lattice
+lives in the route's chained frame instead of the current lane's, so every plan follows the approach, the turn and
+the exit, and the follow profile's leader is the nearest road user in the route's strip ahead (a vehicle crossing
+the junction in front of the ego included). Four of the speed-keeping profiles become the alternatives a planner
+needs at a junction (:func:`junction_speed_profiles`): the two lowest speed deltas become *yield* (stop with the front
+bumper :data:`YIELD_MARGINS` before the stop line; inside the junction: clear it, then stop), the two highest
+*creep* (:data:`CREEP_SPEEDS`); the stops (*stop*), the other speed targets and the follow profile (*go*) stay.
+Without a route nothing changes.
 """
 
 from __future__ import annotations
@@ -22,10 +31,12 @@ import numpy as np
 from editwm_env.config import CandidateConfig
 from editwm_env.core.frames import pose_world_to_ego, wrap_angle
 from editwm_env.core.roadmap import RoadMap
+from editwm_env.core.route import RoutePath
 from editwm_env.core.scene import Boxes
 from editwm_env.core.tracker import PLAN_DT, PLAN_STEPS
 
-__all__ = ["NUM_CANDIDATES", "LATERAL_MODES", "generate_candidates", "speed_profiles"]
+__all__ = ["NUM_CANDIDATES", "LATERAL_MODES", "generate_candidates", "speed_profiles", "junction_speed_profiles",
+           "junction_profile_names", "YIELD_MARGINS", "CREEP_SPEEDS", "YIELD_DECEL"]
 
 NUM_CANDIDATES = 96
 NUM_PROFILES = 16
@@ -33,6 +44,12 @@ LATERAL_MODES = ("keep", "hold", "left_fast", "left_slow", "right_fast", "right_
 
 # IDM parameters of the follow profile (highway-env's IDMVehicle defaults)
 _IDM_A, _IDM_B, _IDM_D0, _IDM_T, _IDM_DELTA = 3.0, 5.0, 10.0, 1.5, 4.0
+
+# the junction profiles (route mode)
+YIELD_MARGINS = (1.0, 4.0)  # [m] front bumper before the stop line where the two yield profiles stop
+CREEP_SPEEDS = (2.0, 4.0)  # [m/s] target speeds of the two creep profiles
+YIELD_DECEL = 2.0  # [m/s^2] a yield profile brakes once stopping at its point needs this much (it adapts after)
+_HALF_LENGTH = 2.5  # [m] half the ego length (highway-env's 5 m vehicle): stop points are bumper positions
 
 
 def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, leader_speed: np.ndarray,
@@ -86,6 +103,99 @@ def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, lead
     return np.maximum.accumulate(out, axis=-1)[..., 4::5]  # (6, 16, 8) at 0.5 .. 4 s
 
 
+def junction_profile_names(cfg: CandidateConfig) -> tuple[str, ...]:
+    """Names of the 16 longitudinal profiles along a route, in index order: 'stop@8.0', ..., 'yield@1.0m',
+    'yield@4.0m', 'go+-3.0', ..., 'creep@2.0', 'creep@4.0', 'follow'."""
+    deltas = cfg.speed_deltas[2:-2]
+    return (tuple(f"stop@{d}" for d in cfg.stop_decels) + tuple(f"yield@{m}m" for m in YIELD_MARGINS)
+            + tuple(f"go{d:+}" for d in deltas) + tuple(f"creep@{v}" for v in CREEP_SPEEDS) + ("follow",))
+
+
+def junction_speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, leader_speed: np.ndarray,
+                            target_speed: float, a0: float, yield_distance: np.ndarray) -> np.ndarray:
+    """:func:`speed_profiles` with the junction alternatives: the profiles of the two lowest speed deltas become
+    *yield* (stop after ``yield_distance`` [m] of travel of the ego centre), those of the two highest *creep*
+    (:data:`CREEP_SPEEDS`). Integrated the same way (10 Hz, from the current speed and acceleration, bounded jerk).
+
+    A yield profile keeps its speed (at least the faster creep speed, so a stopped ego edges up to the line) until
+    stopping at its point needs :data:`YIELD_DECEL`, then brakes as hard as that point needs (at most the hardest
+    stop); a point already passed means braking at the hardest stop.
+
+    Args:
+        v0, a0, leader_gap, leader_speed, target_speed: as :func:`speed_profiles`.
+        yield_distance: (2,) distance to travel to each yield point [m] (<= 0: passed).
+
+    Returns:
+        (6, 16, 8) distance along the path [m], non-decreasing.
+
+    Raises:
+        ValueError: fewer than 4 speed deltas (the profiles they give up are yield and creep).
+    """
+    n_stop, n_speed = len(cfg.stop_decels), len(cfg.speed_deltas)
+    if n_speed < 4:
+        raise ValueError(f"candidates along a route need at least 4 speed_deltas (2 become yield, 2 creep profiles); "
+                         f"got {n_speed}")
+    dt = 0.1
+    n = int(round(PLAN_STEPS * PLAN_DT / dt))
+    stop_d = np.asarray(cfg.stop_decels, dtype=np.float64)
+    y0 = n_stop  # the first yield column
+    v_goal = np.clip(v0 + np.asarray(cfg.speed_deltas, dtype=np.float64), 0.0, cfg.max_speed)  # (n_speed,)
+    v_goal[-2:] = np.minimum(CREEP_SPEEDS, cfg.max_speed)
+    speed_cols = np.r_[n_stop + 2:n_stop + n_speed]  # go and creep columns (speed targets)
+    v_goal = v_goal[2:]
+    jerk = np.concatenate([np.where(stop_d >= 5.0, cfg.emergency_jerk, cfg.jerk), np.full(n_speed + 1, cfg.jerk)])
+    v = np.full((6, NUM_PROFILES), max(v0, 0.0))
+    a = np.full((6, NUM_PROFILES), float(np.clip(a0, -stop_d.max(), cfg.accel)))
+    s = np.zeros((6, NUM_PROFILES))
+    gap = np.asarray(leader_gap, dtype=np.float64).copy()
+    lv = np.asarray(leader_speed, dtype=np.float64)
+    v_des = max(min(target_speed, cfg.max_speed), 0.1)
+    y_dist = np.asarray(yield_distance, dtype=np.float64)  # (2,)
+    v_approach = min(max(v0, CREEP_SPEEDS[-1]), cfg.max_speed)
+    out = np.empty((6, NUM_PROFILES, n))
+    for k in range(n):
+        want = np.empty((6, NUM_PROFILES))
+        want[:, :n_stop] = -stop_d
+        want[:, speed_cols] = np.clip(cfg.speed_gain * (v_goal - v[:, speed_cols]), -cfg.decel, cfg.accel)
+        vy = v[:, y0:y0 + 2]
+        rem = y_dist - s[:, y0:y0 + 2]  # (6, 2) [m] still to go
+        need = vy**2 / (2.0 * np.maximum(rem, 0.01))  # [m/s^2] deceleration that stops at the point
+        braking = (need >= YIELD_DECEL) | (rem <= 0.0)
+        cruise = np.clip(cfg.speed_gain * (v_approach - vy), -cfg.decel, cfg.accel)
+        want[:, y0:y0 + 2] = np.where(braking, -np.minimum(np.where(rem <= 0.0, stop_d.max(), need), stop_d.max()),
+                                      cruise)
+        vf = v[:, -1]  # follow: IDM against a constant-speed leader
+        d_star = _IDM_D0 + vf * _IDM_T + vf * (vf - lv) / (2 * np.sqrt(_IDM_A * _IDM_B))
+        inter = np.where(np.isfinite(gap), (np.maximum(d_star, 0.0) / np.maximum(gap, 0.5)) ** 2, 0.0)
+        want[:, -1] = np.clip(_IDM_A * (1.0 - (vf / v_des) ** _IDM_DELTA - inter), -8.0, _IDM_A)
+        # hard braking (IDM behind a slow leader, a yield point close ahead) is an emergency too
+        j = np.where((want < -5.0) & (np.arange(NUM_PROFILES) >= n_stop), cfg.emergency_jerk, jerk)
+        a = a + np.clip(want - a, -j * dt, j * dt)
+        v_new = np.clip(v + a * dt, 0.0, cfg.max_speed)
+        a = np.where(v_new <= 0.0, np.maximum(a, 0.0), a)
+        s = s + 0.5 * (v + v_new) * dt
+        gap = gap + (lv - 0.5 * (vf + v_new[:, -1])) * dt
+        v = v_new
+        out[..., k] = s
+    return np.maximum.accumulate(out, axis=-1)[..., 4::5]
+
+
+def yield_distances(path: RoutePath, s0: float, v0: float) -> np.ndarray:
+    """(2,) travel of the ego centre [m] to the two yield points from arc length ``s0`` [m] of ``path``: the front
+    bumper :data:`YIELD_MARGINS` before the stop line (the junction entry) while that is ahead; once past it,
+    the rear bumper the margins beyond the junction exit (clear the junction, then stop); past the junction (or
+    on a route without one), the comfortable stop at :data:`YIELD_DECEL`."""
+    margins = np.asarray(YIELD_MARGINS, dtype=np.float64)
+    span = path.junction_span
+    front = s0 + _HALF_LENGTH
+    if span is not None and front + margins[0] <= span[0]:
+        d = span[0] - margins - front
+        return np.where(d > 0.0, d, d[0])  # closer to the line than the larger margin: both stop at the smaller
+    if span is not None and s0 - _HALF_LENGTH <= span[1]:
+        return span[1] + margins + _HALF_LENGTH - s0
+    return np.full(2, v0**2 / (2.0 * YIELD_DECEL)) + margins - margins[0]
+
+
 def _quintic(x: np.ndarray, length: np.ndarray, r0: np.ndarray, slope0: np.ndarray, r1: np.ndarray):
     """Lateral offset and slope dr/dx of a quintic from (r0, slope0, 0) at x = 0 to (r1, 0, 0) at x = length;
     constant r1 beyond. Broadcasts."""
@@ -111,6 +221,7 @@ def generate_candidates(
     boxes: Boxes,
     target_speed: float,
     accel: float = 0.0,
+    route: RoutePath | None = None,
 ) -> np.ndarray:
     """The 96 candidate plans of one decision.
 
@@ -121,11 +232,13 @@ def generate_candidates(
         boxes: other road users now (for the follow profile's leaders).
         target_speed: desired speed of the follow profile [m/s].
         accel: current longitudinal acceleration [m/s^2] (profiles start from it).
+        route: the ego's route (``RoadMap.route_path``): the lattice follows it, with the junction profiles (see
+            the module docstring); None: the current lane's frame.
 
     Returns:
         (96, 8, 3) float32 plans in the ego frame.
     """
-    lane = roadmap.lane(lane_index)
+    lane = roadmap.lane(lane_index) if route is None else route
     xy0, h0, v0 = ego_state[:2], float(ego_state[2]), max(float(ego_state[3]), 0.0)
     s0, r0 = lane.local_coordinates(xy0)
     s0, r0 = float(s0), float(r0)
@@ -134,7 +247,9 @@ def generate_candidates(
     # lateral targets (offsets in the current lane's frame); left = negative r (highway-env's +r is the right)
     left = right = None
     for idx in side_lanes:
-        _, r_adj = lane.local_coordinates(roadmap.lane(idx).position(np.array(s0), 0.0))
+        side = roadmap.lane(idx)
+        at = np.array(s0) if route is None else side.local_coordinates(xy0)[0]  # beside the ego, in the side lane
+        _, r_adj = lane.local_coordinates(side.position(at, 0.0))
         if r_adj < 0 and (left is None or r_adj > left[1]):
             left = (idx, float(r_adj))
         elif r_adj > 0 and (right is None or r_adj < right[1]):
@@ -152,7 +267,7 @@ def generate_candidates(
     speeds = np.zeros(6)
     if len(boxes):
         for m, idx in enumerate(target_lanes):
-            tl = roadmap.lane(idx)
+            tl = roadmap.lane(idx) if route is None or idx != lane_index else route
             s_b, r_b = tl.local_coordinates(boxes.xy)
             s_e, _ = tl.local_coordinates(xy0)
             ahead = (np.abs(r_b) < tl.width / 2) & (s_b > s_e)
@@ -161,7 +276,10 @@ def generate_candidates(
                 gaps[m] = float(s_b[j] - s_e - 0.5 * (boxes.length[j] + 5.0))
                 speeds[m] = float(boxes.speed[j]) * float(np.cos(boxes.heading[j] - tl.heading_at(s_b[j])))
 
-    dist = speed_profiles(cfg, v0, gaps, speeds, target_speed, accel)  # (6, 16, 8)
+    if route is None:
+        dist = speed_profiles(cfg, v0, gaps, speeds, target_speed, accel)  # (6, 16, 8)
+    else:
+        dist = junction_speed_profiles(cfg, v0, gaps, speeds, target_speed, accel, yield_distances(route, s0, v0))
     r, dr = _quintic(dist, lc_length[:, None, None], r0, slope0, targets[:, None, None])
     s = s0 + dist
     # the hold mode keeps its offset exactly

@@ -149,23 +149,45 @@ class LaneGeometry:
 
 
 class RoadMap:
-    """All lanes of a road network, with batched drivable-area, centreline and direction queries."""
+    """All lanes of a road network, with batched drivable-area, centreline and direction queries.
 
-    def __init__(self, lanes: list[LaneGeometry]):
+    Args:
+        lanes: every lane of the network.
+        route: the ego's route (lane indices in driving order, :mod:`editwm_env.core.route`), where the scenario
+            gives it one (the junctions); ``route_path`` is then its chained frame, along which EP is measured.
+        junction: indices of the junction connectors (the lanes inside a junction, where lanes of every direction
+            cross): they never make a point *oncoming* for DDC. Empty on roads without junctions.
+    """
+
+    def __init__(self, lanes: list[LaneGeometry], route=None, junction=()):
         if not lanes:
             raise ValueError("RoadMap needs at least one lane")
         self.lanes = lanes
         self.index_of = {lane.index: i for i, lane in enumerate(lanes)}
+        unknown = [tuple(i) for i in list(route or ()) + list(junction) if tuple(i) not in self.index_of]
+        if unknown:
+            raise ValueError(f"RoadMap: route / junction lanes {unknown} are not lanes of the network")
+        self.junction = frozenset(tuple(i) for i in junction)
+        self.route = tuple(tuple(i) for i in route) if route else None
+        self.route_path = None
+        if self.route is not None:
+            from editwm_env.core.route import RoutePath
+
+            self.route_path = RoutePath(tuple(self.lane(i) for i in self.route),
+                                        tuple(i in self.junction for i in self.route))
+        # (n_lanes,) bool: lanes that may make a point oncoming (all but the junction connectors); None: all
+        self._directional = (np.array([lane.index not in self.junction for lane in lanes])
+                             if self.junction else None)
 
     @staticmethod
-    def from_network(network: RoadNetwork) -> "RoadMap":
+    def from_network(network: RoadNetwork, route=None, junction=()) -> "RoadMap":
         lanes = [
             LaneGeometry.from_lane((a, b, i), lane)
             for a, tos in network.graph.items()
             for b, ids in tos.items()
             for i, lane in enumerate(ids)
         ]
-        return RoadMap(lanes)
+        return RoadMap(lanes, route=route, junction=junction)
 
     def lane(self, index: LaneIndex) -> LaneGeometry:
         return self.lanes[self.index_of[tuple(index)]]
@@ -209,7 +231,11 @@ class RoadMap:
     def opposite_direction_cover(self, xy: np.ndarray, heading: np.ndarray, max_angle: float = np.pi / 2) -> np.ndarray:
         """(..., 2), (...) -> (...) bool: the point lies in some lane whose direction is opposed to ``heading``
         (more than ``max_angle`` away). On two-way roads this is the oncoming region, even where a
-        same-direction overtaking lane overlaps it."""
+        same-direction overtaking lane overlaps it. Junction connectors (``junction``) never count: inside a
+        junction lanes of every direction cross."""
         inside = self.inside_mask(xy)
         dh = np.abs(wrap_angle(self.lane_headings(xy) - np.asarray(heading)[None]))
-        return (inside & (dh >= max_angle)).any(axis=0)
+        opposed = inside & (dh >= max_angle)
+        if self._directional is not None:
+            opposed &= self._directional.reshape((-1,) + (1,) * (opposed.ndim - 1))
+        return opposed.any(axis=0)

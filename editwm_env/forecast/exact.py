@@ -17,12 +17,11 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-from highway_env.road.road import Road
 
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, control, densify_plan
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
-from editwm_env.forecast.fast_road import accelerate, copy_road
+from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road
 from editwm_env.forecast.rollout import FutureRecorder
 
 __all__ = ["ExactForecaster", "rollout_plan", "accel_in_force"]
@@ -38,8 +37,9 @@ def accel_in_force(ego) -> float | None:
 
 
 def _copy_road(world):
-    """A copy of ``world.road`` to roll, and whether it is the accelerated one (a plain ``Road`` only)."""
-    if type(world.road) is not Road:  # a Road subclass keeps its own loop: copy the whole world
+    """A copy of ``world.road`` to roll: the accelerated one where there is one (highway-env's ``Road`` and
+    ``RegulatedRoad``, :func:`~editwm_env.forecast.fast_road.accelerates`)."""
+    if not accelerates(world.road):  # another Road subclass keeps its own loop: copy the whole world
         return copy.deepcopy(world).road
     road = copy_road(world)
     accelerate(road)

@@ -30,14 +30,49 @@ class ExpertVehicle(IDMVehicle):
 
     COMFORT_ACC_MAX = 2.0  # [m/s^2]
 
+    route_lanes: tuple = ()
+    """The ego's whole route where it has one (highway-env's ``route`` is consumed as the lanes are driven): the
+    expert's ``lane_index`` is then the route's lane nearest to it, as the routed ego's
+    (:class:`editwm_env.scenarios.world.RoutedEgoVehicle`), so junction priorities read the lane it really drives."""
+
     def step(self, dt: float) -> None:
         super().step(dt)
         if self.speed < 0.0:
             self.speed = 0.0
 
+    def on_state_update(self) -> None:
+        if self.road and self.route_lanes:
+            from editwm_env.core.route import route_lane_index
 
-def make_expert(ego, road, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None) -> IDMVehicle:
-    """An ``IDMVehicle`` at the ego's state on ``road``; keeps a still-valid target lane from ``intent``."""
+            index = route_lane_index(self.road.network, self.route_lanes, self.position, self.heading)
+            lane = self.road.network.get_lane(index)
+            if lane.distance(self.position) > lane.width:  # off the route: highway-env's nearest lane
+                index = self.road.network.get_closest_lane_index(self.position, self.heading)
+                lane = self.road.network.get_lane(index)
+            self.lane_index, self.lane = index, lane
+        else:
+            super().on_state_update()
+
+
+def make_expert(ego, road, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None,
+                route=None) -> IDMVehicle:
+    """An ``IDMVehicle`` at the ego's state on ``road``; keeps a still-valid target lane from ``intent``.
+
+    ``route``: the ego's route (lane indices in driving order) where the scenario gives it one: the expert starts
+    on the route's lane nearest to the ego and follows the rest of the route (highway-env's ``route``), and keeps no
+    lane-change intent."""
+    if route:
+        from editwm_env.core.route import route_ahead, route_lane_index
+
+        lane_index = route_lane_index(road.network, route, ego.position, ego.heading)
+        expert = ExpertVehicle(road, ego.position.copy(), heading=float(ego.heading), speed=float(ego.speed),
+                               target_lane_index=lane_index, target_speed=float(target_speed),
+                               route=route_ahead(route, lane_index), enable_lane_change=enable_lane_change,
+                               timer=intent.timer if intent is not None else None)
+        expert.route_lanes = tuple(tuple(i) for i in route)
+        expert.lane_index, expert.lane = lane_index, road.network.get_lane(lane_index)
+        expert.LENGTH, expert.WIDTH = ego.LENGTH, ego.WIDTH
+        return expert
     lane_index = road.network.get_closest_lane_index(ego.position, ego.heading)
     target = lane_index
     if intent is not None and intent.target_lane_index is not None:

@@ -15,14 +15,15 @@ import math
 
 import numpy as np
 from highway_env import utils
-from highway_env.road.lane import SineLane, StraightLane
+from highway_env.road.lane import CircularLane, SineLane, StraightLane
+from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-__all__ = ["copy_road", "accelerate"]  # the rest: internals of the rollouts (rollout.py, exact.py) and their tests
+__all__ = ["copy_road", "accelerate", "accelerates"]  # the rest: internals of the rollouts (rollout.py, exact.py) and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative
@@ -71,8 +72,12 @@ class _Frame:
         on = self.on.get(id(lane))
         if on is None:
             slack = _lane_slack(lane)
-            if slack is None or not len(self.users):
+            if not len(self.users) or (slack is None and type(lane) is not CircularLane):
                 candidates = range(len(self.users))
+            elif slack is None:  # a circle: |lateral| = | |p - centre| - radius |
+                d = self.xy - lane.center
+                lateral = np.sqrt((d**2).sum(-1)) - lane.radius  # (U,)
+                candidates = np.flatnonzero(~(np.abs(lateral) > lane.width / 2 + 1 + _SLACK)).tolist()
             else:  # |lateral| >= |offset from the chord| - slack: users beyond width/2 + 1 m cannot be on it
                 lateral = (self.xy - lane.start) @ lane.direction_lateral  # (U,)
                 reach = lane.width / 2 + 1 + slack + _SLACK
@@ -192,7 +197,8 @@ def _version(dist: str) -> str | None:
 class _ForecastNetwork(RoadNetwork):
     """A view of a road network (the same lanes, shared read-only) whose ``get_closest_lane_index`` evaluates
     highway-env's distance only for lanes whose lower bound (distance to the lane chord's bounding box, less the
-    lane's slack) does not already rule them out, and returns what highway-env's ``argmin`` over all lanes does."""
+    lane's slack; for a circular lane the distance to its circle) does not already rule them out, and returns what
+    highway-env's ``argmin`` over all lanes does."""
 
     def __init__(self, network: RoadNetwork):
         self.__dict__.update(network.__dict__)  # graph (shared)
@@ -205,6 +211,8 @@ class _ForecastNetwork(RoadNetwork):
                     if slack is not None:
                         (x0, y0), (x1, y1) = (float(c) for c in lane.start), (float(c) for c in lane.end)
                         box = (min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1), slack + _SLACK)
+                    elif type(lane) is CircularLane:  # (centre x, centre y, radius): the distance is >= |lateral|
+                        box = (float(lane.center[0]), float(lane.center[1]), float(lane.radius))
                     self._lanes.append(((_from, _to, _id), lane, box))
 
     def get_closest_lane_index(self, position, heading=None):
@@ -215,6 +223,9 @@ class _ForecastNetwork(RoadNetwork):
         for i, (_, _, box) in enumerate(self._lanes):
             if box is None:
                 bounds.append((-math.inf, i))
+            elif len(box) == 3:  # a circular lane: |lateral| = | |p - centre| - radius |
+                cx, cy, radius = box
+                bounds.append((abs(math.sqrt((px - cx) ** 2 + (py - cy) ** 2) - radius) - _SLACK, i))
             else:
                 x_lo, x_hi, y_lo, y_hi, slack = box
                 dx, dy = max(x_lo - px, px - x_hi, 0.0), max(y_lo - py, py - y_hi, 0.0)
@@ -365,14 +376,92 @@ class _ForecastRoad(Road):
         return entries
 
 
+class _ForecastRegulatedRoad(_ForecastRoad, RegulatedRoad):
+    """highway-env's ``RegulatedRoad`` (junction priorities: every ``REGULATION_FREQUENCY``-th of a second the
+    lower-priority vehicle of each predicted conflict yields) on the accelerated road: ``step`` is
+    ``RegulatedRoad.step`` with :class:`_ForecastRoad`'s ``step`` for ``Road.step``; the rule enforcement itself is
+    highway-env's, unchanged (it reads only lanes, routes and positions, which the accelerated road keeps bit for
+    bit)."""
+
+    def step(self, dt: float) -> None:
+        self.steps += 1
+        if self.steps % int(1 / dt / self.REGULATION_FREQUENCY) == 0:
+            self.enforce_road_rules()
+        _ForecastRoad.step(self, dt)
+
+    def enforce_road_rules(self) -> None:
+        """highway-env 1.12.1's ``RegulatedRoad.enforce_road_rules`` with each vehicle's constant-speed prediction
+        made once per call instead of once per pair (it depends on position, speed, lane and route only, which the
+        rules do not change), and the pairs a vectorised copy of ``is_conflict_possible``'s spherical pre-check
+        (loosened by :data:`_SLACK`) rules out at every time skipped."""
+        for v in self.vehicles:  # unfreeze previous yielding vehicles
+            if getattr(v, "is_yielding", False):
+                if v.yield_timer >= self.YIELD_DURATION * self.REGULATION_FREQUENCY:
+                    v.target_speed = v.lane.speed_limit
+                    delattr(v, "color")
+                    v.is_yielding = False
+                else:
+                    v.yield_timer += 1
+        vehicles = self.vehicles
+        n = len(vehicles)
+        if n < 2:
+            return
+        times = np.arange(0.25, 3, 0.25)  # is_conflict_possible's horizon=3, step=0.25
+        preds = [v.predict_trajectory_constant_speed(times) for v in vehicles]
+        pos = np.array([[np.asarray(p, dtype=np.float64) for p in positions] for positions, _ in preds])  # (n, T, 2)
+        dist = np.sqrt(((pos[:, None] - pos[None, :]) ** 2).sum(-1))  # (n, n, T)
+        length = np.array([v.LENGTH for v in vehicles], dtype=np.float64)
+        maybe = (~(dist > length[:, None, None] + _SLACK)).any(axis=-1)  # (n, n): v_i's LENGTH, as highway-env
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                if maybe[i, j] and self._conflict(vehicles[i], vehicles[j], preds[i], preds[j]):
+                    yielding_vehicle = self.respect_priorities(vehicles[i], vehicles[j])
+                    if (yielding_vehicle is not None and isinstance(yielding_vehicle, ControlledVehicle)
+                            and not isinstance(yielding_vehicle, MDPVehicle)):
+                        yielding_vehicle.color = self.YIELDING_COLOR
+                        yielding_vehicle.target_speed = 0
+                        yielding_vehicle.is_yielding = True
+                        yielding_vehicle.yield_timer = 0
+
+    @staticmethod
+    def _conflict(v1, v2, pred_1, pred_2) -> bool:
+        """``RegulatedRoad.is_conflict_possible`` given both predictions (highway-env 1.12.1, line for line)."""
+        (positions_1, headings_1), (positions_2, headings_2) = pred_1, pred_2
+        for position_1, heading_1, position_2, heading_2 in zip(positions_1, headings_1, positions_2, headings_2):
+            if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
+                continue
+            if utils.rotated_rectangles_intersect((position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
+                                                  (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, heading_2)):
+                return True
+        return False
+
+
+_ACCELERATED_ROADS = {Road: _ForecastRoad, RegulatedRoad: _ForecastRegulatedRoad}
+"""highway-env road class -> its accelerated copy's class (:func:`copy_road`); any other road is not accelerated."""
+
+
 def copy_road(world) -> Road:
-    """A copy of ``world.road`` to roll on :class:`_ForecastRoad`: the road and its vehicles deep-copied, the
-    read-only network shared through :class:`_ForecastNetwork`. Call :func:`accelerate` once the copy's vehicles
-    are final (the caller may swap the ego for another driver first)."""
+    """A copy of ``world.road`` to roll on :class:`_ForecastRoad` (:class:`_ForecastRegulatedRoad` for a
+    ``RegulatedRoad``): the road and its vehicles deep-copied, the read-only network shared through
+    :class:`_ForecastNetwork`. Call :func:`accelerate` once the copy's vehicles are final (the caller may swap the
+    ego for another driver first).
+
+    Raises:
+        TypeError: the road is of a class without an accelerated copy (see :data:`_ACCELERATED_ROADS`)."""
+    fast = _ACCELERATED_ROADS.get(type(world.road))
+    if fast is None:
+        raise TypeError(f"no accelerated copy of a {type(world.road).__name__}; accelerated: "
+                        f"{', '.join(c.__name__ for c in _ACCELERATED_ROADS)}")
     network = world.road.network
     road = copy.deepcopy(world.road, {id(network): _ForecastNetwork(network)})
-    road.__class__ = _ForecastRoad
+    road.__class__ = fast
     return road
+
+
+def accelerates(road) -> bool:
+    """Whether :func:`copy_road` has an accelerated copy of ``road`` (highway-env's plain ``Road`` and
+    ``RegulatedRoad``; not their subclasses, whose rules it would not know)."""
+    return type(road) in _ACCELERATED_ROADS
 
 
 def accelerate(road: Road) -> None:

@@ -29,6 +29,7 @@ a plan's ego crashing (it keeps its plan). ``benchmarks.forecast_fidelity`` meas
 from __future__ import annotations
 
 import numpy as np
+from highway_env.road.road import Road
 
 from editwm_env.core.frames import wrap_angle
 from editwm_env.core.roadmap import RoadMap
@@ -430,6 +431,11 @@ class ReactiveForecaster(Forecaster):
         if expert.world_future is None:
             raise ValueError("ReactiveForecaster starts from the expert planner's shared future, but this ExpertPlan "
                              "has no world_future; plan with editwm_env.forecast.ExpertPlanner")
+        if type(world.road) is not Road:
+            raise NotImplementedError(
+                f"the reactive forecaster re-runs IDM/MOBIL on highway-env's plain Road; this scene's road is a "
+                f"{type(world.road).__name__} (e.g. the intersection's junction priorities and routes), which it does "
+                f"not model: use forecast='expert' or 'exact' there")
         state = ego_state_of(ego)
         R = plans_world.shape[0]
         ref = densify_plan(plans_world, state[:3], state[3])

@@ -18,13 +18,12 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-from highway_env.road.road import Road
 
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
 from editwm_env.forecast.expert import ExpertIntent, make_expert
-from editwm_env.forecast.fast_road import accelerate, copy_road
+from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road
 
 __all__ = ["run_forecast", "prune_radius", "max_position_error", "PRUNE_MARGIN", "HORIZON"]
 
@@ -67,7 +66,8 @@ def run_forecast(
         accelerated: use the cheaper copy (the road only, sharing the read-only road network) and the faster road
             (:class:`_ForecastRoad`); with ``prune_margin=None`` the result is bit-for-bit that of highway-env's own
             loop on a deep copy of the whole env, which ``accelerated=False`` runs (for tests and benchmarks). A
-            world whose road is a subclass of highway-env's ``Road`` always gets that plain, unpruned loop.
+            world whose road is neither highway-env's ``Road`` nor its ``RegulatedRoad`` (the junctions' priorities)
+            always gets that plain, unpruned loop.
 
     Raises:
         ValueError: ``prune_margin`` given with ``accelerated=False``.
@@ -77,7 +77,7 @@ def run_forecast(
     """
     if not accelerated and prune_margin is not None:
         raise ValueError("pruning needs the accelerated road: pass prune_margin=None with accelerated=False")
-    if type(world.road) is not Road:  # a Road subclass (e.g. with traffic rules) keeps its own loop, unpruned
+    if not accelerates(world.road):  # another Road subclass (its own rules) keeps its own loop, unpruned
         accelerated, prune_margin = False, None
     if accelerated:
         road = copy_road(world)
@@ -85,7 +85,8 @@ def run_forecast(
         sim = copy.deepcopy(world)
         road = sim.road
     idx = next(i for i, v in enumerate(world.road.vehicles) if v is ego)
-    expert = make_expert(road.vehicles[idx], road, target_speed, enable_lane_change, intent)
+    expert = make_expert(road.vehicles[idx], road, target_speed, enable_lane_change, intent,
+                         route=getattr(world, "ego_route", None))
     road.vehicles[idx] = expert
     if not accelerated and sim.controlled_vehicles:
         sim.controlled_vehicles = [expert]

@@ -284,7 +284,8 @@ def ego_areas(corners: np.ndarray, roadmap: RoadMap) -> EgoAreas:
 class CentreOnMap:
     """Map facts about the ego centre at every state; fields ``(K, T)``.
 
-    ``oncoming``: in a lane whose direction is opposed to the ego heading (:meth:`RoadMap.opposite_direction_cover`).
+    ``oncoming``: in a lane whose direction is opposed to the ego heading, junction connectors aside
+    (:meth:`RoadMap.opposite_direction_cover`).
     ``centreline_distance``: to the nearest lane centreline whose range holds the point, inf if none
     (:meth:`RoadMap.centreline_distance`) [m].
     """
@@ -299,6 +300,9 @@ def centre_on_map(states: np.ndarray, roadmap: RoadMap) -> CentreOnMap:
     inside = _inside(roadmap, s, r)
     heading = np.stack([lane.heading_at(s[i]) for i, lane in enumerate(roadmap.lanes)])  # (L, K, T)
     opposed = np.abs(wrap_angle(heading - states[None, ..., 2])) >= np.pi / 2
+    if roadmap.junction:  # junction connectors never make a point oncoming (RoadMap.opposite_direction_cover)
+        opposed &= np.array([lane.index not in roadmap.junction for lane in roadmap.lanes]).reshape(
+            (-1,) + (1,) * (opposed.ndim - 1))
     length = _lane_column(roadmap, "length", s.ndim - 1)
     dist = np.where((s >= 0.0) & (s <= length), np.abs(r), np.inf).min(axis=0)
     return CentreOnMap(oncoming=(inside & opposed).any(axis=0), centreline_distance=dist)

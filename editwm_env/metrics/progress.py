@@ -1,4 +1,4 @@
-"""EP -- ego progress (NAVSIM v2), measured along the ego's current lane.
+"""EP -- ego progress (NAVSIM v2), measured along the ego's current lane (along its route where it has one).
 
 Raw progress is the gain of the lane's longitudinal coordinate from the first to the last state (highway-env's
 ``local_coordinates``, which extends a lane's centreline beyond its ends), clipped at 0. It is normalised by the
@@ -13,18 +13,24 @@ import numpy as np
 from editwm_env.core.frames import wrap_angle
 from editwm_env.metrics.config import MetricConfig
 from editwm_env.core.roadmap import LaneGeometry, RoadMap
+from editwm_env.core.route import RoutePath
 
 __all__ = ["progress_lane", "raw_progress", "ego_progress"]
 
 
-def progress_lane(roadmap: RoadMap, ego_state: np.ndarray) -> LaneGeometry:
+def progress_lane(roadmap: RoadMap, ego_state: np.ndarray) -> LaneGeometry | RoutePath:
     """The lane progress is measured along: among lanes of the ego's direction (within 90 deg of its heading),
     the one whose strip holds the ego centre with the smallest lateral offset; if none holds it, the one
     nearest to it (lateral offset plus the longitudinal distance outside the lane's range).
 
+    Where the map carries the ego's route (``roadmap.route_path``, the junction scenarios), progress is measured
+    along the route instead: its chained frame (:class:`editwm_env.core.route.RoutePath`) has the lane interface.
+
     Args:
         ego_state: (4,) world state (x, y, heading, speed).
     """
+    if roadmap.route_path is not None:
+        return roadmap.route_path
     xy = np.asarray(ego_state[:2], dtype=np.float64)
     s, r = roadmap.local_all(xy)  # (L,), (L,)
     length = np.array([lane.length for lane in roadmap.lanes])

@@ -1,6 +1,7 @@
 """Scenarios: the registry (:mod:`.registry`), one module per road (:mod:`.highway`, :mod:`.merge`,
 :mod:`.two_way`, each a builder plus one registry entry), the event scenarios on the highway (:mod:`.cut_in`,
-:mod:`.sudden_brake`, sharing :mod:`.events`) and the world they are built into (:mod:`.world`).
+:mod:`.sudden_brake`, sharing :mod:`.events`), highway-env's junction with a routed ego (:mod:`.intersection`) and
+the world they are built into (:mod:`.world`).
 
 Importing this package registers the built-in scenarios and their Gymnasium ids. The world classes
 (``SceneWorld``, ``EgoVehicle``, ``TrafficVehicle``, ``make_world``, ``LANE_WIDTH``) are loaded on first use, so
@@ -14,6 +15,7 @@ from typing import Any
 
 from editwm_env.scenarios import highway, merge, two_way  # noqa: F401  (each registers its scenario)
 from editwm_env.scenarios import cut_in, sudden_brake  # noqa: F401, I001  (labels 3, 4: after the roads)
+from editwm_env.scenarios import intersection  # noqa: F401, I001  (label 5: highway-env's junction, a routed ego)
 from editwm_env.scenarios import registry as _registry
 from editwm_env.scenarios.registry import (
     ENV_ID_BY_NAME,
@@ -28,7 +30,8 @@ from editwm_env.scenarios.registry import (
     unregister_scenario,
 )
 
-_WORLD_NAMES = ("EgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH")
+_WORLD_NAMES = ("EgoVehicle", "RoutedEgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world",
+                "LANE_WIDTH")
 
 __all__ = [*_registry.__all__, *_WORLD_NAMES]
 

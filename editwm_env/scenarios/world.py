@@ -21,7 +21,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from editwm_env.config import SceneConfig, highway_config
 from editwm_env.scenarios.registry import get_scenario
 
-__all__ = ["EgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH"]
+__all__ = ["EgoVehicle", "RoutedEgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH"]
 
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # [m]
 
@@ -38,6 +38,47 @@ class EgoVehicle(Vehicle):
         super().step(dt)
         if self.speed < 0.0:  # highway-env's Vehicle allows reversing down to -40 m/s; a car on a highway does not
             self.speed = 0.0
+
+
+class RoutedEgoVehicle(EgoVehicle):
+    """The ego of a scenario that gives it a route (``route``: lane indices in driving order). Two things follow the
+    route instead of the nearest lane, because at a junction several connectors overlap:
+
+    * its ``lane_index`` (what highway-env's junction priorities read) is the route's lane nearest to it
+      (:func:`editwm_env.core.route.route_lane_index`; off the route, highway-env's nearest lane);
+    * ``predict_trajectory_constant_speed`` (highway-env's conflict test at junctions) runs along the route at constant
+      speed, as for highway-env's own route-following vehicles (``ControlledVehicle``).
+    """
+
+    route: tuple = ()
+
+    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, route=()):
+        self.route = tuple(tuple(i) for i in route)
+        super().__init__(road, position, heading, speed)
+
+    def on_state_update(self) -> None:
+        from editwm_env.core.route import route_lane_index
+
+        if self.road and self.route:
+            index = route_lane_index(self.road.network, self.route, self.position, self.heading)
+            lane = self.road.network.get_lane(index)
+            if lane.distance(self.position) > lane.width:  # left the route: the nearest lane, as highway-env's
+                index = self.road.network.get_closest_lane_index(self.position, self.heading)
+                lane = self.road.network.get_lane(index)
+            self.lane_index, self.lane = index, lane
+            if self.road.record_history:
+                self.history.appendleft(self.create_from(self))
+        else:
+            super().on_state_update()
+
+    def predict_trajectory_constant_speed(self, times):
+        from editwm_env.core.route import route_ahead
+
+        route = route_ahead(self.route, self.lane_index) or [self.lane_index]
+        s = self.lane.local_coordinates(self.position)[0]
+        pos_heads = [self.road.network.position_heading_along_route(route, s + self.speed * t, 0, self.lane_index)
+                     for t in times]
+        return tuple(zip(*pos_heads))
 
 
 class TrafficVehicle(IDMVehicle):
@@ -101,9 +142,14 @@ class SceneWorld(AbstractEnv):
     A builder may also install ``step_hooks``: callables of the world that :meth:`after_substep` runs after every
     0.1 s sub-step of the real world (e.g. a script that starts events), and log what they do with
     :meth:`record_event`. Both are emptied by ``reset``.
+
+    A builder that gives the ego a route (the junctions) sets ``ego_route`` (lane indices in driving order, through
+    :meth:`place_ego`) and ``junction_lanes`` (the junction connectors); both are empty otherwise.
     """
 
     scene: SceneConfig
+    ego_route: tuple = ()
+    junction_lanes: frozenset = frozenset()
 
     def __init__(self, scene: SceneConfig) -> None:
         self.scene = scene
@@ -115,6 +161,7 @@ class SceneWorld(AbstractEnv):
     # -- AbstractEnv hooks ----------------------------------------------------------------------------------------
     def _reset(self) -> None:
         self.step_hooks, self.events = [], []
+        self.ego_route, self.junction_lanes = (), frozenset()
         get_scenario(self.scene.scenario).builder(self)  # the road and vehicles of the registered scenario
 
     # -- the per-sub-step hook point and the event log -------------------------------------------------------------
@@ -157,17 +204,38 @@ class SceneWorld(AbstractEnv):
         return Road(network=net, np_random=self.np_random, record_history=False,
                     neighbour_vehicles_connected_lanes=True)
 
-    def place_ego(self, lane_index, s: float) -> None:
+    def place_ego(self, lane_index, s: float, route=None) -> None:
         """The ego at longitudinal position ``s`` [m] on ``lane_index`` (from, to, i), heading along the lane, at
-        a speed drawn from ``scene.ego_speed`` [m/s]. Call it once, before placing traffic."""
+        a speed drawn from ``scene.ego_speed`` [m/s]. Call it once, before placing traffic.
+
+        ``route``: the lane indices the ego is to drive, starting with ``lane_index`` (a junction's approach, turn and
+        exit); it becomes ``ego_route`` and the ego a :class:`RoutedEgoVehicle`."""
         lane = self.road.network.get_lane(lane_index)
         lo, hi = self.scene.ego_speed
-        ego = EgoVehicle(self.road, lane.position(s, 0.0), lane.heading_at(s), float(self.np_random.uniform(lo, hi)))
+        speed = float(self.np_random.uniform(lo, hi))
+        if route:
+            route = tuple(tuple(i) for i in route)
+            if route[0] != tuple(lane_index):
+                raise ValueError(f"place_ego: the route must start with the ego's lane {tuple(lane_index)}, got {route}")
+            ego = RoutedEgoVehicle(self.road, lane.position(s, 0.0), lane.heading_at(s), speed, route=route)
+            self.ego_route = route
+        else:
+            ego = EgoVehicle(self.road, lane.position(s, 0.0), lane.heading_at(s), speed)
         # what other drivers' IDM/MOBIL assume the ego wants (highway-env reads `target_speed` off any vehicle)
         ego.target_speed = self.scene.expert_target_speed
         self.road.vehicles.append(ego)
         self.ego = ego
         self.vehicle = ego
+
+    def ego_lane_index(self) -> tuple:
+        """The ego's lane now: on a route, the route's lane nearest to it (:class:`RoutedEgoVehicle`); otherwise
+        highway-env's ``get_closest_lane_index`` of its position and heading."""
+        ego = self.ego
+        if self.ego_route:
+            from editwm_env.core.route import route_lane_index
+
+            return route_lane_index(self.road.network, self.ego_route, ego.position, ego.heading)
+        return self.road.network.get_closest_lane_index(ego.position, ego.heading)
 
     def add_traffic(self, lane_index, s: float, speed: float, enable_lane_change: bool = True) -> TrafficVehicle:
         """An IDM/MOBIL vehicle at (lane, s) that wants to keep its initial speed."""
