@@ -20,8 +20,8 @@ the exit, and the follow profile's leader is the nearest road user in the route'
 the junction in front of the ego included). Four of the speed-keeping profiles become the alternatives a planner
 needs at a junction (:func:`junction_speed_profiles`): the two lowest speed deltas become *yield* (stop with the front
 bumper :data:`YIELD_MARGINS` before the stop line; inside the junction: clear it, then stop), the two highest
-*creep* (:data:`CREEP_SPEEDS`); the stops (*stop*), the other speed targets and the follow profile (*go*) stay.
-Without a route nothing changes.
+*creep* (:data:`CREEP_SPEEDS`); the stops (*stop*), the other speed targets and the follow profile (*go*) stay,
+every speed target capped at the route's speed limit. Without a route nothing changes.
 """
 
 from __future__ import annotations
@@ -112,14 +112,20 @@ def junction_profile_names(cfg: CandidateConfig) -> tuple[str, ...]:
 
 
 def junction_speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, leader_speed: np.ndarray,
-                            target_speed: float, a0: float, yield_distance: np.ndarray) -> np.ndarray:
+                            target_speed: float, a0: float, yield_distance: np.ndarray,
+                            speed_limit: float | None = None) -> np.ndarray:
     """:func:`speed_profiles` with the junction alternatives: the profiles of the two lowest speed deltas become
     *yield* (stop after ``yield_distance`` [m] of travel of the ego centre), those of the two highest *creep*
     (:data:`CREEP_SPEEDS`). Integrated the same way (10 Hz, from the current speed and acceleration, bounded jerk).
+    Every speed target, the follow profile's desired speed included, is at most ``speed_limit`` [m/s] (the route's:
+    a plan faster than the junction's limit leaves the lane in the turn; IDM caps its drivers' desired speed there
+    too); None: ``cfg.max_speed``.
 
-    A yield profile keeps its speed (at least the faster creep speed, so a stopped ego edges up to the line) until
-    stopping at its point needs :data:`YIELD_DECEL`, then brakes as hard as that point needs (at most the hardest
-    stop); a point already passed means braking at the hardest stop.
+    A yield profile keeps its speed (at least the faster creep speed, so a stopped ego edges up to the line, but
+    never faster than stopping at half :data:`YIELD_DECEL` allows) until stopping at its point needs
+    :data:`YIELD_DECEL`, then brakes as hard as that point needs (at most the hardest stop); a point already passed
+    means braking at the hardest stop. Where the point can be reached comfortably, the plan stops within 0.3 m of
+    it (the jerk limit makes the braking lag).
 
     Args:
         v0, a0, leader_gap, leader_speed, target_speed: as :func:`speed_profiles`.
@@ -139,8 +145,9 @@ def junction_speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndar
     n = int(round(PLAN_STEPS * PLAN_DT / dt))
     stop_d = np.asarray(cfg.stop_decels, dtype=np.float64)
     y0 = n_stop  # the first yield column
-    v_goal = np.clip(v0 + np.asarray(cfg.speed_deltas, dtype=np.float64), 0.0, cfg.max_speed)  # (n_speed,)
-    v_goal[-2:] = np.minimum(CREEP_SPEEDS, cfg.max_speed)
+    v_max = cfg.max_speed if speed_limit is None else min(cfg.max_speed, float(speed_limit))
+    v_goal = np.clip(v0 + np.asarray(cfg.speed_deltas, dtype=np.float64), 0.0, v_max)  # (n_speed,)
+    v_goal[-2:] = np.minimum(CREEP_SPEEDS, v_max)
     speed_cols = np.r_[n_stop + 2:n_stop + n_speed]  # go and creep columns (speed targets)
     v_goal = v_goal[2:]
     jerk = np.concatenate([np.where(stop_d >= 5.0, cfg.emergency_jerk, cfg.jerk), np.full(n_speed + 1, cfg.jerk)])
@@ -149,9 +156,9 @@ def junction_speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndar
     s = np.zeros((6, NUM_PROFILES))
     gap = np.asarray(leader_gap, dtype=np.float64).copy()
     lv = np.asarray(leader_speed, dtype=np.float64)
-    v_des = max(min(target_speed, cfg.max_speed), 0.1)
+    v_des = max(min(target_speed, v_max), 0.1)
     y_dist = np.asarray(yield_distance, dtype=np.float64)  # (2,)
-    v_approach = min(max(v0, CREEP_SPEEDS[-1]), cfg.max_speed)
+    v_approach = min(max(v0, CREEP_SPEEDS[-1]), v_max)
     out = np.empty((6, NUM_PROFILES, n))
     for k in range(n):
         want = np.empty((6, NUM_PROFILES))
@@ -161,7 +168,9 @@ def junction_speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndar
         rem = y_dist - s[:, y0:y0 + 2]  # (6, 2) [m] still to go
         need = vy**2 / (2.0 * np.maximum(rem, 0.01))  # [m/s^2] deceleration that stops at the point
         braking = (need >= YIELD_DECEL) | (rem <= 0.0)
-        cruise = np.clip(cfg.speed_gain * (v_approach - vy), -cfg.decel, cfg.accel)
+        # approach: at least the faster creep speed, never faster than stopping at half YIELD_DECEL allows
+        cruise = np.clip(cfg.speed_gain * (np.minimum(v_approach, np.sqrt(YIELD_DECEL * np.maximum(rem, 0.0))) - vy),
+                         -cfg.decel, cfg.accel)
         want[:, y0:y0 + 2] = np.where(braking, -np.minimum(np.where(rem <= 0.0, stop_d.max(), need), stop_d.max()),
                                       cruise)
         vf = v[:, -1]  # follow: IDM against a constant-speed leader
@@ -279,7 +288,8 @@ def generate_candidates(
     if route is None:
         dist = speed_profiles(cfg, v0, gaps, speeds, target_speed, accel)  # (6, 16, 8)
     else:
-        dist = junction_speed_profiles(cfg, v0, gaps, speeds, target_speed, accel, yield_distances(route, s0, v0))
+        dist = junction_speed_profiles(cfg, v0, gaps, speeds, target_speed, accel, yield_distances(route, s0, v0),
+                                       route.speed_limit)
     r, dr = _quintic(dist, lc_length[:, None, None], r0, slope0, targets[:, None, None])
     s = s0 + dist
     # the hold mode keeps its offset exactly

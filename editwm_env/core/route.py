@@ -70,6 +70,11 @@ class RoutePath:
         return self.lanes[0].width
 
     @property
+    def speed_limit(self) -> float:
+        """The lowest speed limit of the route's lanes [m/s]."""
+        return float(min(lane.speed_limit for lane in self.lanes))
+
+    @property
     def junction_span(self) -> tuple[float, float] | None:
         """(entry, exit) arc lengths of the junction connectors on the route [m] (the entry is the stop line), or
         None where the route crosses no junction."""
