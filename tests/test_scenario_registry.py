@@ -38,9 +38,15 @@ from editwm_env.scenarios import (
 )
 
 NAME, ENV_ID, LABEL = "test_straight", "EditWMTest/Straight-v0", 7
-BUILTIN = (("highway", "EditWM/Highway-v0", 0, 3, True), ("merge", "EditWM/Merge-v0", 1, 2, True),
-           ("two_way", "EditWM/TwoWay-v0", 2, 1, False), ("cut_in", "EditWM/CutIn-v0", 3, 3, True),
-           ("sudden_brake", "EditWM/SuddenBrake-v0", 4, 3, True))  # name, id, data label, lanes, expert changes lanes
+INTERSECTION_DEFAULTS = {"lanes": 1, "vehicles": 10, "ego_speed": (7.0, 9.0), "traffic_speed": (7.0, 9.0),
+                         "speed_limit": 10.0, "expert_target_speed": 10.0, "duration": 15.0}
+BUILTIN = (("highway", "EditWM/Highway-v0", 0, {"lanes": 3}, True),
+           ("merge", "EditWM/Merge-v0", 1, {"lanes": 2}, True),
+           ("two_way", "EditWM/TwoWay-v0", 2, {"lanes": 1}, False),
+           ("cut_in", "EditWM/CutIn-v0", 3, {"lanes": 3}, True),
+           ("sudden_brake", "EditWM/SuddenBrake-v0", 4, {"lanes": 3}, True),
+           ("intersection", "EditWM/Intersection-v0", 5, INTERSECTION_DEFAULTS, False))
+# name, id, data label, scene defaults, expert changes lanes
 ROAD_LENGTH = 2000.0  # [m]
 CHECK_ENV_WARNINGS = (re.compile(r"A Box observation space (minimum|maximum) value is -?infinity"),)  # see test_env
 
@@ -70,13 +76,12 @@ def straight():
 def test_builtin_entries_keep_their_ids_labels_and_defaults():
     assert editwm_env.ENV_IDS == tuple(b[1] for b in BUILTIN)
     assert scenario_names()[:len(BUILTIN)] == tuple(b[0] for b in BUILTIN)
-    for name, env_id, label, lanes, lane_change in BUILTIN:
+    for name, env_id, label, defaults, lane_change in BUILTIN:
         s = get_scenario(name)
-        assert (s.env_id, s.label, dict(s.defaults), s.expert_lane_change) == (env_id, label, {"lanes": lanes},
-                                                                               lane_change)
+        assert (s.env_id, s.label, dict(s.defaults), s.expert_lane_change) == (env_id, label, defaults, lane_change)
         assert get_scenario(env_id) is s and get_scenario(label) is s
         assert gym.registry[env_id].kwargs == {"scenario": name}
-        assert SCENARIO_DEFAULTS[name] == {"scenario": name, "lanes": lanes} == SCENE_DEFAULTS_BY_NAME[name]
+        assert SCENARIO_DEFAULTS[name] == {"scenario": name, **defaults} == SCENE_DEFAULTS_BY_NAME[name]
         assert SceneConfig(scenario=name).lane_change_expert is lane_change
         assert SceneConfig(scenario=name, expert_lane_change=not lane_change).lane_change_expert is not lane_change
 

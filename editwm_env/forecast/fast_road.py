@@ -23,7 +23,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-__all__ = ["copy_road", "accelerate", "accelerates"]  # the rest: internals of the rollouts (rollout.py, exact.py) and their tests
+__all__ = ["copy_road", "accelerate", "accelerates"]  # the rest: internals of the rollouts and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative

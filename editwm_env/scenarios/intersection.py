@@ -25,7 +25,8 @@ straight, ``o3`` right). The traffic ignores ``scene.traffic_speed`` (highway-en
 What the rest of the env does with the route (:attr:`SceneWorld.ego_route`): the candidates follow it with the
 junction profiles go / creep / yield / stop (:mod:`editwm_env.core.candidates`), EP is measured along it, DDC ignores
 the junction connectors (:attr:`SceneWorld.junction_lanes`), the expert follows it (highway-env's route following
-and priorities in the forecast copy), and ``obs["ego"]`` carries the command (:func:`editwm_env.core.route.route_command`).
+and priorities in the forecast copy), and ``obs["ego"]`` carries the command
+(:func:`editwm_env.core.route.route_command`).
 """
 
 from __future__ import annotations

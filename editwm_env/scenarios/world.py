@@ -21,7 +21,8 @@ from highway_env.vehicle.kinematics import Vehicle
 from editwm_env.config import SceneConfig, highway_config
 from editwm_env.scenarios.registry import get_scenario
 
-__all__ = ["EgoVehicle", "RoutedEgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world", "LANE_WIDTH"]
+__all__ = ["EgoVehicle", "RoutedEgoVehicle", "TrafficVehicle", "ScriptedVehicle", "SceneWorld", "make_world",
+           "LANE_WIDTH"]
 
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # [m]
 
@@ -216,7 +217,8 @@ class SceneWorld(AbstractEnv):
         if route:
             route = tuple(tuple(i) for i in route)
             if route[0] != tuple(lane_index):
-                raise ValueError(f"place_ego: the route must start with the ego's lane {tuple(lane_index)}, got {route}")
+                raise ValueError(f"place_ego: the route must start with the ego's lane {tuple(lane_index)}, "
+                                 f"got {route}")
             ego = RoutedEgoVehicle(self.road, lane.position(s, 0.0), lane.heading_at(s), speed, route=route)
             self.ego_route = route
         else:
