@@ -30,6 +30,9 @@ from editwm_env.metrics import COMPONENTS
 from conftest import SMALL_CONFIG, merge_config
 
 ENV_IDS = editwm_env.ENV_IDS
+# the scenarios on roads (platoons ahead of and behind the ego); the junction spawns highway-env's way instead
+# (tests/test_intersection.py checks its traffic)
+ROAD_IDS = tuple(i for i in ENV_IDS if i != "EditWM/Intersection-v0")
 OBS_KEYS = {"cameras", "ego", "candidates"}
 H, W = SMALL_CONFIG["camera"]["height"], SMALL_CONFIG["camera"]["width"]
 DECISIONS = int(round(SMALL_CONFIG["scene"]["duration"] * 2))  # 10
@@ -138,7 +141,8 @@ def test_check_env(make_env, env_id, render_mode, action_mode, observation):
 
 def test_registered_ids_fix_the_scenario():
     expected = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way",
-                "EditWM/CutIn-v0": "cut_in", "EditWM/SuddenBrake-v0": "sudden_brake"}
+                "EditWM/CutIn-v0": "cut_in", "EditWM/SuddenBrake-v0": "sudden_brake",
+                "EditWM/Intersection-v0": "intersection"}
     assert set(ENV_IDS) == set(expected)
     for env_id in ENV_IDS:
         assert env_id in gym.registry
@@ -191,16 +195,20 @@ def test_observations_every_step(episodes):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_default_config_first_steps(env_id):
-    # the full default scene (20 vehicles, 64 x 128 cameras, 30 s), for two decisions
+    # the full default scene (20 vehicles, 64 x 128 cameras, 30 s; the scenario's own where it sets them), for two
+    # decisions
     env = gym.make(env_id)
     try:
         cfg = env.unwrapped.config
-        assert cfg == dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, vehicles=20, duration=30.0))
+        own = editwm_env.scenarios.get_scenario(env_id).defaults
+        assert cfg == dataclasses.replace(cfg, scene=dataclasses.replace(
+            cfg.scene, vehicles=own.get("vehicles", 20), duration=own.get("duration", 30.0)))
         assert env.observation_space["cameras"].shape == (4, 4, 64, 128, 3)
         run = rollout(env, 0, max_steps=2)
         for obs in all_observations(run):
             assert env.observation_space.contains(obs) and obs["cameras"].shape == (4, 4, 64, 128, 3)
-        assert len(env.unwrapped.world.road.vehicles) == 21
+        if env_id in ROAD_IDS:  # the junction's count follows highway-env's spawning (test_intersection.py)
+            assert len(env.unwrapped.world.road.vehicles) == 21
         assert not any(s[2] or s[3] for s in run["steps"])
     finally:
         env.close()
@@ -411,7 +419,7 @@ def relative_traffic(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize("vehicles", [8, 20])
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ROAD_IDS)
 def test_traffic_ahead_and_behind(make_env, env_id, vehicles):
     env = make_env(env_id, {"scene": {"vehicles": vehicles}, "render_cameras": False})
     for seed in (0, 1):

@@ -245,3 +245,34 @@ def test_closest_lane_with_circle_bounds_matches_highway_env():
             p = lane.position(s, float(rng.choice([-3.0, -1.0, 0.0, 1.0, 3.0])))
             for heading in (None, 0.0, np.pi / 2, float(rng.uniform(-np.pi, np.pi))):
                 assert fast.get_closest_lane_index(p, heading) == network.get_closest_lane_index(p, heading)
+
+
+def test_traffic_arrives_behind_and_leaves():
+    """highway-env's spawning (once a second, at the start of a random approach) brings traffic behind the ego on
+    its approach; a vehicle at the end of its exit leaves (highway-env's _clear_vehicles rule)."""
+    from editwm_env.scenarios.intersection import Traffic
+
+    env = gym.make(ENV_ID, config={**FAST, "scene": {"duration": 15.0}})
+    obs, info = env.reset(seed=20002)
+    world = env.unwrapped.world
+    n_start = len(world.road.vehicles)
+    behind = False
+    while True:
+        ego = world.ego
+        for v in world.road.vehicles:
+            if v is not ego and v.lane_index == ("o0", "ir0", 0):
+                behind |= bool(v.position[1] > ego.position[1] + 5.0)  # the approach runs towards -y
+        obs, _, term, trunc, info = env.step(info["expert_plan"])
+        if term or trunc:
+            break
+    assert behind, "no vehicle ever came up behind the ego on its approach"
+    assert len(world.road.vehicles) > n_start
+    leaving = next(v for v in world.road.vehicles if v is not world.ego)
+    exit_lane = world.road.network.get_lane(("il1", "o1", 0))
+    leaving.position = exit_lane.position(exit_lane.length - 5.0, 0.0)
+    leaving.heading = exit_lane.heading_at(exit_lane.length - 5.0)
+    leaving.on_state_update()
+    world.steps = 10 * (world.steps // 10 + 1)  # the hook acts once a second
+    Traffic()(world)
+    assert leaving not in world.road.vehicles and world.ego in world.road.vehicles
+    env.close()
