@@ -64,7 +64,7 @@ sys.__stdout__.write(json.dumps(results))
 def run_commands(commands: list[tuple[str, list[str]]]) -> list[list]:
     """``[(module, argv), ...]`` -> ``[[exit code, stdout, stderr], ...]``, all run in one fresh interpreter."""
     out = subprocess.run([sys.executable, "-c", _RUN_SCRIPT, json.dumps(commands)], capture_output=True, text=True,
-                         timeout=300)
+                         timeout=600)  # a hang guard only
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout)
 

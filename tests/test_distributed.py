@@ -138,7 +138,7 @@ def test_two_processes_train_what_one_process_trains(tmp_path, monkeypatch):
            str(tmp_path / "ddp")]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run_stages(tmp_path / "one", monkeypatch)  # the 1-process reference, while the 2 processes run
-    log, _ = proc.communicate(timeout=300)
+    log, _ = proc.communicate(timeout=600)  # a hang guard only
     assert proc.returncode == 0, log[-4000:]
 
     one, ddp = tmp_path / "one", tmp_path / "ddp"

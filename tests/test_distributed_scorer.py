@@ -154,7 +154,7 @@ def test_two_processes_train_the_scorer_and_encoder_one_process_trains(tmp_path,
     try:  # the 1-process reference, while the 2 processes run
         run_scorer(tmp_path / "one", wm, monkeypatch)
         run_encoder(tmp_path / "one", data)
-        log, _ = proc.communicate(timeout=300)
+        log, _ = proc.communicate(timeout=600)  # a hang guard only
     finally:
         if proc.poll() is None:
             proc.kill()

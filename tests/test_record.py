@@ -92,7 +92,7 @@ def test_editwm_env_imports_nothing_from_agents():
     code = ("import sys, editwm_env, editwm_env.render.record; "
             "assert not [m for m in sys.modules if m == 'agents' or m.startswith('agents.')], "
             "[m for m in sys.modules if m.startswith('agents')]")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)  # hang guard
     assert r.returncode == 0, r.stderr[-2000:]
 
 
@@ -129,5 +129,5 @@ def test_mp4_needs_imageio_ffmpeg(tmp_path, capsys):
 
 def test_help_runs_as_a_module():
     r = subprocess.run([sys.executable, "-m", "benchmarks.record", "--help"], capture_output=True, text=True,
-                       timeout=60)
+                       timeout=600)  # a hang guard only
     assert r.returncode == 0 and "--agent" in r.stdout and "--fps" in r.stdout

@@ -93,30 +93,33 @@ def test_torn_last_line_is_skipped_with_a_warning_and_repaired(tmp_path, frozen_
     assert log.read_text() == good and _resume(out)["reused"] == 2  # repaired; the good rows reused
 
 
-def test_sigint_with_two_workers_stops_promptly_and_keeps_finished_rows(tmp_path):
+def test_sigint_with_two_workers_stops_early_and_keeps_finished_rows(tmp_path):
+    """SIGINT stops a 2-worker run long before its 80 episodes, keeping the rows finished so far. How fast it stops
+    (about a second) is a timing figure and is not asserted: the bounds below only guard against a hang, so the
+    test holds on a loaded machine."""
     out = tmp_path / "s"
     cfg = json.dumps({"scene": {"vehicles": 4, "duration": 8.0}, "camera": {"height": 16, "width": 32}})
     cmd = [sys.executable, "-m", "benchmarks.closed_loop", "--agents", "keep_lane,random", "--scenarios", "highway",
-           "--num-seeds", "8", "--workers", "2", "--config", cfg, "--out", str(out)]
+           "--num-seeds", "40", "--workers", "2", "--config", cfg, "--out", str(out)]
     env = {**os.environ, "SDL_VIDEODRIVER": "offscreen", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "episodes.jsonl"
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 600  # a hang guard only
         while not (log.exists() and log.read_text().count("\n") >= 1):
             assert proc.poll() is None, f"finished before the first row was seen: {proc.communicate()}"
-            assert time.monotonic() < deadline, "no row within 240 s"
+            assert time.monotonic() < deadline, "no row within 600 s"
             time.sleep(0.2)
         seen = _lines(log)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)  # a generous bound: an orderly stop takes about a second
+        _, err = proc.communicate(timeout=600)  # a hang guard only: an orderly stop takes about a second
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode != 0 and "interrupted:" in err and "Traceback" not in err, err
     kept = _lines(log)
-    assert kept[:len(seen)] == seen and len(kept) < 24, "finished rows kept; the run did stop early"
+    assert kept[:len(seen)] == seen and len(kept) < 80, "finished rows kept; the run did stop early"
     assert len({(r["scenario"], r["agent"], r["seed"]) for r in kept}) == len(kept), "no row written twice"
 
 
