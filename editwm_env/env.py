@@ -178,7 +178,7 @@ class EditWMEnv(gym.Env):
         # a scenario with an ego route (the junctions) puts it and its junction connectors on the map (EP along the
         # route, DDC ignoring the connectors); the others have neither
         self.roadmap = RoadMap.from_network(self.world.road.network, route=self.world.ego_route or None,
-                                            junction=self.world.junction_lanes)
+                                            junction=self.world.junction_lanes, areas=self.world.paved_areas)
         self.rig = CameraRig(self.config.camera, self.roadmap) if self._cameras_on else None
         self._record_state()
         self._frames.append(self._render_cameras())

@@ -276,3 +276,19 @@ def test_traffic_arrives_behind_and_leaves():
     Traffic()(world)
     assert leaving not in world.road.vehicles and world.ego in world.road.vehicles
     env.close()
+
+
+def test_junction_box_is_drivable_but_no_lane():
+    """A right turn's inner rear corner sweeps the junction's corner, which no lane strip covers: the box makes it
+    drivable (DAC, realised off-road) without making it a lane (straddling unchanged)."""
+    from editwm_env.metrics.geometry import ego_areas
+    from editwm_env.scenarios.intersection import JUNCTION_BOX
+
+    net = make_network()
+    corner = np.array([[[[4.9, 7.7], [4.0, 9.0], [5.5, 6.5], [6.0, 8.0]]]])  # (1, 1, 4, 2) inside the right turn
+    lanes_only, boxed = RoadMap.from_network(net), RoadMap.from_network(net, areas=[JUNCTION_BOX])
+    assert not lanes_only.drivable(corner[0, 0, 0]) and boxed.drivable(corner[0, 0, 0])
+    a, b = ego_areas(corner, lanes_only), ego_areas(corner, boxed)
+    assert a.off_road.all() and not b.off_road.any()
+    np.testing.assert_array_equal(a.straddling, b.straddling)
+    assert not boxed.drivable(np.array([20.0, 20.0]))  # beyond the box and the lanes: grass

@@ -157,9 +157,12 @@ class RoadMap:
             gives it one (the junctions); ``route_path`` is then its chained frame, along which EP is measured.
         junction: indices of the junction connectors (the lanes inside a junction, where lanes of every direction
             cross): they never make a point *oncoming* for DDC. Empty on roads without junctions.
+        areas: paved areas besides the lane strips, as axis-aligned rectangles ``(x_min, y_min, x_max, y_max)`` [m]
+            (a junction's box, whose corners no lane strip covers): drivable, but no lane (they do not count for
+            centrelines, directions or which lane holds the ego). Empty on roads without junctions.
     """
 
-    def __init__(self, lanes: list[LaneGeometry], route=None, junction=()):
+    def __init__(self, lanes: list[LaneGeometry], route=None, junction=(), areas=()):
         if not lanes:
             raise ValueError("RoadMap needs at least one lane")
         self.lanes = lanes
@@ -168,6 +171,7 @@ class RoadMap:
         if unknown:
             raise ValueError(f"RoadMap: route / junction lanes {unknown} are not lanes of the network")
         self.junction = frozenset(tuple(i) for i in junction)
+        self.areas = np.asarray(areas, dtype=np.float64).reshape(-1, 4)
         self.route = tuple(tuple(i) for i in route) if route else None
         self.route_path = None
         if self.route is not None:
@@ -180,14 +184,14 @@ class RoadMap:
                              if self.junction else None)
 
     @staticmethod
-    def from_network(network: RoadNetwork, route=None, junction=()) -> "RoadMap":
+    def from_network(network: RoadNetwork, route=None, junction=(), areas=()) -> "RoadMap":
         lanes = [
             LaneGeometry.from_lane((a, b, i), lane)
             for a, tos in network.graph.items()
             for b, ids in tos.items()
             for i, lane in enumerate(ids)
         ]
-        return RoadMap(lanes, route=route, junction=junction)
+        return RoadMap(lanes, route=route, junction=junction, areas=areas)
 
     def lane(self, index: LaneIndex) -> LaneGeometry:
         return self.lanes[self.index_of[tuple(index)]]
@@ -205,8 +209,17 @@ class RoadMap:
         return (np.abs(r) <= width / 2) & (s >= 0.0) & (s <= length)
 
     def drivable(self, xy: np.ndarray) -> np.ndarray:
-        """(..., 2) -> (...) bool: inside the union of lane strips (no longitudinal slack)."""
-        return self.inside_mask(xy).any(axis=0)
+        """(..., 2) -> (...) bool: inside the union of lane strips (no longitudinal slack) and paved ``areas``."""
+        inside = self.inside_mask(xy).any(axis=0)
+        return inside | self.in_area(xy) if len(self.areas) else inside
+
+    def in_area(self, xy: np.ndarray) -> np.ndarray:
+        """(..., 2) -> (...) bool: inside one of the paved ``areas`` (all False where there are none)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        out = np.zeros(xy.shape[:-1], dtype=bool)
+        for x0, y0, x1, y1 in self.areas:
+            out |= (xy[..., 0] >= x0) & (xy[..., 0] <= x1) & (xy[..., 1] >= y0) & (xy[..., 1] <= y1)
+        return out
 
     def centreline_distance(self, xy: np.ndarray) -> np.ndarray:
         """(..., 2) -> (...) distance [m] to the nearest lane centreline, counted only on lanes whose

@@ -227,7 +227,7 @@ def relative_bearing(ego_xy: np.ndarray, ego_heading: np.ndarray, obj_xy: np.nda
 class EgoAreas:
     """Where the ego box lies on the map at every state. All fields ``(K, T)`` bool.
 
-    ``off_road``: some corner is outside every lane strip (NAVSIM's NON_DRIVABLE_AREA).
+    ``off_road``: some corner is outside every lane strip and paved area (NAVSIM's NON_DRIVABLE_AREA).
     ``straddling``: no single lane strip holds all four corners -- the ego spans lanes or is partly off-road
     (equal to NAVSIM's ``MULTIPLE_LANES or NON_DRIVABLE_AREA``, the only way NAVSIM uses it).
     """
@@ -277,7 +277,10 @@ def _inside(roadmap: RoadMap, s: np.ndarray, r: np.ndarray) -> np.ndarray:
 def ego_areas(corners: np.ndarray, roadmap: RoadMap) -> EgoAreas:
     """``corners (K, T, 4, 2)`` -> :class:`EgoAreas`; ``~off_road`` equals ``RoadMap.drivable`` of every corner."""
     inside = _inside(roadmap, *lane_frames(roadmap, corners))  # (L, K, T, 4)
-    return EgoAreas(off_road=~inside.any(axis=0).all(axis=-1), straddling=~inside.all(axis=-1).any(axis=0))
+    on_road = inside.any(axis=0)
+    if len(roadmap.areas):  # paved areas (a junction's box) are drivable, but no lane: straddling is unchanged
+        on_road = on_road | roadmap.in_area(corners)
+    return EgoAreas(off_road=~on_road.all(axis=-1), straddling=~inside.all(axis=-1).any(axis=0))
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,9 @@ straight, ``o3`` right). The traffic ignores ``scene.traffic_speed`` (highway-en
 
 What the rest of the env does with the route (:attr:`SceneWorld.ego_route`): the candidates follow it with the
 junction profiles go / creep / yield / stop (:mod:`editwm_env.core.candidates`), EP is measured along it, DDC ignores
-the junction connectors (:attr:`SceneWorld.junction_lanes`), the expert follows it (highway-env's route following
+the junction connectors (:attr:`SceneWorld.junction_lanes`), the junction's box is drivable (:data:`JUNCTION_BOX`, as
+an intersection is part of a map's drivable area: no lane strip covers its corners, which a right turn's inner rear
+corner sweeps), the expert follows it (highway-env's route following
 and priorities in the forecast copy), and ``obs["ego"]`` carries the command
 (:func:`editwm_env.core.route.route_command`).
 """
@@ -41,12 +43,16 @@ if TYPE_CHECKING:
     from editwm_env.scenarios.world import SceneWorld
 
 __all__ = ["build_intersection", "make_network", "junction_lanes", "spawn_vehicle", "Traffic", "DESTINATIONS",
-           "INTERSECTION", "ACCESS_LENGTH", "SPEED_LIMIT", "SPAWN_PROBABILITY", "EGO_START"]  # + JunctionVehicle
+           "INTERSECTION", "ACCESS_LENGTH", "SPEED_LIMIT", "SPAWN_PROBABILITY", "EGO_START", "JUNCTION_BOX"]  # + JunctionVehicle
 
 ACCESS_LENGTH = 100.0  # [m] highway-env's access_length = 50 + 50
 SPEED_LIMIT = 10.0  # [m/s] of every lane (highway-env's)
 SPAWN_PROBABILITY = 0.6  # highway-env's spawn_probability, per second
 EGO_START = (25.0, 40.0)  # [m] along the south approach
+_OUTER = 4.0 + 5.0 + 4.0 / 2  # [m] highway-env's outer_distance: where the approaches end
+JUNCTION_BOX = (-_OUTER, -_OUTER, _OUTER, _OUTER)
+"""The junction's box (x_min, y_min, x_max, y_max) [m]: drivable (as an intersection is in a map's drivable area),
+also in its corners that no lane strip covers -- a car turning right sweeps its inner rear corner over them."""
 DESTINATIONS = {"o1": "left", "o2": "straight", "o3": "right"}
 """The ego's destinations (highway-env's node names) and the turn each takes from the south approach."""
 
@@ -183,6 +189,7 @@ def build_intersection(world: SceneWorld) -> None:
     world.road = RegulatedRoad(network=net, np_random=world.np_random, record_history=False,
                                neighbour_vehicles_connected_lanes=True)
     world.junction_lanes = junction_lanes(net)
+    world.paved_areas = (JUNCTION_BOX,)
     n_vehicles = sc.vehicles
     # highway-env's _make_vehicles: n - 1 random vehicles, 3 s of traffic, the challenger, then the ego
     for t in range(max(n_vehicles - 1, 0)):

@@ -145,12 +145,14 @@ class SceneWorld(AbstractEnv):
     :meth:`record_event`. Both are emptied by ``reset``.
 
     A builder that gives the ego a route (the junctions) sets ``ego_route`` (lane indices in driving order, through
-    :meth:`place_ego`) and ``junction_lanes`` (the junction connectors); both are empty otherwise.
+    :meth:`place_ego`), ``junction_lanes`` (the junction connectors) and ``paved_areas`` (the junction's box, drivable
+    where no lane strip reaches); all are empty otherwise.
     """
 
     scene: SceneConfig
     ego_route: tuple = ()
     junction_lanes: frozenset = frozenset()
+    paved_areas: tuple = ()  # (x_min, y_min, x_max, y_max) [m] drivable beside the lanes (a junction's box)
 
     def __init__(self, scene: SceneConfig) -> None:
         self.scene = scene
@@ -162,7 +164,7 @@ class SceneWorld(AbstractEnv):
     # -- AbstractEnv hooks ----------------------------------------------------------------------------------------
     def _reset(self) -> None:
         self.step_hooks, self.events = [], []
-        self.ego_route, self.junction_lanes = (), frozenset()
+        self.ego_route, self.junction_lanes, self.paved_areas = (), frozenset(), ()
         get_scenario(self.scene.scenario).builder(self)  # the road and vehicles of the registered scenario
 
     # -- the per-sub-step hook point and the event log -------------------------------------------------------------
