@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
-from editwm_env.scenarios import scenario_names
+from editwm_env.scenarios import get_scenario, scenario_names
 
 __all__ = ["Args", "main", "COLUMNS"]
 
@@ -54,16 +54,26 @@ class Args:
     """Root directory: one closed-loop run per mode (and filter) below it, and summary.json."""
 
 
-def runs(args: Args) -> list[tuple[str, str, dict]]:
-    """(name, mode, env overrides) of every closed-loop run."""
+def runs(args: Args) -> list[tuple[str, str, dict, list[str]]]:
+    """(name, mode, env overrides, scenarios) of every closed-loop run. A scenario that does not support a mode
+    (``Scenario.forecasts``, e.g. the intersection under 'reactive') is left out of that mode's run, with a note;
+    a mode that no listed scenario supports stops the command before any work."""
     extra = parse_config(args.config)
     modes = parse_list(args.modes, "--modes", str, distinct=True)
     filters = parse_list(args.human_filters, "--human-filters", str, distinct=True, nonempty=False) or [None]
+    scenarios = parse_list(args.scenarios, "--scenarios", str, distinct=True, choices=scenario_names(),
+                           item="scenario")
     out = []
     for mode in modes:
+        supported = [s for s in scenarios if get_scenario(s).supports_forecast(mode)]
+        if not supported:
+            raise SystemExit(f"forecast {mode!r} is supported by none of --scenarios {args.scenarios!r}")
+        for s in sorted(set(scenarios) - set(supported), key=scenarios.index):
+            print(f"note: scenario {s!r} is left out of forecast {mode!r} (it supports "
+                  f"{', '.join(get_scenario(s).forecasts)})")
         for hf in filters:
             cfg = {**extra, "forecast": mode, **({} if hf is None else {"human_filter": hf})}
-            out.append((mode if hf is None else f"{mode}_{hf}", mode, cfg))
+            out.append((mode if hf is None else f"{mode}_{hf}", mode, cfg, supported))
     return out
 
 
@@ -83,9 +93,9 @@ def main(argv=None) -> list[dict]:
 
     args = dataclass_cli(Args, argv)
     rows = []
-    for name, mode, cfg in runs(args):
+    for name, mode, cfg, scenarios in runs(args):
         print(f"== forecast {mode!r}, config {json.dumps(cfg)} -> {Path(args.out) / name}")
-        episodes = closed_loop.main(["--agents", args.agents, "--scenarios", args.scenarios,
+        episodes = closed_loop.main(["--agents", args.agents, "--scenarios", ",".join(scenarios),
                                     "--num-seeds", str(args.num_seeds), "--seed-start", str(args.seed_start),
                                     "--workers", str(args.workers), "--no-cameras", "--config", json.dumps(cfg),
                                     "--out", str(Path(args.out) / name)])

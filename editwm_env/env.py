@@ -133,6 +133,9 @@ class EditWMEnv(gym.Env):
             self._forecaster = make_forecaster(self.config.forecast, self.config.tracker)
         except ValueError as e:
             raise ConfigError(f"config key 'forecast': {e}") from e
+        if not spec.supports_forecast(self.config.forecast):
+            raise ConfigError(f"config key 'forecast': {self.config.forecast!r} is not available on scenario "
+                              f"{spec.name!r} ({spec.env_id}); it supports {', '.join(spec.forecasts)}")
         cam = self.config.camera
         obs_cfg = self.config.observation
         self._cameras_on = has_cameras(obs_cfg.type, self.config.render_cameras)

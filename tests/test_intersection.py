@@ -16,14 +16,16 @@ from gymnasium.utils.env_checker import check_env
 from highway_env.vehicle.behavior import IDMVehicle
 
 import editwm_env  # noqa: F401  (registers the ids)
-from editwm_env.config import SceneConfig, from_dict
+from editwm_env.config import ConfigError, SceneConfig, from_dict
+from editwm_env.core.tracker import TrackerConfig
 from editwm_env.core.candidates import LATERAL_MODES, junction_profile_names
 from editwm_env.core.frames import pose_ego_to_world
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.route import COMMANDS
 from editwm_env.core.scene import ego_state_of
 from editwm_env.env import SCENARIO_DEFAULTS
-from editwm_env.forecast import run_forecast
+from editwm_env.forecast import ExpertPlanner, run_forecast
+from editwm_env.forecast.reactive import ReactiveForecaster
 from editwm_env.forecast.fast_road import _ForecastNetwork
 from editwm_env.scenarios import SceneWorld
 from editwm_env.scenarios.intersection import DESTINATIONS, make_network
@@ -200,11 +202,15 @@ def test_expert_drives_through_without_at_fault_collision(seed):
     env.close()
 
 
-def test_reactive_forecaster_refuses_the_junction():
-    env = make({"forecast": "reactive", **FAST})
+def test_reactive_forecast_is_refused_at_make_and_by_the_forecaster():
+    with pytest.raises(ConfigError, match="'reactive' is not available on scenario 'intersection'.*expert, exact"):
+        make({"forecast": "reactive", **FAST})
+    # the forecaster's own guard, for a road it does not model (a scenario that did not declare its forecasts)
+    world = _world(20000)
+    expert = ExpertPlanner(10.0, False).plan(world, world.ego)
+    plans = np.repeat(expert.plan_world()[None], 2, axis=0)
     with pytest.raises(NotImplementedError, match="RegulatedRoad"):
-        env.reset(seed=20000)
-    env.close()
+        ReactiveForecaster(TrackerConfig()).forecast(world, world.ego, plans, expert)
 
 
 def _world(seed: int, vehicles: int = 14) -> SceneWorld:

@@ -178,10 +178,16 @@ def test_oracle_modes_crosses_the_forecast_modes_with_the_filter_settings():
     from benchmarks.oracle_modes import Args, runs
 
     r = runs(Args(modes="expert,reactive", human_filters="expert_states,always", config='{"scene": {"vehicles": 5}}'))
-    assert [name for name, _, _ in r] == ["expert_expert_states", "expert_always", "reactive_expert_states",
-                                          "reactive_always"]
+    assert [name for name, _, _, _ in r] == ["expert_expert_states", "expert_always", "reactive_expert_states",
+                                             "reactive_always"]
     assert r[1][1] == "expert" and r[1][2] == {"scene": {"vehicles": 5}, "forecast": "expert", "human_filter": "always"}
-    assert [name for name, _, _ in runs(Args(modes="reactive"))] == ["reactive"]
+    assert [name for name, _, _, _ in runs(Args(modes="reactive"))] == ["reactive"]
+    # a scenario that does not support a mode is left out of that mode's run only
+    r = runs(Args(modes="expert,reactive", scenarios="highway,intersection"))
+    assert [(name, scenarios) for name, _, _, scenarios in r] == [("expert", ["highway", "intersection"]),
+                                                                  ("reactive", ["highway"])]
+    with pytest.raises(SystemExit, match="supported by none"):
+        runs(Args(modes="reactive", scenarios="intersection"))
 
 
 @pytest.mark.parametrize("mode", ["reactive", "exact"])

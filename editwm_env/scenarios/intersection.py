@@ -218,4 +218,6 @@ INTERSECTION = register_scenario(
     defaults={"lanes": 1, "vehicles": 10, "ego_speed": (7.0, 9.0), "traffic_speed": (7.0, 9.0), "speed_limit": 10.0,
               "expert_target_speed": 10.0, "duration": 15.0},
     expert_lane_change=False,
-    description="highway-env's 4-way junction, the ego turning left / going straight / turning right")
+    description="highway-env's 4-way junction, the ego turning left / going straight / turning right",
+    # 'reactive' re-runs IDM / MOBIL on a plain Road: it models neither the routes nor the junction priorities
+    forecasts=("expert", "exact"))

@@ -74,6 +74,10 @@ class Scenario:
     """Whether the expert may change lanes (MOBIL) when ``scene.expert_lane_change`` is None (the default)."""
     description: str = ""
     """One line for help texts."""
+    forecasts: tuple[str, ...] = ()
+    """The forecast modes (``config.forecast``) this scenario supports; empty: every registered one. An env made
+    with another mode raises ``ConfigError`` at ``gym.make`` (e.g. 'reactive' models neither routes nor junction
+    priorities)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or any(c in self.name for c in ", \t\n/"):
@@ -93,6 +97,14 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r}: defaults must be a dict of SceneConfig fields other than "
                              f"'scenario' (the name sets it); got {self.defaults!r}")
         object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))  # read-only, like the rest
+        if isinstance(self.forecasts, str) or not all(isinstance(f, str) for f in self.forecasts):
+            raise ValueError(f"scenario {self.name!r}: forecasts must be a tuple of forecast mode names, got "
+                             f"{self.forecasts!r}")
+        object.__setattr__(self, "forecasts", tuple(self.forecasts))
+
+    def supports_forecast(self, mode: str) -> bool:
+        """Whether an env of this scenario may use forecast ``mode`` (:attr:`forecasts`)."""
+        return not self.forecasts or mode in self.forecasts
 
     def scene_overrides(self) -> dict[str, Any]:
         """The ``scene`` section that selects this scenario: ``{"scenario": name, **defaults}`` (a fresh dict)."""
@@ -104,14 +116,14 @@ _REGISTRY: dict[str, Scenario] = {}  # name -> scenario, in registration order
 
 def register_scenario(name: str, *, env_id: str, label: int, builder: Callable[[SceneWorld], None],
                       defaults: Mapping[str, Any] | None = None, expert_lane_change: bool = True,
-                      description: str = "") -> Scenario:
+                      description: str = "", forecasts: tuple[str, ...] = ()) -> Scenario:
     """Register a scenario and its Gymnasium id (entry point ``editwm_env.env:EditWMEnv``). Returns it.
 
     Raises:
         ValueError: a field is malformed (see :class:`Scenario`), or the name, env id or label is already taken
             (by a registered scenario, or the id by another Gymnasium environment).
     """
-    scenario = Scenario(name, env_id, label, builder, defaults or {}, expert_lane_change, description)
+    scenario = Scenario(name, env_id, label, builder, defaults or {}, expert_lane_change, description, forecasts)
     for other in _REGISTRY.values():
         for attr in ("name", "env_id", "label"):
             if getattr(other, attr) == getattr(scenario, attr):
