@@ -14,11 +14,21 @@ from editwm_env.scenarios.registry import scenario_names
 def test_smoke_every_scenario_and_agent_resets_and_passes(capsys):
     out = soak.main(["--steps", "30", "--duration", "2.5", "--report-every", "10"])
     printed = capsys.readouterr().out
-    assert out["steps"] == 30 and out["episodes"] == 6  # 5-step episodes, round-robin over the pairs
+    n_pairs = 2 * len(scenario_names())
     assert out["errors"] == [] and 0 < out["rss_first"] <= out["rss_peak"] and out["rss_end"] > 0
-    assert "RSS after the first episode (5 steps)" in printed and "RSS at the end (30 steps, 6 episodes" in printed
     for s in scenario_names():  # every registered scenario gets an env per agent (built and reset up front)
         assert f"{s}/random" in printed and f"{s}/oracle" in printed
+    # the baseline is taken after the warm-up round: one whole episode (<= 5 steps) of every pair, then 30 steps more
+    assert out["warmup_episodes"] == n_pairs and n_pairs <= out["warmup_steps"] <= 5 * n_pairs
+    assert out["steps"] == out["warmup_steps"] + 30 and out["episodes"] >= n_pairs + 6
+    assert out["growth"] == pytest.approx(out["rss_end"] / out["rss_warm"] - 1.0)
+    assert out["growth_vs_first"] == pytest.approx(out["rss_end"] / out["rss_first"] - 1.0)
+    first, warm, end = (printed.index(k) for k in ("RSS after the first episode (highway/random",
+                                                  f"RSS after the warm-up round (every pair's first episode: "
+                                                  f"{n_pairs} episodes, {out['warmup_steps']} steps)",
+                                                  f"RSS at the end (30 steps after the warm-up, {out['steps']} in all"))
+    assert first < warm < end and printed.index("10 steps after the warm-up") > warm
+    assert "vs after the warm-up round" in printed and "vs after the first episode" in printed
     assert "soak passed" in printed
 
 
@@ -41,15 +51,18 @@ def test_an_exception_is_counted_and_fails_the_run(monkeypatch):
         return agent
 
     monkeypatch.setattr(soak, "make_agent", flaky)
+    monkeypatch.setattr(soak, "scenario_names", lambda: ("highway", "merge"))
     with pytest.raises(SystemExit, match="soak FAILED: 1 error"):
         soak.main(["--steps", "4", "--duration", "1", "--agents", "random", "--report-every", "0"])
-    assert len(calls) == 5  # the failed episode is left, the next one runs
+    # warm-up: highway/random 2 steps, merge/random raises at its first (the 3rd act: that episode is left), then
+    # 4 steps more (a 2-step episode of each pair)
+    assert len(calls) == 2 + 1 + 4
 
 
 def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
     sizes = iter(range(100, 100_000, 10))  # 10 MiB more at every reading: far above 5 %
     monkeypatch.setattr(soak, "rss_mib", lambda: float(next(sizes)))
-    with pytest.raises(SystemExit, match=r"RSS grew .* \(limit 5 %\)"):
+    with pytest.raises(SystemExit, match=r"RSS grew .* after the warm-up round \(limit 5 %\)"):
         soak.main(["--steps", "2", "--duration", "1", "--agents", "random", "--report-every", "1"])
 
 
