@@ -86,7 +86,7 @@ def test_a_section_must_be_a_dict():
 @pytest.mark.parametrize(
     "data, words",
     [
-        ({"scene": {"scenario": "roundabout"}}, ["scenario", "roundabout"]),
+        ({"scene": {"scenario": "ring"}}, ["scenario", "ring"]),
         ({"scene": {"lanes": 0}}, ["lanes", "0"]),
         ({"scene": {"lanes": 7}}, ["lanes", "7"]),
         ({"scene": {"duration": 0.0}}, ["duration"]),

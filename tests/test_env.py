@@ -30,9 +30,9 @@ from editwm_env.metrics import COMPONENTS
 from conftest import SMALL_CONFIG, merge_config
 
 ENV_IDS = editwm_env.ENV_IDS
-# the scenarios on roads (platoons ahead of and behind the ego); the junction spawns highway-env's way instead
-# (tests/test_intersection.py checks its traffic)
-ROAD_IDS = tuple(i for i in ENV_IDS if i != "EditWM/Intersection-v0")
+# the scenarios on roads (platoons ahead of and behind the ego); the junctions spawn highway-env's way instead
+# (tests/test_intersection.py, tests/test_roundabout.py check their traffic)
+ROAD_IDS = tuple(i for i in ENV_IDS if i not in ("EditWM/Intersection-v0", "EditWM/Roundabout-v0"))
 OBS_KEYS = {"cameras", "ego", "candidates"}
 H, W = SMALL_CONFIG["camera"]["height"], SMALL_CONFIG["camera"]["width"]
 DECISIONS = int(round(SMALL_CONFIG["scene"]["duration"] * 2))  # 10
@@ -142,7 +142,7 @@ def test_check_env(make_env, env_id, render_mode, action_mode, observation):
 def test_registered_ids_fix_the_scenario():
     expected = {"EditWM/Highway-v0": "highway", "EditWM/Merge-v0": "merge", "EditWM/TwoWay-v0": "two_way",
                 "EditWM/CutIn-v0": "cut_in", "EditWM/SuddenBrake-v0": "sudden_brake",
-                "EditWM/Intersection-v0": "intersection"}
+                "EditWM/Intersection-v0": "intersection", "EditWM/Roundabout-v0": "roundabout"}
     assert set(ENV_IDS) == set(expected)
     for env_id in ENV_IDS:
         assert env_id in gym.registry

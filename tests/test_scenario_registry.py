@@ -40,12 +40,15 @@ from editwm_env.scenarios import (
 NAME, ENV_ID, LABEL = "test_straight", "EditWMTest/Straight-v0", 7
 INTERSECTION_DEFAULTS = {"lanes": 1, "vehicles": 10, "ego_speed": (7.0, 9.0), "traffic_speed": (7.0, 9.0),
                          "speed_limit": 10.0, "expert_target_speed": 10.0, "duration": 15.0}
+ROUNDABOUT_DEFAULTS = {"lanes": 1, "vehicles": 5, "ego_speed": (7.0, 9.0), "traffic_speed": (12.0, 16.0),
+                       "speed_limit": 20.0, "expert_target_speed": 8.0, "duration": 15.0}
 BUILTIN = (("highway", "EditWM/Highway-v0", 0, {"lanes": 3}, True),
            ("merge", "EditWM/Merge-v0", 1, {"lanes": 2}, True),
            ("two_way", "EditWM/TwoWay-v0", 2, {"lanes": 1}, False),
            ("cut_in", "EditWM/CutIn-v0", 3, {"lanes": 3}, True),
            ("sudden_brake", "EditWM/SuddenBrake-v0", 4, {"lanes": 3}, True),
-           ("intersection", "EditWM/Intersection-v0", 5, INTERSECTION_DEFAULTS, False))
+           ("intersection", "EditWM/Intersection-v0", 5, INTERSECTION_DEFAULTS, False),
+           ("roundabout", "EditWM/Roundabout-v0", 6, ROUNDABOUT_DEFAULTS, False))
 # name, id, data label, scene defaults, expert changes lanes
 ROAD_LENGTH = 2000.0  # [m]
 CHECK_ENV_WARNINGS = (re.compile(r"A Box observation space (minimum|maximum) value is -?infinity"),)  # see test_env
@@ -87,13 +90,13 @@ def test_builtin_entries_keep_their_ids_labels_and_defaults():
 
 
 def test_lookups_and_registrations_fail_clearly():
-    for key in ("roundabout", "EditWM/Roundabout-v0", 99, None):
+    for key in ("ring", "EditWM/Ring-v0", 99, None):
         with pytest.raises(UnknownScenarioError, match=r"unknown scenario .*registered: highway \(EditWM/Highway-v0"):
             get_scenario(key)
-    with pytest.raises(ConfigError, match="registered scenario.*'roundabout'"):
-        SceneConfig(scenario="roundabout")
-    with pytest.raises(ConfigError, match="unknown scenario 'roundabout'"):
-        EditWMEnv(scenario="roundabout")
+    with pytest.raises(ConfigError, match="registered scenario.*'ring'"):
+        SceneConfig(scenario="ring")
+    with pytest.raises(ConfigError, match="unknown scenario 'ring'"):
+        EditWMEnv(scenario="ring")
     ok = {"env_id": "EditWMTest/Other-v0", "label": 50, "builder": build_straight}
     for changes, message in (({"name": "highway"}, "name 'highway' is taken"),
                              ({"env_id": "EditWM/Merge-v0"}, "env_id 'EditWM/Merge-v0' is taken"),

@@ -138,17 +138,31 @@ def turn_of(lanes) -> str:
     if not lanes:
         return "straight"
     change = float(wrap_angle(lanes[-1].heading_at(np.array(lanes[-1].length)) - lanes[0].heading_at(np.array(0.0))))
-    return "right" if change > _TURN else "left" if change < -_TURN else "straight"
+    return _turn(change)
 
 
 def route_command(path: RoutePath, s: float) -> str:
     """NAVSIM's driving command at arc length ``s`` [m] of a route: the turn the route takes through its junction
     until the ego has left the junction (on the approach and inside it), 'straight' after it (and on a route without
-    a junction)."""
+    a junction). The turn is measured from the end of the lane before the junction to the start of the lane after
+    it (the junction's own ends where the route starts or ends there): at the intersection the connectors meet
+    approach and exit tangentially, so this is their own heading change; at the roundabout the ring meets the
+    entry and exit at an angle, and the turn is the approach's to the exit road's (first exit right, second
+    straight, third left)."""
     span = path.junction_span
     if span is None or s > span[1]:
         return "straight"
-    return turn_of([lane for lane, j in zip(path.lanes, path.junction) if j])
+    idx = np.flatnonzero(path.junction)
+    first, last = int(idx[0]), int(idx[-1])
+    lanes = list(path.lanes[max(first - 1, 0):last + 2])
+    h_in = lanes[0].heading_at(np.array(lanes[0].length if first > 0 else 0.0))
+    end = lanes[-1]
+    h_out = end.heading_at(np.array(0.0 if last + 1 < len(path.lanes) else end.length))
+    return _turn(float(wrap_angle(h_out - h_in)))
+
+
+def _turn(change: float) -> str:
+    return "right" if change > _TURN else "left" if change < -_TURN else "straight"
 
 
 def route_lane_index(network, route, position: np.ndarray, heading: float | None) -> tuple:

@@ -16,6 +16,7 @@ from typing import Any
 from editwm_env.scenarios import highway, merge, two_way  # noqa: F401  (each registers its scenario)
 from editwm_env.scenarios import cut_in, sudden_brake  # noqa: F401, I001  (labels 3, 4: after the roads)
 from editwm_env.scenarios import intersection  # noqa: F401, I001  (label 5: highway-env's junction, a routed ego)
+from editwm_env.scenarios import roundabout  # noqa: F401, I001  (label 6: highway-env's roundabout, a routed ego)
 from editwm_env.scenarios import registry as _registry
 from editwm_env.scenarios.registry import (
     ENV_ID_BY_NAME,

@@ -1,0 +1,229 @@
+"""EditWM/Roundabout-v0: highway-env's two-lane roundabout with a routed ego (editwm_env.scenarios.roundabout).
+
+Gymnasium's checker, same seed same episode, the network and traffic of highway-env (its IDM constants untouched),
+the driving command per exit, candidates along the route, the expert through the roundabout without an at-fault
+collision, and the accelerated forecast on the RegulatedRoad bit for bit.
+Seeds 20000+ (tuning); the benchmark seeds 10000-10019 are never used here.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import SMALL_CONFIG, merge_config
+from gymnasium.utils.env_checker import check_env
+from highway_env.vehicle.behavior import IDMVehicle
+
+import editwm_env  # noqa: F401  (registers the ids)
+from editwm_env.config import ConfigError, SceneConfig, from_dict
+from editwm_env.core.candidates import LATERAL_MODES, junction_profile_names
+from editwm_env.core.frames import pose_ego_to_world
+from editwm_env.core.route import COMMANDS, route_command
+from editwm_env.core.scene import ego_state_of
+from editwm_env.env import SCENARIO_DEFAULTS
+from editwm_env.forecast import run_forecast
+from editwm_env.scenarios import SceneWorld
+from editwm_env.scenarios.roundabout import DESTINATIONS, make_network
+
+ENV_ID = "EditWM/Roundabout-v0"
+KEEP = LATERAL_MODES.index("keep")
+FAST = {"observation": {"type": "kinematics"}, "render_cameras": False, "action_mode": "trajectory"}
+THROUGH = {20002: "exr", 20003: "nxr", 20006: "wxr"}
+"""Tuning seeds of the default scene whose expert leaves the roundabout in 15 s, one per exit."""
+
+
+def make(config=None, base=SMALL_CONFIG):
+    return gym.make(ENV_ID, config=merge_config(base, config))
+
+
+def test_check_env():
+    env = make()
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_same_seed_same_episode():
+    runs = []
+    for _ in range(2):
+        env = make({"action_mode": "trajectory"})
+        obs, info = env.reset(seed=20003)
+        steps = [(obs, None, info["expert_plan"])]
+        for _ in range(6):
+            obs, reward, term, trunc, info = env.step(info["expert_plan"])
+            steps.append((obs, reward, info["expert_plan"]))
+            if term or trunc:
+                break
+        runs.append((steps, [tuple(v.position) for v in env.unwrapped.world.road.vehicles]))
+        env.close()
+    (a, va), (b, vb) = runs
+    assert va == vb
+    for (oa, ra, pa), (ob, rb, pb) in zip(a, b, strict=True):
+        assert ra == rb
+        np.testing.assert_array_equal(pa, pb)
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
+
+
+def test_network_and_traffic_are_highway_envs():
+    """The network is highway-env's RoundaboutGenericEnv's (lane for lane, the ring's priority added); traffic has
+    routes to exit roads; IDMVehicle's constants are untouched."""
+    from highway_env.envs.roundabout_env import RoundaboutGenericEnv
+    from highway_env.road.regulation import RegulatedRoad
+
+    before = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
+    ref = RoundaboutGenericEnv()
+    ref.reset(seed=0)
+    ours = make_network()
+    ref_net = ref.road.network
+    assert {(a, b, len(t[b])) for a, t in ours.graph.items() for b in t} == \
+        {(a, b, len(t[b])) for a, t in ref_net.graph.items() for b in t}
+    for a, tos in ref_net.graph.items():
+        for b, lanes in tos.items():
+            for i, lane in enumerate(lanes):
+                mine = ours.get_lane((a, b, i))
+                for s in np.linspace(0.0, lane.length, 7):
+                    np.testing.assert_allclose(mine.position(s, 0.0), lane.position(s, 0.0), atol=1e-9)
+                assert mine.priority == (1 if a in "se ex ee nx ne wx we sx".split() and
+                                         b in "se ex ee nx ne wx we sx".split() else 0)
+    ref.close()
+    env = make(FAST)
+    env.reset(seed=20001)
+    world = env.unwrapped.world
+    assert type(world.road) is RegulatedRoad
+    others = [v for v in world.road.vehicles if v is not world.ego]
+    assert others and all(v.route and v.route[-1][1].endswith("xr") for v in others)
+    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == before
+    env.close()
+
+
+def seed_for(destination: str, start: int = 20000) -> int:
+    for seed in range(start, start + 100):
+        env = gym.make(ENV_ID, config=merge_config(SMALL_CONFIG, FAST))
+        env.reset(seed=seed)
+        found = env.unwrapped.world.ego_route[-1][1] == destination
+        env.close()
+        if found:
+            return seed
+    raise AssertionError(f"no seed in 100 has destination {destination}")
+
+
+@pytest.mark.parametrize("destination", sorted(DESTINATIONS))
+def test_command_matches_the_exit(destination):
+    """First exit right, second straight, third left, until the ego has left the ring."""
+    env = make(FAST)
+    obs, _ = env.reset(seed=seed_for(destination))
+    route = env.unwrapped.world.ego_route
+    assert route[0] == ("ser", "ses", 0) and route[-1][1] == destination
+    want = np.zeros(len(COMMANDS), dtype=np.float32)
+    want[COMMANDS.index(DESTINATIONS[destination])] = 1.0
+    np.testing.assert_array_equal(obs["ego"][4:8], want)
+    path = env.unwrapped.roadmap.route_path
+    entry, leave = path.junction_span
+    assert route_command(path, (entry + leave) / 2) == DESTINATIONS[destination]
+    assert route_command(path, leave + 1.0) == "straight"
+    env.close()
+
+
+def _profile(name: str) -> int:
+    from editwm_env.config import CandidateConfig
+
+    return junction_profile_names(CandidateConfig()).index(name)
+
+
+@pytest.mark.parametrize("seed", sorted(THROUGH))
+def test_candidates_follow_the_route(seed):
+    """Keep-mode go plans end on the route; yield plans stop before the ring while the ego approaches it."""
+    env = gym.make(ENV_ID, config=FAST)
+    obs, info = env.reset(seed=seed)
+    assert env.unwrapped.world.ego_route[-1][1] == THROUGH[seed]
+    go = KEEP * 16 + _profile("go+3.0")
+    yield_1m = KEEP * 16 + _profile("yield@1.0m")
+    checked_yield = on_ring = False
+    for _ in range(30):
+        u = env.unwrapped
+        path, state = u.roadmap.route_path, ego_state_of(u.world.ego)
+        assert obs["candidates"].shape == (96, 8, 3)
+        world = pose_ego_to_world(obs["candidates"].astype(np.float64), state[:2], state[2])
+        s_end, r_end = path.local_coordinates(world[go, -1, :2])
+        assert abs(r_end) < 0.3, f"the go plan ends {r_end:.2f} m off the route"
+        entry, leave = path.junction_span
+        on_ring |= bool(entry < s_end < leave)
+        s0 = float(path.local_coordinates(state[:2])[0])
+        v = state[3]
+        if entry - 1.0 - (s0 + 2.5) >= v**2 / 8.0 + 0.5 * v and v > 1.0:
+            s_yield = path.local_coordinates(world[yield_1m, :, :2])[0]
+            assert s_yield.max() + 2.5 <= entry - 1.0 + 0.3, "a yield plan enters the ring"
+            checked_yield = True
+        obs, _, term, trunc, info = env.step(info["expert_plan"])
+        if term or trunc:
+            break
+    assert checked_yield and on_ring
+    env.close()
+
+
+@pytest.mark.parametrize("seed", sorted(THROUGH))  # right, straight, left
+def test_expert_drives_through_without_at_fault_collision(seed):
+    env = gym.make(ENV_ID, config=FAST)
+    obs, info = env.reset(seed=seed)
+    u = env.unwrapped
+    path = u.roadmap.route_path
+    ddc, dac = [], []
+    while True:
+        obs, _, term, trunc, info = env.step(info["expert_plan"])
+        ddc.append(info["metrics"]["DDC"])
+        dac.append(info["metrics"]["DAC"])
+        if term or trunc:
+            break
+    assert info["termination"] == "time_limit", info["collision"]
+    s_end = float(path.local_coordinates(u.world.ego.position)[0])
+    assert s_end > path.junction_span[1], "the expert did not leave the roundabout"
+    assert min(ddc) == 1.0 and min(dac) == 1.0
+    env.close()
+
+
+def test_reactive_forecast_is_refused():
+    with pytest.raises(ConfigError, match="'reactive' is not available on scenario 'roundabout'.*expert, exact"):
+        make({"forecast": "reactive", **FAST})
+
+
+def _world(seed: int, vehicles: int = 8) -> SceneWorld:
+    world = SceneWorld(from_dict(SceneConfig, {**SCENARIO_DEFAULTS["roundabout"], "vehicles": vehicles}))
+    world.reset(seed=seed)
+    return world
+
+
+@pytest.mark.parametrize("seed", [20000, 20001])
+def test_accelerated_forecast_is_highway_envs_bit_for_bit(seed):
+    """The accelerated copy of the roundabout's RegulatedRoad rolls exactly highway-env's loop on a deep copy."""
+    world = _world(seed)
+    sc = world.scene
+    intent = None
+    for _ in range(4):
+        for _ in range(10):
+            world.road.act()
+            world.road.step(0.1)
+            world.steps += 1
+            world.after_substep()
+        args = (world, world.ego, sc.expert_target_speed, sc.lane_change_expert, intent)
+        ref, i_ref = run_forecast(*args, prune_margin=None, accelerated=False)
+        acc, i_acc = run_forecast(*args, prune_margin=None)
+        for k in ("xy", "heading", "speed", "expert_states"):
+            assert np.array_equal(getattr(ref, k), getattr(acc, k)), k
+        assert i_ref == i_acc
+        intent = i_acc
+    world.close()
+
+
+def test_prediction_on_the_outer_ring_lane():
+    """highway-env's constant-speed prediction fails on the outer ring lane before a one-lane exit (IndexError);
+    the scene's vehicles predict along their exit."""
+    from editwm_env.scenarios import roundabout
+
+    world = _world(20000)
+    v = roundabout.RoundaboutVehicle.make_on_lane(world.road, ("se", "ex", 1), longitudinal=10.0, speed=10.0)
+    v.plan_route_to("exr")
+    pos, _ = v.predict_trajectory_constant_speed(np.arange(0.25, 3.0, 0.25))
+    lane = world.road.network.get_lane(("ex", "exs", 0))
+    assert lane.distance(pos[-1]) < 1e-6
+    world.close()
