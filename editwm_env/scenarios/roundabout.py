@@ -9,16 +9,21 @@ right-hand traffic), and per side a straight access road and a ``SineLane`` into
 se``), a ``SineLane`` out of it and a straight exit road (``sx -> sxs -> sxr``). The generic network, not
 ``roundabout-v0``'s: there the entries and exits end 5.6-7.7 m short of the ring, so no route chains them
 (:class:`~editwm_env.core.route.RoutePath` needs each lane to start where the previous one ends); the generic one
-meets the outer ring lane exactly (with the ring's heading kink of 66 degrees at the joint, as in highway-env). A plain
-highway-env ``Road``: no priority rules (the forecast road accelerates it, bit for bit).
+meets the outer ring lane exactly (with the ring's heading kink of 66 degrees at the joint, as in highway-env).
+
+One addition: highway-env's roundabout is a plain ``Road`` without priorities (its IDM drivers, and an expert, drive
+into the ring whoever circulates there); here it is highway-env's ``RegulatedRoad`` with the ring's lanes at priority
+:data:`RING_PRIORITY` and every other lane at the default 0, so that whoever enters yields (target speed 0) to a
+predicted conflict with circulating traffic -- the rule the intersection's junction uses (the forecast road
+accelerates it, bit for bit).
 
 Traffic is highway-env's ``RoundaboutGenericEnv._make_vehicles``: ``scene.vehicles`` (its ``vehicles_count``, 5)
 IDM / MOBIL drivers (:class:`~editwm_env.scenarios.world.TrafficVehicle`: highway-env's ``IDMVehicle`` with the
 no-reversing floor; this scene sets no IDM constants) on random spawn lanes (the ring near the south and north, the
 east / north / west access roads) at 14 +- 2 m/s, each with a route to a random exit road (``plan_route_to``),
-nobody within 7 m of another or of the ego. highway-env's roundabout has no yielding rule: its drivers follow the
-vehicle ahead along their route (connected-lane neighbour search), entering or circulating. The ego's candidates
-have the junction profiles: yield plans stop before the ring (its entry node ``se`` is the stop line).
+nobody within 7 m of another or of the ego (:class:`RoundaboutVehicle` fixes highway-env's constant-speed
+prediction off the outer ring lane). Entering drivers yield to the ring (above). The ego's candidates have the
+junction profiles: yield plans stop before the ring (its entry node ``se`` is the stop line).
 
 The driving command (:func:`~editwm_env.core.route.route_command`): the turn from the approach to the exit road,
 measured from the end of the lane before the ring to the start of the lane after it -- the first exit (east) is
@@ -46,8 +51,8 @@ from editwm_env.scenarios.registry import register_scenario
 if TYPE_CHECKING:
     from editwm_env.scenarios.world import SceneWorld
 
-__all__ = ["build_roundabout", "make_network", "ring_lanes", "spawn_traffic", "DESTINATIONS", "ROUNDABOUT",
-           "RADIUS", "RING_LANES", "EGO_START", "SPAWN_LANES", "TRAFFIC_DESTINATIONS"]
+__all__ = ["build_roundabout", "make_network", "ring_lanes", "spawn_traffic", "DESTINATIONS", "ROUNDABOUT",  # + RoundaboutVehicle
+           "RADIUS", "RING_LANES", "EGO_START", "SPAWN_LANES", "TRAFFIC_DESTINATIONS", "RING_PRIORITY"]
 
 RADIUS = 20.0  # [m] highway-env's roundabout_radius (the inner ring lane)
 RING_LANES = 2  # highway-env's roundabout_lanes
