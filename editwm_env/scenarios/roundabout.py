@@ -51,7 +51,8 @@ from editwm_env.scenarios.registry import register_scenario
 if TYPE_CHECKING:
     from editwm_env.scenarios.world import SceneWorld
 
-__all__ = ["build_roundabout", "make_network", "ring_lanes", "spawn_traffic", "DESTINATIONS", "ROUNDABOUT",  # + RoundaboutVehicle
+# + RoundaboutVehicle (defined on first use)
+__all__ = ["build_roundabout", "make_network", "ring_lanes", "spawn_traffic", "DESTINATIONS", "ROUNDABOUT",
            "RADIUS", "RING_LANES", "EGO_START", "SPAWN_LANES", "TRAFFIC_DESTINATIONS", "RING_PRIORITY"]
 
 RADIUS = 20.0  # [m] highway-env's roundabout_radius (the inner ring lane)
