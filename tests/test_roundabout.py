@@ -227,3 +227,17 @@ def test_prediction_on_the_outer_ring_lane():
     lane = world.road.network.get_lane(("ex", "exs", 0))
     assert lane.distance(pos[-1]) < 1e-6
     world.close()
+
+
+def test_flares_pave_the_kinks_not_the_islands():
+    """A car's outer corner beyond the ring's edge just after the south entry / before the east exit is drivable
+    (the flares); the island between the south entry and exit, and the middle of the ring, are not."""
+    from editwm_env.core.roadmap import RoadMap
+    from editwm_env.scenarios.roundabout import FLARES
+
+    net = make_network()
+    lanes_only, paved = RoadMap.from_network(net), RoadMap.from_network(net, areas=FLARES)
+    kinks = np.array([[12.2, 23.5], [14.2, 21.9], [23.6, 12.4], [12.7, -22.7], [-24.6, -11.9]])
+    assert not lanes_only.drivable(kinks).any() and paved.drivable(kinks).all()
+    grass = np.array([[0.0, 27.5], [0.0, 0.0], [0.0, 35.0]])  # the south island, the ring's centre, between roads
+    assert not paved.drivable(grass).any()

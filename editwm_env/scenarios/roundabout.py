@@ -36,7 +36,8 @@ traffic ignores ``scene.traffic_speed`` (highway-env's 14 +- 2 m/s) and the ego 
 
 What the rest of the env does with the route is the intersection's (:mod:`editwm_env.scenarios.intersection`): the
 candidates follow it with the go / creep / yield / stop profiles, EP is measured along it, DDC ignores the ring lanes
-(:attr:`SceneWorld.junction_lanes`: all one direction, overlapping the entries and exits where they join), the expert
+(:attr:`SceneWorld.junction_lanes`: all one direction, overlapping the entries and exits where they join), the kinks
+where entries and exits meet the ring are paved (:data:`FLARES`, as the intersection's box), the expert
 follows it (highway-env's route following in the forecast copy), and ``obs["ego"]`` carries the command.
 """
 
@@ -53,7 +54,7 @@ if TYPE_CHECKING:
 
 # + RoundaboutVehicle (defined on first use)
 __all__ = ["build_roundabout", "make_network", "ring_lanes", "spawn_traffic", "DESTINATIONS", "ROUNDABOUT",
-           "RADIUS", "RING_LANES", "EGO_START", "SPAWN_LANES", "TRAFFIC_DESTINATIONS", "RING_PRIORITY"]
+           "RADIUS", "RING_LANES", "EGO_START", "SPAWN_LANES", "TRAFFIC_DESTINATIONS", "RING_PRIORITY", "FLARES"]
 
 RADIUS = 20.0  # [m] highway-env's roundabout_radius (the inner ring lane)
 RING_LANES = 2  # highway-env's roundabout_lanes
@@ -67,6 +68,25 @@ DESTINATIONS = {"exr": "right", "nxr": "straight", "wxr": "left"}
 TRAFFIC_DESTINATIONS = ("exr", "sxr", "nxr", "wxr")  # highway-env's destinations of the traffic
 SPAWN_LANES = (("we", "sx"), ("sx", "se"), ("ee", "nx"), ("nx", "ne"), ("eer", "ees"), ("ner", "nes"),
                ("wer", "wes"))  # highway-env's spawn lanes
+
+
+_ENTRY_NODES, _EXIT_NODES = ("se", "ee", "ne", "we"), ("ex", "nx", "wx", "sx")
+_NODE_ANGLE = {"se": 90 - ALPHA, "ex": ALPHA, "ee": -ALPHA, "nx": -90 + ALPHA, "ne": -90 - ALPHA, "wx": -180 + ALPHA,
+               "we": 180 - ALPHA, "sx": 90 + ALPHA}  # [deg] of each joint on the ring
+
+
+def _flare(angle_lo: float, angle_hi: float, r_lo: float = 25.0, r_hi: float = 28.5) -> tuple:
+    a = np.deg2rad(np.linspace(angle_lo, angle_hi, 25))
+    pts = np.concatenate([np.stack([r * np.cos(a), r * np.sin(a)], axis=-1) for r in (r_lo, r_hi)])
+    return tuple(float(v) for v in (*pts.min(axis=0), *pts.max(axis=0)))
+
+
+FLARES = tuple(_flare(_NODE_ANGLE[n] - 12.0, _NODE_ANGLE[n] + 2.0) for n in _ENTRY_NODES) + \
+    tuple(_flare(_NODE_ANGLE[n] - 2.0, _NODE_ANGLE[n] + 12.0) for n in _EXIT_NODES)
+"""Paved flares (x_min, y_min, x_max, y_max) [m] where the entries and exits meet the outer ring lane at highway-env's
+66 degree kink: a car's outer corners sweep up to about 2 m beyond the ring's edge there, which no lane strip covers
+(as the intersection's box). Each bounds the ring's apron (radius 25-28.5 m) over 14 degrees on the side of the joint
+that the turn sweeps: after an entry, before an exit; the islands between an entry and its exit stay grass."""
 
 
 def make_network():
@@ -229,6 +249,7 @@ def build_roundabout(world: SceneWorld) -> None:
     world.road = RegulatedRoad(network=net, np_random=world.np_random, record_history=False,
                                neighbour_vehicles_connected_lanes=True)
     world.junction_lanes = ring_lanes(net)
+    world.paved_areas = FLARES
     destination = list(DESTINATIONS)[int(world.np_random.integers(0, len(DESTINATIONS)))]
     ego_lane = ("ser", "ses", 0)
     ego_s = float(world.np_random.uniform(*EGO_START))
