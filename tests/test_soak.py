@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 
+import gymnasium as gym
 import pytest
+from highway_env.road.road import Road
+from highway_env.vehicle.objects import RoadObject
 
 from benchmarks import soak
 from editwm_env.scenarios.registry import scenario_names
@@ -64,6 +68,28 @@ def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
     monkeypatch.setattr(soak, "rss_mib", lambda: float(next(sizes)))
     with pytest.raises(SystemExit, match=r"RSS grew .* after the warm-up round \(limit 5 %\)"):
         soak.main(["--steps", "2", "--duration", "1", "--agents", "random", "--report-every", "1"])
+
+
+@pytest.mark.parametrize("forecast", ["expert", "exact"])
+def test_steps_leave_no_cyclic_garbage(forecast):
+    """The forecasts' road copies are freed by reference counting (fast_road.release), not left to the cyclic
+    collector: they used to pile up between full collections and grow the soak's RSS 5.6 % after the warm-up."""
+    env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "scene": {"vehicles": 6}})
+    env.reset(seed=3)
+    env.action_space.seed(3)
+    env.step(env.action_space.sample())  # one-time allocations (a fast vehicle class each) before the check
+    gc.collect()
+    gc.set_debug(gc.DEBUG_SAVEALL)  # what the collector finds unreachable is kept in gc.garbage
+    try:
+        for _ in range(3):
+            env.step(env.action_space.sample())
+        gc.collect()
+        leaked = [o for o in gc.garbage if isinstance(o, (Road, RoadObject))]
+    finally:
+        gc.set_debug(0)
+        gc.garbage.clear()
+        env.close()
+    assert leaked == []
 
 
 def test_rss_readings_are_plausible():

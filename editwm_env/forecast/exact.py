@@ -21,7 +21,7 @@ import numpy as np
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, control, densify_plan
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
-from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road
+from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road, release
 from editwm_env.forecast.rollout import FutureRecorder
 
 __all__ = ["ExactForecaster", "rollout_plan", "accel_in_force"]
@@ -80,6 +80,7 @@ def rollout_plan(world, ego, plan_world: np.ndarray, tracker_cfg: TrackerConfig 
         road.act()
         road.step(SIM_DT)
         future.record(k + 1)
+    release(road)  # freed now, not at the next full garbage collection
     return future.xy, future.heading, future.speed, future.states
 
 

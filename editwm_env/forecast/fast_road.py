@@ -23,7 +23,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-__all__ = ["copy_road", "accelerate", "accelerates"]  # the rest: internals of the rollouts and their tests
+__all__ = ["copy_road", "accelerate", "accelerates", "release"]  # the rest: internals of the rollouts and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative
@@ -456,6 +456,17 @@ def copy_road(world) -> Road:
     road = copy.deepcopy(world.road, {id(network): _ForecastNetwork(network)})
     road.__class__ = fast
     return road
+
+
+def release(road) -> None:
+    """Break the reference cycles of a rolled copy the caller is done with (every vehicle and object points back at
+    the road that lists it), so that reference counting frees it at once. Left to the cyclic garbage collector, the
+    copies of every step (a road, its vehicles with their dicts and deques, a numpy Generator: ~100 objects) outlived
+    the young generations and piled up until the next full collection, and the heap grew to hold them (the soak: RSS
+    +5.6 % over 10,000 steps after the warm-up, flat only after ~5,000). The copy is empty afterwards."""
+    for v in road.vehicles + road.objects:
+        v.road = None
+    road.vehicles, road.objects = [], []
 
 
 def accelerates(road) -> bool:

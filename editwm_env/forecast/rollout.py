@@ -23,7 +23,7 @@ from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
 from editwm_env.forecast.expert import ExpertIntent, make_expert
-from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road
+from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road, release
 
 __all__ = ["run_forecast", "prune_radius", "max_position_error", "PRUNE_MARGIN", "HORIZON"]
 
@@ -117,6 +117,7 @@ def run_forecast(
     b = boxes_from_road(road, exclude=expert)
     pruned = np.array([id(o) in road._ghosts for o in others], dtype=bool) if prune_margin is not None else None
     forecast = Forecast(xy, heading, speed, b.length, b.width, b.kind, states, pruned)
+    release(road)  # freed now, not at the next full garbage collection
     return forecast, next_intent
 
 
