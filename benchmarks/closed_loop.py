@@ -172,6 +172,34 @@ def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle: it terminates us
 
 
+class _SigintFlag:
+    """Records SIGINT while a pool runs (then calls the handler that was in force, which raises KeyboardInterrupt),
+    so that the waiting loop stops even if that KeyboardInterrupt was raised, and lost, inside other code. Restores
+    the previous handler when closed; a no-op outside the main thread."""
+
+    def __init__(self):
+        import signal
+
+        self.raised = False
+        self._previous = None
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread: signals are not ours to handle
+            pass
+
+    def _handle(self, signum, frame):
+        self.raised = True
+        if callable(self._previous):
+            self._previous(signum, frame)
+
+    def close(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
 def _stop_pool(pool) -> None:
     """Terminate a ProcessPoolExecutor's workers now (their running episodes are lost) and cancel what is queued."""
     for proc in list((getattr(pool, "_processes", None) or {}).values()):
@@ -190,17 +218,22 @@ def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, ag
             yield run_job(job, overrides, cameras, agent_kwargs)
         return
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
     interrupted = False
+    sigint = _SigintFlag()  # a KeyboardInterrupt swallowed elsewhere (e.g. raised inside a __del__) still stops us
     try:
         futures = [pool.submit(run_job, job, overrides, cameras, agent_kwargs) for job in todo]
         unseen = set(futures)
         try:
-            for fut in as_completed(futures):
-                unseen.discard(fut)
-                yield fut.result()
+            while unseen:
+                finished_now, _ = wait(unseen, timeout=0.5, return_when=FIRST_COMPLETED)
+                for fut in finished_now:
+                    unseen.discard(fut)
+                    yield fut.result()
+                if sigint.raised:
+                    raise KeyboardInterrupt
         except KeyboardInterrupt:
             interrupted = True
             finished = [f for f in futures if f in unseen and f.done() and not f.cancelled() and not f.exception()]
@@ -212,6 +245,7 @@ def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, ag
         interrupted = True
         raise
     finally:
+        sigint.close()
         if interrupted:
             _stop_pool(pool)
         else:

@@ -103,8 +103,8 @@ def params_to_plan(params: np.ndarray, speed: float, limits: TrajectoryParams = 
         v_new = min(max(v + a * PLAN_DT, 0.0), limits.max_speed)
         dx = 0.5 * (v + v_new) * PLAN_DT
         y_new = min(max(y + u[k, 1] * slope * dx, -limits.max_offset), limits.max_offset)
-        if dx > 1e-9:
-            h = float(np.arctan2(y_new - y, dx))
+        if dx > 1e-9:  # clipped: at dx ~ 1e-9 the lateral difference has lost digits (2.8e-10 rad over, found once)
+            h = min(max(float(np.arctan2(y_new - y, dx)), -limits.max_heading), limits.max_heading)
         x, y, v = x + dx, y_new, v_new
         plan[k] = (x, y, h)
     return plan

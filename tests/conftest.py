@@ -22,6 +22,13 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 import gymnasium as gym
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (a suite that never flakes); `--hypothesis-profile explore`
+# draws new random ones, more of them, to hunt for counter-examples.
+settings.register_profile("ci", derandomize=True)
+settings.register_profile("explore", derandomize=False, max_examples=1000)
+settings.load_profile("ci")
 
 import editwm_env  # noqa: F401  (registers the ids)
 from agents.cli import merge_nested
