@@ -71,9 +71,10 @@ def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
 
 
 @pytest.mark.parametrize("forecast", ["expert", "exact"])
-def test_steps_leave_no_cyclic_garbage(forecast):
-    """The forecasts' road copies are freed by reference counting (fast_road.release), not left to the cyclic
-    collector: they used to pile up between full collections and grow the soak's RSS 5.6 % after the warm-up."""
+def test_steps_and_resets_leave_no_cyclic_garbage(forecast):
+    """The forecasts' road copies (fast_road.release) and the last episode's road (SceneWorld._reset) are freed by
+    reference counting, not left to the cyclic collector: they used to pile up between full collections and grow
+    the soak's RSS 5.6 % after the warm-up."""
     env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "scene": {"vehicles": 6}})
     env.reset(seed=3)
     env.action_space.seed(3)
@@ -83,6 +84,8 @@ def test_steps_leave_no_cyclic_garbage(forecast):
     try:
         for _ in range(3):
             env.step(env.action_space.sample())
+        env.reset(seed=4)
+        env.step(env.action_space.sample())
         gc.collect()
         leaked = [o for o in gc.garbage if isinstance(o, (Road, RoadObject))]
     finally:

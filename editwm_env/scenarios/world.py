@@ -163,6 +163,9 @@ class SceneWorld(AbstractEnv):
 
     # -- AbstractEnv hooks ----------------------------------------------------------------------------------------
     def _reset(self) -> None:
+        if getattr(self, "road", None) is not None:  # the last episode's road: freed now, not at a full collection
+            for v in self.road.vehicles + self.road.objects:
+                v.road = None  # each road object points back at its road: a cycle only the cyclic collector breaks
         self.step_hooks, self.events = [], []
         self.ego_route, self.junction_lanes, self.paved_areas = (), frozenset(), ()
         get_scenario(self.scene.scenario).builder(self)  # the road and vehicles of the registered scenario
