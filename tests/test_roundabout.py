@@ -29,7 +29,7 @@ from editwm_env.scenarios.roundabout import DESTINATIONS, make_network
 ENV_ID = "EditWM/Roundabout-v0"
 KEEP = LATERAL_MODES.index("keep")
 FAST = {"observation": {"type": "kinematics"}, "render_cameras": False, "action_mode": "trajectory"}
-THROUGH = {20002: "exr", 20003: "nxr", 20006: "wxr"}
+THROUGH = {20002: "exr", 20007: "nxr", 20006: "wxr"}
 """Tuning seeds of the default scene whose expert leaves the roundabout in 15 s, one per exit."""
 
 
@@ -71,6 +71,8 @@ def test_network_and_traffic_are_highway_envs():
     from highway_env.envs.roundabout_env import RoundaboutGenericEnv
     from highway_env.road.regulation import RegulatedRoad
 
+    from editwm_env.scenarios.regulation import EntryYieldRoad
+
     before = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
     ref = RoundaboutGenericEnv()
     ref.reset(seed=0)
@@ -90,7 +92,7 @@ def test_network_and_traffic_are_highway_envs():
     env = make(FAST)
     env.reset(seed=20001)
     world = env.unwrapped.world
-    assert type(world.road) is RegulatedRoad
+    assert type(world.road) is EntryYieldRoad and issubclass(EntryYieldRoad, RegulatedRoad)
     others = [v for v in world.road.vehicles if v is not world.ego]
     assert others and all(v.route and v.route[-1][1].endswith("xr") for v in others)
     assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == before
@@ -241,3 +243,66 @@ def test_flares_pave_the_kinks_not_the_islands():
     assert not lanes_only.drivable(kinks).any() and paved.drivable(kinks).all()
     grass = np.array([[0.0, 27.5], [0.0, 0.0], [0.0, 35.0]])  # the south island, the ring's centre, between roads
     assert not paved.drivable(grass).any()
+
+
+def _entry_scene(road_cls, ring_lane, ring_s):
+    """A yielder stopped on the south entry (its centre 6 m before the ring) with its desired speed 8 m/s, and a
+    ring car at 12 m/s on the outer ring lane at ``ring_lane``/``ring_s``, routed past the entry to the east exit."""
+    from editwm_env.scenarios import roundabout
+
+    net = make_network()
+    road = road_cls(network=net, np_random=np.random.default_rng(0), record_history=False,
+                    neighbour_vehicles_connected_lanes=True)
+    entry = net.get_lane(("ses", "se", 0))
+    yielder = roundabout.RoundaboutVehicle.make_on_lane(road, ("ses", "se", 0), longitudinal=entry.length - 6.0,
+                                                        speed=0.0)
+    yielder.plan_route_to("nxr")
+    yielder.yield_resume_speed, yielder.target_speed, yielder.color = 8.0, 0, None
+    yielder.is_yielding, yielder.yield_timer = True, 0
+    ring = roundabout.RoundaboutVehicle.make_on_lane(road, ring_lane, longitudinal=ring_s, speed=12.0)
+    ring.plan_route_to("exr")
+    road.vehicles += [yielder, ring]
+    return road, yielder
+
+
+def test_a_stopped_yielder_waits_until_the_ring_car_has_passed():
+    """Known answer, one rule check: a yielder stopped at the entry with a ring car 16 m (1.3 s) before the entry.
+    highway-env's RegulatedRoad predicts the yielder standing, sees no conflict and releases it (desired speed: the
+    lane's 20 m/s limit), so it would accelerate into the ring in front of the car; the EntryYieldRoad predicts it
+    going (0 -> 8 m/s at 3 m/s^2) and keeps it yielding. Once the ring car is 8 m past the entry the yielder is
+    released to its own 8 m/s."""
+    from highway_env.road.regulation import RegulatedRoad
+
+    from editwm_env.scenarios.regulation import EntryYieldRoad
+
+    road, yielder = _entry_scene(RegulatedRoad, ("sx", "se", 1), 4.0)
+    road.enforce_road_rules()
+    assert not yielder.is_yielding and yielder.target_speed == 20.0
+    road, yielder = _entry_scene(EntryYieldRoad, ("sx", "se", 1), 4.0)
+    road.enforce_road_rules()
+    assert yielder.is_yielding and yielder.target_speed == 0
+    road, yielder = _entry_scene(EntryYieldRoad, ("se", "ex", 1), 8.0)
+    road.enforce_road_rules()
+    assert not yielder.is_yielding and yielder.target_speed == 8.0
+
+
+def test_go_distances():
+    from editwm_env.scenarios.regulation import go_distances
+
+    t = np.array([0.5, 1.0, 2.0, 3.0])
+    np.testing.assert_allclose(go_distances(0.0, 8.0, 2.0, t), [0.25, 1.0, 4.0, 9.0])
+    np.testing.assert_allclose(go_distances(6.0, 8.0, 2.0, t), [3.25, 7.0, 15.0, 23.0])  # 8 m/s from t = 1 s
+    np.testing.assert_array_equal(go_distances(9.0, 8.0, 2.0, t), 9.0 * t)  # faster than its go speed: constant
+
+
+def test_expert_yields_to_the_ring_car_on_seed_20016():
+    """Known answer (tuning seed 20016): with highway-env's yield the expert came on at 7-8 m/s and hit the ring car
+    passing the entry at 12.7 m/s (at fault, t = 3.3 s). Now it stops before the ring and lets it pass."""
+    env = gym.make(ENV_ID, config=FAST)
+    obs, info = env.reset(seed=20016)
+    for _ in range(12):  # 6 s
+        obs, _, term, trunc, info = env.step(info["expert_plan"])
+        assert not env.unwrapped.world.ego.crashed, info.get("collision")
+        if term or trunc:
+            break
+    env.close()

@@ -38,7 +38,7 @@ def accel_in_force(ego) -> float | None:
 
 def _copy_road(world):
     """A copy of ``world.road`` to roll: the accelerated one where there is one (highway-env's ``Road`` and
-    ``RegulatedRoad``, :func:`~editwm_env.forecast.fast_road.accelerates`)."""
+    ``RegulatedRoad``, the roundabout's ``EntryYieldRoad``: :func:`~editwm_env.forecast.fast_road.accelerates`)."""
     if not accelerates(world.road):  # another Road subclass keeps its own loop: copy the whole world
         return copy.deepcopy(world).road
     road = copy_road(world)

@@ -17,10 +17,13 @@ __all__ = ["ExpertIntent", "ExpertVehicle", "make_expert"]
 
 @dataclass
 class ExpertIntent:
-    """What the expert remembers between decisions: its MOBIL target lane and lane-change timer."""
+    """What the expert remembers between decisions: its MOBIL target lane and lane-change timer, and whether it was
+    yielding (junction priorities) -- the last only on a road that carries the yield across decisions
+    (:class:`~editwm_env.scenarios.regulation.EntryYieldRoad`: the roundabout; elsewhere always False)."""
 
     target_lane_index: tuple | None = None
     timer: float | None = None
+    yielding: bool = False
 
 
 class ExpertVehicle(IDMVehicle):
@@ -60,7 +63,27 @@ def make_expert(ego, road, target_speed: float, enable_lane_change: bool, intent
 
     ``route``: the ego's route (lane indices in driving order) where the scenario gives it one: the expert starts
     on the route's lane nearest to the ego and follows the rest of the route (highway-env's ``route``), and keeps no
-    lane-change intent."""
+    lane-change intent. ``intent.yielding``: the expert starts yielding (:func:`_resume_yield`)."""
+    expert = _make_expert(ego, road, target_speed, enable_lane_change, intent, route)
+    if intent is not None and intent.yielding:
+        _resume_yield(expert)
+    return expert
+
+
+def _resume_yield(expert) -> None:
+    """Put ``expert`` in the yielding state the road's rule gives (desired speed 0 until the next rule check
+    releases it, then its own desired speed): what the expert of the previous decision was doing when this one began
+    (the rule checks twice a second and each decision's expert is new, so without it every plan's first 0.4 s
+    ignored a yield the road had imposed 0.1 s before, and the ego crept into the ring at its approach speed)."""
+    expert.yield_resume_speed = float(expert.target_speed)
+    expert.color = type(expert.road).YIELDING_COLOR
+    expert.target_speed = 0
+    expert.is_yielding = True
+    expert.yield_timer = 0
+
+
+def _make_expert(ego, road, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None,
+                 route=None) -> IDMVehicle:
     if route:
         from editwm_env.core.route import route_ahead, route_lane_index
 

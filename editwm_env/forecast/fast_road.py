@@ -23,6 +23,8 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
+from editwm_env.scenarios.regulation import EntryYieldRoad
+
 __all__ = ["copy_road", "accelerate", "accelerates", "release"]  # the rest: internals of the rollouts and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
@@ -436,13 +438,23 @@ class _ForecastRegulatedRoad(_ForecastRoad, RegulatedRoad):
         return False
 
 
-_ACCELERATED_ROADS = {Road: _ForecastRoad, RegulatedRoad: _ForecastRegulatedRoad}
+class _ForecastEntryYieldRoad(_ForecastRoad, EntryYieldRoad):
+    """The roundabout's :class:`~editwm_env.scenarios.regulation.EntryYieldRoad` (highway-env's junction rule with
+    a yield that holds until the way is clear) on the accelerated road: ``step`` as :class:`_ForecastRegulatedRoad`'s;
+    the rule enforcement is ``EntryYieldRoad``'s own (one implementation for the real road and its copies)."""
+
+    step = _ForecastRegulatedRoad.step
+
+
+_ACCELERATED_ROADS = {Road: _ForecastRoad, RegulatedRoad: _ForecastRegulatedRoad,
+                      EntryYieldRoad: _ForecastEntryYieldRoad}
 """highway-env road class -> its accelerated copy's class (:func:`copy_road`); any other road is not accelerated."""
 
 
 def copy_road(world) -> Road:
     """A copy of ``world.road`` to roll on :class:`_ForecastRoad` (:class:`_ForecastRegulatedRoad` for a
-    ``RegulatedRoad``): the road and its vehicles deep-copied, the read-only network shared through
+    ``RegulatedRoad``, :class:`_ForecastEntryYieldRoad` for the roundabout's ``EntryYieldRoad``): the road and its
+    vehicles deep-copied, the read-only network shared through
     :class:`_ForecastNetwork`. Call :func:`accelerate` once the copy's vehicles are final (the caller may swap the
     ego for another driver first).
 
@@ -471,7 +483,8 @@ def release(road) -> None:
 
 def accelerates(road) -> bool:
     """Whether :func:`copy_road` has an accelerated copy of ``road`` (highway-env's plain ``Road`` and
-    ``RegulatedRoad``; not their subclasses, whose rules it would not know)."""
+    ``RegulatedRoad``, and the roundabout's ``EntryYieldRoad``; not other subclasses, whose rules it would not
+    know)."""
     return type(road) in _ACCELERATED_ROADS
 
 

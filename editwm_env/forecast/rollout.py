@@ -67,7 +67,7 @@ def run_forecast(
             (:class:`_ForecastRoad`); with ``prune_margin=None`` the result is bit-for-bit that of highway-env's own
             loop on a deep copy of the whole env, which ``accelerated=False`` runs (for tests and benchmarks). A
             world whose road is neither highway-env's ``Road`` nor its ``RegulatedRoad`` (the junctions' priorities)
-            always gets that plain, unpruned loop.
+            nor the roundabout's ``EntryYieldRoad`` always gets that plain, unpruned loop.
 
     Raises:
         ValueError: ``prune_margin`` given with ``accelerated=False``.
@@ -109,7 +109,9 @@ def run_forecast(
         if crashed_at is None and expert.crashed:
             crashed_at = i
         if i == int(round(PLAN_DT / SIM_DT)):
-            next_intent = ExpertIntent(tuple(expert.target_lane_index), float(expert.timer))
+            next_intent = ExpertIntent(tuple(expert.target_lane_index), float(expert.timer),
+                                       yielding=bool(getattr(road, "CARRIES_YIELD", False)
+                                                     and getattr(expert, "is_yielding", False)))
     if crashed_at is not None:
         # highway-env pushes crashed vehicles apart; the expert's *plan* stops where it crashed instead
         states[crashed_at:, :3] = states[crashed_at - 1, :3]

@@ -14,8 +14,13 @@ meets the outer ring lane exactly (with the ring's heading kink of 66 degrees at
 One addition: highway-env's roundabout is a plain ``Road`` without priorities (its IDM drivers, and an expert, drive
 into the ring whoever circulates there); here it is highway-env's ``RegulatedRoad`` with the ring's lanes at priority
 :data:`RING_PRIORITY` and every other lane at the default 0, so that whoever enters yields (target speed 0) to a
-predicted conflict with circulating traffic -- the rule the intersection's junction uses (the forecast road
-accelerates it, bit for bit).
+predicted conflict with circulating traffic -- the rule the intersection's junction uses -- with one deviation
+from highway-env's rule (:class:`~editwm_env.scenarios.regulation.EntryYieldRoad`): the entering vehicle's conflict
+check predicts it going (accelerating from its speed to its desired speed) instead of at its current speed, so
+that a yielder stopped at the line stays yielding until the ring is clear for the entry it would make (with
+highway-env's rule it predicted itself standing, was released at the next check 0.5 s later and entered in front of
+the ring's traffic), and a released yielder resumes its own desired speed, not the lane's limit of 20 m/s. The
+forecast road accelerates it, bit for bit.
 
 Traffic is highway-env's ``RoundaboutGenericEnv._make_vehicles``: ``scene.vehicles`` (its ``vehicles_count``, 5)
 IDM / MOBIL drivers (:class:`~editwm_env.scenarios.world.TrafficVehicle`: highway-env's ``IDMVehicle`` with the
@@ -241,12 +246,13 @@ def spawn_traffic(world: SceneWorld, count: int, ego_s: float) -> None:
 
 def build_roundabout(world: SceneWorld) -> None:
     """highway-env's roundabout with its traffic; the ego on the south entry with a seeded exit."""
-    from highway_env.road.regulation import RegulatedRoad
+    from editwm_env.scenarios.regulation import EntryYieldRoad
 
     sc = world.scene
     net = make_network()
-    # highway-env's RegulatedRoad (the ring's priority over the entries), connected-lane neighbour search
-    world.road = RegulatedRoad(network=net, np_random=world.np_random, record_history=False,
+    # highway-env's RegulatedRoad (the ring's priority over the entries) with a yield that holds until the ring is
+    # clear (editwm_env.scenarios.regulation), connected-lane neighbour search
+    world.road = EntryYieldRoad(network=net, np_random=world.np_random, record_history=False,
                                neighbour_vehicles_connected_lanes=True)
     world.junction_lanes = ring_lanes(net)
     world.paved_areas = FLARES
