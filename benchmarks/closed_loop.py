@@ -294,7 +294,10 @@ def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int
         if address:
             ray.init(address=address, **kwargs)
         else:  # "local": a new Ray even where a `ray start` cluster runs on this machine (address=None would join it)
-            ray.init(address="local", num_cpus=workers, **kwargs)
+            # worker_niceness 0: Ray starts its workers at nice 15, where they get ~3 % of a core beside any other
+            # process (a loaded 2-core machine ran the Ray tests 14x slower than an idle one); here the workers are
+            # the run, sharing the cores with nothing of Ray's but its idle daemons
+            ray.init(address="local", num_cpus=workers, _system_config={"worker_niceness": 0}, **kwargs)
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES, retry_exceptions=False)(task)

@@ -6,6 +6,7 @@ Runs on a local Ray with 2 CPUs; skipped where Ray is not installed (``pip insta
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import pytest
@@ -59,15 +60,15 @@ def test_killed_worker_is_retried_never_dropped_or_duplicated(tmp_path):
     def dies_once(job, overrides, cameras):  # pickled by value: the first try of every episode kills its worker
         import os
 
-        from benchmarks import closed_loop as cl
-
         if job[1] == "random":
             os._exit(1)  # this one dies on every try
         marker = os.path.join(str(marker_dir), "-".join(map(str, job)))
         if not os.path.exists(marker):
             open(marker, "w").close()
             os._exit(1)
-        return cl._ray_task(job, overrides, cameras)
+        from benchmarks import closed_loop as cl  # after the deaths: a dying try imports nothing heavy
+
+        return {**cl._ray_task(job, overrides, cameras), "niceness": os.nice(0)}
 
     todo = [("highway", "keep_lane", 10_000), ("highway", "keep_lane", 10_001), ("highway", "random", 10_000)]
     rows = list(closed_loop.run_jobs_ray(todo, json.loads(TINY), True, 2, task=dies_once))
@@ -76,6 +77,9 @@ def test_killed_worker_is_retried_never_dropped_or_duplicated(tmp_path):
     assert lost[0]["failed"] and lost[0]["error"].startswith("ray:")  # retries exhausted: a failed row, not a gap
     rows = [r for r in rows if r["agent"] == "keep_lane"]
     assert not any(r["failed"] for r in rows)
+    # the local Ray's workers run at the driver's priority: at Ray's default nice 15 they starved beside any other
+    # process (the suite's other xdist worker made these tests 14x slower)
+    assert [r.pop("niceness") for r in rows] == [os.nice(0)] * 2
     todo = todo[:2]
     serial = {r["seed"]: r for r in closed_loop.run_jobs(todo, json.loads(TINY), True, 1)}
     def same(r):  # as written to episodes.jsonl (NaN == NaN there), minus the wall time
