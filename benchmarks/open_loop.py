@@ -23,6 +23,13 @@ selection has a higher true EPDMS than Normal-only's (better / tie (|difference|
 gives counts and each row's shares with 95 % percentile-bootstrap intervals (fixed seed), and the difference of the
 "better" share between the two rows.
 
+Hard split (NAVSIM's navhard in spirit): the scenes where the scene-only pick (``nofuture``) falls short of the
+oracle's EPDMS by at least ``--hard-margin`` (0.1): where the current scene is not enough and a forecast of the
+future has something to add. Table 2 is reported again on those scenes alone (``summary_hard``), and the
+NoFuture-to-oracle gap is printed per scenario (on all scenes, with each scenario's hard share). Which scenes are
+hard is fixed by the data and the NoFuture scorer, so the Normal-only and EditWM rows on it are compared on the same
+scenes.
+
 Failure accounting: a batch that raises, or yields a non-finite score / error / label, is counted and reported with
 its scenes (they are left out of every mean, never silently dropped); if the share of failed scenes exceeds
 ``--max-failure-rate`` (default 0) the command writes its outputs and then exits with status 1.
@@ -56,7 +63,8 @@ from editwm_env.io import write_json
 from editwm_env.metrics import COMPONENTS
 
 __all__ = ["Args", "AGENTS", "PLANNERS", "LABELS", "OUTCOMES", "open_dataset", "load_planners", "scene_subset",
-           "nearest_candidate", "evaluate_batch", "batch_rows", "summarise", "exploratory", "plot", "main"]
+           "nearest_candidate", "evaluate_batch", "batch_rows", "summarise", "hard_split", "exploratory", "plot",
+           "main"]
 
 PLANNERS = variants()  # agent name -> Planner variant, from the agent registry
 AGENTS = (*PLANNERS, "expert", "oracle")
@@ -88,6 +96,8 @@ class Args:
     """Run the world model under bfloat16 autocast (the planners' setting)."""
     out: str = "runs/open_loop"
     """Output directory (open_loop.json, scenes.json, open_loop.png)."""
+    hard_margin: float = 0.1
+    """Hard split: the scenes where NoFuture's pick falls short of the oracle's EPDMS by at least this much."""
     max_failure_rate: float = 0.0
     """Exit with status 1 when a larger share of scenes was in failed batches (raised, or non-finite)."""
     bootstrap: int = 10_000
@@ -234,6 +244,12 @@ def summarise(rows: list[dict]) -> dict:
                                 "editwm": float(np.mean([r["mse_editwm"] for r in rows]))}}
 
 
+def hard_split(rows: list[dict], margin: float = 0.1) -> list[dict]:
+    """The scenes where the scene-only planner (``nofuture``) picks a candidate whose EPDMS is at least ``margin``
+    below the oracle's (the best in the pool), in their order."""
+    return [r for r in rows if r["agents"]["oracle"]["EPDMS"] - r["agents"]["nofuture"]["EPDMS"] >= margin]
+
+
 def exploratory(rows: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
     """The 2 x 3 table: scenes where EditWM lowers the expert-trajectory MSE vs the rest, by EditWM's selection being
     better / tie / worse than Normal-only's (true EPDMS). Per row: counts, shares with 95 % percentile-bootstrap CIs
@@ -292,16 +308,33 @@ def plot(summary: dict, path: Path) -> Path:
     return path
 
 
-def print_tables(summary: dict, expl: dict, failures: dict) -> None:
-    print(f"\nOpen loop: {summary['scenes']} scenes, every agent selects from the same candidates "
-          "(filtered components; expert: own EPDMS, components of the nearest candidate)")
+def _print_table(agents: dict) -> None:
     head = f"{'agent':12s} {'EPDMS':>7s} " + " ".join(f"{c:>6s}" for c in COMPONENTS) + f" {'gap':>7s}"
     print(head)
     print("-" * len(head))
     for agent in AGENTS:
-        t = summary["agents"][agent]
+        t = agents[agent]
         print(f"{LABELS[agent]:12s} {t['EPDMS']:7.4f} " + " ".join(f"{t['components'][c]:6.3f}" for c in COMPONENTS)
               + f" {t['oracle_gap']:7.4f}")
+
+
+def print_tables(summary: dict, expl: dict, failures: dict, hard: dict | None = None, margin: float = 0.1) -> None:
+    print(f"\nOpen loop: {summary['scenes']} scenes, every agent selects from the same candidates "
+          "(filtered components; expert: own EPDMS, components of the nearest candidate; gap: oracle - agent)")
+    _print_table(summary["agents"])
+    if hard is not None:
+        if hard["scenes"]:
+            print(f"\nHard split: {hard['scenes']} of {summary['scenes']} scenes, NoFuture >= {margin:g} below the "
+                  "oracle")
+            _print_table(hard["agents"])
+        else:
+            print(f"\nHard split: no scene with NoFuture >= {margin:g} below the oracle")
+        print("\nNoFuture-to-oracle gap per scenario (all scenes; hard: share of the scenario's scenes)")
+        print(f"{'scenario':14s} {'scenes':>6s} {'NoFuture':>8s} {'oracle':>7s} {'gap':>7s} {'hard':>6s}")
+        for name, t in summary["by_scenario"].items():
+            n, n_hard = t["nofuture"]["scenes"], hard["by_scenario"].get(name, {}).get("nofuture", {}).get("scenes", 0)
+            print(f"{name:14s} {n:6d} {t['nofuture']['EPDMS']:8.4f} {t['oracle']['EPDMS']:7.4f} "
+                  f"{t['nofuture']['oracle_gap']:7.4f} {100 * n_hard / n:5.1f}%")
     mse = summary["world_model_mse"]
     print(f"\nworld-model MSE under the expert trajectory: Normal {mse['normal']:.5f}, EditWM {mse['editwm']:.5f}; "
           f"EditWM lower in {100 * expl['editwm_lowers_mse_share']:.1f} % of scenes")
@@ -330,6 +363,8 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.batch_size < 1:
         raise SystemExit("--batch-size must be >= 1")
+    if not (math.isfinite(args.hard_margin) and args.hard_margin > 0.0):
+        raise SystemExit(f"--hard-margin must be a finite EPDMS difference > 0, got {args.hard_margin}")
     if not 0.0 <= args.max_failure_rate <= 1.0:
         raise SystemExit(f"--max-failure-rate must be in [0, 1], got {args.max_failure_rate}")
     if args.threads > 0:
@@ -365,6 +400,8 @@ def main(argv=None) -> dict:
                 "max_failure_rate": args.max_failure_rate, "errors": errors}
 
     summary = summarise(rows)
+    hard = hard_split(rows, args.hard_margin)
+    summary_hard = summarise(hard)
     expl = exploratory(rows, args.bootstrap, args.seed)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -375,11 +412,14 @@ def main(argv=None) -> dict:
                                "episode_seeds": sorted({r["seed"] for r in rows})})
     report = {**record, "split": args.split, "agents": list(AGENTS), "labels": LABELS, "alpha": float(wm.alpha),
               "expert_components": "nearest candidate to expert_future (mean x-y pose distance); EPDMS: expert_epdms",
-              "failures": failures, "summary": summary, "exploratory": expl}
+              "failures": failures, "summary": summary,
+              "hard_split": {"margin": args.hard_margin, "rule": "oracle EPDMS - nofuture EPDMS >= margin",
+                             "indices": [r["index"] for r in hard]},
+              "summary_hard": summary_hard, "exploratory": expl}
     write_json(out_dir / "scenes.json", rows, indent=1)
     if rows:
         plot(summary, out_dir / "open_loop.png")
-        print_tables(summary, expl, failures)
+        print_tables(summary, expl, failures, summary_hard, args.hard_margin)
     write_json(out_dir / "open_loop.json", report, indent=1)
     print(f"\nwrote {out_dir / 'open_loop.json'}, {out_dir / 'scenes.json'}"
           + (f", {out_dir / 'open_loop.png'}" if rows else ""))

@@ -212,3 +212,29 @@ def test_max_scenes_bf16_and_help(monkeypatch, tmp_path, root):
         open_loop.main(["--checkpoints", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")])
     out = subprocess.run([sys.executable, "-m", "benchmarks.open_loop", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--max-failure-rate" in out.stdout and "--max-scenes" in out.stdout
+
+
+def test_hard_split_is_where_nofuture_falls_short_of_the_oracle(monkeypatch, tmp_path, root, capsys):
+    ds = Scenes(root, 20)
+    report = run(monkeypatch, ds, root, tmp_path / "out", "--hard-margin", "0.2")
+    rows = json.loads((tmp_path / "out" / "scenes.json").read_text())
+    gaps = {r["index"]: float(ds[r["index"]]["epdms"].max() - ds[r["index"]]["epdms"][r["agents"]["nofuture"]["index"]])
+            for r in rows}
+    want = [i for i in sorted(gaps) if gaps[i] >= 0.2]
+    assert 0 < len(want) < 20, "the synthetic scenes should hold both easy and hard ones"
+    assert report["hard_split"]["indices"] == want and report["hard_split"]["margin"] == 0.2
+    hard = report["summary_hard"]
+    assert hard["scenes"] == len(want)
+    for agent in open_loop.AGENTS:  # Table 2 again, from the hard scenes' rows alone
+        assert hard["agents"][agent]["EPDMS"] == pytest.approx(
+            np.mean([r["agents"][agent]["EPDMS"] for r in rows if r["index"] in want]))
+    assert hard["agents"]["nofuture"]["oracle_gap"] >= 0.2
+    out = capsys.readouterr().out
+    assert f"Hard split: {len(want)} of 20 scenes" in out and "NoFuture-to-oracle gap per scenario" in out
+    for name, t in report["summary"]["by_scenario"].items():  # the per-scenario gap line
+        n_hard = sum(1 for r in rows if r["scenario"] == name and r["index"] in want)
+        assert f"{t['nofuture']['oracle_gap']:7.4f} {100 * n_hard / t['nofuture']['scenes']:5.1f}%" in out
+
+    with pytest.raises(SystemExit, match="--hard-margin must be"):
+        run(monkeypatch, ds, root, tmp_path / "bad", "--hard-margin", "0")
+    assert not (tmp_path / "bad").exists()  # refused before any work
