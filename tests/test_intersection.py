@@ -1,8 +1,9 @@
 """EditWM/Intersection-v0: highway-env's junction with a routed ego (editwm_env.scenarios.intersection).
 
-Gymnasium's checker, same seed same episode, the driving command of the route, candidates along the route (go ends
-on the exit lane, yield stops before the stop line), DDC inside the junction, the expert through the junction
-without an at-fault collision, and the accelerated forecast on highway-env's RegulatedRoad bit for bit.
+Same seed same episode (Gymnasium's checker runs on every id in tests/test_env.py), the driving command of the
+route, candidates along the route (go ends on the exit lane, yield stops before the stop line), DDC inside the
+junction, the expert through the junction without an at-fault collision, and the accelerated forecast on
+highway-env's RegulatedRoad bit for bit.
 Seeds 20000+ (tuning); the benchmark seeds 10000-10019 are never used here.
 """
 
@@ -12,7 +13,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import SMALL_CONFIG, merge_config
-from gymnasium.utils.env_checker import check_env
 from highway_env.vehicle.behavior import IDMVehicle
 
 import editwm_env  # noqa: F401  (registers the ids)
@@ -56,12 +56,6 @@ def profile(name: str) -> int:
     from editwm_env.config import CandidateConfig
 
     return junction_profile_names(CandidateConfig()).index(name)
-
-
-def test_check_env():
-    env = make()
-    check_env(env.unwrapped, skip_render_check=True)
-    env.close()
 
 
 def test_same_seed_same_episode():

@@ -1,8 +1,8 @@
 """EditWM/Roundabout-v0: highway-env's two-lane roundabout with a routed ego (editwm_env.scenarios.roundabout).
 
-Gymnasium's checker, same seed same episode, the network and traffic of highway-env (its IDM constants untouched),
-the driving command per exit, candidates along the route, the expert through the roundabout without an at-fault
-collision, and the accelerated forecast on the RegulatedRoad bit for bit.
+Same seed same episode (Gymnasium's checker runs on every id in tests/test_env.py), the network and traffic of
+highway-env (its IDM constants untouched), the driving command per exit, candidates along the route, the expert
+through the roundabout without an at-fault collision, and the accelerated forecast on the RegulatedRoad bit for bit.
 Seeds 20000+ (tuning); the benchmark seeds 10000-10019 are never used here.
 """
 
@@ -12,7 +12,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import SMALL_CONFIG, merge_config
-from gymnasium.utils.env_checker import check_env
 from highway_env.vehicle.behavior import IDMVehicle
 
 import editwm_env  # noqa: F401  (registers the ids)
@@ -35,12 +34,6 @@ THROUGH = {20002: "exr", 20007: "nxr", 20006: "wxr"}
 
 def make(config=None, base=SMALL_CONFIG):
     return gym.make(ENV_ID, config=merge_config(base, config))
-
-
-def test_check_env():
-    env = make()
-    check_env(env.unwrapped, skip_render_check=True)
-    env.close()
 
 
 def test_same_seed_same_episode():

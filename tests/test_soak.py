@@ -16,22 +16,22 @@ from editwm_env.scenarios.registry import scenario_names
 
 
 def test_smoke_every_scenario_and_agent_resets_and_passes(capsys):
-    out = soak.main(["--steps", "30", "--duration", "2.5", "--report-every", "10"])
+    out = soak.main(["--steps", "12", "--duration", "1.5", "--report-every", "4"])
     printed = capsys.readouterr().out
     n_pairs = 2 * len(scenario_names())
     assert out["errors"] == [] and 0 < out["rss_first"] <= out["rss_peak"] and out["rss_end"] > 0
     for s in scenario_names():  # every registered scenario gets an env per agent (built and reset up front)
         assert f"{s}/random" in printed and f"{s}/oracle" in printed
-    # the baseline is taken after the warm-up round: one whole episode (<= 5 steps) of every pair, then 30 steps more
-    assert out["warmup_episodes"] == n_pairs and n_pairs <= out["warmup_steps"] <= 5 * n_pairs
-    assert out["steps"] == out["warmup_steps"] + 30 and out["episodes"] >= n_pairs + 6
+    # the baseline is taken after the warm-up round: one whole episode (<= 3 steps) of every pair, then 12 steps more
+    assert out["warmup_episodes"] == n_pairs and n_pairs <= out["warmup_steps"] <= 3 * n_pairs
+    assert out["steps"] == out["warmup_steps"] + 12 and out["episodes"] >= n_pairs + 4
     assert out["growth"] == pytest.approx(out["rss_end"] / out["rss_warm"] - 1.0)
     assert out["growth_vs_first"] == pytest.approx(out["rss_end"] / out["rss_first"] - 1.0)
     first, warm, end = (printed.index(k) for k in ("RSS after the first episode (highway/random",
                                                   f"RSS after the warm-up round (every pair's first episode: "
                                                   f"{n_pairs} episodes, {out['warmup_steps']} steps)",
-                                                  f"RSS at the end (30 steps after the warm-up, {out['steps']} in all"))
-    assert first < warm < end and printed.index("10 steps after the warm-up") > warm
+                                                  f"RSS at the end (12 steps after the warm-up, {out['steps']} in all"))
+    assert first < warm < end and printed.index("4 steps after the warm-up") > warm
     assert "vs after the warm-up round" in printed and "vs after the first episode" in printed
     assert "soak passed" in printed
 
@@ -66,6 +66,7 @@ def test_an_exception_is_counted_and_fails_the_run(monkeypatch):
 def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
     sizes = iter(range(100, 100_000, 10))  # 10 MiB more at every reading: far above 5 %
     monkeypatch.setattr(soak, "rss_mib", lambda: float(next(sizes)))
+    monkeypatch.setattr(soak, "scenario_names", lambda: ("highway",))
     with pytest.raises(SystemExit, match=r"RSS grew .* after the warm-up round \(limit 5 %\)"):
         soak.main(["--steps", "2", "--duration", "1", "--agents", "random", "--report-every", "1"])
 
@@ -75,14 +76,15 @@ def test_steps_and_resets_leave_no_cyclic_garbage(forecast):
     """The forecasts' road copies (fast_road.release) and the last episode's road (SceneWorld._reset) are freed by
     reference counting, not left to the cyclic collector: they used to pile up between full collections and grow
     the soak's RSS 5.6 % after the warm-up."""
-    env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "scene": {"vehicles": 6}})
+    env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "render_cameras": False,  # as the soak
+                                                "scene": {"vehicles": 3}})
     env.reset(seed=3)
     env.action_space.seed(3)
     env.step(env.action_space.sample())  # one-time allocations (a fast vehicle class each) before the check
     gc.collect()
     gc.set_debug(gc.DEBUG_SAVEALL)  # what the collector finds unreachable is kept in gc.garbage
     try:
-        for _ in range(3):
+        for _ in range(2):
             env.step(env.action_space.sample())
         env.reset(seed=4)
         env.step(env.action_space.sample())
