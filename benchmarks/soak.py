@@ -150,7 +150,9 @@ def run(args: Args) -> dict:
     growth = rss_end / rss_warm - 1.0
     out = {"steps": steps, "episodes": episodes, "warmup_steps": warmup_steps, "warmup_episodes": len(pairs),
            "errors": errors, "rss_first": rss_first, "rss_warm": rss_warm, "rss_end": rss_end,
-           "rss_peak": peak_rss_mib(), "growth": growth, "growth_vs_first": rss_end / rss_first - 1.0,
+           # ru_maxrss follows the kernel's high-water mark, which is brought up to date lazily: a reading of
+           # /proc/self/statm can be above it (879.39 against 879.22 MiB once), so the peak covers the readings too
+           "rss_peak": max(peak_rss_mib(), rss_first, rss_warm, rss_end), "growth": growth, "growth_vs_first": rss_end / rss_first - 1.0,
            "seconds": time.perf_counter() - t0}
     print(f"RSS at the end ({steps - warmup_steps} steps after the warm-up, {steps} in all, {episodes} episodes, "
           f"{out['seconds']:.0f} s): {rss_end:.1f} MiB ({100 * growth:+.1f} % vs after the warm-up round; limit "
