@@ -19,11 +19,11 @@ from highway_env.road.lane import CircularLane, SineLane, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
+from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-from editwm_env.scenarios.regulation import EntryYieldRoad
+from editwm_env.scenarios.regulation import CHECK_TIMES, EntryYieldRoad, can_yield, conflict
 
 __all__ = ["copy_road", "accelerate", "accelerates", "release"]  # the rest: internals of the rollouts and their tests
 
@@ -408,8 +408,7 @@ class _ForecastRegulatedRoad(_ForecastRoad, RegulatedRoad):
         n = len(vehicles)
         if n < 2:
             return
-        times = np.arange(0.25, 3, 0.25)  # is_conflict_possible's horizon=3, step=0.25
-        preds = [v.predict_trajectory_constant_speed(times) for v in vehicles]
+        preds = [v.predict_trajectory_constant_speed(CHECK_TIMES) for v in vehicles]
         pos = np.array([[np.asarray(p, dtype=np.float64) for p in positions] for positions, _ in preds])  # (n, T, 2)
         dist = np.sqrt(((pos[:, None] - pos[None, :]) ** 2).sum(-1))  # (n, n, T)
         length = np.array([v.LENGTH for v in vehicles], dtype=np.float64)
@@ -418,24 +417,13 @@ class _ForecastRegulatedRoad(_ForecastRoad, RegulatedRoad):
             for j in range(i + 1, n):
                 if maybe[i, j] and self._conflict(vehicles[i], vehicles[j], preds[i], preds[j]):
                     yielding_vehicle = self.respect_priorities(vehicles[i], vehicles[j])
-                    if (yielding_vehicle is not None and isinstance(yielding_vehicle, ControlledVehicle)
-                            and not isinstance(yielding_vehicle, MDPVehicle)):
+                    if yielding_vehicle is not None and can_yield(yielding_vehicle):
                         yielding_vehicle.color = self.YIELDING_COLOR
                         yielding_vehicle.target_speed = 0
                         yielding_vehicle.is_yielding = True
                         yielding_vehicle.yield_timer = 0
 
-    @staticmethod
-    def _conflict(v1, v2, pred_1, pred_2) -> bool:
-        """``RegulatedRoad.is_conflict_possible`` given both predictions (highway-env 1.12.1, line for line)."""
-        (positions_1, headings_1), (positions_2, headings_2) = pred_1, pred_2
-        for position_1, heading_1, position_2, heading_2 in zip(positions_1, headings_1, positions_2, headings_2):
-            if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
-                continue
-            if utils.rotated_rectangles_intersect((position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
-                                                  (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, heading_2)):
-                return True
-        return False
+    _conflict = staticmethod(conflict)  # RegulatedRoad.is_conflict_possible given both predictions
 
 
 class _ForecastEntryYieldRoad(_ForecastRoad, EntryYieldRoad):

@@ -44,7 +44,7 @@ from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
-__all__ = ["EntryYieldRoad", "go_speed", "go_distances", "CHECK_TIMES"]
+__all__ = ["EntryYieldRoad", "go_speed", "go_distances", "conflict", "can_yield", "CHECK_TIMES"]
 
 CHECK_TIMES = np.arange(0.25, 3, 0.25)  # [s] highway-env's is_conflict_possible(horizon=3, step=0.25)
 _SLACK = 1e-6  # [m] margin on the vectorised distance pre-check (its rounding error is ~1e-12 m)
@@ -94,7 +94,7 @@ def predict_going(v, times: np.ndarray):
         v.speed = saved
 
 
-def _conflict(v1, v2, pred_1, pred_2) -> bool:
+def conflict(v1, v2, pred_1, pred_2) -> bool:
     """``RegulatedRoad.is_conflict_possible`` given both predictions (highway-env 1.12.1, line for line)."""
     (positions_1, headings_1), (positions_2, headings_2) = pred_1, pred_2
     for position_1, heading_1, position_2, heading_2 in zip(positions_1, headings_1, positions_2, headings_2):
@@ -151,7 +151,7 @@ class EntryYieldRoad(RegulatedRoad):
                     continue
                 pred_i = going[i] if lower[i, j] else constant[i]
                 pred_j = going[j] if lower[j, i] else constant[j]
-                if _conflict(vehicles[i], vehicles[j], pred_i, pred_j):
+                if conflict(vehicles[i], vehicles[j], pred_i, pred_j):
                     yielding_vehicle = self.respect_priorities(vehicles[i], vehicles[j])
                     if yielding_vehicle is not None and can_yield(yielding_vehicle):
                         if not getattr(yielding_vehicle, "is_yielding", False):
