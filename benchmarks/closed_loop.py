@@ -61,6 +61,7 @@ from tqdm import tqdm
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
+from benchmarks import backends
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
@@ -163,104 +164,10 @@ def run_job(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | Non
     return row
 
 
-def _init_worker() -> None:
-    import signal
-
-    import torch
-
-    torch.set_num_threads(1)  # one core per worker
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle: it terminates us
-
-
-class _SigintFlag:
-    """Records SIGINT while a pool runs (then calls the handler that was in force, which raises KeyboardInterrupt),
-    so that the waiting loop stops even if that KeyboardInterrupt was raised, and lost, inside other code. Restores
-    the previous handler when closed; a no-op outside the main thread."""
-
-    def __init__(self):
-        import signal
-
-        self.raised = False
-        self._previous = None
-        try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread: signals are not ours to handle
-            pass
-
-    def _handle(self, signum, frame):
-        self.raised = True
-        if callable(self._previous):
-            self._previous(signum, frame)
-
-    def close(self) -> None:
-        import signal
-
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
-
-
-def _stop_pool(pool) -> None:
-    """Terminate a ProcessPoolExecutor's workers now (their running episodes are lost) and cancel what is queued."""
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        if proc.is_alive():
-            proc.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, agent_kwargs: dict | None = None):
-    """Yield finished rows, in completion order, from ``workers`` processes (or this one).
-
-    On KeyboardInterrupt (SIGINT) the episodes that finished but were not yielded yet are yielded first, then the
-    workers are terminated (within a second, not after their episodes) and the interrupt is re-raised."""
-    if workers <= 1:
-        for job in todo:
-            yield run_job(job, overrides, cameras, agent_kwargs)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
-    interrupted = False
-    sigint = _SigintFlag()  # a KeyboardInterrupt swallowed elsewhere (e.g. raised inside a __del__) still stops us
-    try:
-        futures = [pool.submit(run_job, job, overrides, cameras, agent_kwargs) for job in todo]
-        unseen = set(futures)
-        try:
-            while unseen:
-                finished_now, _ = wait(unseen, timeout=0.5, return_when=FIRST_COMPLETED)
-                for fut in finished_now:
-                    unseen.discard(fut)
-                    yield fut.result()
-                if sigint.raised:
-                    raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            interrupted = True
-            finished = [f for f in futures if f in unseen and f.done() and not f.cancelled() and not f.exception()]
-            _stop_pool(pool)
-            for fut in finished:
-                yield fut.result()
-            raise
-    except BaseException:  # an interrupt, or the consumer closing this generator: stop now
-        interrupted = True
-        raise
-    finally:
-        sigint.close()
-        if interrupted:
-            _stop_pool(pool)
-        else:
-            pool.shutdown(wait=True)
-
-
-RAY_MAX_RETRIES = 2  # a worker that dies mid-episode (killed, out of memory) has its episode run again
-
-
-def _import_ray():
-    try:
-        import ray
-    except ImportError as e:
-        raise SystemExit('--backend ray needs Ray: pip install -e ".[ray]"  (or pip install "ray>=2.9")') from e
-    return ray
+    """Yield finished rows, in completion order, from ``workers`` processes (or this one): benchmarks.backends'
+    process pool (SIGINT stops it within a second, keeping the rows that finished)."""
+    return backends.run_local(run_job, todo, workers, (overrides, cameras, agent_kwargs))
 
 
 def _ray_task(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | None = None) -> dict:
@@ -273,52 +180,22 @@ def _ray_task(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | N
 
 def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int, address: str | None = None,
                  task=_ray_task, agent_kwargs: dict | None = None):
-    """Yield finished rows, in completion order, from one Ray task per episode.
-
-    Without ``address`` a local Ray with ``workers`` CPUs is started (and shut down at the end); with ``address``
-    ('auto' or host:port) the command connects to a running cluster. If Ray is already initialised in this process
-    (e.g. by a test or a notebook) that instance is used and left running. An episode whose task fails for good
-    (its worker died more than ``RAY_MAX_RETRIES`` times) comes back as a failed row, never dropped.
-    ``agent_kwargs`` (learned agents' checkpoints / bf16) is passed to ``task`` as a 4th argument only when given,
-    so a ``task(job, overrides, cameras)`` keeps working for baselines.
-    """
-    ray = _import_ray()
-    if not todo:
-        return
-    started = False
-    if not ray.is_initialized():
-        repo = str(Path(__file__).resolve().parents[1])
-        path = os.pathsep.join(p for p in (repo, os.environ.get("PYTHONPATH", "")) if p)
-        runtime_env = {"env_vars": {"PYTHONPATH": path}}  # the workers import benchmarks/, agents/, editwm_env/
-        kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
-        if address:
-            ray.init(address=address, **kwargs)
-        else:  # "local": a new Ray even where a `ray start` cluster runs on this machine (address=None would join it)
-            # worker_niceness 0: Ray starts its workers at nice 15, where they get ~3 % of a core beside any other
-            # process (a loaded 2-core machine ran the Ray tests 14x slower than an idle one); here the workers are
-            # the run, sharing the cores with nothing of Ray's but its idle daemons
-            ray.init(address="local", num_cpus=workers, _system_config={"worker_niceness": 0}, **kwargs)
-        started = True
+    """Yield finished rows, in completion order, from one Ray task per episode (benchmarks.backends.run_ray: a
+    local Ray without ``address``, a running cluster with 'auto' or host:port). An episode whose task failed for
+    good comes back as a failed row, never dropped. ``agent_kwargs`` (learned agents' checkpoints / bf16) is passed
+    to ``task`` as a 4th argument only when given, so a ``task(job, overrides, cameras)`` keeps working."""
+    extra = (overrides, cameras, *((agent_kwargs,) if agent_kwargs else ()))
+    results = backends.run_ray(task, todo, workers, address, extra)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES, retry_exceptions=False)(task)
-        ov, cam = ray.put(overrides), cameras
-        extra = (agent_kwargs,) if agent_kwargs else ()
-        pending = {remote.remote(job, ov, cam, *extra): job for job in todo}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                job = pending.pop(ref)
-                try:
-                    row = ray.get(ref)
-                except Exception as e:  # the task's worker died on every try: counted as a failed episode
-                    scenario, name, seed = job
-                    first = (str(e).splitlines() or [""])[0][:300]
-                    row = {"failed": True, "error": f"ray: {type(e).__name__}: {first}", "wall_time": float("nan"),
-                           "scenario": scenario, "agent": name, "seed": seed}
-                yield row
+        for job, row in results:
+            if isinstance(row, BaseException):  # the worker died on every try: counted as a failed episode
+                scenario, name, seed = job
+                first = (str(row).splitlines() or [""])[0][:300]
+                row = {"failed": True, "error": f"ray: {type(row).__name__}: {first}", "wall_time": float("nan"),
+                       "scenario": scenario, "agent": name, "seed": seed}
+            yield row
     finally:
-        if started:
-            ray.shutdown()
+        results.close()  # shuts down the Ray it started, also when this generator is closed early
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -403,7 +280,7 @@ def main(argv=None) -> list[dict]:
     if args.address and args.backend != "ray":
         raise SystemExit("--address needs --backend ray")
     if args.backend == "ray":
-        _import_ray()  # a clear error before any work when Ray is missing
+        backends.import_ray()  # a clear error before any work when Ray is missing
     check_run_args(args.seed_start, args.max_failure_rate, args.out)
     overrides = parse_config(args.config)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))
