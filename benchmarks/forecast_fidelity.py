@@ -29,7 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
-from agents.cli import dataclass_parser, parse_list, run_cli
+from agents.cli import dataclass_parser, merge_nested, parse_config, parse_list, run_cli
 from editwm_env.forecast import Forecast
 from editwm_env.forecast.exact import ExactForecaster
 from editwm_env.forecast.reactive import ReactiveForecaster
@@ -59,6 +59,8 @@ class Args:
     """First episode seed (episode seeds are consecutive); also seeds the draws."""
     near: float = 50.0
     """[m] vehicles this close to the ego now are the ones whose 4 s position error is measured."""
+    config: str = "{}"
+    """JSON overrides of the env config, e.g. '{"scene": {"vehicles": 5}}' (the default: each scenario's own scene)."""
     json: str = ""
     """Write the per-pair records and the summary to this JSON file (empty: do not)."""
     progress: bool = True
@@ -75,6 +77,7 @@ def parse_args(argv=None) -> Args:
         p.error("--pairs, --plans-per-state and --states-per-episode must be >= 1")
     if args.plans_per_state > 96:
         p.error(f"--plans-per-state must be <= 96 (the candidates), got {args.plans_per_state}")
+    parse_config(args.config)  # a clear error before any work
     return args
 
 
@@ -131,7 +134,8 @@ def collect(args: Args) -> list[dict]:
     bar = tqdm(total=per_scenario * len(scenarios), desc="forecast fidelity", disable=not args.progress)
     for scenario in scenarios:
         got, seed = 0, args.seed
-        env = gym.make(ENV_ID_BY_NAME[scenario], config={"render_cameras": False, "action_mode": "trajectory"})
+        config = merge_nested(parse_config(args.config), {"render_cameras": False, "action_mode": "trajectory"})
+        env = gym.make(ENV_ID_BY_NAME[scenario], config=config)
         while got < per_scenario:
             _, info = env.reset(seed=seed)
             decisions = env.unwrapped.config.scene.decisions

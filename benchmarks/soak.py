@@ -37,7 +37,7 @@ import gymnasium as gym
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import make_agent
-from agents.cli import dataclass_cli, parse_list, run_cli
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, run_cli
 from editwm_env.scenarios.registry import get_scenario, scenario_names
 
 __all__ = ["Args", "rss_mib", "peak_rss_mib", "run", "main"]
@@ -59,6 +59,8 @@ class Args:
     """Seed of the first episode; episode k uses seed + k."""
     duration: float = 0.0
     """Episode length [s] (scene.duration); 0: the scene's default (30 s = 60 steps)."""
+    config: str = "{}"
+    """JSON overrides of every env's config, e.g. '{"scene": {"vehicles": 4}}' (--duration, where given, wins)."""
     max_growth: float = 0.05
     """Largest allowed relative growth of the RSS from after the warm-up round to the end (0.05 = 5 %)."""
     report_every: int = 1000
@@ -84,8 +86,9 @@ def peak_rss_mib() -> float:
 def _make_env(scenario: str, agent, args: Args) -> gym.Env:
     cfg = {"action_mode": agent.action_mode, "privileged_info": bool(agent.privileged),
            "render_cameras": args.cameras}
+    cfg = merge_nested(parse_config(args.config), cfg)
     if args.duration:
-        cfg["scene"] = {"duration": args.duration}
+        cfg = merge_nested(cfg, {"scene": {"duration": args.duration}})
     return gym.make(get_scenario(scenario).env_id, config=cfg)
 
 
@@ -98,6 +101,7 @@ def run(args: Args) -> dict:
     if args.steps < 1 or not names or not args.max_growth >= 0 or args.report_every < 0 or args.duration < 0:
         raise SystemExit("--steps must be >= 1, --agents non-empty, --max-growth, --report-every and --duration "
                          ">= 0")
+    parse_config(args.config)  # a clear error before any work
     pairs = [(s, name) for s in scenario_names() for name in names]
     agents = {name: make_agent(name) for name in names}
     envs = {(s, name): _make_env(s, agents[name], args) for s, name in pairs}

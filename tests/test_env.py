@@ -116,11 +116,14 @@ OBSERVATION_VARIANTS = {"cameras": {}, "no_cameras": {"render_cameras": False},
 
 
 ACTION_MODES = ("candidate", "trajectory", "trajectory_params")
-# every id (default and the RL setting), and on Highway every action mode x observation type (the full product,
-# 27 checks, costs minutes and adds nothing: the spaces do not depend on the scenario)
-CHECK_ENV_CASES = sorted({(i, None, a, o) for i in ENV_IDS for a, o in (("candidate", "cameras"),
-                                                                          ("trajectory_params", "kinematics"))}
-                         | {("EditWM/Highway-v0", None, a, o) for a in ACTION_MODES for o in OBSERVATION_VARIANTS},
+# The spaces do not depend on the scenario; what a scenario changes is what fills them. So: on Highway every action
+# mode (with cameras) and every observation type (with candidates), and rgb_array rendering; on every id the RL
+# setting (trajectory_params + kinematics: the vehicle table is the scenario's). Every id's default observation
+# (cameras, candidates) is checked against its space over a whole episode in test_observations_every_step. (The
+# full product, 27 checks per id, costs minutes and adds nothing; one check_env is 13 resets, ~7-15 s here.)
+CHECK_ENV_CASES = sorted({(i, None, "trajectory_params", "kinematics") for i in ENV_IDS}
+                         | {("EditWM/Highway-v0", None, a, "cameras") for a in ACTION_MODES}
+                         | {("EditWM/Highway-v0", None, "candidate", o) for o in OBSERVATION_VARIANTS},
                          key=str) + [("EditWM/Highway-v0", "rgb_array", "candidate", "cameras")]
 
 

@@ -124,10 +124,14 @@ THROUGH = {20001: "o3", 20002: "o2", 20007: "o1"}
 it waits behind traffic, or a wreck: highway-env's drivers do collide with each other at the junction)."""
 
 
-@pytest.mark.parametrize("seed", sorted(THROUGH))
-def test_candidates_follow_the_route(seed):
-    """Keep-mode go plans end on the route (the exit lane once they reach it); yield plans stop before the stop
-    line while the ego approaches it; every plan is one of 96."""
+@pytest.mark.parametrize("seed", sorted(THROUGH))  # right, straight, left
+def test_expert_drives_through_on_the_route(seed):
+    """The expert's 15 s episode to each destination (one episode checks both halves; each costs ~10 s):
+
+    * it gets through the junction without a collision (the episode reaches its time limit) and never drives
+      against traffic (DDC 1);
+    * on the way, keep-mode go plans end on the route (the exit lane once they reach it), yield plans stop before
+      the stop line while the ego approaches it, every plan is one of 96."""
     env = gym.make(ENV_ID, config={**FAST, "scene": {"duration": 15.0}})
     obs, info = env.reset(seed=seed)
     assert env.unwrapped.world.ego_route[-1][1] == THROUGH[seed]
@@ -136,7 +140,8 @@ def test_candidates_follow_the_route(seed):
     go = KEEP * 16 + profile("go+3.0")
     yield_1m = KEEP * 16 + profile("yield@1.0m")
     reached_exit = checked_yield = False
-    for _ in range(30):
+    ddc = []
+    while True:
         path, state = _route_frame(env)
         assert obs["candidates"].shape == (96, 8, 3)
         world = pose_ego_to_world(obs["candidates"].astype(np.float64), state[:2], state[2])
@@ -154,9 +159,15 @@ def test_candidates_follow_the_route(seed):
             assert s_yield.max() + 2.5 <= entry - 1.0 + 0.3, "a yield plan crosses the stop line"
             checked_yield = True
         obs, _, term, trunc, info = env.step(info["expert_plan"])
+        ddc.append(info["metrics"]["DDC"])
         if term or trunc:
             break
     assert reached_exit and checked_yield
+    assert info["termination"] == "time_limit", info["collision"]
+    u = env.unwrapped
+    s_end = float(u.roadmap.route_path.local_coordinates(u.world.ego.position)[0])
+    assert s_end > u.roadmap.route_path.junction_span[1], "the expert did not get through the junction"
+    assert min(ddc) == 1.0
     env.close()
 
 
@@ -175,25 +186,6 @@ def test_ddc_ignores_the_junction_connectors():
     oncoming = net.get_lane(("il0", "o0", 0))  # beside the ego's approach, the other way
     p = oncoming.position(20.0, 0.0)[None]
     assert routed.opposite_direction_cover(p, np.array([straight.heading_at(0.0)])).all()
-
-
-@pytest.mark.parametrize("seed", sorted(THROUGH))  # right, straight, left
-def test_expert_drives_through_without_at_fault_collision(seed):
-    env = gym.make(ENV_ID, config={**FAST, "scene": {"duration": 15.0}})
-    obs, info = env.reset(seed=seed)
-    u = env.unwrapped
-    path = u.roadmap.route_path
-    ddc = []
-    while True:
-        obs, _, term, trunc, info = env.step(info["expert_plan"])
-        ddc.append(info["metrics"]["DDC"])
-        if term or trunc:
-            break
-    assert info["termination"] == "time_limit", info["collision"]
-    s_end = float(path.local_coordinates(u.world.ego.position)[0])
-    assert s_end > path.junction_span[1], "the expert did not get through the junction"
-    assert min(ddc) == 1.0
-    env.close()
 
 
 def test_reactive_forecast_is_refused_at_make_and_by_the_forecaster():

@@ -12,6 +12,8 @@ copy rolled per plan, the ground truth), on hand-built highway-env scenes with k
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from highway_env.road.road import Road, RoadNetwork
@@ -166,8 +168,9 @@ def test_fidelity_benchmark_smoke(tmp_path):
     from benchmarks import forecast_fidelity
 
     out = tmp_path / "fidelity.json"
+    tiny = json.dumps({"scene": {"vehicles": 6, "duration": 3.0, "warmup": 1.5}})  # decisions 0-5: a short drive
     s = forecast_fidelity.main(["--pairs", "4", "--plans-per-state", "2", "--states-per-episode", "1",
-                                "--scenarios", "highway,merge", "--no-progress", "--json", str(out)])
+                                "--scenarios", "highway,merge", "--config", tiny, "--no-progress", "--json", str(out)])
     assert s["pairs"] == 4 and out.exists()
     for key in ("all/reactive", "all/expert"):
         assert 0.0 <= s[key]["nc_agreement"] <= 1.0 and 0.0 <= s[key]["ttc_agreement"] <= 1.0

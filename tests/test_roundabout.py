@@ -126,18 +126,25 @@ def _profile(name: str) -> int:
     return junction_profile_names(CandidateConfig()).index(name)
 
 
-@pytest.mark.parametrize("seed", sorted(THROUGH))
-def test_candidates_follow_the_route(seed):
-    """Keep-mode go plans end on the route; yield plans stop before the ring while the ego approaches it."""
+@pytest.mark.parametrize("seed", sorted(THROUGH))  # right, straight, left
+def test_expert_drives_through_on_the_route(seed):
+    """The expert's 15 s episode to each exit (one episode checks both halves; each costs ~7 s):
+
+    * it leaves the roundabout without a collision (the episode reaches its time limit), never off the drivable
+      area nor against traffic (DAC, DDC 1);
+    * on the way, keep-mode go plans end on the route, yield plans stop before the ring while the ego approaches
+      it, every plan is one of 96."""
     env = gym.make(ENV_ID, config=FAST)
     obs, info = env.reset(seed=seed)
     assert env.unwrapped.world.ego_route[-1][1] == THROUGH[seed]
     go = KEEP * 16 + _profile("go+3.0")
     yield_1m = KEEP * 16 + _profile("yield@1.0m")
     checked_yield = on_ring = False
-    for _ in range(30):
-        u = env.unwrapped
-        path, state = u.roadmap.route_path, ego_state_of(u.world.ego)
+    ddc, dac = [], []
+    u = env.unwrapped
+    path = u.roadmap.route_path
+    while True:
+        state = ego_state_of(u.world.ego)
         assert obs["candidates"].shape == (96, 8, 3)
         world = pose_ego_to_world(obs["candidates"].astype(np.float64), state[:2], state[2])
         s_end, r_end = path.local_coordinates(world[go, -1, :2])
@@ -151,25 +158,11 @@ def test_candidates_follow_the_route(seed):
             assert s_yield.max() + 2.5 <= entry - 1.0 + 0.3, "a yield plan enters the ring"
             checked_yield = True
         obs, _, term, trunc, info = env.step(info["expert_plan"])
-        if term or trunc:
-            break
-    assert checked_yield and on_ring
-    env.close()
-
-
-@pytest.mark.parametrize("seed", sorted(THROUGH))  # right, straight, left
-def test_expert_drives_through_without_at_fault_collision(seed):
-    env = gym.make(ENV_ID, config=FAST)
-    obs, info = env.reset(seed=seed)
-    u = env.unwrapped
-    path = u.roadmap.route_path
-    ddc, dac = [], []
-    while True:
-        obs, _, term, trunc, info = env.step(info["expert_plan"])
         ddc.append(info["metrics"]["DDC"])
         dac.append(info["metrics"]["DAC"])
         if term or trunc:
             break
+    assert checked_yield and on_ring
     assert info["termination"] == "time_limit", info["collision"]
     s_end = float(path.local_coordinates(u.world.ego.position)[0])
     assert s_end > path.junction_span[1], "the expert did not leave the roundabout"

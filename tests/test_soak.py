@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import json
 import subprocess
 import sys
 
@@ -16,7 +17,9 @@ from editwm_env.scenarios.registry import scenario_names
 
 
 def test_smoke_every_scenario_and_agent_resets_and_passes(capsys):
-    out = soak.main(["--steps", "12", "--duration", "1.5", "--report-every", "4"])
+    # 4-vehicle scenes with the shortest warm-up: what is soaked is every scenario and agent, not scene size
+    out = soak.main(["--steps", "12", "--duration", "1.5", "--report-every", "4",
+                     "--config", json.dumps({"scene": {"vehicles": 4, "warmup": 1.5}})])
     printed = capsys.readouterr().out
     n_pairs = 2 * len(scenario_names())
     assert out["errors"] == [] and 0 < out["rss_first"] <= out["rss_peak"] and out["rss_end"] > 0
@@ -57,7 +60,8 @@ def test_an_exception_is_counted_and_fails_the_run(monkeypatch):
     monkeypatch.setattr(soak, "make_agent", flaky)
     monkeypatch.setattr(soak, "scenario_names", lambda: ("highway", "merge"))
     with pytest.raises(SystemExit, match="soak FAILED: 1 error"):
-        soak.main(["--steps", "4", "--duration", "1", "--agents", "random", "--report-every", "0"])
+        soak.main(["--steps", "4", "--duration", "1", "--agents", "random", "--report-every", "0",
+                   "--config", json.dumps({"scene": {"vehicles": 4, "warmup": 1.5}})])
     # warm-up: highway/random 2 steps, merge/random raises at its first (the 3rd act: that episode is left), then
     # 4 steps more (a 2-step episode of each pair)
     assert len(calls) == 2 + 1 + 4
@@ -77,7 +81,7 @@ def test_steps_and_resets_leave_no_cyclic_garbage(forecast):
     reference counting, not left to the cyclic collector: they used to pile up between full collections and grow
     the soak's RSS 5.6 % after the warm-up."""
     env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "render_cameras": False,  # as the soak
-                                                "scene": {"vehicles": 3}})
+                                                "scene": {"vehicles": 3, "warmup": 1.5}})
     env.reset(seed=3)
     env.action_space.seed(3)
     env.step(env.action_space.sample())  # one-time allocations (a fast vehicle class each) before the check
@@ -104,5 +108,7 @@ def test_rss_readings_are_plausible():
 def test_bad_arguments_exit_before_any_work():
     with pytest.raises(SystemExit, match="--steps"):
         soak.main(["--steps", "0"])
+    with pytest.raises(SystemExit, match="--config must be a JSON object"):
+        soak.main(["--config", "[4]"])
     out = subprocess.run([sys.executable, "-m", "benchmarks.soak", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--max-growth" in out.stdout and "--cameras" in out.stdout

@@ -42,7 +42,7 @@ __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
 
 # per preset: the budgets used for the shipped checkpoints (default) and for the fast end-to-end run (debug)
 SETTINGS = {
-    "debug": {"encoder_steps": 200, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
+    "debug": {"encoder_steps": 60, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
               "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 0,
               "closed_loop_seeds": 1, "eval_max_scenes": 0},
     # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
