@@ -195,6 +195,29 @@ def test_ground_classes_follow_line_types(roadmap):
     np.testing.assert_array_equal(ground_classes(roadmap.lanes, pts, 0.15), expected)
 
 
+def test_paved_areas_are_painted_as_road_where_dac_counts_them_drivable(roadmap):
+    """A junction's box (RoadMap.areas) is asphalt in the cameras and the top-down view, as it is drivable for DAC;
+    lane markings inside it stay markings, and the ground beyond it stays grass."""
+    area = np.array([[120.0, 12.0, 130.0, 20.0]])  # beside the road's left edge (y = 10)
+    pts = np.array([[125.0, 15.0], [120.0, 12.0], [130.0, 20.0], [125.0, 21.0], [119.0, 15.0],
+                    [104.0, 10.0]])  # inside, both corners (borders included), beyond it twice, a solid line
+    expected = [ROAD, ROAD, ROAD, GRASS, GRASS, MARKING]
+    np.testing.assert_array_equal(ground_classes(roadmap.lanes, pts, 0.15, areas=area), expected)
+    assert ground_classes(roadmap.lanes, pts[:1], 0.15)[0] == GRASS  # without the area: grass
+    paved = RoadMap(roadmap.lanes, areas=area)
+    assert paved.drivable(pts[:3]).all() and not paved.drivable(pts[3:5]).any()  # the same rule as DAC's
+    cfg = CameraConfig()
+    look_at_area = np.array([110.0, 16.0, 0.0])  # the ego 10 m before the area, looking along it
+    front = CameraRig(cfg, paved).render(look_at_area, Boxes.empty())[FRONT]
+    plain = CameraRig(cfg, roadmap).render(look_at_area, Boxes.empty())[FRONT]
+    grass_now = near_colour(front, cfg.grass, tol=40).sum()
+    assert grass_now < near_colour(plain, cfg.grass, tol=40).sum()  # the area took grass pixels...
+    assert near_colour(front, cfg.asphalt, tol=40).sum() > near_colour(plain, cfg.asphalt, tol=40).sum()  # ...as road
+    top = render_topdown(paved, look_at_area, Boxes.empty())
+    top_plain = render_topdown(roadmap, look_at_area, Boxes.empty())
+    assert (top != top_plain).any()
+
+
 def test_lane_markings_are_visible_in_the_front_view(rig, empty):
     marking = near_colour(empty[FRONT], rig.config.marking, tol=10)
     rows, cols = np.nonzero(marking[40:])

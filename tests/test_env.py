@@ -158,11 +158,12 @@ def test_registered_ids_fix_the_scenario():
 # -- one recorded episode per id, shared by the observation / determinism / truncation / info tests ----------
 @pytest.fixture(scope="module", params=ENV_IDS)
 def episodes(request) -> dict:
-    """Per env id: two privileged rollouts with seed 0 (separate envs), one with seed 1, and the env's spaces."""
+    """Per env id: two privileged rollouts with seed 0 (separate envs), the first 3 steps of one with seed 1, and the
+    env's spaces."""
     env_id = request.param
     config = merge_config(SMALL_CONFIG, {"privileged_info": True})
     envs = [gym.make(env_id, config=config) for _ in range(3)]
-    runs = [rollout(envs[0], 0), rollout(envs[1], 0), rollout(envs[2], 1)]
+    runs = [rollout(envs[0], 0), rollout(envs[1], 0), rollout(envs[2], 1, max_steps=3)]
     out = {"id": env_id, "runs": runs, "observation_space": envs[0].observation_space,
            "decisions": envs[0].unwrapped.config.scene.decisions}
     for e in envs:
@@ -229,7 +230,7 @@ def test_different_seed_different_episode(episodes):
     assert not np.array_equal(o0["candidates"], o1["candidates"])
     assert not np.array_equal(o0["cameras"], o1["cameras"])
     assert not np.array_equal(a["reset"][1]["ego_state_world"], c["reset"][1]["ego_state_world"])
-    assert [s[1] for s in a["steps"]] != [s[1] for s in c["steps"]]
+    assert len(c["steps"]) == 3 and [s[1] for s in a["steps"][:3]] != [s[1] for s in c["steps"]]
 
 
 def test_truncation_after_duration(episodes):

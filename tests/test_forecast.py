@@ -331,8 +331,8 @@ def test_speed_benchmark_smoke(tmp_path, capsys):
 
     out = tmp_path / "speed.json"
     tiny = json.dumps({"scene": {"vehicles": 6, "duration": 5.0}, "camera": {"height": 16, "width": 32}})
-    result = speed.main(["--scenario", "two_way", "--steps", "2", "--config", tiny, "--score-repeats", "1",
-                         "--no-progress", "--json", str(out)])
+    result = speed.main(["--scenario", "two_way", "--steps", "2", "--rl-steps", "2", "--config", tiny,
+                         "--score-repeats", "1", "--no-progress", "--json", str(out)])
     text = capsys.readouterr().out
     for figure in ("raw highway-env", "env.step: forecast", "ratio env.step full / raw", "score_plans alone",
                    "bit for bit", "pruning error"):

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import numpy as np
 import pytest
 from highway_env.road.road import Road
 from highway_env.vehicle.objects import RoadObject
@@ -79,19 +80,29 @@ def test_rss_growth_beyond_the_limit_fails_the_run(monkeypatch):
 def test_steps_and_resets_leave_no_cyclic_garbage(forecast):
     """The forecasts' road copies (fast_road.release) and the last episode's road (SceneWorld._reset) are freed by
     reference counting, not left to the cyclic collector: they used to pile up between full collections and grow
-    the soak's RSS 5.6 % after the warm-up."""
+    the soak's RSS 5.6 % after the warm-up. With ``exact`` a "step" is the env's exact forecaster called on 3 plans
+    (an env step rolls 97, ~5 s here, through the same code)."""
     env = gym.make("EditWM/Highway-v0", config={"forecast": forecast, "render_cameras": False,  # as the soak
                                                 "scene": {"vehicles": 3, "warmup": 1.5}})
-    env.reset(seed=3)
+    u = env.unwrapped
     env.action_space.seed(3)
-    env.step(env.action_space.sample())  # one-time allocations (a fast vehicle class each) before the check
+
+    def step():
+        if forecast == "exact":
+            plans = np.repeat(u._expert.plan_world()[None], 3, axis=0)
+            u._forecaster.forecast(u.world, u._ego, plans, u._expert)
+        else:
+            env.step(env.action_space.sample())
+
+    env.reset(seed=3)
+    step()  # one-time allocations (a fast vehicle class each) before the check
     gc.collect()
     gc.set_debug(gc.DEBUG_SAVEALL)  # what the collector finds unreachable is kept in gc.garbage
     try:
         for _ in range(2):
-            env.step(env.action_space.sample())
+            step()
         env.reset(seed=4)
-        env.step(env.action_space.sample())
+        step()
         gc.collect()
         leaked = [o for o in gc.garbage if isinstance(o, (Road, RoadObject))]
     finally:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:  # highway-env is imported where lanes are read, so scoring gi
     from highway_env.road.lane import AbstractLane
     from highway_env.road.road import LaneIndex, RoadNetwork
 
-__all__ = ["LaneGeometry", "RoadMap", "LineType"]
+__all__ = ["LaneGeometry", "RoadMap", "LineType", "in_rectangles"]
 
 _STRAIGHT, _SINE, _CIRCULAR = 0, 1, 2
 
@@ -148,6 +148,16 @@ class LaneGeometry:
         return (np.abs(r) <= self.width / 2 + margin) & (s >= 0.0) & (s <= self.length)
 
 
+def in_rectangles(xy: np.ndarray, rects) -> np.ndarray:
+    """(..., 2) -> (...) bool: inside (borders included) one of the axis-aligned ``rects``, (n, 4) rows of
+    ``(x_min, y_min, x_max, y_max)`` [m]; all False for none."""
+    xy = np.asarray(xy, dtype=np.float64)
+    out = np.zeros(xy.shape[:-1], dtype=bool)
+    for x0, y0, x1, y1 in np.asarray(rects, dtype=np.float64).reshape(-1, 4):
+        out |= (xy[..., 0] >= x0) & (xy[..., 0] <= x1) & (xy[..., 1] >= y0) & (xy[..., 1] <= y1)
+    return out
+
+
 class RoadMap:
     """All lanes of a road network, with batched drivable-area, centreline and direction queries.
 
@@ -215,11 +225,7 @@ class RoadMap:
 
     def in_area(self, xy: np.ndarray) -> np.ndarray:
         """(..., 2) -> (...) bool: inside one of the paved ``areas`` (all False where there are none)."""
-        xy = np.asarray(xy, dtype=np.float64)
-        out = np.zeros(xy.shape[:-1], dtype=bool)
-        for x0, y0, x1, y1 in self.areas:
-            out |= (xy[..., 0] >= x0) & (xy[..., 0] <= x1) & (xy[..., 1] >= y0) & (xy[..., 1] <= y1)
-        return out
+        return in_rectangles(xy, self.areas)
 
     def centreline_distance(self, xy: np.ndarray) -> np.ndarray:
         """(..., 2) -> (...) distance [m] to the nearest lane centreline, counted only on lanes whose

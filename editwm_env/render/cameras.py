@@ -1,8 +1,9 @@
 """Four ego-mounted pinhole cameras rendered by a vectorised numpy ray caster.
 
-The scene is flat ground (``z = 0``) painted from a :class:`~editwm_env.core.roadmap.RoadMap` (grass, asphalt, lane
-markings by line type) plus the road users of a :class:`~editwm_env.core.scene.Boxes` snapshot as shaded 3-D boxes
-resting on the ground, under a sky gradient that fades into fog at ``max_distance``.
+The scene is flat ground (``z = 0``) painted from a :class:`~editwm_env.core.roadmap.RoadMap` (grass, asphalt on the
+lane strips and the paved areas beside them, lane markings by line type) plus the road users of a
+:class:`~editwm_env.core.scene.Boxes` snapshot as shaded 3-D boxes resting on the ground, under a sky gradient that
+fades into fog at ``max_distance``.
 
 Everything that does not depend on the ego pose is computed once in :class:`CameraRig`: the ray of every pixel,
 where rays pointing down meet the ground (the camera height is fixed, so the ground hit points are fixed *in the
@@ -22,7 +23,7 @@ import numpy as np
 from highway_env.road.lane import LineType
 
 from editwm_env.core.frames import ego_to_world, world_to_ego
-from editwm_env.core.roadmap import LaneGeometry, RoadMap
+from editwm_env.core.roadmap import LaneGeometry, RoadMap, in_rectangles
 from editwm_env.core.scene import Boxes
 from editwm_env.fields import ConfigError, check_fields, checked
 
@@ -111,8 +112,10 @@ def ground_classes(
     footprint: tuple[np.ndarray, np.ndarray] | None = None,
     min_px: float = 1.0,
     max_half_width: float = 0.5,
+    areas: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Paint world ground points: GRASS (0), ROAD (1, inside a lane strip) or MARKING (2, on a lane line).
+    """Paint world ground points: GRASS (0), ROAD (1, inside a lane strip or a paved area) or MARKING (2, on a lane
+    line).
 
     A lane's ``line_types[0]`` lies at ``r = -width/2`` and ``line_types[1]`` at ``r = +width/2``; STRIPED lines are
     dashed along the lane's ``s`` (``dash_on`` painted, ``dash_off`` gap), CONTINUOUS and CONTINUOUS_LINE are solid,
@@ -129,6 +132,8 @@ def ground_classes(
             image columns and rows at each point.
         min_px: with ``footprint``, lines are at least this many pixels wide.
         max_half_width: cap [m] of a widened line's half width (near the horizon a pixel covers metres).
+        areas: optional (n, 4) paved areas beside the lanes, ``(x_min, y_min, x_max, y_max)`` [m] (``RoadMap.areas``:
+            a junction's box), painted as road; DAC counts them drivable too.
 
     Returns:
         (...) uint8 ground class.
@@ -169,6 +174,8 @@ def ground_classes(
                 phase -= np.floor(phase * (1.0 / period)) * period  # = mod(phase, period), much faster than np.mod
                 paint &= phase < dash_on + 2.0 * slack
             mark |= paint
+    if areas is not None and len(areas):
+        road |= in_rectangles(xy, areas)
     return np.maximum(road.view(np.uint8), mark.view(np.uint8) * np.uint8(MARKING))
 
 
@@ -287,7 +294,7 @@ class CameraRig:
         du, _ = ego_to_world(self._ground_du, 0.0, zero, pose[2])  # rotation only: footprint vectors, world frame
         dv, _ = ego_to_world(self._ground_dv, 0.0, zero, pose[2])
         cls = ground_classes(lanes, xy, cfg.marking_width, cfg.dash_on, cfg.dash_off, (du, dv),
-                             cfg.marking_min_px, cfg.marking_max_width / 2)
+                             cfg.marking_min_px, cfg.marking_max_width / 2, areas=self.roadmap.areas)
         scale = self._ground_clear
         if cfg.texture > 0.0:
             cell = np.floor(xy * (1.0 / cfg.texture_cell)).astype(np.int64)

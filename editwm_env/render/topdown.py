@@ -177,7 +177,7 @@ def render_topdown(
     zero = np.zeros(2)
     du, _ = ego_to_world(np.array([mpp, 0.0]), 0.0, zero, pose[2])  # one column step, world frame
     dv, _ = ego_to_world(np.array([0.0, -mpp]), 0.0, zero, pose[2])  # one row step
-    cls = ground_classes(lanes, world, 0.15, footprint=(du, dv), min_px=1.0, max_half_width=0.5)
+    cls = ground_classes(lanes, world, 0.15, footprint=(du, dv), min_px=1.0, max_half_width=0.5, areas=roadmap.areas)
     img = _GROUND[cls].reshape(h, w, 3)
 
     # road users, then the ego
