@@ -21,10 +21,10 @@ def one_thread():
 
 
 def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
-    # 6 vehicles instead of the default 20 (collection and closed loop): every stage still runs on real data, in
-    # two thirds of the time
+    # two scenarios and 6 vehicles instead of the recipe's three and 20 (collection and closed loop): every stage
+    # still runs on real data of more than one scenario, chained as in the recipe, in half the time
     argv = ["--preset", "debug", "--data", str(tmp_path / "data"), "--root", str(tmp_path / "ckpt"),
-            "--runs", str(tmp_path / "runs"), "--closed-loop-seeds", "1",
+            "--runs", str(tmp_path / "runs"), "--closed-loop-seeds", "1", "--scenarios", "highway,two_way",
             "--collect-config", json.dumps({"scene": {"vehicles": 6}}),
             "--closed-loop-config", json.dumps({"scene": {"duration": 2.0, "vehicles": 6}})]
     timings = pipeline.main(argv)
