@@ -133,6 +133,15 @@ class EditWMEnv(gym.Env):
             self._forecaster = make_forecaster(self.config.forecast, self.config.tracker)
         except ValueError as e:
             raise ConfigError(f"config key 'forecast': {e}") from e
+        in_effect = base.scene  # the scenario's defaults, typed
+        unknown = [name for name in spec.fixed if not hasattr(in_effect, name)]
+        if unknown:  # the scenario's own mistake (registering does not import the config to check it)
+            raise ConfigError(f"scenario {spec.name!r}: its 'fixed' names unknown scene field(s) {unknown}")
+        for name in spec.fixed:
+            if getattr(sc, name) != getattr(in_effect, name):
+                raise ConfigError(f"config key 'scene.{name}': scenario {spec.name!r} ({spec.env_id}) does not read "
+                                  f"it (its road and traffic are highway-env's; see its module docstring), so it "
+                                  f"must stay at its default {getattr(in_effect, name)!r}; got {getattr(sc, name)!r}")
         if not spec.supports_forecast(self.config.forecast):
             raise ConfigError(f"config key 'forecast': {self.config.forecast!r} is not available on scenario "
                               f"{spec.name!r} ({spec.env_id}); it supports {', '.join(spec.forecasts)}")

@@ -106,11 +106,31 @@ def test_lookups_and_registrations_fail_clearly():
                              ({"env_id": "not an id!"}, "Gymnasium id"),
                              ({"label": -1}, "int >= 0"),
                              ({"builder": "build_straight"}, "builder must be a function"),
-                             ({"defaults": {"scenario": "merge"}}, "other than 'scenario'")):
+                             ({"defaults": {"scenario": "merge"}}, "other than 'scenario'"),
+                             ({"fixed": ("scenario",)}, "fixed must be a tuple of SceneConfig field names"),
+                             ({"fixed": "lanes"}, "fixed must be a tuple")):
         kwargs = {"name": "test_other", **ok, **changes}
         with pytest.raises(ValueError, match=message):
             register_scenario(kwargs.pop("name"), **kwargs)
     assert "test_other" not in scenario_names() and "EditWMTest/Other-v0" not in gym.registry
+
+
+@pytest.mark.parametrize("env_id", ["EditWM/Intersection-v0", "EditWM/Roundabout-v0"])
+def test_fields_a_scenario_does_not_read_are_refused_not_ignored(env_id):
+    """The junctions' road and traffic are highway-env's: a traffic speed, speed limit, lane count, traffic split or
+    ego start of the user's would be silently ignored, so gym.make refuses it (naming the field, the default and the
+    value); the default itself, given explicitly, is accepted, and other scenarios read these fields."""
+    spec = get_scenario(env_id)
+    assert set(spec.fixed) == {"lanes", "behind_fraction", "ego_start", "traffic_speed", "speed_limit"}
+    for field_name, value in (("traffic_speed", [20.0, 25.0]), ("speed_limit", 30.0), ("lanes", 2),
+                              ("behind_fraction", 0.5), ("ego_start", 100.0)):
+        with pytest.raises(ConfigError, match=rf"scene\.{field_name}': scenario '{spec.name}' .* does not read it.*"
+                                              rf"default .*; got"):
+            gym.make(env_id, config={"scene": {field_name: value}})
+    default = dict(spec.defaults)
+    gym.make(env_id, config={"scene": {"traffic_speed": list(default["traffic_speed"]),
+                                       "speed_limit": default["speed_limit"]}}).close()
+    gym.make("EditWM/Highway-v0", config={"scene": {"traffic_speed": [20.0, 25.0], "speed_limit": 30.0}}).close()
 
 
 def test_importing_the_package_registers_without_highway_env():

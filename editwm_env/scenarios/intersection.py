@@ -19,8 +19,9 @@ of a random approach with probability 0.6, as in highway-env's ``step``.
 Deviations from ``intersection-v0``, each for the EditWM env: the ego starts 25-40 m along its approach (highway-env:
 about 65 m) so that after the warm-up its first decisions come some seconds before the junction; its speed is
 ``scene.ego_speed``; the route's destination is drawn like highway-env's random destination (``o1`` left, ``o2``
-straight, ``o3`` right). The traffic ignores ``scene.traffic_speed`` (highway-env's 8 +- 1 m/s), the ego
-``scene.ego_start`` (:data:`EGO_START`); ``scene.vehicles`` is highway-env's ``initial_vehicle_count``.
+straight, ``o3`` right). ``scene.vehicles`` is highway-env's ``initial_vehicle_count``; the fields this road and its
+traffic do not read (``traffic_speed``: highway-env's 8 +- 1 m/s, ``speed_limit``, ``lanes``, ``behind_fraction``,
+``ego_start``: :data:`EGO_START`) are the scenario's ``fixed``: another value is refused at ``gym.make``.
 
 What the rest of the env does with the route (:attr:`SceneWorld.ego_route`): the candidates follow it with the
 junction profiles go / creep / yield / stop (:mod:`editwm_env.core.candidates`), EP is measured along it, DDC ignores
@@ -220,4 +221,6 @@ INTERSECTION = register_scenario(
     expert_lane_change=False,
     description="highway-env's 4-way junction, the ego turning left / going straight / turning right",
     # 'reactive' re-runs IDM / MOBIL on a plain Road: it models neither the routes nor the junction priorities
-    forecasts=("expert", "exact"))
+    forecasts=("expert", "exact"),
+    # highway-env's junction: one lane per arm, its 8 +- 1 m/s traffic, a 10 m/s limit; the ego's start is EGO_START
+    fixed=("lanes", "behind_fraction", "ego_start", "traffic_speed", "speed_limit"))

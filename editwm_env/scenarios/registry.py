@@ -79,6 +79,12 @@ class Scenario:
     with another mode raises ``ConfigError`` at ``gym.make`` (e.g. 'reactive' models neither routes nor junction
     priorities)."""
 
+    fixed: tuple[str, ...] = ()
+    """:class:`~editwm_env.config.SceneConfig` fields this scenario's road and traffic do not read (highway-env fixes
+    them, e.g. a junction's traffic speeds): an env made with a value other than the scenario's default raises
+    ``ConfigError`` at ``gym.make`` instead of silently ignoring it (as do unknown names: checked there, so that
+    registering never imports the config and its highway-env dependencies)."""
+
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or any(c in self.name for c in ", \t\n/"):
             raise ValueError(f"a scenario name must be a non-empty string without commas, spaces or '/' (command "
@@ -101,6 +107,10 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r}: forecasts must be a tuple of forecast mode names, got "
                              f"{self.forecasts!r}")
         object.__setattr__(self, "forecasts", tuple(self.forecasts))
+        if isinstance(self.fixed, str) or not all(isinstance(f, str) and f != "scenario" for f in self.fixed):
+            raise ValueError(f"scenario {self.name!r}: fixed must be a tuple of SceneConfig field names other than "
+                             f"'scenario'; got {self.fixed!r}")
+        object.__setattr__(self, "fixed", tuple(self.fixed))
 
     def supports_forecast(self, mode: str) -> bool:
         """Whether an env of this scenario may use forecast ``mode`` (:attr:`forecasts`)."""
@@ -116,14 +126,15 @@ _REGISTRY: dict[str, Scenario] = {}  # name -> scenario, in registration order
 
 def register_scenario(name: str, *, env_id: str, label: int, builder: Callable[[SceneWorld], None],
                       defaults: Mapping[str, Any] | None = None, expert_lane_change: bool = True,
-                      description: str = "", forecasts: tuple[str, ...] = ()) -> Scenario:
+                      description: str = "", forecasts: tuple[str, ...] = (), fixed: tuple[str, ...] = ()) -> Scenario:
     """Register a scenario and its Gymnasium id (entry point ``editwm_env.env:EditWMEnv``). Returns it.
 
     Raises:
         ValueError: a field is malformed (see :class:`Scenario`), or the name, env id or label is already taken
             (by a registered scenario, or the id by another Gymnasium environment).
     """
-    scenario = Scenario(name, env_id, label, builder, defaults or {}, expert_lane_change, description, forecasts)
+    scenario = Scenario(name, env_id, label, builder, defaults or {}, expert_lane_change, description, forecasts,
+                        fixed)
     for other in _REGISTRY.values():
         for attr in ("name", "env_id", "label"):
             if getattr(other, attr) == getattr(scenario, attr):

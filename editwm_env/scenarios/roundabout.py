@@ -37,7 +37,9 @@ measured from the end of the lane before the ring to the start of the lane after
 Deviations from highway-env, each for the EditWM env: the ego starts :data:`EGO_START` m along the south access
 road (highway-env: 2.5 m before its end) so that its first decisions come some seconds before the ring; its speed is
 ``scene.ego_speed``; its exit is drawn from :data:`DESTINATIONS` (highway-env's ego always takes ``nxs``). The
-traffic ignores ``scene.traffic_speed`` (highway-env's 14 +- 2 m/s) and the ego ``scene.ego_start``.
+fields this road and its traffic do not read (``traffic_speed``: highway-env's 14 +- 2 m/s, ``speed_limit``: its
+lanes' 20 m/s, ``lanes``, ``behind_fraction``, ``ego_start``: :data:`EGO_START`) are the scenario's ``fixed``: another
+value is refused at ``gym.make``.
 
 What the rest of the env does with the route is the intersection's (:mod:`editwm_env.scenarios.intersection`): the
 candidates follow it with the go / creep / yield / stop profiles, EP is measured along it, DDC ignores the ring lanes
@@ -273,4 +275,6 @@ ROUNDABOUT = register_scenario(
     expert_lane_change=False,
     description="highway-env's two-lane roundabout, the ego taking the first / second / third exit",
     # 'reactive' re-runs IDM / MOBIL without the traffic's routes round the ring
-    forecasts=("expert", "exact"))
+    forecasts=("expert", "exact"),
+    # highway-env's roundabout: its lanes, its 14 +- 2 m/s traffic, its lanes' 20 m/s limit; the ego's start is EGO_START
+    fixed=("lanes", "behind_fraction", "ego_start", "traffic_speed", "speed_limit"))
