@@ -63,3 +63,13 @@ def test_dry_run_prints_every_command(tmp_path, capsys):
                    "agents.train.scorer editwm", "benchmarks.open_loop", "benchmarks.closed_loop"):
         assert f"python -m {module}" in out
     assert "--stop-after 900" in out  # the shipped default encoder's time box is part of the recipe
+
+
+def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
+    from editwm_env.scenarios import scenario_names
+
+    pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run",
+                   "--scenarios", "all"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if "--scenarios" in line]
+    assert len(lines) == 2 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
+    assert len(scenario_names()) == 7

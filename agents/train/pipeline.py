@@ -6,6 +6,8 @@ hand), every stage resumes, and a stage that finished with the same command line
     python -m agents.train.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
     python -m agents.train.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
     python -m agents.train.pipeline --preset default --stages eval    # only the evaluations
+    python -m agents.train.pipeline --preset default --scenarios all --data data/all --root checkpoints/all \
+        --runs runs/all --workers 2                                   # all seven scenarios (not shipped)
 
 Stages, in order (``--stages`` takes a comma-separated subset or a group: data, encoder, world_model, scorer, eval):
 
@@ -58,7 +60,7 @@ SETTINGS = {
 }
 
 # the scenarios the shipped checkpoints were collected on and evaluated in (the registry has more: cut_in,
-# sudden_brake; pass --scenarios to include them)
+# sudden_brake, intersection, roundabout; --scenarios all trains and evaluates on every registered one)
 RECIPE_SCENARIOS = "highway,merge,two_way"
 
 GROUPS = {
@@ -95,7 +97,8 @@ class Args:
     closed_loop_seeds: int = 0
     """Closed-loop episodes per scenario and agent (0: the preset's setting)."""
     scenarios: str = RECIPE_SCENARIOS
-    """Comma-separated registered scenarios to collect and evaluate (the shipped recipe's three by default)."""
+    """Comma-separated registered scenarios to collect and evaluate (the shipped recipe's three by default), or
+    'all': every registered scenario (the event scenarios and the junctions too)."""
     collect_config: str = "{}"
     """JSON environment overrides for the collection (e.g. a shorter scene for smoke runs)."""
     closed_loop_config: str = "{}"
@@ -120,6 +123,15 @@ def _closed_loop_config(args: Args) -> str:
     return json.dumps(cfg, sort_keys=True)
 
 
+def _scenarios(args: Args) -> str:
+    """``--scenarios`` as the stages get it: 'all' becomes every registered scenario, comma-separated."""
+    if args.scenarios.strip() == "all":
+        from editwm_env.scenarios import scenario_names
+
+        return ",".join(scenario_names())
+    return args.scenarios
+
+
 def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     """stage -> (module, argv, output whose existence marks the stage done)."""
     if args.preset not in SETTINGS:
@@ -135,7 +147,7 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
            "--steps", str(s["encoder_steps"]), *threads]
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
-                                            "--scenarios", args.scenarios, "--config", args.collect_config],
+                                            "--scenarios", _scenarios(args), "--config", args.collect_config],
                     data / "manifest.json"),
         "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
         "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
@@ -152,7 +164,7 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
                       runs / "open_loop" / "open_loop.json"),
-        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", args.scenarios,
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", _scenarios(args),
                                                    "--num-seeds", str(seeds),
                                                    "--checkpoints", str(root), "--workers", str(args.workers),
                                                    "--config", closed_cfg, "--out", str(runs / "closed_loop")],
