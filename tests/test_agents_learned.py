@@ -24,7 +24,7 @@ from benchmarks import closed_loop
 torch.set_num_threads(1)
 
 NAMES = sorted(LEARNED)  # editwm, nofuture, normal_only
-SHORT = {"scene": {"vehicles": 6, "duration": 2.0}}  # 4 decisions, 32 x 64 cameras (SMALL_CONFIG)
+SHORT = {"scene": {"vehicles": 6, "duration": 2.0, "warmup": 1.5}}  # 4 decisions, 32 x 64 cameras (SMALL_CONFIG)
 
 
 def _randomise(*linears: torch.nn.Linear, std: float = 0.5) -> None:
@@ -220,7 +220,7 @@ def test_clear_errors(ckpt, tmp_path):
         make_agent("editwm", checkpoints=str(bad))
 
 
-TINY = {"scene": {"vehicles": 4, "duration": 1.0}, "camera": {"height": 32, "width": 64}}
+TINY = {"scene": {"vehicles": 4, "duration": 1.0, "warmup": 1.5}, "camera": {"height": 32, "width": 64}}
 
 
 def test_closed_loop_with_a_learned_agent(ckpt, tmp_path):

@@ -54,7 +54,7 @@ def bad_factory():
 class Plain:
     pass
 '''
-SHORT = json.dumps({"scene": {"duration": 2}})  # 4 decisions
+SHORT = json.dumps({"scene": {"duration": 2, "warmup": 1.5}})  # 4 decisions
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ import pytest
 from benchmarks import closed_loop
 from conftest import episode_rows as _rows
 
-TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}})
+TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
 
 
 def test_rows_independent_of_workers_and_resumable(tmp_path):

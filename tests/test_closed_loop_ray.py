@@ -16,7 +16,7 @@ ray = pytest.importorskip("ray")
 from benchmarks import closed_loop  # noqa: E402
 from conftest import episode_rows as _rows  # noqa: E402
 
-TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}})
+TINY = json.dumps({"scene": {"vehicles": 4, "duration": 2.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
 COMMON = ["--agents", "keep_lane,random", "--scenarios", "highway", "--num-seeds", "2", "--config", TINY]
 
 

@@ -23,7 +23,7 @@ from agents.data.collect import main as collect
 from agents.data.dataset import SceneDataset, ShardError, frames_dataset, read_manifest, verify_shards
 from editwm_env.core.frames import pose_world_to_ego
 
-TINY_CONFIG = {"scene": {"vehicles": 8, "duration": 6.0}}
+TINY_CONFIG = {"scene": {"vehicles": 8, "duration": 6.0, "warmup": 1.5}}
 TINY_ARGS = ["--preset", "debug", "--scenarios", "highway", "--fit-episodes", "2", "--val-episodes", "1",
              "--test-episodes", "1", "--config", json.dumps(TINY_CONFIG)]
 
@@ -128,7 +128,7 @@ def test_interrupted_collection_resumes_byte_identical(tiny_data, tmp_path):
 def test_rerun_with_another_config_or_simulator_is_refused(tiny_data, tmp_path, monkeypatch):
     out = tmp_path / "copy"
     shutil.copytree(tiny_data, out)
-    other = [*TINY_ARGS[:-1], json.dumps({"scene": {"vehicles": 9, "duration": 6.0}})]
+    other = [*TINY_ARGS[:-1], json.dumps({"scene": {"vehicles": 9, "duration": 6.0, "warmup": 1.5}})]
     with pytest.raises(SystemExit, match="different env config"):
         collect([*other, "--out", str(out)])
     monkeypatch.setattr("agents.data.collect.env_source_hash", lambda: "edited simulator")

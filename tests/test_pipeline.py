@@ -25,8 +25,8 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     # still runs on real data of more than one scenario, chained as in the recipe, in half the time
     argv = ["--preset", "debug", "--data", str(tmp_path / "data"), "--root", str(tmp_path / "ckpt"),
             "--runs", str(tmp_path / "runs"), "--closed-loop-seeds", "1", "--scenarios", "highway,two_way",
-            "--collect-config", json.dumps({"scene": {"vehicles": 6}}),
-            "--closed-loop-config", json.dumps({"scene": {"duration": 2.0, "vehicles": 6}})]
+            "--collect-config", json.dumps({"scene": {"vehicles": 6, "warmup": 1.5}}),
+            "--closed-loop-config", json.dumps({"scene": {"duration": 2.0, "vehicles": 6, "warmup": 1.5}})]
     timings = pipeline.main(argv)
     assert list(timings) == pipeline.ORDER  # every stage ran, in order
 

@@ -232,7 +232,7 @@ def test_a_planner_with_non_finite_scores_fails_its_closed_loop_episode(root):
     from benchmarks import closed_loop
 
     _overflowing(root, "editwm")
-    overrides = {"scene": {"vehicles": 4, "duration": 1.0}, "camera": {"height": 32, "width": 64}}
+    overrides = {"scene": {"vehicles": 4, "duration": 1.0, "warmup": 1.5}, "camera": {"height": 32, "width": 64}}
     row = closed_loop.run_job(("highway", "editwm", 10_000), overrides, True,
                               {"checkpoints": str(root), "bf16": False})
     assert row["failed"] is True and "NonFiniteScoresError" in row["error"], row

@@ -16,7 +16,7 @@ import pytest
 from benchmarks import record
 from editwm_env.render.record import RecordError, record_episode, write_video
 
-TINY = json.dumps({"scene": {"vehicles": 4, "duration": 5.0}, "camera": {"height": 16, "width": 32}})
+TINY = json.dumps({"scene": {"vehicles": 4, "duration": 5.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
 
 
 def test_records_a_gif_with_one_frame_per_step(tmp_path):

@@ -16,7 +16,7 @@ import pytest
 
 from benchmarks import closed_loop, results
 
-TINY_CFG = {"scene": {"vehicles": 4, "duration": 2.0}, "camera": {"height": 16, "width": 32}}
+TINY_CFG = {"scene": {"vehicles": 4, "duration": 2.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}}
 TINY = json.dumps(TINY_CFG)
 COMMON = ["--agents", "keep_lane", "--scenarios", "highway", "--num-seeds", "1", "--config", TINY]
 REPO = Path(__file__).resolve().parents[1]
@@ -65,7 +65,7 @@ def test_resume_key_follows_resolved_config_code_and_weights(tmp_path, frozen_so
 
 def test_fresh_moves_every_old_row_aside(tmp_path, frozen_source, capsys):
     out = tmp_path / "f"
-    other = json.dumps({**TINY_CFG, "scene": {"vehicles": 5, "duration": 2.0}})
+    other = json.dumps({**TINY_CFG, "scene": {"vehicles": 5, "duration": 2.0, "warmup": 1.5}})
     closed_loop.main([*COMMON[:-1], other, "--out", str(out)])  # another configuration's rows in the same file
     closed_loop.main([*COMMON, "--out", str(out)])
     before = (out / "episodes.jsonl").read_text()
@@ -98,7 +98,7 @@ def test_sigint_with_two_workers_stops_early_and_keeps_finished_rows(tmp_path):
     (about a second) is a timing figure and is not asserted: the bounds below only guard against a hang, so the
     test holds on a loaded machine."""
     out = tmp_path / "s"
-    cfg = json.dumps({"scene": {"vehicles": 4, "duration": 8.0}, "camera": {"height": 16, "width": 32}})
+    cfg = json.dumps({"scene": {"vehicles": 4, "duration": 8.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
     cmd = [sys.executable, "-m", "benchmarks.closed_loop", "--agents", "keep_lane,random", "--scenarios", "highway",
            "--num-seeds", "40", "--workers", "2", "--config", cfg, "--out", str(out)]
     env = {**os.environ, "SDL_VIDEODRIVER": "offscreen", "OMP_NUM_THREADS": "1"}

@@ -19,7 +19,7 @@ from agents.adapters.sb3 import SB3Agent  # noqa: E402
 from benchmarks import rl  # noqa: E402
 from editwm_env.metrics import COMPONENTS  # noqa: E402
 
-TINY = json.dumps({"scene": {"duration": 2, "vehicles": 8}})  # 4 decisions per episode
+TINY = json.dumps({"scene": {"duration": 2, "vehicles": 8, "warmup": 1.5}})  # 4 decisions per episode
 
 
 def _train(tmp_path, name: str, *extra: str) -> tuple[dict, object]:

@@ -8,7 +8,7 @@ import pytest
 
 from benchmarks import scaling
 
-TINY = json.dumps({"scene": {"vehicles": 4}, "camera": {"height": 16, "width": 32}})
+TINY = json.dumps({"scene": {"vehicles": 4, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
 
 
 def test_scaling_smoke(tmp_path, capsys):

@@ -276,5 +276,5 @@ ROUNDABOUT = register_scenario(
     description="highway-env's two-lane roundabout, the ego taking the first / second / third exit",
     # 'reactive' re-runs IDM / MOBIL without the traffic's routes round the ring
     forecasts=("expert", "exact"),
-    # highway-env's roundabout: its lanes, its 14 +- 2 m/s traffic, its lanes' 20 m/s limit; the ego's start is EGO_START
+    # highway-env's roundabout: its lanes, its 14 +- 2 m/s traffic, its lanes' 20 m/s limit; the ego starts at EGO_START
     fixed=("lanes", "behind_fraction", "ego_start", "traffic_speed", "speed_limit"))
