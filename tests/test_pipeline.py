@@ -73,3 +73,5 @@ def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
     lines = [line for line in capsys.readouterr().out.splitlines() if "--scenarios" in line]
     assert len(lines) == 2 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
     assert len(scenario_names()) == 7
+    with pytest.raises(SystemExit, match="unknown scenario 'al' in --scenarios"):
+        pipeline.main(["--dry-run", "--scenarios", "al"])

@@ -6,8 +6,8 @@ hand), every stage resumes, and a stage that finished with the same command line
     python -m agents.train.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
     python -m agents.train.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
     python -m agents.train.pipeline --preset default --stages eval    # only the evaluations
-    python -m agents.train.pipeline --preset default --scenarios all --data data/all --root checkpoints/all \
-        --runs runs/all --workers 2                                   # all seven scenarios (not shipped)
+    # all seven registered scenarios (not shipped; its own data, checkpoint and runs folders)
+    python -m agents.train.pipeline --preset default --scenarios all --data data/all --root ckpt/all --runs runs/all
 
 Stages, in order (``--stages`` takes a comma-separated subset or a group: data, encoder, world_model, scorer, eval):
 
@@ -124,12 +124,13 @@ def _closed_loop_config(args: Args) -> str:
 
 
 def _scenarios(args: Args) -> str:
-    """``--scenarios`` as the stages get it: 'all' becomes every registered scenario, comma-separated."""
-    if args.scenarios.strip() == "all":
-        from editwm_env.scenarios import scenario_names
+    """``--scenarios`` as the stages get it: 'all' becomes every registered scenario, comma-separated; an unknown
+    name is a SystemExit before any stage runs."""
+    from editwm_env.scenarios import scenario_names
 
+    if args.scenarios.strip() == "all":
         return ",".join(scenario_names())
-    return args.scenarios
+    return ",".join(parse_list(args.scenarios, "--scenarios", choices=list(scenario_names()), item="scenario"))
 
 
 def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
