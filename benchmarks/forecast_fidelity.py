@@ -132,9 +132,9 @@ def collect(args: Args) -> list[dict]:
     rng = np.random.default_rng(args.seed)
     records: list[dict] = []
     bar = tqdm(total=per_scenario * len(scenarios), desc="forecast fidelity", disable=not args.progress)
+    config = merge_nested(parse_config(args.config), {"render_cameras": False, "action_mode": "trajectory"})
     for scenario in scenarios:
         got, seed = 0, args.seed
-        config = merge_nested(parse_config(args.config), {"render_cameras": False, "action_mode": "trajectory"})
         env = gym.make(ENV_ID_BY_NAME[scenario], config=config)
         while got < per_scenario:
             _, info = env.reset(seed=seed)

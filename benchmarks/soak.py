@@ -83,10 +83,10 @@ def peak_rss_mib() -> float:
     return peak / MIB if sys.platform == "darwin" else peak / 1024.0
 
 
-def _make_env(scenario: str, agent, args: Args) -> gym.Env:
+def _make_env(scenario: str, agent, args: Args, overrides: dict) -> gym.Env:
     cfg = {"action_mode": agent.action_mode, "privileged_info": bool(agent.privileged),
            "render_cameras": args.cameras}
-    cfg = merge_nested(parse_config(args.config), cfg)
+    cfg = merge_nested(overrides, cfg)
     if args.duration:
         cfg = merge_nested(cfg, {"scene": {"duration": args.duration}})
     return gym.make(get_scenario(scenario).env_id, config=cfg)
@@ -101,10 +101,10 @@ def run(args: Args) -> dict:
     if args.steps < 1 or not names or not args.max_growth >= 0 or args.report_every < 0 or args.duration < 0:
         raise SystemExit("--steps must be >= 1, --agents non-empty, --max-growth, --report-every and --duration "
                          ">= 0")
-    parse_config(args.config)  # a clear error before any work
+    overrides = parse_config(args.config)  # a clear error before any work
     pairs = [(s, name) for s in scenario_names() for name in names]
     agents = {name: make_agent(name) for name in names}
-    envs = {(s, name): _make_env(s, agents[name], args) for s, name in pairs}
+    envs = {(s, name): _make_env(s, agents[name], args, overrides) for s, name in pairs}
     for env in envs.values():  # every env built and reset once before the first step
         env.reset(seed=args.seed)
     print(f"soak: a warm-up round (one episode of each of {len(pairs)} (scenario, agent) pairs: "
@@ -136,7 +136,7 @@ def run(args: Args) -> dict:
             errors.append(f"{scenario}/{name} seed {seed}: {type(e).__name__}: {e}\n"
                           + "".join(traceback.format_exc(limit=-3)))
             env.close()
-            envs[(scenario, name)] = _make_env(scenario, agent, args)
+            envs[(scenario, name)] = _make_env(scenario, agent, args, overrides)
         episodes += 1
         if rss_first is None:
             gc.collect()

@@ -144,11 +144,12 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     threads = ["--threads", str(args.threads)] if args.threads else []
     seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
     closed_cfg = _closed_loop_config(args)
+    scenarios = _scenarios(args)
     enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
            "--steps", str(s["encoder_steps"]), *threads]
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
-                                            "--scenarios", _scenarios(args), "--config", args.collect_config],
+                                            "--scenarios", scenarios, "--config", args.collect_config],
                     data / "manifest.json"),
         "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
         "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
@@ -165,7 +166,7 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
                       runs / "open_loop" / "open_loop.json"),
-        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", _scenarios(args),
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", scenarios,
                                                    "--num-seeds", str(seeds),
                                                    "--checkpoints", str(root), "--workers", str(args.workers),
                                                    "--config", closed_cfg, "--out", str(runs / "closed_loop")],
