@@ -169,3 +169,46 @@ def test_dinov2_backbone_from_a_local_directory(data, tmp_path):
     (tmp_path / "bert" / "config.json").write_text(json.dumps({"model_type": "bert"}))
     with pytest.raises(ValueError, match="bert.*not a DINOv2"):
         DinoV2Encoder(tmp_path / "bert", DEBUG)
+
+
+def test_foreground_weights_mark_what_differs_from_the_background():
+    from agents.train.encoder import FOREGROUND_LEVELS, background, pixel_weights
+
+    bg = torch.full((1, 2, 3, 3), 100, dtype=torch.uint8)  # (V, H, W, 3) flat grey
+    images = bg.expand(2, 1, 2, 3, 3).clone()
+    images[0, 0, 0, 1, 2] = 100 + FOREGROUND_LEVELS + 1  # one channel beyond the threshold: foreground
+    images[1, 0, 1, 2, 0] = 100 - FOREGROUND_LEVELS  # exactly at it: background
+    w = pixel_weights(images, bg, 4.0)
+    assert w.shape == (2, 1, 2, 3)
+    assert w[0, 0, 0, 1] == 5.0 and w.sum() == 2 * 6 + 4.0
+    frames = [{"images": images[0] if i % 5 == 0 else bg} for i in range(11)]  # a vehicle in 3 of 11 frames
+    assert torch.equal(background(frames), bg)
+
+
+def test_weighted_loss_is_the_mse_under_unit_weights_and_favours_weighted_pixels():
+    torch.manual_seed(0)
+    model = SlotAutoencoder(SlotEncoder(encoder_config(DEBUG)))
+    images = torch.randint(0, 256, (2, 4, 32, 64, 3), dtype=torch.uint8)
+    plain, recon = model(images)
+    ones, _ = model(images, torch.ones(2, 4, 32, 64))
+    torch.testing.assert_close(ones, plain, rtol=1e-6, atol=0)
+    w = torch.ones(2, 4, 32, 64)
+    w[:, :, :8] = 11.0
+    weighted, _ = model(images, w)
+    from agents.editwm.encoder import to_pixels
+    err = (recon.flatten(0, 1) - to_pixels(images.flatten(0, 1))) ** 2  # (B V, 3, H, W)
+    expected = (err.mean() + 10.0 * err[:, :, :8].sum() / err.numel())
+    torch.testing.assert_close(weighted, expected, rtol=1e-5, atol=0)
+
+
+def test_foreground_weighted_training_learns_and_refuses_a_changed_weight(data, tmp_path):
+    out = tmp_path / "fg"
+    args = ["--data", str(data), "--out", str(out), "--steps", "12", *TRAIN]
+    assert train_encoder([*args, "--foreground-weight", "8", "--stop-after", "6"]) == {}
+    with pytest.raises(SystemExit, match="--foreground-weight 8.0"):
+        train_encoder([*args, "--foreground-weight", "2"])
+    train_encoder([*args, "--foreground-weight", "8"])
+    _, cfg = checkpoint.load(out / "encoder.safetensors")
+    assert cfg["args"]["foreground_weight"] == 8.0 and len(cfg["history"]) == 12
+    losses = [loss for _, loss in cfg["history"]]
+    assert sum(losses[-3:]) < sum(losses[:3]), losses

@@ -168,15 +168,23 @@ class SlotAutoencoder(nn.Module):
         self.encoder = encoder
         self.decoder = SlotDecoder(c["d"], max(1, c["layers"]), c["heads"], c["height"], c["width"], c["patch"])
 
-    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """uint8 (B, V, H, W, 3) -> (MSE on normalised pixels (scalar), reconstruction (B, V, 3, H, W))."""
+    def forward(self, images: torch.Tensor, weight: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 (B, V, H, W, 3) -> (MSE on normalised pixels (scalar), reconstruction (B, V, 3, H, W)).
+
+        ``weight`` (B, V, H, W): per-pixel weights of the squared error (the loss is then the mean of weight x
+        error over pixels and channels, so every image still adds its own share); None: the plain MSE."""
         self.encoder.check(images)
         B, V = images.shape[:2]
         slots = self.encoder.slots(images)  # (B, V, S, d)
         recon = self.decoder(slots.reshape(B * V, *slots.shape[2:]))  # (B V, 3, H, W)
         target = to_pixels(images.reshape(B * V, *images.shape[2:]))
         assert recon.shape == target.shape, (recon.shape, target.shape)
-        return F.mse_loss(recon, target), recon.reshape(B, V, *recon.shape[1:])
+        if weight is None:
+            loss = F.mse_loss(recon, target)
+        else:
+            w = weight.reshape(B * V, 1, *weight.shape[2:]).to(recon.dtype)
+            loss = (w * (recon.float() - target) ** 2).mean()
+        return loss, recon.reshape(B, V, *recon.shape[1:])
 
 
 class DinoV2Backbone(nn.Module):

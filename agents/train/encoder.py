@@ -111,6 +111,10 @@ class Args(TrainArgs):
     """Ignore an existing train_state.safetensors and start from scratch."""
     stop_after: int = 0
     """Stop this run after this many steps (0: no limit), e.g. for time-boxed runs; rerun to continue."""
+    foreground_weight: float = 0.0
+    """Extra weight of the pixels that differ from the background (each view's per-pixel median over fit frames,
+    by more than 24 of 255 levels in a channel: vehicles, mostly) in the reconstruction loss: weight 1 + this.
+    0: the plain MSE, where sky and road dominate and small vehicles barely count."""
 
 
 def encoder_hash(encoder: SlotEncoder) -> str:
@@ -120,6 +124,24 @@ def encoder_hash(encoder: SlotEncoder) -> str:
 
 def _batch(frames, idx) -> torch.Tensor:
     return torch.stack([frames[int(i)]["images"] for i in idx])  # (B, V, H, W, 3)
+
+
+FOREGROUND_LEVELS = 24  # [of 255] a pixel this far from the background in some channel is foreground
+BACKGROUND_FRAMES = 512  # fit frames (spread evenly) whose per-pixel median is the background
+
+
+def background(frames) -> torch.Tensor:
+    """Each view's per-pixel median over up to :data:`BACKGROUND_FRAMES` evenly spread frames: uint8 (V, H, W, 3).
+    The cameras ride with the ego, so sky, grass and the road under it sit at fixed pixels; what moves is traffic."""
+    idx = np.linspace(0, len(frames) - 1, min(len(frames), BACKGROUND_FRAMES)).astype(int)
+    return _batch(frames, idx).median(dim=0).values
+
+
+def pixel_weights(images: torch.Tensor, bg: torch.Tensor, foreground_weight: float) -> torch.Tensor:
+    """(B, V, H, W) float weights: 1 + ``foreground_weight`` where a pixel of uint8 ``images`` (B, V, H, W, 3)
+    differs from ``bg`` (V, H, W, 3) by more than :data:`FOREGROUND_LEVELS` in some channel, else 1."""
+    diff = (images.to(torch.int16) - bg.to(torch.int16)).abs().amax(dim=-1)
+    return 1.0 + float(foreground_weight) * (diff > FOREGROUND_LEVELS).float()
 
 
 def _lr(args: Args, step: int, total: int) -> float:
@@ -237,6 +259,10 @@ def train(args: Args, out: Path) -> bool:
         tensors, cfg = checkpoint.load(state_path)
         if cfg["encoder"]["kind"] != enc.config["kind"] or cfg["encoder"]["d"] != enc.config["d"]:
             raise SystemExit(f"{state_path} is a different encoder ({cfg['encoder']}); use --fresh or another --out")
+        was = float(cfg.get("args", {}).get("foreground_weight", 0.0))
+        if was != args.foreground_weight:
+            raise SystemExit(f"{state_path} was trained with --foreground-weight {was}, not "
+                             f"{args.foreground_weight}; rerun with that value, or use --fresh or another --out")
         model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
         opt.load_state_dict(checkpoint.unflatten_state(
             {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}, cfg["optim"]))
@@ -257,6 +283,7 @@ def train(args: Args, out: Path) -> bool:
         checkpoint.save(state_path, tensors, meta)
         checkpoint.save(out / "encoder.safetensors", model.state_dict(), {k: meta[k] for k in meta if k != "optim"})
 
+    bg = background(fit) if args.foreground_weight > 0 else None  # deterministic: a resumed run recomputes it
     bar = tqdm(range(start, steps), initial=start, total=steps, desc="encoder", unit="step", disable=not is_main())
     net.train()
     for step in bar:
@@ -269,8 +296,9 @@ def train(args: Args, out: Path) -> bool:
         else:  # this process's share; an empty one computes the first frame with weight 0 (DDP needs a backward)
             part = distributed.share(idx.tolist())
             images, n = _batch(fit, part or idx[:1].tolist()), len(part)
+        weight = pixel_weights(images, bg, args.foreground_weight).to(args.device) if bg is not None else None
         with autocast(args.device, args.bf16):
-            loss, _ = net(images.to(args.device))
+            loss, _ = net(images.to(args.device), weight)
         loss = loss.float()  # (already float32: mse_loss autocasts to it)
         scale = distributed.loss_scale(n, len(idx))  # world x n / B: 1.0 in one process
         opt.zero_grad(set_to_none=True)

@@ -1,0 +1,409 @@
+"""Linear probes: do the frozen encoder's tokens carry the traffic a planner needs?
+
+    python -m agents.train.probe --checkpoint checkpoints/default/encoder --episodes 6 --out runs/probe
+
+The expert drives ``--episodes`` episodes per scenario on held-out seeds (the collection's test split, 9000 ..; the
+encoder trains on the fit split). At every decision the newest camera frame is kept with **traffic facts** read
+from the simulator at that instant (ego frame, vehicles only, obstacles excluded):
+
+* per view (front / left / right / rear): whether a vehicle's centre lies within the view's horizontal field of view
+  and ``--range`` metres of the ego (``<view>_present``), the distance to the nearest such vehicle
+  (``<view>_distance``, centre to centre) and its closing speed (``<view>_closing``, > 0 when approaching);
+* front view, the ego's own lane (``|y| <`` half a lane width): the bumper gap to the nearest vehicle ahead within
+  ``--range`` (``ahead_gap``, the issue's goal quantity) and its closing speed (``ahead_closing``); rear view the same
+  behind (``behind_gap``, ``behind_closing``);
+* front view, **lane occupancy**: a vehicle ahead within 40 m in the left / ego / right lane band
+  (``occupied_left``, ``occupied_ego``, ``occupied_right``).
+
+A fact's probe reads the tokens of its own view (the 16 slot tokens of camera c are tokens 16c .. 16c+15, flattened)
+and is a ridge regression on standardised tokens, its penalty chosen by cross-validation over the probe-fit
+episodes; scores are on the other episodes (episodes alternate fit / eval per scenario, so they share no frame).
+Continuous facts report R^2 (on the frames where the fact exists, e.g. a vehicle ahead within range); yes/no facts
+the ROC AUC of the probe's output (0.5 = chance; unlike an accuracy it is not fooled by a rare class). The same probe on the view's pixels
+(area-averaged to a quarter of the resolution) is the reference: a token probe far below the pixel probe means the
+encoder threw the fact away.
+
+Writes ``probe.json`` (every number, the machine, the provenance) and ``probe.png`` (true vs predicted front gap,
+R^2 per fact for tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for ``ahead_gap`` from the
+front view's tokens. ``--cache`` keeps the collected frames and facts (``frames.npz``) so that probing another
+encoder on the same frames skips the driving.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agents.cli import dataclass_cli, parse_list, run_cli
+
+__all__ = ["Args", "FACTS", "GOAL", "traffic_facts", "ridge_probe", "collect_frames", "probe_all", "main"]
+
+VIEWS = ("front", "left", "right", "rear")
+SLOTS_PER_VIEW = 16
+LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH: the lane bands of the ego-lane facts
+OCCUPANCY_RANGE = 40.0  # [m] ahead, for the lane-occupancy facts
+FOV_HALF = np.radians(45.0)  # the cameras' default 90 deg horizontal field of view (CameraConfig.fov_deg)
+VIEW_AXES = np.radians([0.0, 90.0, -90.0, 180.0])  # ego-frame yaw of each view, as editwm_env.render.cameras
+GOAL = {"fact": "ahead_gap", "metric": "r2", "at_least": 0.8}
+
+# fact -> (view whose tokens it is probed from, kind: "value" (R^2) or "binary" (ROC AUC))
+FACTS: dict[str, tuple[str, str]] = {
+    "ahead_gap": ("front", "value"), "ahead_closing": ("front", "value"),
+    "occupied_left": ("front", "binary"), "occupied_ego": ("front", "binary"), "occupied_right": ("front", "binary"),
+    "behind_gap": ("rear", "value"), "behind_closing": ("rear", "value"),
+    **{f"{v}_{what}": (v, kind) for v in VIEWS
+       for what, kind in (("present", "binary"), ("distance", "value"), ("closing", "value"))},
+}
+
+
+@dataclass
+class Args:
+    """Linear probes from a frozen encoder's tokens to traffic facts (see agents/train/probe.py)."""
+
+    checkpoint: str = "checkpoints/default/encoder"
+    """Encoder checkpoint: encoder.safetensors or its directory (agents.train.encoder)."""
+    scenarios: str = "highway,merge,two_way"
+    """Comma-separated registered scenarios to drive ('all': every registered one)."""
+    episodes: int = 6
+    """Episodes per scenario (at least 2: they alternate probe-fit / eval)."""
+    seed_start: int = 9000
+    """First episode seed (default: the collection's held-out test split)."""
+    duration: float = 0.0
+    """Episode length [s] (0: the encoder preset's episode duration)."""
+    range: float = 60.0
+    """[m] a vehicle farther than this counts as absent for the distance, gap and presence facts."""
+    out: str = "runs/probe"
+    """Output directory (probe.json, probe.png; frames.npz with --cache)."""
+    cache: bool = False
+    """Save the driven frames and facts to <out>/frames.npz and reuse them on a rerun with the same settings."""
+    batch_size: int = 64
+    """Frames per encoder call."""
+    threads: int = 2
+    """torch threads for encoding."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+# -- facts -----------------------------------------------------------------------------------------------------------
+def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 60.0) -> dict[str, float]:
+    """The traffic facts of one instant (see the module docstring; NaN where a value fact does not exist).
+
+    Args:
+        ego: (4,) ego world state (x, y, heading, speed).
+        ego_length: the ego's length [m] (for bumper gaps).
+        boxes: the other road users (:class:`editwm_env.core.scene.Boxes`, world frame); only ``kind == 0``
+            (vehicles) count.
+        max_range: [m] beyond this a vehicle is absent.
+    """
+    from editwm_env.core.frames import world_to_ego
+
+    keep = np.asarray(boxes.kind) == 0
+    xy, rel_heading = world_to_ego(boxes.xy[keep], boxes.heading[keep], ego[:2], float(ego[2]))
+    length = boxes.length[keep]
+    # velocities in the ego frame (x forward, y left); the ego moves at (speed, 0)
+    vel = boxes.speed[keep, None] * np.stack([np.cos(rel_heading), np.sin(rel_heading)], -1)
+    rel_vel = vel - np.array([ego[3], 0.0])
+    dist = np.hypot(xy[:, 0], xy[:, 1])
+    closing = -(xy * rel_vel).sum(-1) / np.maximum(dist, 1e-9)  # > 0: approaching
+    nan = float("nan")
+    facts: dict[str, float] = {}
+    bearing = np.arctan2(xy[:, 1], xy[:, 0])
+    for view, axis in zip(VIEWS, VIEW_AXES):
+        off = np.abs((bearing - axis + np.pi) % (2 * np.pi) - np.pi)
+        seen = (off <= FOV_HALF) & (dist <= max_range)
+        facts[f"{view}_present"] = float(seen.any())
+        k = np.flatnonzero(seen)
+        j = k[np.argmin(dist[k])] if len(k) else None
+        facts[f"{view}_distance"] = float(dist[j]) if j is not None else nan
+        facts[f"{view}_closing"] = float(closing[j]) if j is not None else nan
+    half = LANE_WIDTH / 2
+    in_lane = np.abs(xy[:, 1]) < half
+    gap = np.abs(xy[:, 0]) - (length + ego_length) / 2  # bumper to bumper along the ego's heading
+    for name, side in (("ahead", 1.0), ("behind", -1.0)):
+        k = np.flatnonzero(in_lane & (side * xy[:, 0] > 0) & (gap <= max_range))
+        j = k[np.argmin(gap[k])] if len(k) else None
+        facts[f"{name}_gap"] = float(gap[j]) if j is not None else nan
+        # ahead: ego speed minus the leader's; behind: the follower's minus the ego's (> 0: the gap shrinks)
+        facts[f"{name}_closing"] = float(-side * rel_vel[j, 0]) if j is not None else nan
+    ahead = (xy[:, 0] > 0) & (gap <= OCCUPANCY_RANGE)
+    facts["occupied_ego"] = float((ahead & in_lane).any())
+    facts["occupied_left"] = float((ahead & (xy[:, 1] >= half) & (xy[:, 1] < 3 * half)).any())
+    facts["occupied_right"] = float((ahead & (xy[:, 1] <= -half) & (xy[:, 1] > -3 * half)).any())
+    return facts
+
+
+def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: dict, max_range: float,
+                   progress: bool = True) -> dict[str, np.ndarray]:
+    """Drive the expert and keep, per decision, the newest frame (V, H, W, 3), the facts, and the episode index.
+
+    Returns ``frames`` uint8 (F, V, H, W, 3), ``episode`` int64 (F,) (scenario-major, then seed), ``scenario`` (F,)
+    names, and one float64 (F,) array per fact in :data:`FACTS`.
+    """
+    import gymnasium as gym
+
+    import editwm_env  # noqa: F401  (registers the ids)
+    from agents.baselines import ExpertAgent
+    from editwm_env.core.scene import boxes_from_road, ego_state_of
+    from editwm_env.scenarios import get_scenario
+
+    frames, facts, episode, names = [], [], [], []
+    bar = tqdm(total=len(scenarios) * episodes, desc="probe: driving", disable=not progress)
+    for si, name in enumerate(scenarios):
+        env = gym.make(get_scenario(name).env_id, config=cfg)
+        agent = ExpertAgent()
+        try:
+            for e in range(episodes):
+                obs, info = env.reset(seed=seed_start + e)
+                agent.reset(seed_start + e)
+                while True:
+                    world = env.unwrapped.world
+                    ego = world.vehicle
+                    frames.append(obs["cameras"][-1])
+                    facts.append(traffic_facts(ego_state_of(ego), float(ego.LENGTH),
+                                               boxes_from_road(world.road, exclude=ego), max_range))
+                    episode.append(si * episodes + e)
+                    names.append(name)
+                    obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+                    if terminated or truncated:
+                        break
+                bar.update()
+        finally:
+            env.close()
+    bar.close()
+    out = {"frames": np.stack(frames), "episode": np.array(episode, np.int64), "scenario": np.array(names)}
+    out.update({f: np.array([x[f] for x in facts], np.float64) for f in FACTS})
+    return out
+
+
+# -- the probe -------------------------------------------------------------------------------------------------------
+ALPHAS = np.logspace(-2, 6, 17)  # ridge penalties tried, relative to the number of features (x n_features)
+
+
+def _ridge_path(X: np.ndarray, y: np.ndarray, Xt: np.ndarray, alphas: np.ndarray) -> np.ndarray:
+    """Predictions on ``Xt`` of ridge regressions fitted on (X, y) for every penalty: (len(alphas), len(Xt)).
+    X and Xt already standardised with X's statistics; the intercept is y's mean (X is centred)."""
+    U, s, Vt = np.linalg.svd(X, full_matrices=False)
+    uy = U.T @ (y - y.mean())
+    shrink = s[None, :] / (s[None, :] ** 2 + alphas[:, None])  # (A, r)
+    W = (shrink * uy[None, :]) @ Vt  # (A, D)
+    return y.mean() + W @ Xt.T
+
+
+def _standardise(X: np.ndarray, Xt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mu, sd = X.mean(0), X.std(0)
+    sd = np.where(sd > 1e-8, sd, 1.0)
+    return (X - mu) / sd, (Xt - mu) / sd
+
+
+def _score(kind: str, y: np.ndarray, pred: np.ndarray) -> float:
+    if kind == "binary":  # ROC AUC of the probe's output (Mann-Whitney U; 0.5 = chance, ties count half)
+        from scipy.stats import rankdata
+
+        pos = y >= 0.5
+        ranks = rankdata(pred)
+        n1, n0 = int(pos.sum()), int((~pos).sum())
+        return float((ranks[pos].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+    ss = ((y - y.mean()) ** 2).sum()
+    return float(1.0 - ((y - pred) ** 2).sum() / ss) if ss > 0 else float("nan")
+
+
+def ridge_probe(X: np.ndarray, y: np.ndarray, groups: np.ndarray, fit: np.ndarray, kind: str = "value",
+                folds: int = 3) -> dict:
+    """Fit a linear probe on the rows ``fit`` (bool mask) and score it on the rest.
+
+    The penalty is chosen by ``folds``-fold cross-validation over the fit rows' ``groups`` (episodes: a fold holds
+    whole episodes), by pooled squared error. Rows where ``y`` is NaN are left out. Returns ``score`` (R^2 for
+    ``kind="value"``, ROC AUC for ``"binary"``), ``alpha``, ``n_fit``, ``n_eval``, the eval rows'
+    ``y`` and ``pred``, and for binary facts ``base_rate`` (share of 1s among eval rows). ``score`` is NaN when
+    either side has too few rows (or, binary, one class only).
+    """
+    ok = np.isfinite(y)
+    tr, ev = ok & fit, ok & ~fit
+    out = {"n_fit": int(tr.sum()), "n_eval": int(ev.sum()), "score": float("nan"), "alpha": float("nan"),
+           "y": y[ev], "pred": np.full(int(ev.sum()), np.nan)}
+    if kind == "binary":
+        out["base_rate"] = float(y[ev].mean()) if ev.any() else float("nan")
+    two_classes = lambda m: kind != "binary" or 0 < y[m].sum() < m.sum()  # noqa: E731
+    if tr.sum() < 10 or ev.sum() < 5 or not two_classes(tr) or not two_classes(ev):
+        return out
+    Xf, yf, gf = X[tr].astype(np.float64), y[tr], groups[tr]
+    alphas = ALPHAS * X.shape[1]
+    uniq = np.unique(gf)
+    err = np.zeros(len(alphas))
+    if len(uniq) >= 2:
+        for k in range(min(folds, len(uniq))):
+            held = np.isin(gf, uniq[k::min(folds, len(uniq))])
+            if held.all() or not held.any():
+                continue
+            a, b = _standardise(Xf[~held], Xf[held])
+            err += ((_ridge_path(a, yf[~held], b, alphas) - yf[held][None]) ** 2).sum(1)
+    best = alphas[int(np.argmin(err))] if err.any() else alphas[len(alphas) // 2]
+    a, b = _standardise(Xf, X[ev].astype(np.float64))
+    pred = _ridge_path(a, yf, b, np.array([best]))[0]
+    out.update(score=_score(kind, y[ev], pred), alpha=float(best), pred=pred)
+    return out
+
+
+def pixel_features(frames: np.ndarray, factor: int = 4) -> np.ndarray:
+    """(F, V, H, W, 3) uint8 -> (F, V, H/f * W/f * 3) float32: each view area-averaged by ``factor``."""
+    F, V, H, W, C = frames.shape
+    h, w = H // factor, W // factor
+    x = frames[:, :, :h * factor, :w * factor].reshape(F, V, h, factor, w, factor, C).mean((3, 5))
+    return (x / 255.0).reshape(F, V, -1).astype(np.float32)
+
+
+def encode(encoder, frames: np.ndarray, batch_size: int, progress: bool = True) -> np.ndarray:
+    """Tokens (F, N, d) float32 of frames (F, V, H, W, 3) uint8, in batches."""
+    out = []
+    for i in tqdm(range(0, len(frames), batch_size), desc="probe: encoding", disable=not progress, leave=False):
+        out.append(encoder.encode(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch_size]))).numpy())
+    return np.concatenate(out)
+
+
+def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Every fact of :data:`FACTS` probed from its view's tokens and pixels. ``tokens`` (F, N, d) with
+    N = 16 x views; ``pixels`` (F, V, P). Episodes alternate probe-fit (even) / eval (odd)."""
+    groups = data["episode"]
+    fit = groups % 2 == 0
+    results = {}
+    for fact, (view, kind) in FACTS.items():
+        c = VIEWS.index(view)
+        X_tok = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)].reshape(len(tokens), -1)
+        row = {"view": view, "kind": kind}
+        for src, X in (("tokens", X_tok), ("pixels", pixels[:, c])):
+            r = ridge_probe(X, data[fact], groups, fit, kind)
+            row[src] = {k: v for k, v in r.items() if k not in ("y", "pred")}
+            if src == "tokens":
+                row["_y"], row["_pred"] = r["y"], r["pred"]
+        results[fact] = row
+    return results
+
+
+# -- report ----------------------------------------------------------------------------------------------------------
+def table(results: dict[str, dict]) -> str:
+    lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pixels':>7} {'chance':>7} {'n fit':>6} "
+             f"{'n eval':>6}", "-" * 72]
+    for fact, r in results.items():
+        metric = "R^2" if r["kind"] == "value" else "AUC"
+        chance = "0" if r["kind"] == "value" else "0.5"
+        lines.append(f"{fact:<16} {r['view']:<6} {metric:<8} {r['tokens']['score']:>7.3f} "
+                     f"{r['pixels']['score']:>7.3f} {chance:>7} {r['tokens']['n_fit']:>6} {r['tokens']['n_eval']:>6}")
+    g = results[GOAL["fact"]]["tokens"]["score"]
+    status = ("not measured (too few frames with a vehicle ahead: drive more --episodes)" if not np.isfinite(g)
+              else "PASS" if g >= GOAL["at_least"] else f"MISS (by {GOAL['at_least'] - g:.3f})")
+    lines.append("-" * 72)
+    lines.append(f"goal: R^2 of {GOAL['fact']} from the front tokens >= {GOAL['at_least']}: {g:.3f}  {status}")
+    return "\n".join(lines)
+
+
+def plot(results: dict[str, dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [1, 2]})
+    r = results[GOAL["fact"]]
+    a.scatter(r["_y"], r["_pred"], s=6, alpha=0.5)
+    hi = float(np.nanmax(np.r_[r["_y"], 1.0]))
+    a.plot([0, hi], [0, hi], "k--", lw=1)
+    a.set(xlabel="true gap to the vehicle ahead [m]", ylabel="probe from front tokens [m]",
+          title=f"{GOAL['fact']}: R^2 {r['tokens']['score']:.3f} (goal {GOAL['at_least']})")
+    names = list(results)
+    x = np.arange(len(names))
+    for off, src in ((-0.2, "tokens"), (0.2, "pixels")):
+        b.bar(x + off, [max(results[n][src]["score"], -0.2) if np.isfinite(results[n][src]["score"]) else 0
+                        for n in names], 0.4, label=src)
+    b.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
+    b.axhline(GOAL["at_least"], color="k", ls="--", lw=1)
+    b.set(ylabel="R^2 (values) / ROC AUC (yes/no)", ylim=(-0.2, 1.0), title=title)
+    b.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main(argv=None) -> dict:
+    args = dataclass_cli(Args, argv, description=__doc__)
+    from agents.editwm import checkpoint
+    from agents.editwm.encoder import FrozenEncoder
+    from agents.data.collect import env_config
+    from editwm_env.io import write_json
+    from editwm_env.provenance import provenance
+    from editwm_env.scenarios import scenario_names
+
+    names = scenario_names()
+    scenarios = names if args.scenarios.strip() == "all" else parse_list(args.scenarios, "--scenarios", choices=names,
+                                                                         item="scenario")
+    if args.episodes < 2:
+        raise ValueError(f"--episodes must be at least 2 (they alternate probe-fit / eval), got {args.episodes}")
+    if not (np.isfinite(args.range) and args.range > 0):
+        raise ValueError(f"--range must be a positive number of metres, got {args.range}")
+    if not (np.isfinite(args.duration) and args.duration >= 0):
+        raise ValueError(f"--duration must be >= 0 seconds (0: the preset's), got {args.duration}")
+    if args.batch_size < 1 or args.threads < 1:
+        raise ValueError("--batch-size and --threads must be at least 1")
+    path = Path(args.checkpoint)
+    if path.is_dir():
+        path = path / "encoder.safetensors"
+    config = checkpoint.load_config(path)  # CheckpointError naming the file if it is missing or not a checkpoint
+    if "encoder" not in config:
+        raise checkpoint.CheckpointError(f"{path} is not an encoder checkpoint (its config has no 'encoder')")
+    preset = str(config.get("preset", "default"))
+    enc_cfg = config["encoder"]
+    if (int(enc_cfg.get("views", 0)), int(enc_cfg.get("slots", 0))) != (len(VIEWS), SLOTS_PER_VIEW):
+        raise ValueError(f"{path}: the probe reads {len(VIEWS)} views x {SLOTS_PER_VIEW} slot tokens, the encoder "
+                         f"gives {enc_cfg.get('views')} views x {enc_cfg.get('slots')} slots")
+    overrides = {"camera": {"height": int(enc_cfg["height"]), "width": int(enc_cfg["width"])}}
+    if args.duration:
+        overrides["scene"] = {"duration": args.duration}
+    cfg = env_config(preset, overrides)
+    torch.set_num_threads(args.threads)
+    encoder = FrozenEncoder.load(path)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = out / "frames.npz"
+    key = {"scenarios": scenarios, "episodes": args.episodes, "seed_start": args.seed_start, "config": cfg,
+           "range": args.range}
+    t0 = time.perf_counter()
+    data = None
+    if args.cache and cache.exists():
+        with np.load(cache, allow_pickle=False) as z:
+            if str(z["key"]) == repr(key):
+                data = {k: z[k] for k in z.files if k != "key"}
+                print(f"reusing the frames and facts of {cache}")
+    if data is None:
+        data = collect_frames(scenarios, args.episodes, args.seed_start, cfg, args.range, args.progress)
+        if args.cache:
+            tmp = cache.with_name("frames.tmp.npz")
+            np.savez_compressed(tmp, key=np.array(repr(key)), **data)
+            tmp.replace(cache)
+    drive_s = time.perf_counter() - t0
+    tokens = encode(encoder, data["frames"], args.batch_size, args.progress)
+    results = probe_all(tokens, pixel_features(data["frames"]), data)
+    print(table(results))
+    title = f"linear probes: {path.parent.name}/{path.name}, {len(data['frames'])} frames"
+    plot(results, out / "probe.png", title)
+    report = {"checkpoint": str(path), "goal": GOAL, "frames": int(len(data["frames"])),
+              "episodes_per_scenario": args.episodes, "scenarios": scenarios, "drive_seconds": drive_s,
+              "facts": {f: {k: v for k, v in r.items() if not k.startswith("_")} for f, r in results.items()},
+              "args": dataclasses.asdict(args)}
+    report["provenance"] = provenance(config={"args": dataclasses.asdict(args), "env": cfg, "encoder": config},
+                                      seeds={"episodes": [args.seed_start, args.seed_start + args.episodes - 1]})
+    write_json(out / "probe.json", report, indent=2, default=str)
+    print(f"wrote {out / 'probe.json'} and {out / 'probe.png'}")
+    return report
+
+
+if __name__ == "__main__":
+    run_cli(main)
