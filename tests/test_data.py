@@ -195,3 +195,54 @@ def test_collect_help_explains(capsys):
     assert e.value.code == 0
     text = capsys.readouterr().out
     assert "--workers" in text and "resumes" in text and "seeds 5000" in text
+
+
+ROUND_ARGS = ["--preset", "debug", "--scenarios", "highway", "--fit-episodes", "2", "--config", json.dumps(TINY_CONFIG)]
+
+
+def _shard_arrays(path: Path) -> dict[str, np.ndarray]:
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))
+
+
+def test_on_policy_round_labels_agent_driven_states_without_the_human_filter(tmp_path):
+    from agents.data.collect import shard_meta
+
+    out = tmp_path / "round1"
+    m = collect([*ROUND_ARGS, "--driver", "constant_velocity", "--round", "1", "--expert-mix", "0.5",
+                 "--out", str(out)])
+    assert {sh["seed"] for sh in m["shards"]} == {1000, 1001} and set(m["splits"]) == {"fit"}
+    assert m["args"]["driver"] == "constant_velocity" and m["args"]["expert_mix"] == 0.5
+    mixed = 0
+    for sh in m["shards"]:
+        assert shard_meta(out / sh["path"])["driver"] == "constant_velocity"
+        a = _shard_arrays(out / sh["path"])
+        state, acted = a["expert_state"], a["expert_acted"]
+        assert state[0] == 1  # nothing has executed yet at decision 0: the state is the expert's own
+        first = int(np.argmin(acted)) if (acted == 0).any() else len(acted)
+        # the state stays the expert's exactly until the first decision the driver took
+        np.testing.assert_array_equal(state, (np.arange(len(state)) <= first).astype(np.int64))
+        # closed-loop rule: once the driver has acted, the labels are the raw scores (no human filter)
+        np.testing.assert_array_equal(a["labels"][state == 0], a["labels_raw"][state == 0])
+        mixed += int(acted.sum()) * int((acted == 0).sum())
+    assert mixed > 0, "with --expert-mix 0.5 both the expert and the driver drove some decisions"
+    again = tmp_path / "again"
+    collect([*ROUND_ARGS, "--driver", "constant_velocity", "--round", "1", "--expert-mix", "0.5", "--out", str(again)])
+    assert _files(again) == _files(out)  # seeded draws: the same data on a rerun
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--driver", "constant_velocity"], "--round R"),
+    (["--round", "1"], "give a --driver other than the expert"),
+    (["--driver", "constant_velocity", "--round", "1", "--expert-mix", "1.5"], "--expert-mix"),
+    (["--driver", "constant_velocity", "--round", "1", "--val-episodes", "1"], "fit episodes only"),
+    (["--driver", "constant_velocity", "--round", "5"], "1 <= R <= 4"),
+    (["--driver", "no_such_agent", "--round", "1"], "no_such_agent"),
+    (["--driver", "editwm", "--round", "1", "--checkpoints", "checkpoints/default"], "camera"),
+])
+def test_bad_on_policy_arguments_fail_before_any_work(extra, message, tmp_path):
+    with pytest.raises((SystemExit, ValueError)) as e:
+        collect([*ROUND_ARGS, *extra, "--out", str(tmp_path / "d")])
+    assert message in str(e.value)
+    assert not list((tmp_path / "d").rglob("*.safetensors")) if (tmp_path / "d").exists() else True

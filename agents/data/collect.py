@@ -22,7 +22,8 @@ V = 4 views, K = 96 candidates)::
     hist_index     int64   (S,)  index of the newest history frame of the scene (history = hist_index-3 .. hist_index)
     future_index   int64   (S,)  index of the frame 4 s later (= hist_index + 8): the world model's target
     ego            float32 (S, 8)        obs["ego"] (EGO_FIELDS)
-    expert_future  float32 (S, 8, 3)     the expert's *realised* next 4 s, ego frame at the scene's decision
+    expert_future  float32 (S, 8, 3)     the *realised* next 4 s, ego frame at the scene's decision (the expert's
+                                         in expert-driven data; with a --driver, whoever drove)
     expert_plan    float32 (S, 8, 3)     the expert's forecast plan (info["expert_plan"]), ego frame
     candidates     float32 (S, K, 8, 3)  obs["candidates"]
     labels         float32 (S, K, 9)     sub-scores after the human filter, order NC, DAC, DDC, TL, EP, TTC, LK, HC, EC
@@ -31,7 +32,13 @@ V = 4 views, K = 96 candidates)::
     expert_scores  float32 (S, 9)        the expert plan's raw sub-scores
     expert_epdms   float32 (S,)
     ego_state_world float64 (S, 4)       world (x, y, heading, speed) at the decision
+    expert_state   int64   (S,)          1 where the state is the expert's own (every plan so far the expert's):
+                                         the labels are filtered there (info["human_filter_applied"])
+    expert_acted   int64   (S,)          1 where the expert's plan executed at this decision
     scenario, seed, step  int64 (S,)     scenario's data label (Scenario.label), episode seed, decision index
+
+On-policy (DAgger) data: ``--driver AGENT --round R [--expert-mix BETA]`` lets an agent drive (the expert takes
+a decision with probability BETA), fit episodes only, seeds R x 1000 ..; a separate ``--out`` per round.
 
 A scene is a decision t whose 8 following steps completed (so its realised 4 s and its frame 4 s later exist): an
 episode of D decisions gives D - 7 scenes (53 for 30 s), fewer when a collision ends it early.
@@ -50,6 +57,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -104,6 +112,21 @@ class Args:
     """Parallel worker processes (one episode each at a time). Does not change the data."""
     max_shards: int = 0
     """Stop after writing this many new shards (0: no limit), e.g. for time-boxed runs; rerun to continue."""
+    driver: str = "expert"
+    """Who drives. 'expert' (default): expert-driven data. Any other agent text of agents.registry (e.g.
+    'editwm', 'normal_only', 'constant_velocity', 'pkg.module:MyAgent'): on-policy (DAgger) data, with --round.
+    Every visited scene is labelled with all 96 candidates' privileged scores; once a plan other than the
+    expert's has executed, the env's default human-filter rule (expert_states) stops filtering: the labels follow
+    the closed-loop rule."""
+    checkpoints: str = "checkpoints/default"
+    """Checkpoint root of a learned --driver (encoder/, world_model/, scorer/)."""
+    expert_mix: float = 0.0
+    """With a --driver other than the expert: the probability, per decision, that the expert's plan executes
+    instead of the driver's (DAgger's beta; seeded by episode and decision, so reruns are identical)."""
+    round: int = 0
+    """On-policy round (>= 1 with a --driver other than the expert): fit seeds start at round x 1000 (at most 4;
+    expert fit episodes use seeds below 1000), so rounds share no episode with each other, with the expert's
+    fit, val and test episodes or with the benchmark; val and test are not collected in a round."""
 
 
 def shard_name(scenario: str, seed: int) -> str:
@@ -129,10 +152,19 @@ def env_config(preset_name: str, overrides: dict) -> dict:
         raise SystemExit(f"--config may not change action_mode, privileged_info or render_cameras: {e}") from e
 
 
+ROUND_SEEDS = 1000  # fit seeds of on-policy round r: r x ROUND_SEEDS .. (r + 1) x ROUND_SEEDS - 1
+MAX_ROUND = SPLIT_SEED_START["val"] // ROUND_SEEDS - 1  # round seeds stay below the val split's
+
+
 def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
     """All (split, scenario, seed) episodes of a collection, in a fixed order."""
     preset = get_preset(args.preset)
     fit = args.fit_episodes or preset.episodes_per_scenario
+    if args.round:  # an on-policy round: fit episodes only, in the round's own seed block
+        if fit > ROUND_SEEDS:
+            raise SystemExit(f"round {args.round}: at most {ROUND_SEEDS} fit episodes per scenario, got {fit}")
+        start = args.round * ROUND_SEEDS
+        return [("fit", s, start + i) for s in _scenarios(args.scenarios) for i in range(fit)]
     counts = {"fit": fit,
               "val": args.val_episodes if args.val_episodes >= 0 else max(1, fit // 10),
               "test": args.test_episodes if args.test_episodes >= 0 else max(1, fit // 10)}
@@ -152,11 +184,17 @@ def _scenarios(text: str) -> list[str]:
     return parse_list(text, "--scenarios", choices=scenario_names(), item="scenario")
 
 
-def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
-    """Drive one expert episode and return the shard arrays (see the module docstring for names and shapes)."""
+def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0) -> dict[str, np.ndarray]:
+    """Drive one episode and return the shard arrays (see the module docstring for names and shapes).
+
+    ``driver``: None for the expert, else an :class:`agents.Agent` whose action executes at each decision unless
+    the seeded draw (probability ``expert_mix``) hands that decision to the expert."""
     from editwm_env.core.frames import pose_world_to_ego
 
     obs, info = env.reset(seed=seed)
+    mix_rng = np.random.default_rng([seed, 0x5EED])  # the expert-or-driver draws of this episode
+    if driver is not None:
+        driver.reset(seed)
     if obs["cameras"].shape[0] != HISTORY_FRAMES:
         raise RuntimeError(f"expected {HISTORY_FRAMES} history frames after reset, got {obs['cameras'].shape[0]}")
     frames = list(obs["cameras"])
@@ -170,8 +208,16 @@ def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
             "labels_raw": info["candidate_scores_raw"], "epdms": info["candidate_epdms"],
             "expert_scores": info["expert_scores"], "expert_epdms": np.float32(info["expert_epdms"]),
             "expert_plan": info["expert_plan"], "ego_state_world": info["ego_state_world"],
+            "expert_state": np.int64(info["human_filter_applied"]),
         })
-        obs, _, terminated, truncated, info = env.step(info["expert_plan"])
+        plan, expert_acts = info["expert_plan"], True
+        if driver is not None and not mix_rng.random() < expert_mix:
+            action = driver.act(obs, info if driver.privileged else None)
+            if np.ndim(action) == 0:  # a candidate index (the env runs in trajectory mode)
+                action = obs["candidates"][int(action)]
+            plan, expert_acts = np.asarray(action, dtype=np.float32), False
+        decisions[-1]["expert_acted"] = np.int64(expert_acts)
+        obs, _, terminated, truncated, info = env.step(plan)
         frames.append(obs["cameras"][-1])
         states = info["realised"]["states"]
         realised.append(states[-1] if len(states) == SUBSTEPS else None)
@@ -182,7 +228,8 @@ def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {"frames": np.ascontiguousarray(np.stack(frames))}
     for key, dtype in (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
                        ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
-                       ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64)):
+                       ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64),
+                       ("expert_state", np.int64), ("expert_acted", np.int64)):
         shape = np.shape(decisions[0][key])
         vals = [decisions[t][key] for t in scenes]
         out[key] = np.stack(vals).astype(dtype) if vals else np.zeros((0, *shape), dtype)
@@ -203,10 +250,22 @@ def collect_episode(env, scenario: str, seed: int) -> dict[str, np.ndarray]:
 
 # -- workers ------------------------------------------------------------------------------------------------------
 _ENVS: dict = {}
+_DRIVERS: dict = {}
+
+
+def make_driver(driver: str, checkpoints: str):
+    """The agent of ``--driver`` (None for the expert), made through agents.registry with the runner options it
+    takes (a learned planner: ``checkpoints``, one torch thread)."""
+    if driver == "expert":
+        return None
+    from agents.registry import agent_spec, make_agent
+
+    spec = agent_spec(driver)
+    return make_agent(spec, **spec.select({"checkpoints": checkpoints, "threads": 1}))
 
 
 def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
-             source: str) -> tuple[str, int, float]:
+             source: str, driver: tuple[str, str, float] = ("expert", "", 0.0)) -> tuple[str, int, float]:
     """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds)."""
     import gymnasium as gym
 
@@ -217,12 +276,15 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     key = (scenario, config_hash)  # a second collection in the same process may use another config
     if key not in _ENVS:
         _ENVS[key] = gym.make(get_scenario(scenario).env_id, config=cfg)
-    arrays = collect_episode(_ENVS[key], scenario, seed)
+    if driver[:2] not in _DRIVERS:
+        _DRIVERS[driver[:2]] = make_driver(*driver[:2])
+    arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2])
     rel = f"{split}/{shard_name(scenario, seed)}"
     path = Path(root) / rel
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     meta = {"format": FORMAT, "config_hash": config_hash, "env_source_sha256": source, "split": split,
-            "scenario": scenario, "seed": seed, "scenes": len(arrays["step"]), "frames": len(arrays["frames"])}
+            "scenario": scenario, "seed": seed, "scenes": len(arrays["step"]), "frames": len(arrays["frames"]),
+            "driver": driver[0]}
     # one metadata key holding sorted JSON: safetensors writes several keys in a random order
     save_file(arrays, str(tmp), metadata={META_KEY: json.dumps(meta, sort_keys=True)})
     os.chmod(tmp, 0o644)
@@ -239,6 +301,16 @@ def shard_meta(path: Path) -> dict:
 
 def _write_json(path: Path, obj) -> None:
     write_json(path, obj, indent=1, sort_keys=True, newline=True)
+
+
+def _weights_hash(checkpoints: str) -> str:
+    """SHA-256 over every ``*.safetensors`` under a checkpoint root (names and checksums): on-policy data depends
+    on the driver's weights, so new weights in the same directory are another collection."""
+    h = hashlib.sha256()
+    root = Path(checkpoints)
+    for p in sorted(root.rglob("*.safetensors")):
+        h.update(f"{p.relative_to(root)}:{file_sha256(p)}\n".encode())
+    return h.hexdigest()
 
 
 def file_sha256(path: str | os.PathLike) -> str:
@@ -303,7 +375,9 @@ def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str
         s["seeds"] = [seeds[0], seeds[-1]]
     scenes = sum(s["scenes"] for s in splits.values())
     total = sum(s["bytes"] for s in splits.values())
-    data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("workers", "max_shards", "out")}
+    skip = ("workers", "max_shards", "out") + (("driver", "checkpoints", "expert_mix", "round")
+                                                if args.driver == "expert" else ())
+    data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in skip}
     data_args["config"] = parse_config(args.config)
     return {"format": FORMAT, "metric_version": METRIC_VERSION, "config_hash": config_hash,
             "env_source_sha256": source, "args": data_args,
@@ -334,12 +408,34 @@ def main(argv=None) -> dict | None:
                              ("--test-episodes", args.test_episodes, -1), ("--max-shards", args.max_shards, 0)):
         if value < low:
             raise SystemExit(f"{flag} must be >= {low} ({low}: the default), got {value}")
+    if not (math.isfinite(args.expert_mix) and 0.0 <= args.expert_mix <= 1.0):
+        raise SystemExit(f"--expert-mix must be a probability in [0, 1], got {args.expert_mix}")
+    if args.driver == "expert":
+        if args.round or args.expert_mix:
+            raise SystemExit("--round and --expert-mix are for on-policy data: give a --driver other than the expert")
+    elif not 1 <= args.round <= MAX_ROUND:
+        raise SystemExit(f"--driver {args.driver} collects on-policy data: give --round R with 1 <= R <= {MAX_ROUND} "
+                         f"(its seeds R x {ROUND_SEEDS} .. avoid the expert's fit, val and test episodes)")
+    if args.round and (args.val_episodes > 0 or args.test_episodes > 0):
+        raise SystemExit("an on-policy round collects fit episodes only: drop --val-episodes / --test-episodes")
     cfg = env_config(args.preset, overrides)
+    driver_id: dict = {}
+    if args.driver != "expert":
+        agent = make_driver(args.driver, args.checkpoints)  # AgentError / missing checkpoints: before any work
+        needs = {k: v for k, v in agent.env_config().items() if k not in ("action_mode", "privileged_info")}
+        try:
+            cfg = merge_env_config(needs, cfg, f"--driver {args.driver}", "the collection's config (--preset)")
+        except EnvConfigConflict as e:
+            raise SystemExit(str(e)) from e
+        driver_id = {"driver": args.driver, "expert_mix": args.expert_mix, "round": args.round,
+                     "weights_sha256": _weights_hash(args.checkpoints) if getattr(agent, "checkpoints", None) else None}
     jobs = episode_jobs(args)
     configs = _full_configs(cfg, _scenarios(args.scenarios))
     from editwm_env.metrics import METRIC_VERSION
 
-    config_hash = hashlib.sha256(json.dumps([FORMAT, METRIC_VERSION, configs], sort_keys=True).encode()).hexdigest()
+    # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)
+    config_hash = hashlib.sha256(json.dumps([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else []),
+                                            sort_keys=True).encode()).hexdigest()
     root, source = Path(args.out), env_source_hash()
     for split in SPLIT_SEED_START:
         (root / split).mkdir(parents=True, exist_ok=True)
@@ -379,12 +475,13 @@ def main(argv=None) -> dict | None:
         bar.set_postfix(scenes=scenes, scenes_per_s=f"{scenes / (time.perf_counter() - t0):.2f}", refresh=False)
         bar.update(1)
 
+    driver = (args.driver, args.checkpoints, args.expert_mix)
     if args.workers == 1:
         for job in todo:
-            done(_run_job(job, str(root), cfg, config_hash, source))
+            done(_run_job(job, str(root), cfg, config_hash, source, driver))
     elif todo:
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source) for job in todo]
+            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver) for job in todo]
             for fut in as_completed(futures):
                 done(fut.result())
     bar.close()
