@@ -246,3 +246,26 @@ def test_bad_on_policy_arguments_fail_before_any_work(extra, message, tmp_path):
         collect([*ROUND_ARGS, *extra, "--out", str(tmp_path / "d")])
     assert message in str(e.value)
     assert not list((tmp_path / "d").rglob("*.safetensors")) if (tmp_path / "d").exists() else True
+
+
+def test_on_policy_rounds_join_the_fit_split_only(tiny_data, tmp_path):
+    from agents.data.dataset import aggregate, data_roots
+
+    r1, r2 = tmp_path / "r1", tmp_path / "r2"
+    collect([*ROUND_ARGS, "--driver", "constant_velocity", "--round", "1", "--fit-episodes", "1", "--out", str(r1)])
+    roots = data_roots(f"{tiny_data}, {r1}")
+    assert roots == [tiny_data, r1]
+    fit = aggregate(roots, "fit", lambda r: SceneDataset(r, "fit", load_images=False))
+    val = aggregate(roots, "val", lambda r: SceneDataset(r, "val", load_images=False))
+    assert len(fit) == len(SceneDataset(tiny_data, "fit")) + len(SceneDataset(r1, "fit"))
+    assert {fit[i]["seed"] for i in range(len(fit))} == {0, 1, 1000}
+    assert len(val) == len(SceneDataset(tiny_data, "val")) and isinstance(val, SceneDataset)
+    shutil.copytree(r1, r2)  # the same round twice: its shards would share feature files
+    with pytest.raises(ShardError, match="both hold fit/highway-01000"):
+        data_roots(f"{tiny_data},{r1},{r2}")
+    other = tmp_path / "other"
+    cfg = json.dumps({"scene": {"vehicles": 9, "duration": 6.0, "warmup": 1.5}})
+    collect([*ROUND_ARGS[:-1], cfg, "--driver", "constant_velocity", "--round", "2", "--fit-episodes", "1",
+             "--out", str(other)])
+    with pytest.raises(ShardError, match="another env config"):
+        data_roots(f"{tiny_data},{other}")

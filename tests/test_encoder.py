@@ -212,3 +212,25 @@ def test_foreground_weighted_training_learns_and_refuses_a_changed_weight(data, 
     assert cfg["args"]["foreground_weight"] == 8.0 and len(cfg["history"]) == 12
     losses = [loss for _, loss in cfg["history"]]
     assert sum(losses[-3:]) < sum(losses[:3]), losses
+
+
+def test_features_of_on_policy_rounds_are_cached_and_join_the_fit_split(data, trained, tmp_path):
+    import shutil
+
+    from test_data import ROUND_ARGS
+
+    from agents.data.collect import main as collect
+    from agents.train.common import StageArgs, open_feature_datasets
+
+    r1 = tmp_path / "round1"
+    collect([*ROUND_ARGS, "--driver", "constant_velocity", "--round", "1", "--fit-episodes", "1", "--out", str(r1)])
+    enc = tmp_path / "encoder"
+    shutil.copytree(trained, enc)
+    train_encoder(["--data", f"{data},{r1}", "--out", str(enc), "--cache-only", *TRAIN])
+    assert (enc / "features" / "fit" / "highway-01000.safetensors").is_file()
+    ds = open_feature_datasets(StageArgs(data=f"{data},{r1}", features=str(enc / "features")), ["fit", "val"])
+    base = SceneDataset(data, "fit")
+    assert len(ds["fit"]) == len(base) + len(SceneDataset(r1, "fit"))
+    assert len(ds["val"]) == len(SceneDataset(data, "val"))
+    item = ds["fit"][len(base)]  # the round's first scene, with its features
+    assert item["seed"] == 1000 and item["z_hist"].shape == (4, 64, DEBUG.d)

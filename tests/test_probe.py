@@ -107,7 +107,7 @@ def test_bad_arguments_fail_before_driving(argv, message, tmp_path):
 
 
 def test_command_on_the_shipped_encoder_and_its_cache(tmp_path, capsys):
-    argv = ["--scenarios", "highway", "--episodes", "2", "--duration", "4", "--out", str(tmp_path), "--cache",
+    argv = ["--scenarios", "highway", "--episodes", "2", "--duration", "4", "--out", str(tmp_path), "--frames", str(tmp_path / "f.npz"),
             "--no-progress", "--threads", "1"]
     first = probe.main(argv)
     # 4 s episodes decide at 0, 0.5, ..., 3.5 s: 8 frames each

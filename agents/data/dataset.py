@@ -43,7 +43,7 @@ from agents.data.collect import file_sha256
 from agents.data.integrity import confined
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
-           "verify_shards", "verify_collection", "check_metric_version", "SCENE_KEYS"]
+           "verify_shards", "verify_collection", "check_metric_version", "data_roots", "aggregate", "SCENE_KEYS"]
 
 SCENE_KEYS = ("ego", "expert_future", "candidates", "labels", "labels_raw", "epdms", "expert_epdms")
 SPLITS = ("fit", "val", "test")
@@ -276,3 +276,39 @@ class FrameDataset(Dataset):
 def frames_dataset(root: str | os.PathLike, split: str) -> FrameDataset:
     """Every camera frame of ``split`` (V views each), for encoder pretraining."""
     return FrameDataset(root, split)
+
+
+def data_roots(text: str | os.PathLike) -> list[Path]:
+    """The collection roots of a training ``--data``: one directory, or several comma-separated -- the base
+    collection first (its val and test splits are the ones used), then on-policy rounds (agents.data.collect
+    --driver ... --round R), whose fit episodes join the base's.
+
+    Raises ShardError where two roots hold shards of the same name (their features would share a file: rounds
+    must come from distinct --round seeds) or were collected with different env configs or metric versions."""
+    roots = [Path(p.strip()) for p in str(text).split(",") if p.strip()]
+    if not roots:
+        raise ValueError(f"--data must name at least one collection directory, got {str(text)!r}")
+    if len(roots) == 1:
+        return roots
+    base = read_manifest(roots[0])
+    names: dict[str, Path] = {}
+    for root in roots:
+        m = read_manifest(root)
+        if m["env_config"] != base["env_config"] or m["metric_version"] != base["metric_version"]:
+            raise ShardError(f"{root} was collected with another env config or metric version than {roots[0]}: "
+                             "on-policy rounds must use the base collection's preset and --config")
+        for sh in m["shards"]:
+            key = f"{sh['split']}/{Path(sh['path']).name}"
+            if key in names:
+                raise ShardError(f"{root} and {names[key]} both hold {key}: collect each round with its own --round")
+            names[key] = root
+    return roots
+
+
+def aggregate(roots: list[Path], split: str, make) -> Dataset:
+    """``make(root)`` of every root for the 'fit' split, of the base (the first) alone for any other split;
+    concatenated when there are several."""
+    from torch.utils.data import ConcatDataset
+
+    parts = [make(r) for r in (roots if split == "fit" else roots[:1])]
+    return parts[0] if len(parts) == 1 else ConcatDataset(parts)

@@ -56,7 +56,8 @@ class StageArgs(TrainArgs):
     stage: str = ""
     """Which stage to run (the positional argument)."""
     data: str = "data/default"
-    """Collection directory (agents.data.collect)."""
+    """Collection directory (agents.data.collect); several comma-separated for on-policy rounds: the base first
+    (its val split validates), then rounds (agents.data.collect --driver ... --round R) whose fit scenes join."""
     features: str = "checkpoints/default/encoder/features"
     """Encoder feature directory (agents.train.encoder --cache-only)."""
     verify: bool = True
@@ -162,13 +163,15 @@ def check_args(args: TrainArgs) -> TrainArgs:
 
 def open_feature_datasets(args: StageArgs, splits: list[str]) -> dict[str, Dataset]:
     """SceneDatasets (encoder features, no images) of ``splits``; a clear error when the features are missing."""
-    from agents.data.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset, aggregate, data_roots
 
     if not Path(args.features).is_dir():
         raise FileNotFoundError(f"feature directory {args.features} not found: cache the encoder features with "
                                 f"`python -m agents.train.encoder --data {args.data} --cache-only` (or pass "
                                 "--features)")
-    return {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
+    roots = data_roots(args.data)
+    return {s: aggregate(roots, s, lambda r, s=s: SceneDataset(r, s, features=args.features, load_images=False,
+                                                               verify=args.verify))
             for s in splits}
 
 

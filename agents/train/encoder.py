@@ -58,7 +58,7 @@ from agents.editwm import checkpoint
 from agents.train import common, distributed
 from agents.train.common import TrainArgs, autocast, check_args, make_optimizer, run_command, seed_everything
 from agents.cli import dataclass_cli
-from agents.data.dataset import frames_dataset, read_manifest, split_shards, verify_collection
+from agents.data.dataset import data_roots, frames_dataset, read_manifest, split_shards, verify_collection
 from agents.train.distributed import is_main
 from agents.editwm.encoder import (DinoV2Encoder, FrozenEncoder, SlotAutoencoder, SlotEncoder, build_encoder,
                             encoder_config, from_pixels)
@@ -76,7 +76,8 @@ class Args(TrainArgs):
     fields: agents.train.common.TrainArgs)."""
 
     data: str = "data/debug"
-    """Collection directory written by agents.data.collect."""
+    """Collection directory written by agents.data.collect; several comma-separated (the base first, then
+    on-policy rounds): the encoder trains on the base's frames and caches the features of all of them."""
     verify: bool = True
     """Check every data shard's SHA-256 against the collection's manifest first (--no-verify skips it)."""
     preset: str = "debug"
@@ -251,7 +252,8 @@ def train(args: Args, out: Path) -> bool:
     model = SlotAutoencoder(enc).to(args.device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
-    fit, val = frames_dataset(args.data, "fit"), frames_dataset(args.data, "val")
+    base = data_roots(args.data)[0]  # the encoder trains on the base collection's frames
+    fit, val = frames_dataset(base, "fit"), frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
     state_path = out / "train_state.safetensors"
@@ -404,12 +406,15 @@ def _run(args: Args) -> dict:
     preset = get_preset(args.preset)
     out = Path(args.out or f"checkpoints/{preset.name}/encoder")
     out.mkdir(parents=True, exist_ok=True)
-    manifest = read_manifest(args.data)
+    roots = data_roots(args.data)  # the base, then on-policy rounds (same env config: checked there)
+    base = roots[0]
+    manifest = read_manifest(base)
     if args.verify:
-        verify_collection(args.data)
+        for root in roots:
+            verify_collection(root)
     cam = next(iter(manifest["env_config"].values()))["camera"]
     if (cam["height"], cam["width"]) != (preset.image_height, preset.image_width):
-        raise SystemExit(f"{args.data} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "
+        raise SystemExit(f"{base} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "
                          f"{preset.image_height} x {preset.image_width} (collect with --preset {preset.name})")
     t0 = time.perf_counter()
     if not args.cache_only and not train(args, out):
@@ -422,20 +427,20 @@ def _run(args: Args) -> dict:
     model = SlotAutoencoder(build_encoder(cfg["encoder"]))
     model.load_state_dict(state)
     model.to(args.device)
-    val = frames_dataset(args.data, "val")
+    val = frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     val_metrics = evaluate(model, val, val_idx, bf16=args.bf16)  # every process: its share, all-reduced
     metrics = {}  # rank 0's; the other ranks return it empty
     if is_main():
         metrics = {"val": val_metrics, "val_frames": len(val_idx),
-                   "psnr_mean_image_baseline": baseline_psnr(frames_dataset(args.data, "fit"), val, val_idx)}
+                   "psnr_mean_image_baseline": baseline_psnr(frames_dataset(base, "fit"), val, val_idx)}
         pick = np.linspace(0, len(val) - 1, 3).astype(int)
         recon_png = Path(args.recon_png) if args.recon_png else out / "recon.png"
         save_recon_png(model, val, pick, recon_png,
                        f"{preset.name} encoder, validation frames: PSNR {metrics['val']['psnr']:.2f} dB "
                        f"(mean-image baseline {metrics['psnr_mean_image_baseline']:.2f} dB)", bf16=args.bf16)
         save_loss_png(cfg.get("history", []), cfg.get("evals", []), out / "loss.png")
-    written = cache_features(frozen, args.data, out / "features")  # every process: its part of the shards
+    written = sum(cache_features(frozen, root, out / "features") for root in roots)  # each process: its part
     if is_main():
         _finish(args, out, ckpt, state, cfg, frozen, metrics, written, t0)
     distributed.barrier()  # every process returns once rank 0 has written metrics.json
@@ -445,7 +450,8 @@ def _run(args: Args) -> dict:
 def _finish(args: Args, out: Path, ckpt: Path, state: dict, cfg: dict, frozen: FrozenEncoder, metrics: dict,
             written: int, t0: float) -> None:
     """Rank 0: the feature statistics, metrics.json and the checkpoint's metrics."""
-    metrics["features"] = {s: feature_stats(args.data, out / "features", s) for s in ("fit", "val", "test")}
+    base = data_roots(args.data)[0]
+    metrics["features"] = {s: feature_stats(base, out / "features", s) for s in ("fit", "val", "test")}
     metrics.update(step=cfg.get("step"), encoder_hash=encoder_hash(frozen.encoder), feature_files_written=written,
                    wall_s=time.perf_counter() - t0)
     checkpoint.save(ckpt, state, {**cfg, "metrics": metrics})

@@ -25,8 +25,8 @@ encoder threw the fact away.
 
 Writes ``probe.json`` (every number, the machine, the provenance) and ``probe.png`` (true vs predicted front gap,
 R^2 per fact for tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for ``ahead_gap`` from the
-front view's tokens. ``--cache`` keeps the collected frames and facts (``frames.npz``) so that probing another
-encoder on the same frames skips the driving.
+front view's tokens. ``--frames runs/probe/frames.npz`` keeps the driven frames and facts, so that probing another
+encoder of the same image size on the same frames skips the driving.
 """
 
 from __future__ import annotations
@@ -79,9 +79,11 @@ class Args:
     range: float = 60.0
     """[m] a vehicle farther than this counts as absent for the distance, gap and presence facts."""
     out: str = "runs/probe"
-    """Output directory (probe.json, probe.png; frames.npz with --cache)."""
-    cache: bool = False
-    """Save the driven frames and facts to <out>/frames.npz and reuse them on a rerun with the same settings."""
+    """Output directory (probe.json, probe.png)."""
+    frames: str = ""
+    """A .npz cache of the driven frames and facts: reused when it was made with the same settings (scenarios,
+    episodes, seeds, env config, range), else driven and written. Probing several encoders of the same image size
+    on one cache skips the driving. Empty: no cache."""
     batch_size: int = 64
     """Frames per encoder call."""
     threads: int = 2
@@ -372,20 +374,23 @@ def main(argv=None) -> dict:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cache = out / "frames.npz"
+    cache = Path(args.frames) if args.frames else None
     key = {"scenarios": scenarios, "episodes": args.episodes, "seed_start": args.seed_start, "config": cfg,
            "range": args.range}
     t0 = time.perf_counter()
     data = None
-    if args.cache and cache.exists():
+    if cache is not None and cache.exists():
         with np.load(cache, allow_pickle=False) as z:
             if str(z["key"]) == repr(key):
                 data = {k: z[k] for k in z.files if k != "key"}
                 print(f"reusing the frames and facts of {cache}")
+            else:
+                print(f"{cache} holds frames driven with other settings: driving again (it will be replaced)")
     if data is None:
         data = collect_frames(scenarios, args.episodes, args.seed_start, cfg, args.range, args.progress)
-        if args.cache:
-            tmp = cache.with_name("frames.tmp.npz")
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache.with_name(cache.stem + ".tmp.npz")
             np.savez_compressed(tmp, key=np.array(repr(key)), **data)
             tmp.replace(cache)
     drive_s = time.perf_counter() - t0

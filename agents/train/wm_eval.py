@@ -210,10 +210,12 @@ def main(argv=None) -> dict:
         path = path / STAGE_FILES["editwm"]
     model, config, _ = load_world_model(path, args.device)
     corrected = config.get("stage") == "editwm"
-    from agents.data.dataset import SceneDataset
+    from agents.data.dataset import SceneDataset, aggregate, data_roots
 
     splits = parse_list(args.splits, "--splits")
-    datasets = {s: SceneDataset(args.data, s, features=args.features, load_images=False, verify=args.verify)
+    roots = data_roots(args.data)  # on-policy rounds (comma-separated after the base) join the fit split only
+    datasets = {s: aggregate(roots, s, lambda r, s=s: SceneDataset(r, s, features=args.features, load_images=False,
+                                                                   verify=args.verify))
                 for s in splits}
     results = evaluate(model, datasets, args, corrected)
     print_tables(results, splits[-1])
