@@ -26,9 +26,21 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     argv = ["--preset", "debug", "--data", str(tmp_path / "data"), "--root", str(tmp_path / "ckpt"),
             "--runs", str(tmp_path / "runs"), "--closed-loop-seeds", "1", "--scenarios", "highway,two_way",
             "--collect-config", json.dumps({"scene": {"vehicles": 6, "warmup": 1.5}}),
-            "--closed-loop-config", json.dumps({"scene": {"duration": 2.0, "vehicles": 6, "warmup": 1.5}})]
+            "--closed-loop-config", json.dumps({"scene": {"duration": 2.0, "vehicles": 6, "warmup": 1.5}}),
+            "--dagger-rounds", "1", "--dagger-episodes", "1"]
     timings = pipeline.main(argv)
-    assert list(timings) == pipeline.ORDER  # every stage ran, in order
+    every = pipeline.order(pipeline.dataclass_cli(pipeline.Args, argv))
+    assert list(timings) == every  # every stage ran, in order: the on-policy round before the evaluations
+    assert every[every.index("scorer_editwm") + 1:every.index("wm_eval")] == [
+        "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal", "round1_scorer_editwm"]
+    round1 = json.loads((tmp_path / "data_round1" / "manifest.json").read_text())
+    assert round1["args"]["driver"] == "editwm" and {sh["seed"] for sh in round1["shards"]} == {1000}
+    assert (tmp_path / "ckpt" / "encoder" / "features" / "fit" / "highway-01000.safetensors").is_file()
+    from agents.editwm import checkpoint
+
+    for variant in ("nofuture", "normal", "editwm"):  # the shipped scorers are the round's, trained on the aggregate
+        args = checkpoint.load_config(tmp_path / "ckpt" / "scorer" / f"{variant}.safetensors")["args"]
+        assert args["data"] == f"{tmp_path / 'data'},{tmp_path / 'data_round1'}", (variant, args["data"])
 
     root, runs = tmp_path / "ckpt", tmp_path / "runs"
     for path in ("encoder/encoder.safetensors", "world_model/editwm.safetensors", "scorer/nofuture.safetensors",
@@ -48,7 +60,7 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
 
     capsys.readouterr()
     assert pipeline.main(argv) == {}  # a rerun finds every stage done
-    assert capsys.readouterr().out.count("] done (") == len(pipeline.ORDER)
+    assert capsys.readouterr().out.count("] done (") == len(every)
 
 
 def test_unknown_stage_is_a_clear_error():
@@ -75,3 +87,20 @@ def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
     assert len(scenario_names()) == 7
     with pytest.raises(SystemExit, match="unknown scenario 'al' in --scenarios"):
         pipeline.main(["--dry-run", "--scenarios", "al"])
+
+
+def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
+    argv = ["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
+            "--dagger-rounds", "2", "--dagger-world-model", "--stages", "dagger"]
+    pipeline.main(argv)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[round")]
+    assert [line.split("]")[0][1:] for line in lines] == [
+        f"round{r}_{s}" for r in (1, 2) for s in ("collect", "features", "normal", "calibrate", "editwm",
+                                                  "scorer_nofuture", "scorer_normal", "scorer_editwm")]
+    d = str(tmp_path / "d")
+    assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[8]  # beta = 0.5 ** r, a quarter of 100
+    assert f"--data {d},{d}_round1,{d}_round2" in lines[9] and "--cache-only" in lines[9]
+    assert "--stop-after" not in lines[9]  # the features of the trained encoder, no training
+    assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
+    with pytest.raises(SystemExit, match="--dagger-mix"):
+        pipeline.main([*argv, "--dagger-mix", "2"])

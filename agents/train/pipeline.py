@@ -24,6 +24,19 @@ Stages, in order (``--stages`` takes a comma-separated subset or a group: data, 
     closed_loop      python -m benchmarks.closed_loop             -> <runs>/closed_loop/
     compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
 
+On-policy (DAgger) rounds, ``--dagger-rounds R`` (0 in the shipped recipe), run after the scorer stages and
+before the evaluations; round r = 1 .. R:
+
+    round<r>_collect          python -m agents.data.collect --driver editwm --round r --expert-mix 0.5^r
+                                                              -> <data>_round<r>/manifest.json
+    round<r>_features         python -m agents.train.encoder --data <data>,<data>_round1..r --cache-only
+    round<r>_normal, _calibrate, _editwm    (with --dagger-world-model) the world model again, on the aggregate
+    round<r>_scorer_nofuture, _normal, _editwm    the three scorers again (--fresh), on the aggregate
+
+The current planner drives (the expert takes each decision with probability 0.5^r), every visited scene is
+labelled under the closed-loop rule, and the next stages retrain on the base data plus rounds 1 .. r (val stays
+the base's expert episodes). Round r's driver is the planner of round r - 1.
+
 The settings that made the shipped ``checkpoints/default`` are this module's defaults for ``--preset default``
 (``SETTINGS``); seeds are the commands' defaults (0).
 """
@@ -105,6 +118,16 @@ class Args:
     """JSON environment overrides for the closed-loop evaluation."""
     dry_run: bool = False
     """Print the commands without running them."""
+    dagger_rounds: int = 0
+    """On-policy (DAgger) rounds after the scorer stages (0: none, as in the shipped recipe)."""
+    dagger_driver: str = "editwm"
+    """The agent that drives in the rounds (an agents.registry name; a learned one uses --root's checkpoints)."""
+    dagger_episodes: int = 0
+    """Fit episodes per scenario and round (0: a quarter of the preset's, at least 1)."""
+    dagger_mix: float = 0.5
+    """DAgger's beta: round r hands each decision to the expert with probability dagger_mix ** r."""
+    dagger_world_model: bool = False
+    """Also retrain the world model (Normal, calibration, EditWM) on each round's aggregate, not only the scorers."""
 
 
 def _paths(args: Args) -> tuple[Path, Path, Path]:
@@ -189,21 +212,81 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
         cmds["encoder"] = ("agents.train.encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
                            root / "encoder" / "metrics.json")
-    return {k: cmds[k] for k in ORDER}
+    cmds.update(_round_commands(args, cmds, data, root, scenarios))
+    return {k: cmds[k] for k in order(args)}
 
 
-def selected(stages: str) -> list[str]:
+def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: str) -> dict:
+    """The on-policy rounds' stages: a collection driven by the current planner, the features of the aggregate,
+    and the training stages again on it (from scratch: ``--fresh``), each a documented command."""
+    from agents.editwm.presets import get_preset
+
+    if args.dagger_rounds < 0 or args.dagger_episodes < 0:
+        raise SystemExit("--dagger-rounds and --dagger-episodes must be >= 0")
+    if not 0.0 <= args.dagger_mix <= 1.0:
+        raise SystemExit(f"--dagger-mix must be a probability in [0, 1], got {args.dagger_mix}")
+    episodes = args.dagger_episodes or max(1, get_preset(args.preset).episodes_per_scenario // 4)
+    out = {}
+    for r in range(1, args.dagger_rounds + 1):
+        rdata = Path(f"{data}_round{r}")
+        aggregate = ",".join([str(data)] + [f"{data}_round{i}" for i in range(1, r + 1)])
+        out[f"round{r}_collect"] = (
+            "agents.data.collect", ["--preset", args.preset, "--out", str(rdata), "--workers", str(args.workers),
+                                    "--scenarios", scenarios, "--config", args.collect_config,
+                                    "--driver", args.dagger_driver, "--checkpoints", str(root), "--round", str(r),
+                                    "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)],
+            rdata / "manifest.json")
+        enc = _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after")
+        out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
+        for stage in ("normal", "calibrate", "editwm", *GROUPS["scorer"]):
+            module, argv, output = cmds[stage]
+            fresh = [] if stage == "calibrate" else ["--fresh"]
+            out[f"round{r}_{stage}"] = (module, _with_data(argv, aggregate) + fresh, output)
+    return out
+
+
+def _without(argv: list[str], flag: str) -> list[str]:
+    """``argv`` without ``flag`` and its value."""
+    if flag not in argv:
+        return list(argv)
+    i = argv.index(flag)
+    return argv[:i] + argv[i + 2:]
+
+
+def _with_data(argv: list[str], data: str) -> list[str]:
+    """``argv`` with its ``--data`` value replaced."""
+    out = list(argv)
+    out[out.index("--data") + 1] = data
+    return out
+
+
+def round_stages(args: Args) -> list[str]:
+    """The stages of the on-policy rounds, in order (none without ``--dagger-rounds``)."""
+    wm = ["normal", "calibrate", "editwm"] if args.dagger_world_model else []
+    return [f"round{r}_{name}" for r in range(1, args.dagger_rounds + 1)
+            for name in ["collect", "features", *wm, *GROUPS["scorer"]]]
+
+
+def order(args: Args) -> list[str]:
+    """Every stage of this run's recipe, in order: :data:`ORDER` with the rounds before the evaluations."""
+    first_eval = ORDER.index(GROUPS["eval"][0])
+    return ORDER[:first_eval] + round_stages(args) + ORDER[first_eval:]
+
+
+def selected(stages: str, args: Args | None = None) -> list[str]:
+    every = order(args) if args is not None else list(ORDER)
+    groups = {**GROUPS, "dagger": round_stages(args) if args is not None else []}
     if stages == "all":
-        return list(ORDER)
+        return every
     out = []
     for name in parse_list(stages, "--stages"):
-        if name in GROUPS:
-            out += GROUPS[name]
-        elif name in ORDER:
+        if name in groups:
+            out += groups[name]
+        elif name in every:
             out.append(name)
         else:
-            raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(ORDER)}; groups: {', '.join(GROUPS)}")
-    return [s for s in ORDER if s in out]
+            raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(every)}; groups: {', '.join(groups)}")
+    return [s for s in every if s in out]
 
 
 def _finished(mark: Path) -> dict | None:
@@ -224,7 +307,7 @@ def main(argv=None) -> dict[str, float]:
     cmds = stage_commands(args)
     timings: dict[str, float] = {}
     marks = _paths(args)[1] / "pipeline"
-    for stage in selected(args.stages):
+    for stage in selected(args.stages, args):
         module, stage_argv, output = cmds[stage]
         mark = marks / f"{stage}.json"
         record = {"module": module, "argv": stage_argv}
