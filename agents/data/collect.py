@@ -457,7 +457,8 @@ def main(argv=None) -> dict | None:
         except Exception as e:
             raise SystemExit(f"existing shard {path} is unreadable ({e}); delete it and rerun") from e
         if meta.get("config_hash") != config_hash:
-            raise SystemExit(f"existing shard {path} was collected with a different env config or metric version; "
+            raise SystemExit(f"existing shard {path} was collected with a different env config or metric version"
+                             f"{' (or another driver, mix, round or driver weights)' if driver_id else ''}; "
                              f"use another --out or delete {root}")
         if meta.get("env_source_sha256") != source:
             raise SystemExit(f"existing shard {path} was collected by different editwm_env code (its source hash "

@@ -15,17 +15,18 @@ from the simulator at that instant (ego frame, vehicles only, obstacles excluded
 * front view, **lane occupancy**: a vehicle ahead within 40 m in the left / ego / right lane band
   (``occupied_left``, ``occupied_ego``, ``occupied_right``).
 
-A fact's probe reads the tokens of its own view (the 16 slot tokens of camera c are tokens 16c .. 16c+15, flattened)
+A fact's probe reads the tokens of its own view (the 16 slot tokens of camera c are tokens 16c .. 16c+15:
+flattened, "tokens"; and their mean and max over slots, "pooled", which does not depend on which slot holds what)
 and is a ridge regression on standardised tokens, its penalty chosen by cross-validation over the probe-fit
 episodes; scores are on the other episodes (episodes alternate fit / eval per scenario, so they share no frame).
 Continuous facts report R^2 (on the frames where the fact exists, e.g. a vehicle ahead within range); yes/no facts
-the ROC AUC of the probe's output (0.5 = chance; unlike an accuracy it is not fooled by a rare class). The same probe on the view's pixels
-(area-averaged to a quarter of the resolution) is the reference: a token probe far below the pixel probe means the
-encoder threw the fact away.
+the ROC AUC of the probe's output (0.5 = chance; unlike an accuracy it is not fooled by a rare class). The same
+probe on the view's pixels (area-averaged to a quarter of the resolution) is the reference: a token probe far below
+the pixel probe means the encoder threw the fact away.
 
-Writes ``probe.json`` (every number, the machine, the provenance) and ``probe.png`` (true vs predicted front gap,
-R^2 per fact for tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for ``ahead_gap`` from the
-front view's tokens. ``--frames runs/probe/frames.npz`` keeps the driven frames and facts, so that probing another
+Writes ``probe.json`` (every number, the provenance) and ``probe.png`` (true vs predicted front gap, the score of
+every fact from tokens, pooled tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for
+``ahead_gap`` from the front view's (flattened) tokens. ``--frames runs/probe/frames.npz`` keeps the driven frames and facts, so that probing another
 encoder of the same image size on the same frames skips the driving.
 """
 
@@ -276,9 +277,11 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
     results = {}
     for fact, (view, kind) in FACTS.items():
         c = VIEWS.index(view)
-        X_tok = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)].reshape(len(tokens), -1)
+        view_tokens = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)]  # (F, 16, d)
+        X_tok = view_tokens.reshape(len(tokens), -1)
+        X_pool = np.concatenate([view_tokens.mean(1), view_tokens.max(1)], -1)  # slot-order free: mean and max
         row = {"view": view, "kind": kind}
-        for src, X in (("tokens", X_tok), ("pixels", pixels[:, c])):
+        for src, X in (("tokens", X_tok), ("pooled", X_pool), ("pixels", pixels[:, c])):
             r = ridge_probe(X, data[fact], groups, fit, kind)
             row[src] = {k: v for k, v in r.items() if k not in ("y", "pred")}
             if src == "tokens":
@@ -289,17 +292,18 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
 
 # -- report ----------------------------------------------------------------------------------------------------------
 def table(results: dict[str, dict]) -> str:
-    lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pixels':>7} {'chance':>7} {'n fit':>6} "
-             f"{'n eval':>6}", "-" * 72]
+    lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pooled':>7} {'pixels':>7} {'chance':>7} "
+             f"{'n fit':>6} {'n eval':>6}", "-" * 80]
     for fact, r in results.items():
         metric = "R^2" if r["kind"] == "value" else "AUC"
         chance = "0" if r["kind"] == "value" else "0.5"
         lines.append(f"{fact:<16} {r['view']:<6} {metric:<8} {r['tokens']['score']:>7.3f} "
-                     f"{r['pixels']['score']:>7.3f} {chance:>7} {r['tokens']['n_fit']:>6} {r['tokens']['n_eval']:>6}")
+                     f"{r['pooled']['score']:>7.3f} {r['pixels']['score']:>7.3f} {chance:>7} {r['tokens']['n_fit']:>6} "
+                     f"{r['tokens']['n_eval']:>6}")
     g = results[GOAL["fact"]]["tokens"]["score"]
     status = ("not measured (too few frames with a vehicle ahead: drive more --episodes)" if not np.isfinite(g)
               else "PASS" if g >= GOAL["at_least"] else f"MISS (by {GOAL['at_least'] - g:.3f})")
-    lines.append("-" * 72)
+    lines.append("-" * 80)
     lines.append(f"goal: R^2 of {GOAL['fact']} from the front tokens >= {GOAL['at_least']}: {g:.3f}  {status}")
     return "\n".join(lines)
 
@@ -319,9 +323,9 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
           title=f"{GOAL['fact']}: R^2 {r['tokens']['score']:.3f} (goal {GOAL['at_least']})")
     names = list(results)
     x = np.arange(len(names))
-    for off, src in ((-0.2, "tokens"), (0.2, "pixels")):
+    for off, src in ((-0.27, "tokens"), (0.0, "pooled"), (0.27, "pixels")):
         b.bar(x + off, [max(results[n][src]["score"], -0.2) if np.isfinite(results[n][src]["score"]) else 0
-                        for n in names], 0.4, label=src)
+                        for n in names], 0.27, label=src)
     b.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
     b.axhline(GOAL["at_least"], color="k", ls="--", lw=1)
     b.set(ylabel="R^2 (values) / ROC AUC (yes/no)", ylim=(-0.2, 1.0), title=title)
