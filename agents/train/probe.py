@@ -1,6 +1,6 @@
 """Linear probes: do the frozen encoder's tokens carry the traffic a planner needs?
 
-    python -m agents.train.probe --checkpoint checkpoints/default/encoder --episodes 6 --out runs/probe
+    python -m agents.train.probe --checkpoint checkpoints/default/encoder --frames runs/probe/frames.npz
 
 The expert drives ``--episodes`` episodes per scenario on held-out seeds (the collection's test split, 9000 ..; the
 encoder trains on the fit split). At every decision the newest camera frame is kept with **traffic facts** read
@@ -71,7 +71,7 @@ class Args:
     """Encoder checkpoint: encoder.safetensors or its directory (agents.train.encoder)."""
     scenarios: str = "highway,merge,two_way"
     """Comma-separated registered scenarios to drive ('all': every registered one)."""
-    episodes: int = 6
+    episodes: int = 10
     """Episodes per scenario (at least 2: they alternate probe-fit / eval)."""
     seed_start: int = 9000
     """First episode seed (default: the collection's held-out test split)."""
