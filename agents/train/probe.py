@@ -401,7 +401,7 @@ def main(argv=None) -> dict:
     tokens = encode(encoder, data["frames"], args.batch_size, args.progress)
     results = probe_all(tokens, pixel_features(data["frames"]), data)
     print(table(results))
-    title = f"linear probes: {path.parent.name}/{path.name}, {len(data['frames'])} frames"
+    title = f"linear probes: {path.parent}, {len(data['frames'])} frames"
     plot(results, out / "probe.png", title)
     report = {"checkpoint": str(path), "goal": GOAL, "frames": int(len(data["frames"])),
               "episodes_per_scenario": args.episodes, "scenarios": scenarios, "drive_seconds": drive_s,
