@@ -63,12 +63,13 @@ def test_a_follower_closing_in_and_an_empty_road():
 
 def test_ridge_path_equals_the_closed_form():
     rng = np.random.default_rng(0)
-    X, y, Xt = rng.normal(size=(40, 7)), rng.normal(size=40), rng.normal(size=(5, 7))
-    Xs, Xts = X - X.mean(0), Xt - X.mean(0)
-    for alpha in (0.1, 10.0):
-        w = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(7), Xs.T @ (y - y.mean()))
-        got = probe._ridge_path(Xs, y, Xts, np.array([alpha]))[0]
-        np.testing.assert_allclose(got, y.mean() + Xts @ w, rtol=1e-10, atol=1e-12)
+    for n, d in ((40, 7), (9, 30)):  # more rows than features (primal form) and fewer (kernel form)
+        X, y, Xt = rng.normal(size=(n, d)), rng.normal(size=n), rng.normal(size=(5, d))
+        Xs, Xts = X - X.mean(0), Xt - X.mean(0)
+        got = probe._ridge_path(Xs, y, Xts, np.array([0.1, 10.0]))
+        for row, alpha in zip(got, (0.1, 10.0)):
+            w = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(d), Xs.T @ (y - y.mean()))
+            np.testing.assert_allclose(row, y.mean() + Xts @ w, rtol=1e-9, atol=1e-10)
 
 
 def test_the_probe_finds_a_linear_fact_and_not_noise():

@@ -190,12 +190,18 @@ ALPHAS = np.logspace(-2, 6, 17)  # ridge penalties tried, relative to the number
 
 def _ridge_path(X: np.ndarray, y: np.ndarray, Xt: np.ndarray, alphas: np.ndarray) -> np.ndarray:
     """Predictions on ``Xt`` of ridge regressions fitted on (X, y) for every penalty: (len(alphas), len(Xt)).
-    X and Xt already standardised with X's statistics; the intercept is y's mean (X is centred)."""
-    U, s, Vt = np.linalg.svd(X, full_matrices=False)
-    uy = U.T @ (y - y.mean())
-    shrink = s[None, :] / (s[None, :] ** 2 + alphas[:, None])  # (A, r)
-    W = (shrink * uy[None, :]) @ Vt  # (A, D)
-    return y.mean() + W @ Xt.T
+    X and Xt already standardised with X's statistics; the intercept is y's mean (X is centred). One eigen-
+    decomposition of the smaller Gram matrix serves every penalty (w = (X^T X + a I)^-1 X^T y
+    = X^T (X X^T + a I)^-1 y)."""
+    yc = y - y.mean()
+    if X.shape[0] <= X.shape[1]:  # fewer rows than features: the kernel form, (X X^T + a I)^-1 of n x n
+        lam, U = np.linalg.eigh(X @ X.T)
+        left, right = (Xt @ X.T) @ U, U.T @ yc  # (m, n), (n,)
+    else:  # the primal form, (X^T X + a I)^-1 of D x D
+        lam, V = np.linalg.eigh(X.T @ X)
+        left, right = Xt @ V, V.T @ (X.T @ yc)
+    lam = np.maximum(lam, 0.0)  # X X^T is positive semi-definite; rounding may give -1e-12
+    return y.mean() + (right[None, :] / (lam[None, :] + alphas[:, None])) @ left.T
 
 
 def _standardise(X: np.ndarray, Xt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
