@@ -99,7 +99,9 @@ def test_pixel_features_average_areas():
 
 @pytest.mark.parametrize("argv, message", [(["--episodes", "1"], "--episodes must be at least 2"),
                                            (["--scenarios", "highwya"], "highwya"),
-                                           (["--range", "nan"], "--range")])
+                                           (["--range", "nan"], "--range"),
+                                           (["--seed-start", "0"], "never the encoder's fit"),
+                                           (["--seed-start", "9995"], "nor the benchmark's")])
 def test_bad_arguments_fail_before_driving(argv, message, tmp_path):
     with pytest.raises((ValueError, SystemExit)) as e:
         probe.main(argv + ["--out", str(tmp_path), "--no-progress"])

@@ -26,8 +26,8 @@ the pixel probe means the encoder threw the fact away.
 
 Writes ``probe.json`` (every number, the provenance) and ``probe.png`` (true vs predicted front gap, the score of
 every fact from tokens, pooled tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for
-``ahead_gap`` from the front view's (flattened) tokens. ``--frames runs/probe/frames.npz`` keeps the driven frames and facts, so that probing another
-encoder of the same image size on the same frames skips the driving.
+``ahead_gap`` from the front view's (flattened) tokens. ``--frames runs/probe/frames.npz`` keeps the driven frames
+and facts, so that probing another encoder of the same image size on the same frames skips the driving.
 """
 
 from __future__ import annotations
@@ -356,14 +356,21 @@ def main(argv=None) -> dict:
     names = scenario_names()
     scenarios = names if args.scenarios.strip() == "all" else parse_list(args.scenarios, "--scenarios", choices=names,
                                                                          item="scenario")
+    from agents.data.collect import BENCHMARK_SEED_START, SPLIT_SEED_START
+
     if args.episodes < 2:
-        raise ValueError(f"--episodes must be at least 2 (they alternate probe-fit / eval), got {args.episodes}")
+        raise SystemExit(f"--episodes must be at least 2 (they alternate probe-fit / eval), got {args.episodes}")
+    lo, hi = args.seed_start, args.seed_start + args.episodes
+    if lo < SPLIT_SEED_START["val"] or hi > BENCHMARK_SEED_START:
+        raise SystemExit(f"--seed-start {lo} with {args.episodes} episodes: the seeds must lie in the val or test "
+                         f"range [{SPLIT_SEED_START['val']}, {BENCHMARK_SEED_START}) -- never the encoder's fit "
+                         "episodes nor the benchmark's")
     if not (np.isfinite(args.range) and args.range > 0):
-        raise ValueError(f"--range must be a positive number of metres, got {args.range}")
+        raise SystemExit(f"--range must be a positive number of metres, got {args.range}")
     if not (np.isfinite(args.duration) and args.duration >= 0):
-        raise ValueError(f"--duration must be >= 0 seconds (0: the preset's), got {args.duration}")
+        raise SystemExit(f"--duration must be >= 0 seconds (0: the preset's), got {args.duration}")
     if args.batch_size < 1 or args.threads < 1:
-        raise ValueError("--batch-size and --threads must be at least 1")
+        raise SystemExit("--batch-size and --threads must be at least 1")
     path = Path(args.checkpoint)
     if path.is_dir():
         path = path / "encoder.safetensors"
