@@ -287,7 +287,7 @@ def data_roots(text: str | os.PathLike) -> list[Path]:
     must come from distinct --round seeds) or were collected with different env configs or metric versions."""
     roots = [Path(p.strip()) for p in str(text).split(",") if p.strip()]
     if not roots:
-        raise ValueError(f"--data must name at least one collection directory, got {str(text)!r}")
+        raise SystemExit(f"--data must name at least one collection directory, got {str(text)!r}")
     if len(roots) == 1:
         return roots
     base = read_manifest(roots[0])
