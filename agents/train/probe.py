@@ -21,8 +21,8 @@ and is a ridge regression on standardised tokens, its penalty chosen by cross-va
 episodes; scores are on the other episodes (episodes alternate fit / eval per scenario, so they share no frame).
 Continuous facts report R^2 (on the frames where the fact exists, e.g. a vehicle ahead within range); yes/no facts
 the ROC AUC of the probe's output (0.5 = chance; unlike an accuracy it is not fooled by a rare class). The same
-probe on the view's pixels (area-averaged to a quarter of the resolution) is the reference: a token probe far below
-the pixel probe means the encoder threw the fact away.
+probe on the view's pixels (area-averaged by ``--pixel-factor``, 4 by default) is the reference: a token probe far
+below the pixel probe means the encoder threw the fact away.
 
 Writes ``probe.json`` (every number, the provenance) and ``probe.png`` (true vs predicted front gap, the score of
 every fact from tokens, pooled tokens and pixels), and prints the table with the goal: R^2 >= 0.8 for
@@ -85,6 +85,8 @@ class Args:
     """A .npz cache of the driven frames and facts: reused when it was made with the same settings (scenarios,
     episodes, seeds, env config, range), else driven and written. Probing several encoders of the same image size
     on one cache skips the driving. Empty: no cache."""
+    pixel_factor: int = 4
+    """The reference probe's pixels: each view area-averaged by this factor (1: every pixel)."""
     batch_size: int = 64
     """Frames per encoder call."""
     threads: int = 2
@@ -369,8 +371,8 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--range must be a positive number of metres, got {args.range}")
     if not (np.isfinite(args.duration) and args.duration >= 0):
         raise SystemExit(f"--duration must be >= 0 seconds (0: the preset's), got {args.duration}")
-    if args.batch_size < 1 or args.threads < 1:
-        raise SystemExit("--batch-size and --threads must be at least 1")
+    if args.batch_size < 1 or args.threads < 1 or args.pixel_factor < 1:
+        raise SystemExit("--batch-size, --threads and --pixel-factor must be at least 1")
     path = Path(args.checkpoint)
     if path.is_dir():
         path = path / "encoder.safetensors"
@@ -412,7 +414,7 @@ def main(argv=None) -> dict:
             tmp.replace(cache)
     drive_s = time.perf_counter() - t0
     tokens = encode(encoder, data["frames"], args.batch_size, args.progress)
-    results = probe_all(tokens, pixel_features(data["frames"]), data)
+    results = probe_all(tokens, pixel_features(data["frames"], args.pixel_factor), data)
     print(table(results))
     title = f"linear probes: {path.parent}, {len(data['frames'])} frames"
     plot(results, out / "probe.png", title)
