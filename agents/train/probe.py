@@ -351,8 +351,6 @@ def main(argv=None) -> dict:
     from agents.editwm import checkpoint
     from agents.editwm.encoder import FrozenEncoder
     from agents.data.collect import env_config
-    from editwm_env.io import write_json
-    from editwm_env.provenance import provenance
     from editwm_env.scenarios import scenario_names
 
     names = scenario_names()
@@ -382,14 +380,24 @@ def main(argv=None) -> dict:
     preset = str(config.get("preset", "default"))
     enc_cfg = config["encoder"]
     if (int(enc_cfg.get("views", 0)), int(enc_cfg.get("slots", 0))) != (len(VIEWS), SLOTS_PER_VIEW):
-        raise ValueError(f"{path}: the probe reads {len(VIEWS)} views x {SLOTS_PER_VIEW} slot tokens, the encoder "
+        raise SystemExit(f"{path}: the probe reads {len(VIEWS)} views x {SLOTS_PER_VIEW} slot tokens, the encoder "
                          f"gives {enc_cfg.get('views')} views x {enc_cfg.get('slots')} slots")
     overrides = {"camera": {"height": int(enc_cfg["height"]), "width": int(enc_cfg["width"])}}
     if args.duration:
         overrides["scene"] = {"duration": args.duration}
     cfg = env_config(preset, overrides)
-    torch.set_num_threads(args.threads)
     encoder = FrozenEncoder.load(path)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        return _probe(args, path, config, cfg, scenarios, encoder)
+    finally:
+        torch.set_num_threads(threads)  # callers (tests) keep their own setting
+
+
+def _probe(args: Args, path: Path, config: dict, cfg: dict, scenarios: list[str], encoder) -> dict:
+    from editwm_env.io import write_json
+    from editwm_env.provenance import provenance
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
