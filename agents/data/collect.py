@@ -422,6 +422,7 @@ def main(argv=None) -> dict | None:
     driver_id: dict = {}
     if args.driver != "expert":
         agent = make_driver(args.driver, args.checkpoints)  # AgentError / missing checkpoints: before any work
+        _DRIVERS[(args.driver, args.checkpoints)] = agent  # --workers 1 drives with it (not loaded twice)
         needs = {k: v for k, v in agent.env_config().items() if k not in ("action_mode", "privileged_info")}
         try:
             cfg = merge_env_config(needs, cfg, f"--driver {args.driver}", "the collection's config (--preset)")

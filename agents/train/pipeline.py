@@ -238,7 +238,7 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
             rdata / "manifest.json")
         enc = _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after")
         out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
-        for stage in ("normal", "calibrate", "editwm", *GROUPS["scorer"]):
+        for stage in (*GROUPS["world_model"], *GROUPS["scorer"]):
             module, argv, output = cmds[stage]
             fresh = [] if stage == "calibrate" else ["--fresh"]
             out[f"round{r}_{stage}"] = (module, _with_data(argv, aggregate) + fresh, output)
@@ -262,7 +262,7 @@ def _with_data(argv: list[str], data: str) -> list[str]:
 
 def round_stages(args: Args) -> list[str]:
     """The stages of the on-policy rounds, in order (none without ``--dagger-rounds``)."""
-    wm = ["normal", "calibrate", "editwm"] if args.dagger_world_model else []
+    wm = GROUPS["world_model"] if args.dagger_world_model else []
     return [f"round{r}_{name}" for r in range(1, args.dagger_rounds + 1)
             for name in ["collect", "features", *wm, *GROUPS["scorer"]]]
 

@@ -350,14 +350,12 @@ def main(argv=None) -> dict:
     args = dataclass_cli(Args, argv, description=__doc__)
     from agents.editwm import checkpoint
     from agents.editwm.encoder import FrozenEncoder
-    from agents.data.collect import env_config
+    from agents.data.collect import BENCHMARK_SEED_START, SPLIT_SEED_START, env_config
     from editwm_env.scenarios import scenario_names
 
     names = scenario_names()
     scenarios = names if args.scenarios.strip() == "all" else parse_list(args.scenarios, "--scenarios", choices=names,
                                                                          item="scenario")
-    from agents.data.collect import BENCHMARK_SEED_START, SPLIT_SEED_START
-
     if args.episodes < 2:
         raise SystemExit(f"--episodes must be at least 2 (they alternate probe-fit / eval), got {args.episodes}")
     lo, hi = args.seed_start, args.seed_start + args.episodes

@@ -210,13 +210,10 @@ def main(argv=None) -> dict:
         path = path / STAGE_FILES["editwm"]
     model, config, _ = load_world_model(path, args.device)
     corrected = config.get("stage") == "editwm"
-    from agents.data.dataset import SceneDataset, aggregate, data_roots
+    from agents.train.common import open_feature_datasets
 
     splits = parse_list(args.splits, "--splits")
-    roots = data_roots(args.data)  # on-policy rounds (comma-separated after the base) join the fit split only
-    datasets = {s: aggregate(roots, s, lambda r, s=s: SceneDataset(r, s, features=args.features, load_images=False,
-                                                                   verify=args.verify))
-                for s in splits}
+    datasets = open_feature_datasets(args, splits)  # on-policy rounds after the base join the fit split only
     results = evaluate(model, datasets, args, corrected)
     print_tables(results, splits[-1])
     out = Path(args.out)
