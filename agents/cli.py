@@ -15,8 +15,8 @@ import os
 import sys
 from typing import Any, Callable, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "dataclass_cli", "parse_list", "parse_config", "merge_nested",
-           "run_cli", "USER_ERRORS"]
+__all__ = ["field_docs", "dataclass_parser", "dataclass_cli", "parse_list", "parse_scenarios", "parse_config",
+           "merge_nested", "run_cli", "USER_ERRORS"]
 
 T = TypeVar("T")
 _KINDS = {str: "names", int: "integers", float: "numbers"}
@@ -86,6 +86,17 @@ def parse_list(text: str, flag: str, kind: Callable[[str], T] = str, *, choices=
     if positive and not all(v > 0 and math.isfinite(v) for v in values):
         raise SystemExit(f"{flag} must list finite values > 0, got {text!r}")
     return values
+
+
+def parse_scenarios(text: str, flag: str = "--scenarios") -> list[str]:
+    """Comma-separated registered scenario names (:mod:`editwm_env.scenarios`), or ``all`` for every registered
+    one in registry order; an unknown or repeated name is a SystemExit naming ``flag`` and the registered names."""
+    from editwm_env.scenarios import scenario_names
+
+    names = list(scenario_names())
+    if str(text).strip() == "all":
+        return names
+    return parse_list(text, flag, choices=names, item="scenario", distinct=True)
 
 
 def parse_config(text: str, flag: str = "--config") -> dict[str, Any]:

@@ -60,7 +60,7 @@ from tqdm import tqdm
 
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
-from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
+from agents.cli import dataclass_cli, parse_config, parse_list, parse_scenarios, run_cli
 from benchmarks import backends
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.io import dumps, write_json
@@ -82,7 +82,7 @@ class Args:
     """Comma-separated agents: registered names (agents.available_agents(): the baselines and nofuture,
     normal_only, editwm) or your own as package.module:Attribute[?key=value&...] (agents.registry)."""
     scenarios: str = ",".join(scenario_names())
-    """Comma-separated registered scenarios (editwm_env.scenarios; built in: highway, merge, two_way)."""
+    """Comma-separated registered scenarios (editwm_env.scenarios), or 'all'."""
     num_seeds: int = 20
     """Episodes per scenario and agent."""
     seed_start: int = 10_000
@@ -265,7 +265,7 @@ def _check_agents(agents: list[str], overrides: dict, args: Args) -> tuple[dict,
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     agents = parse_list(args.agents, "--agents")
-    scenarios = parse_list(args.scenarios, "--scenarios", choices=list(SCENARIO_IDS), item="scenario")
+    scenarios = parse_scenarios(args.scenarios)
     for a in agents:
         try:
             agent_spec(a)

@@ -20,7 +20,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
+from agents.cli import dataclass_cli, parse_config, parse_list, parse_scenarios, run_cli
 from editwm_env.scenarios import get_scenario, scenario_names
 
 __all__ = ["Args", "main", "COLUMNS"]
@@ -41,7 +41,7 @@ class Args:
     agents: str = "oracle,expert"
     """Agents of every run."""
     scenarios: str = ",".join(scenario_names())
-    """Comma-separated registered scenarios."""
+    """Comma-separated registered scenarios, or 'all'."""
     num_seeds: int = 20
     """Episodes per scenario, agent and mode."""
     seed_start: int = 10_000
@@ -61,8 +61,7 @@ def runs(args: Args) -> list[tuple[str, str, dict, list[str]]]:
     extra = parse_config(args.config)
     modes = parse_list(args.modes, "--modes", str, distinct=True)
     filters = parse_list(args.human_filters, "--human-filters", str, distinct=True, nonempty=False) or [None]
-    scenarios = parse_list(args.scenarios, "--scenarios", str, distinct=True, choices=scenario_names(),
-                           item="scenario")
+    scenarios = parse_scenarios(args.scenarios)
     out = []
     for mode in modes:
         supported = [s for s in scenarios if get_scenario(s).supports_forecast(mode)]

@@ -250,6 +250,28 @@ def test_learned_agents_state_their_cameras(ckpt):
         "camera": {"height": 32, "width": 64}}
 
 
+def test_an_encoder_trained_on_another_rig_asks_for_that_rig(ckpt, tmp_path):
+    """An encoder whose data had a narrow front view (recorded by agents.train.encoder) renders its env that way;
+    a --config with the default front view conflicts, before any episode."""
+    import shutil
+
+    from agents.train.encoder import data_camera
+
+    other = tmp_path / "narrow"
+    shutil.copytree(ckpt, other)
+    manifest = {"env_config": {"highway": {"camera": {"height": 32, "width": 64, "fov_deg": 90.0,
+                                                      "front_fov_deg": 40.0, "sky_zenith": [92, 140, 205]}}}}
+    assert data_camera(manifest) == {"front_fov_deg": 40.0}  # the fields off the defaults (not the image size)
+    state, meta = checkpoint.load(encoder_path(other))
+    checkpoint.save(encoder_path(other), state, {**meta, "camera": data_camera(manifest)})
+    agent = make_agent("nofuture", checkpoints=str(other))
+    assert agent.env_config()["camera"] == {"height": 32, "width": 64, "front_fov_deg": 40.0}
+    with pytest.raises(SystemExit, match="front_fov_deg"):
+        closed_loop.main(["--agents", "nofuture", "--scenarios", "highway", "--num-seeds", "1", "--out",
+                          str(tmp_path / "run"), "--checkpoints", str(other), "--config",
+                          json.dumps({**TINY, "camera": {**TINY["camera"], "front_fov_deg": 90.0}})])
+
+
 def test_closed_loop_learned_agent_errors(ckpt, tmp_path):
     common = ["--agents", "editwm", "--scenarios", "highway", "--num-seeds", "1", "--out", str(tmp_path)]
     with pytest.raises(SystemExit, match="cameras"):

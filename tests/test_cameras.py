@@ -132,6 +132,30 @@ def test_left_and_right_views_are_the_drivers_left_and_right(rig, empty):
     assert np.nonzero(behind_left)[1].min() > 64
 
 
+def test_a_narrow_front_view_magnifies_the_vehicle_ahead_and_leaves_the_other_views(roadmap, rig, empty):
+    boxes = make_boxes([[250.0, 4.0], [200.0, 0.0], [185.0, 8.0]])  # 50 m ahead, beside on the left, behind right
+    wide = rig.render(EGO, boxes)
+    same = CameraRig(CameraConfig(front_fov_deg=90.0), roadmap).render(EGO, boxes)  # 90 = fov_deg: the default
+    np.testing.assert_array_equal(same, wide)
+    narrow_rig = CameraRig(CameraConfig(front_fov_deg=40.0), roadmap)
+    narrow, narrow_empty = narrow_rig.render(EGO, boxes), narrow_rig.render(EGO, Boxes.empty())
+    # left, right and rear keep their 90 deg (also the rows above their horizon, which a narrower front view brings
+    # into the rig's ground block, stay their sky)
+    np.testing.assert_array_equal(narrow[1:], wide[1:])
+    np.testing.assert_array_equal(narrow_empty[1:], empty[1:])
+    # the vehicle's 2 m wide rear face 47.5 m ahead, by hand: focal 64 / tan(45 deg) = 64 px -> 2.7 px wide;
+    # focal 64 / tan(20 deg) = 175.8 px -> 7.4 px wide (its side faces are hidden straight ahead)
+    for img, bare, px in ((wide, empty, 2.7), (narrow, narrow_empty, 7.4)):
+        cols = np.unique(np.nonzero(changed(img, bare)[FRONT])[1])
+        assert abs(len(cols) - px) <= 1.5, (len(cols), px)
+        assert abs(cols.mean() - 63.5) < 1.0
+    # the horizon, pitched 5 deg down: 64 tan(5 deg) = 5.6 px above the centre at 90 deg, 15.4 px at 40 deg
+    for img, horizon in ((empty, 32 - 5.6), (narrow_empty, 32 - 15.4)):
+        blue = img[FRONT, ..., 2].astype(int) - img[FRONT, ..., 0]  # sky: >= 30 (its horizon colour); ground: < 20
+        assert (blue[: int(horizon) - 1] > 25).all(), "sky above the horizon"
+        assert (blue[int(horizon) + 4 :] < 20).all(), "ground (fogged towards the horizon) below it"
+
+
 def test_boxes_beyond_max_distance_are_not_drawn(rig, empty):
     far = rig.render(EGO, make_boxes([[200.0 + rig.config.max_distance + 5.0, 4.0]]))
     np.testing.assert_array_equal(far, empty)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from agents.cli import dataclass_parser, field_docs, merge_nested, parse_config, parse_list
+from agents.cli import dataclass_parser, field_docs, merge_nested, parse_config, parse_list, parse_scenarios
 
 
 def test_parse_list_known_answers_and_errors():
@@ -24,6 +24,19 @@ def test_parse_list_known_answers_and_errors():
                                "unknown scenario 'moon' in --seeds; available: highway, merge")):
         with pytest.raises(SystemExit, match=message):
             parse_list(text, "--seeds", **kw)
+
+
+def test_parse_scenarios_all_names_and_errors():
+    from editwm_env.scenarios import scenario_names
+
+    assert parse_scenarios("all") == list(scenario_names()) == parse_scenarios(" all ")
+    assert parse_scenarios("merge, highway") == ["merge", "highway"]  # the caller's order
+    with pytest.raises(SystemExit, match="unknown scenario 'hihgway' in --only; available: highway"):
+        parse_scenarios("hihgway", "--only")
+    with pytest.raises(SystemExit, match="distinct"):
+        parse_scenarios("highway,highway")
+    with pytest.raises(SystemExit, match="empty"):
+        parse_scenarios(" , ")
 
 
 def test_parse_config_names_the_flag_and_the_shape():

@@ -214,6 +214,17 @@ def test_foreground_weighted_training_learns_and_refuses_a_changed_weight(data, 
     assert sum(losses[-3:]) < sum(losses[:3]), losses
 
 
+def test_resume_refuses_frames_of_another_camera_rig(data, tmp_path, monkeypatch):
+    import agents.train.encoder as stage
+
+    args = ["--data", str(data), "--out", str(tmp_path / "enc"), "--steps", "4", *TRAIN]
+    assert train_encoder([*args, "--stop-after", "2"]) == {}
+    assert "camera" not in checkpoint.load(tmp_path / "enc" / "encoder.safetensors")[1]  # the default rig
+    monkeypatch.setattr(stage, "data_camera", lambda manifest: {"front_fov_deg": 40.0})  # as if recollected so
+    with pytest.raises(SystemExit, match="another camera rig"):
+        train_encoder(args)
+
+
 def test_features_of_on_policy_rounds_are_cached_and_join_the_fit_split(data, trained, tmp_path):
     import shutil
 

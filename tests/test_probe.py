@@ -61,6 +61,15 @@ def test_a_follower_closing_in_and_an_empty_road():
     assert all(empty[k] == 0.0 for k, (_, kind) in probe.FACTS.items() if kind == "binary")
 
 
+def test_a_view_counts_what_its_field_of_view_holds():
+    boxes = _scene([(17.3205, 10.0, 0.0, 20.0, 5.0, 0)])  # 20 m away at a bearing of 30 deg (left of ahead)
+    wide = probe.traffic_facts(EGO, 5.0, boxes)  # the default rig: 90 deg everywhere (front: +-45 deg)
+    assert wide["front_present"] == 1.0 and wide["front_distance"] == pytest.approx(20.0, abs=0.01)
+    narrow = probe.traffic_facts(EGO, 5.0, boxes, fov_deg=(40.0, 90.0, 90.0, 90.0))  # front +-20 deg
+    assert narrow["front_present"] == 0.0 and math.isnan(narrow["front_distance"])
+    assert narrow["left_present"] == 0.0  # the left view starts at 45 deg: a blind wedge, reported as such
+
+
 def test_ridge_path_equals_the_closed_form():
     rng = np.random.default_rng(0)
     for n, d in ((40, 7), (9, 30)):  # more rows than features (primal form) and fewer (kernel form)

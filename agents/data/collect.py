@@ -72,7 +72,7 @@ from tqdm import tqdm
 
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
-from agents.cli import dataclass_cli, parse_config, parse_list, run_cli
+from agents.cli import dataclass_cli, parse_config, parse_scenarios, run_cli
 from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
 from editwm_env.io import write_json
@@ -98,7 +98,7 @@ class Args:
     out: str = ""
     """Output directory (default: data/<preset>). Rerunning with the same directory resumes."""
     scenarios: str = ",".join(scenario_names())
-    """Comma-separated registered scenarios (editwm_env.scenarios; built in: highway, merge, two_way)."""
+    """Comma-separated registered scenarios (editwm_env.scenarios), or 'all'."""
     fit_episodes: int = 0
     """Fit episodes per scenario (seeds 0 ..); 0: the preset's episodes_per_scenario."""
     val_episodes: int = -1
@@ -164,7 +164,7 @@ def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
         if fit > ROUND_SEEDS:
             raise SystemExit(f"round {args.round}: at most {ROUND_SEEDS} fit episodes per scenario, got {fit}")
         start = args.round * ROUND_SEEDS
-        return [("fit", s, start + i) for s in _scenarios(args.scenarios) for i in range(fit)]
+        return [("fit", s, start + i) for s in parse_scenarios(args.scenarios) for i in range(fit)]
     counts = {"fit": fit,
               "val": args.val_episodes if args.val_episodes >= 0 else max(1, fit // 10),
               "test": args.test_episodes if args.test_episodes >= 0 else max(1, fit // 10)}
@@ -176,12 +176,8 @@ def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
         if n > room:
             raise SystemExit(f"{split}: {n} episodes per scenario would overlap the next seed range "
                              f"(at most {room} from seed {start})")
-        jobs += [(split, s, start + i) for s in _scenarios(args.scenarios) for i in range(n)]
+        jobs += [(split, s, start + i) for s in parse_scenarios(args.scenarios) for i in range(n)]
     return jobs
-
-
-def _scenarios(text: str) -> list[str]:
-    return parse_list(text, "--scenarios", choices=scenario_names(), item="scenario")
 
 
 def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0) -> dict[str, np.ndarray]:
@@ -431,7 +427,7 @@ def main(argv=None) -> dict | None:
         driver_id = {"driver": args.driver, "expert_mix": args.expert_mix, "round": args.round,
                      "weights_sha256": _weights_hash(args.checkpoints) if getattr(agent, "checkpoints", None) else None}
     jobs = episode_jobs(args)
-    configs = _full_configs(cfg, _scenarios(args.scenarios))
+    configs = _full_configs(cfg, parse_scenarios(args.scenarios))
     from editwm_env.metrics import METRIC_VERSION
 
     # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)

@@ -43,7 +43,7 @@ import torch
 from agents.base import Agent, env_config_for
 from agents.cli import run_cli
 from agents.editwm import checkpoint
-from agents.editwm.encoder import FrozenEncoder
+from agents.editwm.encoder import FrozenEncoder, encoder_camera
 from agents.editwm.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
 from agents.registry import variants
 
@@ -155,6 +155,7 @@ class PlannerAgent(Agent):
         if type(self) is PlannerAgent:  # the agent name of its variant (the subclasses set it themselves)
             self.name = {v: k for k, v in AGENT_VARIANTS.items()}[variant]
         enc_cfg = preflight(checkpoints, variant)  # clear errors before any weights are read
+        self.camera = encoder_camera(checkpoint.load_config(encoder_path(checkpoints)))  # the rig it was trained on
         self.encoder = FrozenEncoder.load(encoder_path(checkpoints))
         self.planner = Planner.load(checkpoints, variant, bf16=bf16)
         self.image_hw = (int(enc_cfg["height"]), int(enc_cfg["width"]))
@@ -166,9 +167,9 @@ class PlannerAgent(Agent):
         self.reset()
 
     def env_config(self) -> dict:
-        """Candidate mode, no privileged info, the cameras rendered at the encoder's image size."""
-        return {**super().env_config(), "render_cameras": True,
-                "camera": {"height": self.image_hw[0], "width": self.image_hw[1]}}
+        """Candidate mode, no privileged info, the cameras rendered as for the encoder's training data (image size,
+        and e.g. a front field of view it was trained with)."""
+        return {**super().env_config(), "render_cameras": True, "camera": dict(self.camera)}
 
     # -- episode state --------------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:

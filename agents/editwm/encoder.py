@@ -47,6 +47,14 @@ def from_pixels(x: torch.Tensor) -> torch.Tensor:
     return (x * _STD + _MEAN).clamp(0, 1).permute(0, 2, 3, 1)
 
 
+def encoder_camera(config: dict) -> dict:
+    """The env ``camera`` section an encoder checkpoint's frames were rendered with: its image size, and the fields
+    its training data set away from CameraConfig's defaults (``config["camera"]``, recorded by
+    agents.train.encoder; absent in checkpoints of the default rig)."""
+    enc = config["encoder"]
+    return {"height": int(enc["height"]), "width": int(enc["width"]), **config.get("camera", {})}
+
+
 def encoder_config(preset: Preset, dinov2_dir: str | None = None) -> dict:
     """The JSON config that rebuilds an encoder (stored in its checkpoint)."""
     return {"kind": "dinov2" if dinov2_dir else "patch", "d": preset.d, "layers": preset.encoder_layers,

@@ -240,6 +240,16 @@ def save_loss_png(history: list, evals: list, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def data_camera(manifest: dict) -> dict:
+    """The camera fields a collection set away from CameraConfig's defaults, other than the image size (which the
+    encoder config holds): what an agent must render to feed this encoder what it was trained on."""
+    from editwm_env.render.cameras import CameraConfig
+
+    cam = next(iter(manifest["env_config"].values()))["camera"]
+    default = json.loads(json.dumps(asdict(CameraConfig())))  # tuples as JSON lists, as in the manifest
+    return {k: v for k, v in cam.items() if k not in ("height", "width") and v != default.get(k)}
+
+
 def train(args: Args, out: Path) -> bool:
     """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``.
 
@@ -254,6 +264,7 @@ def train(args: Args, out: Path) -> bool:
     opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
     base = data_roots(args.data)[0]  # the encoder trains on the base collection's frames
     fit, val = frames_dataset(base, "fit"), frames_dataset(base, "val")
+    camera = data_camera(read_manifest(base))
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
     state_path = out / "train_state.safetensors"
@@ -261,6 +272,9 @@ def train(args: Args, out: Path) -> bool:
         tensors, cfg = checkpoint.load(state_path)
         if cfg["encoder"]["kind"] != enc.config["kind"] or cfg["encoder"]["d"] != enc.config["d"]:
             raise SystemExit(f"{state_path} is a different encoder ({cfg['encoder']}); use --fresh or another --out")
+        if cfg.get("camera", {}) != camera:
+            raise SystemExit(f"{state_path} was trained on frames of another camera rig ({cfg.get('camera', {})} vs "
+                             f"{camera} off the defaults); use --fresh or another --out")
         was = float(cfg.get("args", {}).get("foreground_weight", 0.0))
         if was != args.foreground_weight:
             raise SystemExit(f"{state_path} was trained with --foreground-weight {was}, not "
@@ -281,7 +295,7 @@ def train(args: Args, out: Path) -> bool:
         tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
         tensors.update({f"optim.{k}": v for k, v in ot.items()})
         meta = {"encoder": enc.config, "preset": preset.name, "args": asdict(args), "step": step, "steps": steps,
-                "history": history, "evals": evals, "optim": skeleton}
+                "history": history, "evals": evals, "optim": skeleton, **({"camera": camera} if camera else {})}
         checkpoint.save(state_path, tensors, meta)
         checkpoint.save(out / "encoder.safetensors", model.state_dict(), {k: meta[k] for k in meta if k != "optim"})
 

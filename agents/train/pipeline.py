@@ -50,7 +50,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, run_cli
+from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, parse_scenarios, run_cli
 from editwm_env.io import JSONFileError, read_json, write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
@@ -149,11 +149,7 @@ def _closed_loop_config(args: Args) -> str:
 def _scenarios(args: Args) -> str:
     """``--scenarios`` as the stages get it: 'all' becomes every registered scenario, comma-separated; an unknown
     name is a SystemExit before any stage runs."""
-    from editwm_env.scenarios import scenario_names
-
-    if args.scenarios.strip() == "all":
-        return ",".join(scenario_names())
-    return ",".join(parse_list(args.scenarios, "--scenarios", choices=list(scenario_names()), item="scenario"))
+    return ",".join(parse_scenarios(args.scenarios))
 
 
 def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:

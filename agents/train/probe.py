@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.cli import dataclass_cli, parse_list, run_cli
+from agents.cli import dataclass_cli, parse_scenarios, run_cli
 
 __all__ = ["Args", "FACTS", "GOAL", "traffic_facts", "ridge_probe", "collect_frames", "probe_all", "main"]
 
@@ -49,7 +49,7 @@ VIEWS = ("front", "left", "right", "rear")
 SLOTS_PER_VIEW = 16
 LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH: the lane bands of the ego-lane facts
 OCCUPANCY_RANGE = 40.0  # [m] ahead, for the lane-occupancy facts
-FOV_HALF = np.radians(45.0)  # the cameras' default 90 deg horizontal field of view (CameraConfig.fov_deg)
+DEFAULT_FOV_DEG = (90.0, 90.0, 90.0, 90.0)  # each view's horizontal field of view at the default camera config
 VIEW_AXES = np.radians([0.0, 90.0, -90.0, 180.0])  # ego-frame yaw of each view, as editwm_env.render.cameras
 GOAL = {"fact": "ahead_gap", "metric": "r2", "at_least": 0.8}
 
@@ -96,7 +96,8 @@ class Args:
 
 
 # -- facts -----------------------------------------------------------------------------------------------------------
-def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 60.0) -> dict[str, float]:
+def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 60.0,
+                  fov_deg: tuple[float, ...] = DEFAULT_FOV_DEG) -> dict[str, float]:
     """The traffic facts of one instant (see the module docstring; NaN where a value fact does not exist).
 
     Args:
@@ -105,6 +106,8 @@ def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 
         boxes: the other road users (:class:`editwm_env.core.scene.Boxes`, world frame); only ``kind == 0``
             (vehicles) count.
         max_range: [m] beyond this a vehicle is absent.
+        fov_deg: each view's horizontal field of view [deg] (editwm_env.render.cameras.view_fov_deg): a view's
+            facts count the vehicles whose centre lies within it.
     """
     from editwm_env.core.frames import world_to_ego
 
@@ -119,9 +122,9 @@ def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 
     nan = float("nan")
     facts: dict[str, float] = {}
     bearing = np.arctan2(xy[:, 1], xy[:, 0])
-    for view, axis in zip(VIEWS, VIEW_AXES):
+    for view, axis, fov in zip(VIEWS, VIEW_AXES, fov_deg):
         off = np.abs((bearing - axis + np.pi) % (2 * np.pi) - np.pi)
-        seen = (off <= FOV_HALF) & (dist <= max_range)
+        seen = (off <= np.radians(fov) / 2) & (dist <= max_range)
         facts[f"{view}_present"] = float(seen.any())
         k = np.flatnonzero(seen)
         j = k[np.argmin(dist[k])] if len(k) else None
@@ -154,9 +157,12 @@ def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: di
 
     import editwm_env  # noqa: F401  (registers the ids)
     from agents.baselines import ExpertAgent
+    from editwm_env.config import EnvConfig, from_dict
     from editwm_env.core.scene import boxes_from_road, ego_state_of
+    from editwm_env.render.cameras import view_fov_deg
     from editwm_env.scenarios import get_scenario
 
+    fov = view_fov_deg(from_dict(EnvConfig, cfg).camera)
     frames, facts, episode, names = [], [], [], []
     bar = tqdm(total=len(scenarios) * episodes, desc="probe: driving", disable=not progress)
     for si, name in enumerate(scenarios):
@@ -171,7 +177,7 @@ def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: di
                     ego = world.vehicle
                     frames.append(obs["cameras"][-1])
                     facts.append(traffic_facts(ego_state_of(ego), float(ego.LENGTH),
-                                               boxes_from_road(world.road, exclude=ego), max_range))
+                                               boxes_from_road(world.road, exclude=ego), max_range, fov))
                     episode.append(si * episodes + e)
                     names.append(name)
                     obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
@@ -349,13 +355,10 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
 def main(argv=None) -> dict:
     args = dataclass_cli(Args, argv, description=__doc__)
     from agents.editwm import checkpoint
-    from agents.editwm.encoder import FrozenEncoder
+    from agents.editwm.encoder import FrozenEncoder, encoder_camera
     from agents.data.collect import BENCHMARK_SEED_START, SPLIT_SEED_START, env_config
-    from editwm_env.scenarios import scenario_names
 
-    names = scenario_names()
-    scenarios = names if args.scenarios.strip() == "all" else parse_list(args.scenarios, "--scenarios", choices=names,
-                                                                         item="scenario")
+    scenarios = parse_scenarios(args.scenarios)
     if args.episodes < 2:
         raise SystemExit(f"--episodes must be at least 2 (they alternate probe-fit / eval), got {args.episodes}")
     lo, hi = args.seed_start, args.seed_start + args.episodes
@@ -380,7 +383,7 @@ def main(argv=None) -> dict:
     if (int(enc_cfg.get("views", 0)), int(enc_cfg.get("slots", 0))) != (len(VIEWS), SLOTS_PER_VIEW):
         raise SystemExit(f"{path}: the probe reads {len(VIEWS)} views x {SLOTS_PER_VIEW} slot tokens, the encoder "
                          f"gives {enc_cfg.get('views')} views x {enc_cfg.get('slots')} slots")
-    overrides = {"camera": {"height": int(enc_cfg["height"]), "width": int(enc_cfg["width"])}}
+    overrides = {"camera": encoder_camera(config)}  # the rig of the encoder's training data
     if args.duration:
         overrides["scene"] = {"duration": args.duration}
     cfg = env_config(preset, overrides)

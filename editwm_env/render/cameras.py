@@ -27,7 +27,7 @@ from editwm_env.core.roadmap import LaneGeometry, RoadMap, in_rectangles
 from editwm_env.core.scene import Boxes
 from editwm_env.fields import ConfigError, check_fields, checked
 
-__all__ = ["VIEW_NAMES", "VIEW_YAWS_DEG", "CameraConfig", "CameraRig", "ground_classes", "lane_aabbs"]
+__all__ = ["VIEW_NAMES", "VIEW_YAWS_DEG", "CameraConfig", "CameraRig", "ground_classes", "lane_aabbs", "view_fov_deg"]
 
 VIEW_NAMES: tuple[str, ...] = ("front", "left", "right", "rear")
 VIEW_YAWS_DEG: tuple[float, ...] = (0.0, 90.0, -90.0, 180.0)  # ego-frame yaw of each view (CCW, left positive)
@@ -52,6 +52,9 @@ class CameraConfig:
     height: int = checked(64, ge=1, le=512)  # [px] image rows (with width: 4 views x 4 frames fit in memory)
     width: int = checked(128, ge=1, le=1024)  # [px] image columns
     fov_deg: float = checked(90.0, gt=0.0, lt=180.0)  # [deg] horizontal field of view of each view
+    # [deg] the front view's own horizontal field of view (a narrow forward camera, as on real rigs: more pixels on
+    # the vehicles ahead); 0: fov_deg like the other views
+    front_fov_deg: float = checked(0.0, ge=0.0, lt=180.0)
     mount_height: float = checked(1.5, gt=0.0, le=10.0)  # [m] camera height above the ground
     pitch_deg: float = checked(5.0, gt=-90.0, lt=90.0)  # [deg] downward pitch of every view
     # [m] (x forward, y left) ego-frame mount position of each view, in VIEW_NAMES order
@@ -90,6 +93,11 @@ class CameraConfig:
         if np.linalg.norm(np.asarray(self.light_dir, dtype=float)) < 1e-6:
             raise ConfigError(f"camera.light_dir must be a non-zero 3-vector, got {self.light_dir!r}",
                               field="camera.light_dir")
+
+
+def view_fov_deg(config: CameraConfig) -> tuple[float, ...]:
+    """The horizontal field of view [deg] of each view, in VIEW_NAMES order."""
+    return (config.front_fov_deg or config.fov_deg,) + (config.fov_deg,) * (len(VIEW_NAMES) - 1)
 
 
 def lane_aabbs(roadmap: RoadMap, margin: float = 1.0) -> np.ndarray:
@@ -192,7 +200,7 @@ class CameraRig:
         self.roadmap = roadmap
         cfg = config
         h, w, nv = cfg.height, cfg.width, len(VIEW_NAMES)
-        self.focal = (w / 2) / np.tan(np.radians(cfg.fov_deg) / 2)  # [px]
+        self.focal = (w / 2) / np.tan(np.radians(np.array(view_fov_deg(cfg))) / 2)  # (V,) [px]
         pitch = np.radians(cfg.pitch_deg)
         yaws = np.radians(np.array(VIEW_YAWS_DEG))
         cy, sy, cp, sp = np.cos(yaws), np.sin(yaws), np.cos(pitch), np.sin(pitch)
@@ -203,10 +211,10 @@ class CameraRig:
         off = np.asarray(cfg.mount_offsets, dtype=np.float64)
         self._origins = np.concatenate([off, np.full((nv, 1), cfg.mount_height)], axis=1)  # (V, 3) ego frame
 
-        u = (np.arange(w) + 0.5 - w / 2) / self.focal  # (W,) right
-        v = (np.arange(h) + 0.5 - h / 2) / self.focal  # (H,) down
-        d = (fwd[:, None, None] + u[None, None, :, None] * right[:, None, None]
-             + v[None, :, None, None] * down[:, None, None])  # (V, H, W, 3)
+        u = (np.arange(w) + 0.5 - w / 2)[None] / self.focal[:, None]  # (V, W) right
+        v = (np.arange(h) + 0.5 - h / 2)[None] / self.focal[:, None]  # (V, H) down
+        d = (fwd[:, None, None] + u[:, None, :, None] * right[:, None, None]
+             + v[:, :, None, None] * down[:, None, None])  # (V, H, W, 3)
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         dirs = d.reshape(-1, 3).astype(np.float32)  # (N, 3), N = V*H*W
         self._dx, self._dy, self._dz = (np.ascontiguousarray(dirs[:, k]) for k in range(3))  # (N,) each
@@ -216,8 +224,9 @@ class CameraRig:
         dz = d[..., 2].reshape(-1)
 
         # ground: rays pointing down meet z = 0 at a fixed ego-frame point. Every view has the same pitch, so the
-        # ray's z only depends on the row: the ground is the block of rows from the first one that reaches the
-        # ground within max_distance down to the bottom, in every view (pixels in it beyond max_distance: fog).
+        # ray's z only depends on the view's row: the ground is the block of rows from the first one that reaches
+        # the ground within max_distance in any view down to the bottom, in every view (pixels in it beyond
+        # max_distance: fog; with a narrower front view, its rows in the block that miss the ground: its sky).
         with np.errstate(divide="ignore"):
             t = np.where(dz < -1e-9, cfg.mount_height / np.maximum(-dz, 1e-12), np.inf)  # (N,) [m]
         # (N,) farthest ray length at which a box may be seen: the ground hit or max_distance
@@ -225,24 +234,28 @@ class CameraRig:
         rows = np.flatnonzero((t.reshape(nv, h, w) <= cfg.max_distance).any(axis=(0, 2)))
         self._g0 = int(rows[0]) * w if rows.size else h * w  # first ground pixel of each view (flat)
         ground = (np.arange(h * w) >= self._g0)[None].repeat(nv, 0).reshape(-1)  # (N,) in the ground block
-        tg = t[ground]
+        sky = ~np.isfinite(t[ground])  # (Ng,) block pixels whose ray misses the ground (only with front_fov_deg)
+        tg = np.where(sky, 0.0, t[ground])
         o = self._origins[self._view_of[ground]]
         self._ground_ego = o[:, :2] + tg[:, None] * d.reshape(-1, 3)[ground, :2]  # (Ng, 2) ego frame [m]
         # ground displacement per pixel column / row: derivative of o + h q / (-q_z), q the unnormalised ray
-        q = (fwd[:, None, None] + u[None, None, :, None] * right[:, None, None]
-             + v[None, :, None, None] * down[:, None, None]).reshape(-1, 3)[ground]  # (Ng, 3)
+        q = (fwd[:, None, None] + u[:, None, :, None] * right[:, None, None]
+             + v[:, :, None, None] * down[:, None, None]).reshape(-1, 3)[ground]  # (Ng, 3)
         vw = self._view_of[ground]
-        inv = cfg.mount_height / (-q[:, 2:3]) / self.focal  # (Ng, 1)
+        qz = np.where(sky[:, None], -1.0, q[:, 2:3])  # (Ng, 1) a sky pixel gets a zero footprint below
+        inv = np.where(sky[:, None], 0.0, cfg.mount_height / (-qz) / self.focal[vw][:, None])  # (Ng, 1)
         self._ground_du = inv * right[vw, :2]  # (Ng, 2) ego frame [m / px]
-        self._ground_dv = inv * (down[vw, :2] + q[:, :2] * down[vw, 2:3] / (-q[:, 2:3]))  # (Ng, 2) [m / px]
-        fog = self._fog(tg)  # (Ng,)
-        self._ground_clear = 1.0 - fog  # (Ng,) share of the ground colour left by the fog
-        self._ground_fogged = fog[:, None] * np.array(cfg.sky_horizon, np.float32)  # (Ng, 3) fog contribution
-
+        self._ground_dv = inv * (down[vw, :2] + q[:, :2] * down[vw, 2:3] / (-qz))  # (Ng, 2) [m / px]
         horizon, zenith = np.array(cfg.sky_horizon, np.float32), np.array(cfg.sky_zenith, np.float32)
         k = np.clip(dz / 0.35, 0.0, 1.0).astype(np.float32)[:, None]
         self._horizon = horizon
         self._base = (horizon + k * (zenith - horizon)).reshape(nv, h * w, 3)  # sky gradient, fog below the horizon
+        fog = self._fog(tg)  # (Ng,)
+        # (Ng,) share of the ground colour left by the fog, and (Ng, 3) the fog's contribution; a sky pixel of the
+        # block keeps none of the ground and all of its sky colour
+        self._ground_clear = np.where(sky, np.float32(0.0), 1.0 - fog)
+        self._ground_fogged = np.where(sky[:, None], self._base.reshape(-1, 3)[ground],
+                                       fog[:, None] * np.array(cfg.sky_horizon, np.float32))
         self._palette = np.array([cfg.grass, cfg.asphalt, cfg.marking], dtype=np.float32)  # by ground class
         self._box_colour = np.array([cfg.vehicle, cfg.obstacle], dtype=np.float32)  # by Boxes.kind
         self._box_height = np.array([cfg.vehicle_height, cfg.obstacle_height])
@@ -398,8 +411,9 @@ class CameraRig:
         zs = np.concatenate([z, np.full(cross.shape, _NEAR)], -1)
         valid = np.concatenate([z >= _NEAR, cross], -1)
         zs = np.where(valid, zs, 1.0)
-        u = self.focal * xs / zs + cfg.width / 2
-        v = self.focal * ys / zs + cfg.height / 2
+        f = self.focal[None, :, None]  # (1, V, 1) each view's focal length [px]
+        u = f * xs / zs + cfg.width / 2
+        v = f * ys / zs + cfg.height / 2
         umin, umax = np.where(valid, u, np.inf).min(-1), np.where(valid, u, -np.inf).max(-1)
         vmin, vmax = np.where(valid, v, np.inf).min(-1), np.where(valid, v, -np.inf).max(-1)
         j0 = np.clip(np.floor(umin), 0, cfg.width).astype(np.int64).reshape(-1)
