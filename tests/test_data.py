@@ -269,3 +269,23 @@ def test_on_policy_rounds_join_the_fit_split_only(tiny_data, tmp_path):
              "--out", str(other)])
     with pytest.raises(ShardError, match="another env config"):
         data_roots(f"{tiny_data},{other}")
+
+
+def test_a_failing_episode_is_named_and_the_others_stay(tmp_path, monkeypatch):
+    import agents.data.collect as collect_module
+
+    real = collect_module.collect_episode
+
+    def flaky(env, scenario, seed, *args, **kwargs):
+        if seed == 1:
+            raise ValueError("boom")
+        return real(env, scenario, seed, *args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "collect_episode", flaky)
+    out = tmp_path / "data"
+    with pytest.raises(RuntimeError, match="fit episode highway seed 1 failed: ValueError: boom"):
+        collect([*ROUND_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0"])
+    assert (out / "fit" / "highway-00000.safetensors").is_file() and not (out / "manifest.json").exists()
+    monkeypatch.setattr(collect_module, "collect_episode", real)
+    collect([*ROUND_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0"])  # resumes
+    assert json.loads((out / "manifest.json").read_text())["splits"]["fit"]["episodes"] == 2

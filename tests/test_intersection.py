@@ -228,6 +228,24 @@ def test_accelerated_forecast_is_highway_envs_bit_for_bit(seed):
     world.close()
 
 
+def test_the_expert_plans_along_its_exit_beyond_the_end_of_its_route():
+    """At the end of the exit road the expert follows the exit lane's extension, as the candidates do; highway-env's
+    lane switch would take the leg's inbound lane from the same end node: a U-turn plan (120 deg within 4 s on
+    seed 9009 of a 30 s episode, which the env refused when the expert drove)."""
+    world = _world(20000, vehicles=4)
+    ego, exit_index = world.ego, world.ego_route[-1]
+    lane = world.road.network.get_lane(exit_index)
+    ego.position = lane.position(lane.length - 3.0, 0.0)
+    ego.heading, ego.speed = float(lane.heading_at(lane.length - 3.0)), 10.0
+    ego.on_state_update()
+    sc = world.scene
+    forecast, _ = run_forecast(world, ego, sc.expert_target_speed, sc.lane_change_expert, None)
+    plan = forecast.expert_plan_ego()  # (8, 3) x forward, y left, heading
+    assert np.abs(plan[:, 2]).max() < np.radians(5.0), np.degrees(plan[:, 2])
+    assert np.abs(plan[:, 1]).max() < 0.5 and (np.diff(plan[:, 0]) > 0).all()  # straight on, forward
+    world.close()
+
+
 def test_closest_lane_with_circle_bounds_matches_highway_env():
     network = make_network()
     fast = _ForecastNetwork(network)

@@ -274,7 +274,11 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
         _ENVS[key] = gym.make(get_scenario(scenario).env_id, config=cfg)
     if driver[:2] not in _DRIVERS:
         _DRIVERS[driver[:2]] = make_driver(*driver[:2])
-    arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2])
+    try:
+        arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2])
+    except Exception as e:  # which episode, for the report (the shards written so far stay; a rerun resumes)
+        _ENVS.pop(key).close()  # a fresh env for this worker's next episode
+        raise RuntimeError(f"{split} episode {scenario} seed {seed} failed: {type(e).__name__}: {e}") from e
     rel = f"{split}/{shard_name(scenario, seed)}"
     path = Path(root) / rel
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")

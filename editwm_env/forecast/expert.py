@@ -43,6 +43,16 @@ class ExpertVehicle(IDMVehicle):
         if self.speed < 0.0:
             self.speed = 0.0
 
+    def follow_road(self) -> None:
+        """highway-env's lane switch at a lane's end, except at the end of the ego's route: there the expert keeps
+        following the route's last lane (its extension, as the candidate lattice's
+        :class:`~editwm_env.core.route.RoutePath` does). highway-env would take the graph's next lane from the
+        exit's end node, which at the intersection is the same leg's inbound lane: a U-turn plan (its own episodes
+        remove vehicles before an exit's end; here the ego drives on)."""
+        if self.route_lanes and tuple(self.target_lane_index) == tuple(self.route_lanes[-1]):
+            return
+        super().follow_road()
+
     def on_state_update(self) -> None:
         if self.road and self.route_lanes:
             from editwm_env.core.route import route_lane_index
