@@ -30,6 +30,13 @@ NoFuture-to-oracle gap is printed per scenario (on all scenes, with each scenari
 hard is fixed by the data and the NoFuture scorer, so the Normal-only and EditWM rows on it are compared on the same
 scenes.
 
+Paired differences: for EditWM - Normal-only, EditWM - NoFuture and Normal-only - NoFuture, the mean per-scene
+EPDMS difference of their selections with a 95 % bootstrap interval that resamples whole episodes (the scenes of
+one episode are correlated), on all scenes, on the hard split and per scenario (``paired`` in ``open_loop.json``).
+The hard split is chosen by NoFuture's own pick, so there every other planner gains on NoFuture by construction
+(selection, not foresight); the per-scenario cells over all scenes carry no such selection.
+``--from-scenes`` re-derives every table from an earlier run's ``scenes.json`` without evaluating the models.
+
 Failure accounting: a batch that raises, or yields a non-finite score / error / label, is counted and reported with
 its scenes (they are left out of every mean, never silently dropped); if the share of failed scenes exceeds
 ``--max-failure-rate`` (default 0) the command writes its outputs and then exits with status 1.
@@ -42,6 +49,7 @@ and raw and filtered components) and ``open_loop.png`` (EPDMS and components per
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -58,19 +66,20 @@ from agents.editwm.planner import Planner, autocast, scorer_path, world_model_pa
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
 from agents.registry import variants
-from benchmarks.stats import bootstrap_ci, bootstrap_means
+from benchmarks.stats import bootstrap_ci, bootstrap_means, cluster_bootstrap_ci
 from editwm_env.io import write_json
 from editwm_env.metrics import COMPONENTS
 
 __all__ = ["Args", "AGENTS", "PLANNERS", "LABELS", "OUTCOMES", "open_dataset", "load_planners", "scene_subset",
-           "nearest_candidate", "evaluate_batch", "batch_rows", "summarise", "hard_split", "exploratory", "plot",
-           "main"]
+           "nearest_candidate", "evaluate_batch", "batch_rows", "summarise", "hard_split", "exploratory", "paired",
+           "plot", "main"]
 
 PLANNERS = variants()  # agent name -> Planner variant, from the agent registry
 AGENTS = (*PLANNERS, "expert", "oracle")
 LABELS = {"nofuture": "NoFuture", "normal_only": "Normal-only", "editwm": "EditWM", "expert": "Expert",
           "oracle": "Oracle"}
 OUTCOMES = ("better", "tie", "worse")  # EditWM's selection against Normal-only's, by true EPDMS
+PAIRS = (("editwm", "normal_only"), ("editwm", "nofuture"), ("normal_only", "nofuture"))  # a - b, paired by scene
 TIE_TOLERANCE = 1e-6
 ITEM_KEYS = ("z_hist", "z_future", "ego", "expert_future", "candidates", "labels", "labels_raw", "epdms",
              "expert_epdms", "scenario", "seed", "step")
@@ -101,7 +110,10 @@ class Args:
     max_failure_rate: float = 0.0
     """Exit with status 1 when a larger share of scenes was in failed batches (raised, or non-finite)."""
     bootstrap: int = 10_000
-    """Bootstrap resamples of the exploratory table's intervals."""
+    """Bootstrap resamples of the exploratory table's and the paired differences' intervals."""
+    from_scenes: bool = False
+    """Evaluate nothing: re-derive every table from the scenes.json an earlier run wrote to --out (e.g. with
+    another --hard-margin); that run's provenance, arguments and failures are kept in open_loop.json."""
     seed: int = 0
     """Seed of the --max-scenes subset and of the bootstrap."""
     threads: int = 0
@@ -282,6 +294,28 @@ def exploratory(rows: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
     return out
 
 
+def paired(rows: list[dict], hard: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Per pair of planners (:data:`PAIRS`, a - b): the mean per-scene EPDMS difference of their selections with a
+    95 % bootstrap interval that resamples whole episodes (an episode's scenes are correlated), on all scenes, on
+    the hard split and per scenario (all its scenes). The hard split is chosen by NoFuture's own pick, so on it any
+    planner that picks differently gains on NoFuture by construction; the per-scenario cells carry no such
+    selection."""
+    cells = {"all": rows, "hard": hard}
+    cells.update({s: [r for r in rows if r["scenario"] == s] for s in sorted({r["scenario"] for r in rows})})
+    out: dict = {"bootstrap": {"resamples": n_boot, "seed": seed, "level": 0.95, "unit": "episode (scenario, seed)"},
+                 "cells": {}}
+    for name, rs in cells.items():
+        episodes = [f"{r['scenario']}/{r['seed']}" for r in rs]
+        cell = {"scenes": len(rs), "episodes": len(set(episodes)), "pairs": {}}
+        for a, b in PAIRS:
+            d = np.array([r["agents"][a]["EPDMS"] - r["agents"][b]["EPDMS"] for r in rs], dtype=np.float64)
+            lo, hi = cluster_bootstrap_ci(d, episodes, n_boot, seed)
+            cell["pairs"][f"{a}-{b}"] = {"difference": float(d.mean()) if len(d) else float("nan"),
+                                         "ci_low": lo, "ci_high": hi}
+        out["cells"][name] = cell
+    return out
+
+
 def plot(summary: dict, path: Path) -> Path:
     """Grouped bars: EPDMS and the nine components (x) of every agent (bars)."""
     import matplotlib
@@ -316,6 +350,17 @@ def _print_table(agents: dict) -> None:
         t = agents[agent]
         print(f"{LABELS[agent]:12s} {t['EPDMS']:7.4f} " + " ".join(f"{t['components'][c]:6.3f}" for c in COMPONENTS)
               + f" {t['oracle_gap']:7.4f}")
+
+
+def print_paired(pairs: dict) -> None:
+    print("\nPaired EPDMS differences of the selections, per scene, 95 % bootstrap over episodes (hard: chosen by "
+          "NoFuture's own pick, which favours every other planner against NoFuture there)")
+    names = [f"{a}-{b}" for a, b in PAIRS]
+    print(f"{'cell':14s} {'scenes':>6s} " + " ".join(f"{n.replace('normal_only', 'normal'):>30s}" for n in names))
+    for cell, t in pairs["cells"].items():
+        vals = [t["pairs"][n] for n in names]
+        print(f"{cell:14s} {t['scenes']:6d} " + " ".join(
+            f"{v['difference']:+8.4f} [{v['ci_low']:+8.4f},{v['ci_high']:+8.4f}]" for v in vals))
 
 
 def print_tables(summary: dict, expl: dict, failures: dict, hard: dict | None = None, margin: float = 0.1) -> None:
@@ -367,6 +412,11 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--hard-margin must be a finite EPDMS difference > 0, got {args.hard_margin}")
     if not 0.0 <= args.max_failure_rate <= 1.0:
         raise SystemExit(f"--max-failure-rate must be in [0, 1], got {args.max_failure_rate}")
+    if args.from_scenes:
+        rows, earlier = _earlier_run(Path(args.out))
+        base = {k: v for k, v in earlier.items() if k not in DERIVED}
+        base["rederived"] = {"hard_margin": args.hard_margin, "bootstrap": args.bootstrap, "seed": args.seed}
+        return _report(args, rows, earlier["failures"], base)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     planners, wm, configs = load_planners(args.checkpoints, args.bf16)
@@ -399,33 +449,63 @@ def main(argv=None) -> dict:
                 "failed_scenes": failed_scenes, "failure_rate": failed_scenes / len(indices),
                 "max_failure_rate": args.max_failure_rate, "errors": errors}
 
-    summary = summarise(rows)
-    hard = hard_split(rows, args.hard_margin)
-    summary_hard = summarise(hard)
-    expl = exploratory(rows, args.bootstrap, args.seed)
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     from editwm_env.provenance import provenance
 
     record = provenance(config={"args": dataclasses.asdict(args), "checkpoints": configs},
                         seeds={"split": args.split, "subset_seed": args.seed, "bootstrap_seed": args.seed,
                                "episode_seeds": sorted({r["seed"] for r in rows})})
-    report = {**record, "split": args.split, "agents": list(AGENTS), "labels": LABELS, "alpha": float(wm.alpha),
-              "expert_components": "nearest candidate to expert_future (mean x-y pose distance); EPDMS: expert_epdms",
-              "failures": failures, "summary": summary,
+    base = {**record, "split": args.split, "agents": list(AGENTS), "labels": LABELS, "alpha": float(wm.alpha),
+            "expert_components": "nearest candidate to expert_future (mean x-y pose distance); EPDMS: expert_epdms",
+            "failures": failures}
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "scenes.json", rows, indent=1)
+    return _report(args, rows, failures, base)
+
+
+DERIVED = ("summary", "hard_split", "summary_hard", "exploratory", "paired")  # what open_loop.json derives from rows
+
+
+def _earlier_run(out: Path) -> tuple[list[dict], dict]:
+    """The rows and report of the run that wrote ``out`` (for --from-scenes)."""
+    paths = out / "scenes.json", out / "open_loop.json"
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise SystemExit(f"--from-scenes re-derives the tables of an earlier run in --out, but {', '.join(missing)} "
+                         "does not exist: run benchmarks.open_loop without --from-scenes first")
+    try:
+        rows, earlier = (json.loads(p.read_text()) for p in paths)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--from-scenes: {out} holds an unreadable scenes.json / open_loop.json ({e})") from e
+    if not isinstance(rows, list) or "failures" not in earlier:
+        raise SystemExit(f"--from-scenes: {out} does not hold benchmarks.open_loop outputs")
+    return rows, earlier
+
+
+def _report(args: Args, rows: list[dict], failures: dict, base: dict) -> dict:
+    """Every table from the scene rows: printed, and open_loop.json (+ open_loop.png) written to --out."""
+    summary = summarise(rows)
+    hard = hard_split(rows, args.hard_margin)
+    summary_hard = summarise(hard)
+    expl = exploratory(rows, args.bootstrap, args.seed)
+    pairs = paired(rows, hard, args.bootstrap, args.seed)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {**base, "summary": summary,
               "hard_split": {"margin": args.hard_margin, "rule": "oracle EPDMS - nofuture EPDMS >= margin",
                              "indices": [r["index"] for r in hard]},
-              "summary_hard": summary_hard, "exploratory": expl}
-    write_json(out_dir / "scenes.json", rows, indent=1)
+              "summary_hard": summary_hard, "exploratory": expl, "paired": pairs}
     if rows:
         plot(summary, out_dir / "open_loop.png")
         print_tables(summary, expl, failures, summary_hard, args.hard_margin)
+        print_paired(pairs)
     write_json(out_dir / "open_loop.json", report, indent=1)
     print(f"\nwrote {out_dir / 'open_loop.json'}, {out_dir / 'scenes.json'}"
           + (f", {out_dir / 'open_loop.png'}" if rows else ""))
-    if not rows or failed_scenes > args.max_failure_rate * len(indices):
-        raise SystemExit(f"{len(errors)} of {n_batches} batches failed ({failed_scenes} / {len(indices)} scenes), "
-                         f"more than --max-failure-rate {args.max_failure_rate:.0%}")
+    f = failures
+    if not rows or f["failed_scenes"] > args.max_failure_rate * f["scenes"]:
+        raise SystemExit(f"{f['failed_batches']} of {f['batches']} batches failed ({f['failed_scenes']} / {f['scenes']} "
+                         f"scenes), more than --max-failure-rate {args.max_failure_rate:.0%}")
     return report
 
 

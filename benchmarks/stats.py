@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-__all__ = ["bootstrap_ci", "bootstrap_means", "paired_bootstrap", "hierarchical_means", "hierarchical_bootstrap",
-           "scene_bootstrap", "seed_t_interval", "t_quantile", "BCA_MAX_CELL", "LEVEL"]
+__all__ = ["bootstrap_ci", "bootstrap_means", "cluster_bootstrap_ci", "paired_bootstrap", "hierarchical_means",
+           "hierarchical_bootstrap", "scene_bootstrap", "seed_t_interval", "t_quantile", "BCA_MAX_CELL", "LEVEL"]
 
 LEVEL = 0.95
 _BOOTSTRAP_CELLS = 4_000_000  # resample indices drawn at once (bounds the memory of a bootstrap)
@@ -60,6 +60,29 @@ def bootstrap_means(values: np.ndarray, n: int, rng: np.random.Generator) -> np.
     chunk = max(1, _BOOTSTRAP_CELLS // len(values))
     return np.concatenate([values[rng.integers(0, len(values), size=(min(chunk, n - i), len(values)))].mean(axis=1)
                            for i in range(0, n, chunk)])  # (n,)
+
+
+def cluster_bootstrap_ci(values: np.ndarray, groups, n: int = 10_000, seed: int = 0,
+                         level: float = LEVEL) -> tuple[float, float]:
+    """Percentile interval of the mean of ``values (P,)`` when they come in correlated groups (``groups (P,)``
+    labels, e.g. the scenes of one episode): each resample draws whole groups with replacement and takes the mean
+    over all their values. (nan, nan) for an empty array. With groups of one value it is :func:`bootstrap_ci`'s
+    percentile interval under the same draws."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 1 or len(groups) != len(x):
+        raise ValueError(f"values must be 1-D with one group label each, got {x.shape} values and {len(groups)} labels")
+    if not len(x):
+        return float("nan"), float("nan")
+    _, inv = np.unique(np.asarray(groups), return_inverse=True)
+    sums, counts = np.bincount(inv, weights=x), np.bincount(inv).astype(np.float64)  # (G,) each
+    rng, g = np.random.default_rng(seed), len(sums)
+    chunk, means = max(1, _BOOTSTRAP_CELLS // g), []
+    for k in range(0, n, chunk):
+        pick = rng.integers(0, g, size=(min(chunk, n - k), g))  # whole groups, as bootstrap_means draws values
+        means.append(sums[pick].sum(1) / counts[pick].sum(1))
+    means = np.concatenate(means)  # (n,)
+    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
 
 
 def paired_bootstrap(diff: np.ndarray, n: int = 10_000, seed: int = 0, level: float = 0.95,

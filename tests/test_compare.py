@@ -233,3 +233,25 @@ def test_out_that_is_a_file_fails_before_any_work(tmp_path):
     (tmp_path / "f").write_text("a file")
     with pytest.raises(SystemExit, match="--out .* is a file; expected a directory"):
         compare.main([str(a), str(a), "--out", str(tmp_path / "f")])
+
+
+def test_cluster_bootstrap_resamples_whole_groups():
+    from benchmarks.stats import bootstrap_ci, cluster_bootstrap_ci
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=300)
+    # groups of one value: the percentile bootstrap of the mean under the same draws
+    assert cluster_bootstrap_ci(x, np.arange(300), 2000, 5) == pytest.approx(
+        bootstrap_ci(x, 2000, 5, method="percentile"), abs=1e-12)
+    # 30 groups of 10 identical values: no more information than 30 values, so the interval is the 30 group
+    # means' interval, about sqrt(10) wider than treating the 300 values as independent
+    g = np.repeat(np.arange(30), 10)
+    y = np.repeat(x[:30], 10)
+    lo, hi = cluster_bootstrap_ci(y, g, 4000, 1)
+    assert (lo, hi) == pytest.approx(bootstrap_ci(x[:30], 4000, 1, method="percentile"), abs=1e-12)
+    naive = bootstrap_ci(y, 4000, 1, method="percentile")
+    assert (hi - lo) > 2.5 * (naive[1] - naive[0])
+    assert cluster_bootstrap_ci(np.full(8, 0.25), [0, 0, 1, 1, 2, 2, 3, 3]) == pytest.approx((0.25, 0.25))
+    assert np.isnan(cluster_bootstrap_ci(np.array([]), [])[0])
+    with pytest.raises(ValueError, match="one group label each"):
+        cluster_bootstrap_ci(x, np.arange(3))

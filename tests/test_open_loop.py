@@ -238,3 +238,30 @@ def test_hard_split_is_where_nofuture_falls_short_of_the_oracle(monkeypatch, tmp
     with pytest.raises(SystemExit, match="--hard-margin must be"):
         run(monkeypatch, ds, root, tmp_path / "bad", "--hard-margin", "0")
     assert not (tmp_path / "bad").exists()  # refused before any work
+
+
+def test_paired_differences_and_re_deriving_from_the_scenes(monkeypatch, tmp_path, root, capsys):
+    ds = Scenes(root, 20)
+    out = tmp_path / "out"
+    report = run(monkeypatch, ds, root, out, "--hard-margin", "0.2")
+    rows = json.loads((out / "scenes.json").read_text())
+    pairs = report["paired"]["cells"]
+    assert set(pairs) == {"all", "hard", *report["summary"]["by_scenario"]}
+    for cell, rs in (("all", rows), ("hard", [r for r in rows if r["index"] in report["hard_split"]["indices"]])):
+        d = [r["agents"]["editwm"]["EPDMS"] - r["agents"]["nofuture"]["EPDMS"] for r in rs]
+        p = pairs[cell]["pairs"]["editwm-nofuture"]
+        assert pairs[cell]["scenes"] == len(rs) and p["difference"] == pytest.approx(np.mean(d))
+        assert p["ci_low"] <= p["difference"] <= p["ci_high"]
+        assert pairs[cell]["episodes"] == len({(r["scenario"], r["seed"]) for r in rs})
+    assert "Paired EPDMS differences" in capsys.readouterr().out
+
+    # --from-scenes: nothing is evaluated; another margin re-derives the tables, the run's provenance stays
+    monkeypatch.setattr(open_loop, "evaluate_batch", lambda *a, **k: pytest.fail("--from-scenes evaluated a batch"))
+    again = open_loop.main(["--out", str(out), "--from-scenes", "--hard-margin", "0.1", "--bootstrap", "500"])
+    assert again["git"] == report["git"] and again["config"] == report["config"]
+    assert again["rederived"]["hard_margin"] == 0.1 and again["hard_split"]["margin"] == 0.1
+    assert set(again["hard_split"]["indices"]) >= set(report["hard_split"]["indices"])
+    assert again["summary"] == report["summary"]
+    assert json.loads((out / "open_loop.json").read_text())["hard_split"]["margin"] == 0.1
+    with pytest.raises(SystemExit, match="does not exist"):
+        open_loop.main(["--out", str(tmp_path / "empty"), "--from-scenes"])
