@@ -11,6 +11,7 @@ EPDMS. Agents:
   score. The world model runs once per batch: one Normal rollout gives Z^N and one correction of it gives Z^E for
   all K candidates *and* the expert trajectory (appended as candidate K + 1; candidates do not interact inside the
   world model), and the Normal-only / EditWM scorers read those futures (``futures=``).
+* ``keep_lane`` (baseline): always the keep-lane, same-speed candidate (agents.KeepLaneAgent's pick).
 * ``expert`` (reference): EPDMS is the expert plan's own ``expert_epdms``; the expert is not one of the candidates and
   the data hold no components for its plan, so its components are those of the candidate nearest to the expert's
   realised trajectory ``expert_future`` (mean x-y distance over the 8 poses, as agents.ExpertAgent picks in candidate
@@ -25,16 +26,18 @@ gives counts and each row's shares with 95 % percentile-bootstrap intervals (fix
 
 Hard split (NAVSIM's navhard in spirit): the scenes where the scene-only pick (``nofuture``) falls short of the
 oracle's EPDMS by at least ``--hard-margin`` (0.1): where the current scene is not enough and a forecast of the
-future has something to add. Table 2 is reported again on those scenes alone (``summary_hard``), and the
+future has something to add (``--hard-by keep_lane`` chooses them by the fixed keep-lane candidate instead, a rule
+that none of the compared planners takes part in). Table 2 is reported again on those scenes alone (``summary_hard``), and the
 NoFuture-to-oracle gap is printed per scenario (on all scenes, with each scenario's hard share). Which scenes are
-hard is fixed by the data and the NoFuture scorer, so the Normal-only and EditWM rows on it are compared on the same
-scenes.
+hard is fixed by the data and the NoFuture scorer (or the keep-lane candidate), so every row on it is compared on the
+same scenes.
 
 Paired differences: for EditWM - Normal-only, EditWM - NoFuture and Normal-only - NoFuture, the mean per-scene
 EPDMS difference of their selections with a 95 % bootstrap interval that resamples whole episodes (the scenes of
 one episode are correlated), on all scenes, on the hard split and per scenario (``paired`` in ``open_loop.json``).
-The hard split is chosen by NoFuture's own pick, so there every other planner gains on NoFuture by construction
-(selection, not foresight); the per-scenario cells over all scenes carry no such selection.
+Chosen by NoFuture's own pick, the hard split favours every other planner against NoFuture by construction
+(selection, not foresight); the per-scenario cells over all scenes, and a split chosen by keep lane, carry no such
+selection.
 ``--from-scenes`` re-derives every table from an earlier run's ``scenes.json`` without evaluating the models.
 
 Failure accounting: a batch that raises, or yields a non-finite score / error / label, is counted and reported with
@@ -65,6 +68,7 @@ from agents.cli import dataclass_cli, run_cli
 from agents.editwm.planner import Planner, autocast, scorer_path, world_model_path
 from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, feature_errors, load_world_model
+from agents.baselines import KEEP_LANE_SAME_SPEED
 from agents.registry import variants
 from benchmarks.stats import bootstrap_ci, bootstrap_means, cluster_bootstrap_ci
 from editwm_env.io import write_json
@@ -75,9 +79,10 @@ __all__ = ["Args", "AGENTS", "PLANNERS", "LABELS", "OUTCOMES", "open_dataset", "
            "plot", "main"]
 
 PLANNERS = variants()  # agent name -> Planner variant, from the agent registry
-AGENTS = (*PLANNERS, "expert", "oracle")
-LABELS = {"nofuture": "NoFuture", "normal_only": "Normal-only", "editwm": "EditWM", "expert": "Expert",
-          "oracle": "Oracle"}
+AGENTS = (*PLANNERS, "keep_lane", "expert", "oracle")
+LABELS = {"nofuture": "NoFuture", "normal_only": "Normal-only", "editwm": "EditWM", "keep_lane": "Keep lane",
+          "expert": "Expert", "oracle": "Oracle"}
+HARD_BY = ("nofuture", "keep_lane")  # whose pick defines the hard split: the scene-only planner, or a fixed baseline
 OUTCOMES = ("better", "tie", "worse")  # EditWM's selection against Normal-only's, by true EPDMS
 PAIRS = (("editwm", "normal_only"), ("editwm", "nofuture"), ("normal_only", "nofuture"))  # a - b, paired by scene
 TIE_TOLERANCE = 1e-6
@@ -106,7 +111,11 @@ class Args:
     out: str = "runs/open_loop"
     """Output directory (open_loop.json, scenes.json, open_loop.png)."""
     hard_margin: float = 0.1
-    """Hard split: the scenes where NoFuture's pick falls short of the oracle's EPDMS by at least this much."""
+    """Hard split: the scenes where the --hard-by agent's pick falls short of the oracle's EPDMS by at least this."""
+    hard_by: str = "nofuture"
+    """Whose pick defines the hard split: nofuture (the scene-only planner: the issue's rule, but it favours every
+    other planner against NoFuture there) or keep_lane (the keep-lane, same-speed candidate: a fixed baseline,
+    independent of the compared planners)."""
     max_failure_rate: float = 0.0
     """Exit with status 1 when a larger share of scenes was in failed batches (raised, or non-finite)."""
     bootstrap: int = 10_000
@@ -195,6 +204,7 @@ def evaluate_batch(planners: dict[str, Planner], wm: WorldModel, batch: dict, bf
         scores = planner.score(z_hist, ego, cands, futures=futures[agent])["scores"].float()  # (B, K)
         out[f"scores.{agent}"] = scores.numpy()
         out[f"select.{agent}"] = scores.argmax(-1).numpy()
+    out["select.keep_lane"] = np.full(B, KEEP_LANE_SAME_SPEED, dtype=np.int64)
     out["select.expert"] = nearest_candidate(cands, expert).numpy()
     out["select.oracle"] = batch["epdms"].argmax(-1).numpy()
     bad = [k for k, v in out.items() if k.startswith(("scores.", "mse_")) and not np.isfinite(v).all()]
@@ -256,10 +266,10 @@ def summarise(rows: list[dict]) -> dict:
                                 "editwm": float(np.mean([r["mse_editwm"] for r in rows]))}}
 
 
-def hard_split(rows: list[dict], margin: float = 0.1) -> list[dict]:
-    """The scenes where the scene-only planner (``nofuture``) picks a candidate whose EPDMS is at least ``margin``
-    below the oracle's (the best in the pool), in their order."""
-    return [r for r in rows if r["agents"]["oracle"]["EPDMS"] - r["agents"]["nofuture"]["EPDMS"] >= margin]
+def hard_split(rows: list[dict], margin: float = 0.1, by: str = "nofuture") -> list[dict]:
+    """The scenes where agent ``by`` (:data:`HARD_BY`; default the scene-only planner) picks a candidate whose
+    EPDMS is at least ``margin`` below the oracle's (the best in the pool), in their order."""
+    return [r for r in rows if r["agents"]["oracle"]["EPDMS"] - r["agents"][by]["EPDMS"] >= margin]
 
 
 def exploratory(rows: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
@@ -352,9 +362,10 @@ def _print_table(agents: dict) -> None:
               + f" {t['oracle_gap']:7.4f}")
 
 
-def print_paired(pairs: dict) -> None:
-    print("\nPaired EPDMS differences of the selections, per scene, 95 % bootstrap over episodes (hard: chosen by "
-          "NoFuture's own pick, which favours every other planner against NoFuture there)")
+def print_paired(pairs: dict, by: str = "nofuture") -> None:
+    print("\nPaired EPDMS differences of the selections, per scene, 95 % bootstrap over episodes"
+          + (" (hard: chosen by NoFuture's own pick, which favours every other planner against NoFuture there)"
+             if by == "nofuture" else f" (hard: chosen by {LABELS[by]}'s pick)"))
     names = [f"{a}-{b}" for a, b in PAIRS]
     print(f"{'cell':14s} {'scenes':>6s} " + " ".join(f"{n.replace('normal_only', 'normal'):>30s}" for n in names))
     for cell, t in pairs["cells"].items():
@@ -363,17 +374,18 @@ def print_paired(pairs: dict) -> None:
             f"{v['difference']:+8.4f} [{v['ci_low']:+8.4f},{v['ci_high']:+8.4f}]" for v in vals))
 
 
-def print_tables(summary: dict, expl: dict, failures: dict, hard: dict | None = None, margin: float = 0.1) -> None:
+def print_tables(summary: dict, expl: dict, failures: dict, hard: dict | None = None, margin: float = 0.1,
+                 by: str = "nofuture") -> None:
     print(f"\nOpen loop: {summary['scenes']} scenes, every agent selects from the same candidates "
           "(filtered components; expert: own EPDMS, components of the nearest candidate; gap: oracle - agent)")
     _print_table(summary["agents"])
     if hard is not None:
         if hard["scenes"]:
-            print(f"\nHard split: {hard['scenes']} of {summary['scenes']} scenes, NoFuture >= {margin:g} below the "
-                  "oracle")
+            print(f"\nHard split: {hard['scenes']} of {summary['scenes']} scenes, {LABELS[by]}'s pick >= {margin:g} "
+                  "below the oracle")
             _print_table(hard["agents"])
         else:
-            print(f"\nHard split: no scene with NoFuture >= {margin:g} below the oracle")
+            print(f"\nHard split: no scene with {LABELS[by]}'s pick >= {margin:g} below the oracle")
         print("\nNoFuture-to-oracle gap per scenario (all scenes; hard: share of the scenario's scenes)")
         print(f"{'scenario':14s} {'scenes':>6s} {'NoFuture':>8s} {'oracle':>7s} {'gap':>7s} {'hard':>6s}")
         for name, t in summary["by_scenario"].items():
@@ -410,12 +422,15 @@ def main(argv=None) -> dict:
         raise SystemExit("--batch-size must be >= 1")
     if not (math.isfinite(args.hard_margin) and args.hard_margin > 0.0):
         raise SystemExit(f"--hard-margin must be a finite EPDMS difference > 0, got {args.hard_margin}")
+    if args.hard_by not in HARD_BY:
+        raise SystemExit(f"--hard-by must be one of {', '.join(HARD_BY)}, got {args.hard_by!r}")
     if not 0.0 <= args.max_failure_rate <= 1.0:
         raise SystemExit(f"--max-failure-rate must be in [0, 1], got {args.max_failure_rate}")
     if args.from_scenes:
         rows, earlier = _earlier_run(Path(args.out))
         base = {k: v for k, v in earlier.items() if k not in DERIVED}
-        base["rederived"] = {"hard_margin": args.hard_margin, "bootstrap": args.bootstrap, "seed": args.seed}
+        base["rederived"] = {"hard_margin": args.hard_margin, "hard_by": args.hard_by, "bootstrap": args.bootstrap,
+                             "seed": args.seed}
         return _report(args, rows, earlier["failures"], base)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -479,26 +494,31 @@ def _earlier_run(out: Path) -> tuple[list[dict], dict]:
         raise SystemExit(f"--from-scenes: {out} holds an unreadable scenes.json / open_loop.json ({e})") from e
     if not isinstance(rows, list) or "failures" not in earlier:
         raise SystemExit(f"--from-scenes: {out} does not hold benchmarks.open_loop outputs")
+    lacking = sorted({a for r in rows for a in AGENTS if a not in r.get("agents", {})})
+    if lacking:
+        raise SystemExit(f"--from-scenes: {out / 'scenes.json'} has no rows for {', '.join(lacking)} (written by an "
+                         "older benchmarks.open_loop): rerun it without --from-scenes")
     return rows, earlier
 
 
 def _report(args: Args, rows: list[dict], failures: dict, base: dict) -> dict:
     """Every table from the scene rows: printed, and open_loop.json (+ open_loop.png) written to --out."""
     summary = summarise(rows)
-    hard = hard_split(rows, args.hard_margin)
+    hard = hard_split(rows, args.hard_margin, args.hard_by)
     summary_hard = summarise(hard)
     expl = exploratory(rows, args.bootstrap, args.seed)
     pairs = paired(rows, hard, args.bootstrap, args.seed)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {**base, "summary": summary,
-              "hard_split": {"margin": args.hard_margin, "rule": "oracle EPDMS - nofuture EPDMS >= margin",
+              "hard_split": {"margin": args.hard_margin, "by": args.hard_by,
+                             "rule": f"oracle EPDMS - {args.hard_by} EPDMS >= margin",
                              "indices": [r["index"] for r in hard]},
               "summary_hard": summary_hard, "exploratory": expl, "paired": pairs}
     if rows:
         plot(summary, out_dir / "open_loop.png")
-        print_tables(summary, expl, failures, summary_hard, args.hard_margin)
-        print_paired(pairs)
+        print_tables(summary, expl, failures, summary_hard, args.hard_margin, args.hard_by)
+        print_paired(pairs, args.hard_by)
     write_json(out_dir / "open_loop.json", report, indent=1)
     print(f"\nwrote {out_dir / 'open_loop.json'}, {out_dir / 'scenes.json'}"
           + (f", {out_dir / 'open_loop.png'}" if rows else ""))

@@ -265,3 +265,20 @@ def test_paired_differences_and_re_deriving_from_the_scenes(monkeypatch, tmp_pat
     assert json.loads((out / "open_loop.json").read_text())["hard_split"]["margin"] == 0.1
     with pytest.raises(SystemExit, match="does not exist"):
         open_loop.main(["--out", str(tmp_path / "empty"), "--from-scenes"])
+
+
+def test_keep_lane_row_and_a_hard_split_chosen_by_it(monkeypatch, tmp_path, root):
+    from agents.baselines import KEEP_LANE_SAME_SPEED
+
+    ds = Scenes(root, 20)
+    report = run(monkeypatch, ds, root, tmp_path / "out", "--hard-by", "keep_lane", "--hard-margin", "0.2")
+    rows = json.loads((tmp_path / "out" / "scenes.json").read_text())
+    k = KEEP_LANE_SAME_SPEED
+    for r in rows:  # the fixed keep-lane, same-speed candidate, whatever the scene
+        assert r["agents"]["keep_lane"]["index"] == k
+        assert r["agents"]["keep_lane"]["EPDMS"] == pytest.approx(float(ds[r["index"]]["epdms"][k]))
+    want = [r["index"] for r in rows if float(ds[r["index"]]["epdms"].max() - ds[r["index"]]["epdms"][k]) >= 0.2]
+    assert 0 < len(want) < 20 and report["hard_split"]["indices"] == want
+    assert report["hard_split"]["by"] == "keep_lane" and "keep_lane EPDMS" in report["hard_split"]["rule"]
+    with pytest.raises(SystemExit, match="--hard-by must be one of nofuture, keep_lane"):
+        run(monkeypatch, ds, root, tmp_path / "bad", "--hard-by", "expert")
