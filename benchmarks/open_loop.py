@@ -113,9 +113,9 @@ class Args:
     hard_margin: float = 0.1
     """Hard split: the scenes where the --hard-by agent's pick falls short of the oracle's EPDMS by at least this."""
     hard_by: str = "nofuture"
-    """Whose pick defines the hard split: nofuture (the scene-only planner: the issue's rule, but it favours every
-    other planner against NoFuture there) or keep_lane (the keep-lane, same-speed candidate: a fixed baseline,
-    independent of the compared planners)."""
+    """Whose pick defines the hard split: nofuture (the scene-only planner, in the spirit of NAVSIM's navhard; it
+    favours every other planner against NoFuture there) or keep_lane (the keep-lane, same-speed candidate: a fixed
+    baseline, independent of the compared planners)."""
     max_failure_rate: float = 0.0
     """Exit with status 1 when a larger share of scenes was in failed batches (raised, or non-finite)."""
     bootstrap: int = 10_000
@@ -486,8 +486,9 @@ def _earlier_run(out: Path) -> tuple[list[dict], dict]:
     paths = out / "scenes.json", out / "open_loop.json"
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
-        raise SystemExit(f"--from-scenes re-derives the tables of an earlier run in --out, but {', '.join(missing)} "
-                         "does not exist: run benchmarks.open_loop without --from-scenes first")
+        raise SystemExit(f"--from-scenes re-derives the tables of an earlier run in --out, but {' and '.join(missing)} "
+                         f"{'does' if len(missing) == 1 else 'do'} not exist: run benchmarks.open_loop without "
+                         "--from-scenes first")
     try:
         rows, earlier = (json.loads(p.read_text()) for p in paths)
     except json.JSONDecodeError as e:

@@ -263,7 +263,7 @@ def test_paired_differences_and_re_deriving_from_the_scenes(monkeypatch, tmp_pat
     assert set(again["hard_split"]["indices"]) >= set(report["hard_split"]["indices"])
     assert again["summary"] == report["summary"]
     assert json.loads((out / "open_loop.json").read_text())["hard_split"]["margin"] == 0.1
-    with pytest.raises(SystemExit, match="does not exist"):
+    with pytest.raises(SystemExit, match="scenes.json and .*open_loop.json do not exist"):
         open_loop.main(["--out", str(tmp_path / "empty"), "--from-scenes"])
 
 
