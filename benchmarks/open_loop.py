@@ -307,9 +307,9 @@ def exploratory(rows: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
 def paired(rows: list[dict], hard: list[dict], n_boot: int = 10_000, seed: int = 0) -> dict:
     """Per pair of planners (:data:`PAIRS`, a - b): the mean per-scene EPDMS difference of their selections with a
     95 % bootstrap interval that resamples whole episodes (an episode's scenes are correlated), on all scenes, on
-    the hard split and per scenario (all its scenes). The hard split is chosen by NoFuture's own pick, so on it any
-    planner that picks differently gains on NoFuture by construction; the per-scenario cells carry no such
-    selection."""
+    the hard split and per scenario (all its scenes). A hard split chosen by NoFuture's own pick (``--hard-by
+    nofuture``) hands any planner that picks differently a gain on NoFuture by construction; the per-scenario cells
+    carry no such selection."""
     cells = {"all": rows, "hard": hard}
     cells.update({s: [r for r in rows if r["scenario"] == s] for s in sorted({r["scenario"] for r in rows})})
     out: dict = {"bootstrap": {"resamples": n_boot, "seed": seed, "level": 0.95, "unit": "episode (scenario, seed)"},

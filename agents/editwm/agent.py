@@ -88,7 +88,8 @@ def _check_files(root: str | os.PathLike, variant: str) -> None:
 def preflight(root: str | os.PathLike, variant: str, camera_hw: tuple[int, int] | None = None) -> dict:
     """Cheap checks before building agents (reads checkpoint headers only): the files exist, the encoder's token
     width / count match the scorer's and the world model's, and (if given) the env's camera (height, width)
-    matches the encoder's image size. Returns the encoder config. Raises FileNotFoundError / ValueError."""
+    matches the encoder's image size. Returns the encoder checkpoint's config (its ``encoder`` section rebuilds the
+    network). Raises FileNotFoundError / ValueError."""
     if variant not in VARIANTS:
         raise ValueError(f"planner variant must be one of {', '.join(VARIANTS)}; got {variant!r}")
     _check_files(root, variant)
@@ -113,7 +114,7 @@ def preflight(root: str | os.PathLike, variant: str, camera_hw: tuple[int, int] 
                              "trained with different presets")
     if camera_hw is not None and tuple(camera_hw) != (e["height"], e["width"]):
         raise ValueError(_camera_message(tuple(camera_hw), (e["height"], e["width"]), encoder_path(root)))
-    return e
+    return enc
 
 
 def _camera_message(got: tuple, want: tuple, path) -> str:
@@ -154,8 +155,9 @@ class PlannerAgent(Agent):
         self.variant, self.checkpoints, self.bf16 = variant, str(checkpoints), bool(bf16)
         if type(self) is PlannerAgent:  # the agent name of its variant (the subclasses set it themselves)
             self.name = {v: k for k, v in AGENT_VARIANTS.items()}[variant]
-        enc_cfg = preflight(checkpoints, variant)  # clear errors before any weights are read
-        self.camera = encoder_camera(checkpoint.load_config(encoder_path(checkpoints)))  # the rig it was trained on
+        config = preflight(checkpoints, variant)  # clear errors before any weights are read
+        enc_cfg = config["encoder"]
+        self.camera = encoder_camera(config)  # the rig it was trained on
         self.encoder = FrozenEncoder.load(encoder_path(checkpoints))
         self.planner = Planner.load(checkpoints, variant, bf16=bf16)
         self.image_hw = (int(enc_cfg["height"]), int(enc_cfg["width"]))

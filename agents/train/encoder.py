@@ -250,8 +250,9 @@ def data_camera(manifest: dict) -> dict:
     return {k: v for k, v in cam.items() if k not in ("height", "width") and v != default.get(k)}
 
 
-def train(args: Args, out: Path) -> bool:
-    """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``.
+def train(args: Args, out: Path, camera: dict) -> bool:
+    """Train (or resume) to ``steps``; returns False when stopped early by ``stop_after``. ``camera``: the data's
+    camera fields off the defaults (:func:`data_camera`), recorded in the checkpoint.
 
     Under torchrun every process runs this: each step on its share of the step's global batch through DDP; only
     rank 0 saves (every rank has the same weights)."""
@@ -264,7 +265,6 @@ def train(args: Args, out: Path) -> bool:
     opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
     base = data_roots(args.data)[0]  # the encoder trains on the base collection's frames
     fit, val = frames_dataset(base, "fit"), frames_dataset(base, "val")
-    camera = data_camera(read_manifest(base))
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
     state_path = out / "train_state.safetensors"
@@ -431,7 +431,7 @@ def _run(args: Args) -> dict:
         raise SystemExit(f"{base} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "
                          f"{preset.image_height} x {preset.image_width} (collect with --preset {preset.name})")
     t0 = time.perf_counter()
-    if not args.cache_only and not train(args, out):
+    if not args.cache_only and not train(args, out, data_camera(manifest)):
         if is_main():
             print(f"stopped after --stop-after {args.stop_after} steps; rerun the same command to continue")
         return {}
