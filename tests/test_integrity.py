@@ -141,7 +141,7 @@ def test_training_refuses_a_corrupted_shard_unless_no_verify(tiny_data, tmp_path
         assert len(ds) == 10
     # the encoder command: refused before any training step; with --no-verify it goes on to training
     calls = []
-    monkeypatch.setattr(train_encoder, "train", lambda args, out: calls.append(args) or False)
+    monkeypatch.setattr(train_encoder, "train", lambda args, out, camera: calls.append(args) or False)
     base = ["--data", str(root), "--out", str(tmp_path / "enc"), "--preset", "debug"]
     with pytest.raises(ShardError, match="highway-00001.safetensors.*checksum"):
         train_encoder.main(base)
