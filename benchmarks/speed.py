@@ -12,8 +12,10 @@ Per decision step, on the same world:
   forecaster), candidates (``generate_candidates``), scoring (``score_plans``), and the rest ("other": action
   checks, observation, info);
 * **the forecast before / after**: highway-env's loop on a deep copy of the whole env (``accelerated=False``, what
-  the forecast was) against the default (accelerated road, pruning), on the same states, plus the accelerated
-  road without pruning, which must agree with highway-env bit for bit;
+  the forecast was) against the default, on the same states, plus the accelerated road without pruning, which
+  must agree with highway-env bit for bit, and the vectorised rollout (:mod:`editwm_env.forecast.vector_road`,
+  the default where it applies), which must agree with the accelerated road bit for bit where numpy's array math
+  is its scalar math;
 * **pruning fidelity**: the largest position error, against the unpruned forecast, of the vehicles that come
   within 30 m of the (expert-driven) ego during the 4 s, and of the expert's own states;
 * ``score_plans`` alone for the 96 candidates + the expert plan.
@@ -47,6 +49,7 @@ from agents.cli import dataclass_parser, parse_config, parse_list, run_cli
 import editwm_env.env as env_module
 from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
+from editwm_env.forecast.vector_road import array_math_is_scalar_math, vector_forecast
 from editwm_env.io import write_json
 from editwm_env.scenarios import ENV_ID_BY_NAME
 
@@ -207,20 +210,24 @@ def run(args: Args) -> dict:
 
     timers = Timers()
     rows: dict[str, list] = {k: [] for k in ("raw", "step", *PHASES, "other", "forecast_reference",
-                                             "forecast_unpruned", "forecast_default")}
-    fidelity, expert_fidelity, pruned_counts, bitwise = [], [], [], True
+                                             "forecast_unpruned", "forecast_vectorised", "forecast_default")}
+    fidelity, expert_fidelity, pruned_counts, bitwise, vector_bitwise = [], [], [], True, True
     undo = instrument(env, timers)
     try:
         for _ in tqdm(range(args.steps), desc=f"speed {env_id}", disable=not args.progress):
             # the same state, three ways: highway-env's loop on a full deep copy, accelerated unpruned, default
             fa = forecast_args(u)
             t_ref, (f_ref, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None, accelerated=False)
-            t_acc, (f_acc, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None)
+            t_acc, (f_acc, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None, vectorised=False)
+            t_vec, vec = time_ms(vector_forecast, *fa)
             t_def, (f_def, _) = time_ms(forecast_module.run_forecast, *fa)
             rows["forecast_reference"].append(t_ref)
             rows["forecast_unpruned"].append(t_acc)
             rows["forecast_default"].append(t_def)
             bitwise &= bitwise_equal(f_ref, f_acc)
+            if vec is not None:
+                rows["forecast_vectorised"].append(t_vec)
+                vector_bitwise &= bitwise_equal(f_acc, vec[0])
             err, err_expert = max_position_error(f_acc, f_def, near=FIDELITY_NEAR)
             fidelity.append(err)
             expert_fidelity.append(err_expert)
@@ -248,7 +255,7 @@ def run(args: Args) -> dict:
     n_vehicles = len(u.world.road.vehicles) - 1
     env.close()
 
-    s = {k: stats(v) for k, v in rows.items()}
+    s = {k: stats(v) for k, v in rows.items() if v}
     without = np.asarray(rows["step"]) - np.asarray(rows["forecast"]) - np.asarray(rows["scoring"])
     s["step_without_forecast_scoring"] = stats(without)
     s["score_plans_alone"] = stats(score_ms)
@@ -269,6 +276,11 @@ def run(args: Args) -> dict:
         "ratio_full_vs_raw": s["step"]["median"] / raw,
         "forecast_speedup": s["forecast_reference"]["median"] / s["forecast_default"]["median"],
         "forecast_unpruned_bitwise_equal_to_highway_env": bool(bitwise),
+        "forecast_vectorised_states": len(rows["forecast_vectorised"]),
+        "forecast_vectorised_bitwise_equal_to_accelerated": bool(vector_bitwise),
+        "vectorised_speedup": (s["forecast_unpruned"]["median"] / s["forecast_vectorised"]["median"]
+                               if rows["forecast_vectorised"] else None),
+        "array_math_is_scalar_math": array_math_is_scalar_math(),
         "fidelity_max_error_m": float(max(fidelity)),
         "fidelity_expert_max_error_m": float(max(expert_fidelity)),
         "fidelity_near_m": FIDELITY_NEAR,
@@ -280,7 +292,8 @@ def run(args: Args) -> dict:
 
 # -- pruning fidelity over many states ------------------------------------------------------------------------------
 def sweep(args: Args) -> dict:
-    """Largest pruned-vs-full error (near vehicles, expert) per scenario, driver and margin; forecast ms."""
+    """Largest pruned-vs-full error (near vehicles, expert) per scenario, driver and margin; forecast ms. On the
+    accelerated road (the vectorised rollout, the default where it applies, prunes nothing)."""
     margins = parse_list(args.sweep_margins, "--sweep-margins", float)
     overrides = parse_config(args.config)
     rows = []
@@ -300,10 +313,10 @@ def sweep(args: Args) -> dict:
                 for t in range(u.config.scene.decisions):
                     if t % args.sweep_every == 0:
                         fa = forecast_args(u)
-                        t_full, (full, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None)
+                        t_full, (full, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None, vectorised=False)
                         ms[None].append(t_full)
                         for m in margins:
-                            t_m, (f, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=m)
+                            t_m, (f, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=m, vectorised=False)
                             e_near, e_expert = max_position_error(full, f, near=FIDELITY_NEAR)
                             near[m].append(e_near)
                             expert[m].append(e_expert)
@@ -393,6 +406,16 @@ def table(r: dict) -> str:
     lines.append(rule)
     row("forecast before: highway-env loop, full deepcopy", "forecast_reference")
     row("forecast: accelerated road, no pruning", "forecast_unpruned")
+    n_vec = r["forecast_vectorised_states"]
+    if n_vec:
+        row(f"forecast: vectorised ({n_vec} of {r['steps']} states)", "forecast_vectorised")
+        lines.append(f"{'vectorised speed-up (accelerated / vectorised)':<50}{r['vectorised_speedup']:>10.2f}x")
+        ok = r["forecast_vectorised_bitwise_equal_to_accelerated"]
+        want = "yes" if r["array_math_is_scalar_math"] else "(rounding)"
+        lines.append(f"{'vectorised == accelerated, bit for bit':<50}{'yes' if ok else 'NO':>11}{'':>11}{want:>11}  "
+                     f"{'PASS' if ok or not r['array_math_is_scalar_math'] else 'MISS'}")
+    else:
+        lines.append(f"{'forecast: vectorised':<50}{'n/a':>11}  (this road is rolled on the accelerated road)")
     row(f"forecast after: default (prune margin {r['prune_margin']:g} m)", "forecast_default")
     lines.append(f"{'forecast speed-up (before / after, medians)':<50}{r['forecast_speedup']:>10.2f}x")
     lines.append(f"{'accelerated unpruned == highway-env, bit for bit':<50}"

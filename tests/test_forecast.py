@@ -107,7 +107,7 @@ def dense_world(env_id: str, seed: int, vehicles: int = 40) -> SceneWorld:
 @pytest.fixture(scope="module", params=SCENARIOS)
 def episode_states(request):
     """(env id, [(state label, (forecast, intent) of highway-env's loop, of the accelerated road unpruned, of the
-    default, the scene's boxes)]) at t = 0 and t = 2 s of two dense worlds per scenario (the ego holding its
+    accelerated road pruned at the default margin, the scene's boxes)]) at t = 0 and t = 2 s of two dense worlds per scenario (the ego holding its
     speed and heading in between; highway-env's reference loop at 2 s only). The real world is checked unchanged
     by every forecast."""
     env_id = request.param
@@ -122,8 +122,9 @@ def episode_states(request):
             args = forecast_args(world, intent)
             before = world_snapshot(world)
             ref = run_forecast(*args, prune_margin=None, accelerated=False) if t else None
-            acc = run_forecast(*args, prune_margin=None)
-            default = run_forecast(*args)
+            acc = run_forecast(*args, prune_margin=None, vectorised=False)
+            default = run_forecast(*args, vectorised=False)  # the accelerated road's pruning (test_vector_road.py:
+            # the vectorised rollout, unpruned, which run_forecast's default is where it applies)
             assert_same_snapshot(before, world_snapshot(world))
             out.append((f"seed {seed} t {t / 10:.1f} s", ref, acc, default, boxes_from_road(world.road, world.ego)))
             intent = acc[1]
@@ -175,7 +176,7 @@ def test_pruning_radius_and_ghosts():
     world = dense_world("EditWM/TwoWay-v0", seed=3)
     args = forecast_args(world)
     ego = world.ego
-    f, _ = run_forecast(*args)
+    f, _ = run_forecast(*args, vectorised=False)  # pruning is the accelerated road's (the vectorised one prunes none)
     radius = prune_radius(ego, world.road.vehicles, PRUNE_MARGIN)
     others = [v for v in world.road.vehicles if v is not ego]
     far = np.array([np.hypot(*(v.position - ego.position)) > radius for v in others])
@@ -191,7 +192,7 @@ def test_pruning_radius_and_ghosts():
     # the radius covers both the ego's and the fastest vehicle's reach, plus the margin
     fastest = max(max(v.speed, getattr(v, "target_speed", 0.0)) for v in world.road.vehicles)
     assert radius == pytest.approx(4.0 * (ego.speed + fastest) + PRUNE_MARGIN)
-    f_none, _ = run_forecast(*args, prune_margin=None)
+    f_none, _ = run_forecast(*args, prune_margin=None, vectorised=False)
     assert f_none.pruned is None
 
 

@@ -16,6 +16,7 @@ Optionally it also prunes: vehicles beyond :func:`prune_radius` become cheap "gh
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
 from editwm_env.forecast.expert import ExpertIntent, make_expert
 from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road, release
+from editwm_env.forecast.vector_road import vector_forecast
 
 __all__ = ["run_forecast", "prune_radius", "max_position_error", "PRUNE_MARGIN", "HORIZON"]
 
@@ -52,7 +54,7 @@ def prune_radius(ego, vehicles, margin: float) -> float:
 
 def run_forecast(
     world, ego, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None = None, *,
-    prune_margin: float | None = PRUNE_MARGIN, accelerated: bool = True,
+    prune_margin: float | None = PRUNE_MARGIN, accelerated: bool = True, vectorised: bool = True,
 ) -> tuple[Forecast, ExpertIntent]:
     """Roll a deep copy of ``world`` (a highway-env ``AbstractEnv``) 4 s with the expert driving the ego.
 
@@ -68,6 +70,9 @@ def run_forecast(
             loop on a deep copy of the whole env, which ``accelerated=False`` runs (for tests and benchmarks). A
             world whose road is neither highway-env's ``Road`` nor its ``RegulatedRoad`` (the junctions' priorities)
             nor the roundabout's ``EntryYieldRoad`` always gets that plain, unpruned loop.
+        vectorised: with ``accelerated``, roll the world on arrays (:mod:`editwm_env.forecast.vector_road`) where
+            it applies -- the accelerated road's result (bit for bit where numpy's array math is its scalar math),
+            unpruned, in a fraction of the time; elsewhere (or False) the accelerated road.
 
     Raises:
         ValueError: ``prune_margin`` given with ``accelerated=False``.
@@ -79,6 +84,13 @@ def run_forecast(
         raise ValueError("pruning needs the accelerated road: pass prune_margin=None with accelerated=False")
     if not accelerates(world.road):  # another Road subclass (its own rules) keeps its own loop, unpruned
         accelerated, prune_margin = False, None
+    if accelerated and vectorised:
+        done = vector_forecast(world, ego, target_speed, enable_lane_change, intent)
+        if done is not None:
+            forecast, next_intent = done
+            if prune_margin is not None:  # nothing pruned: every vehicle simulated
+                forecast = replace(forecast, pruned=np.zeros(forecast.num_objects, dtype=bool))
+            return forecast, next_intent
     if accelerated:
         road = copy_road(world)
     else:
