@@ -50,7 +50,7 @@ def source_version(repo: str | os.PathLike | None = None) -> str:
 def checkpoint_hashes(files: list[str | os.PathLike]) -> dict[str, str]:
     """``{path: SHA-256}`` of checkpoint files (a missing file maps to ``"missing"``), hashed once per process while
     the file's size and mtime stay the same."""
-    from agents.data.collect import file_sha256
+    from agents.data.integrity import file_sha256
 
     out = {}
     for f in files:

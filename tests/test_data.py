@@ -207,7 +207,7 @@ def _shard_arrays(path: Path) -> dict[str, np.ndarray]:
 
 
 def test_on_policy_round_labels_agent_driven_states_without_the_human_filter(tmp_path):
-    from agents.data.collect import shard_meta
+    from agents.data.manifest import shard_meta
 
     out = tmp_path / "round1"
     m = collect([*ROUND_ARGS, "--driver", "constant_velocity", "--round", "1", "--expert-mix", "0.5",

@@ -16,7 +16,7 @@ import pytest
 from test_data import TINY_ARGS, _files, tiny_collection
 
 from agents.cli import dataclass_cli
-from agents.data.collect import file_sha256
+from agents.data.integrity import file_sha256
 from agents.data.collect import main as collect
 from agents.data.dataset import SceneDataset, ShardError, split_shards
 from agents.data.integrity import JOURNAL, append_journal, confined, read_journal

@@ -54,7 +54,6 @@ An interrupted-then-resumed collection is byte-identical to an uninterrupted one
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -66,14 +65,16 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from safetensors import safe_open
 from safetensors.numpy import save_file
 from tqdm import tqdm
 
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
 from agents.cli import dataclass_cli, parse_config, parse_scenarios, run_cli
-from agents.data.integrity import JOURNAL, append_journal, clean_temporaries, recorded_checksums, repair_journal
+from agents.data.integrity import (JOURNAL, append_journal, clean_temporaries, file_sha256, recorded_checksums,
+                                   repair_journal, unverified)
+from agents.data.manifest import (FORMAT, META_KEY, build_manifest, env_source_hash, full_configs, shard_meta,
+                                  shard_name, weights_hash)
 from agents.editwm.presets import HISTORY_FRAMES, get_preset
 from editwm_env.io import write_json
 from editwm_env.scenarios import get_scenario, scenario_names
@@ -81,12 +82,10 @@ from editwm_env.scenarios import get_scenario, scenario_names
 __all__ = ["Args", "SPLIT_SEED_START", "BENCHMARK_SEED_START", "FORMAT", "FUTURE_STEPS",
            "collect_episode", "dataclass_cli", "episode_jobs", "env_config", "shard_name", "file_sha256", "main"]
 
-FORMAT = "editwm-scenes-1"
 SPLIT_SEED_START = {"fit": 0, "val": 5000, "test": 9000}
 BENCHMARK_SEED_START = 10_000  # benchmarks.closed_loop's seeds; never collected
 FUTURE_STEPS = 8  # decisions in 4 s: the world-model target and the realised expert future
 SUBSTEPS = 5
-META_KEY = "editwm"  # the safetensors metadata key of a shard's JSON metadata
 
 
 @dataclass
@@ -127,10 +126,6 @@ class Args:
     """On-policy round (>= 1 with a --driver other than the expert): fit seeds start at round x 1000 (at most 4;
     expert fit episodes use seeds below 1000), so rounds share no episode with each other, with the expert's
     fit, val and test episodes or with the benchmark; val and test are not collected in a round."""
-
-
-def shard_name(scenario: str, seed: int) -> str:
-    return f"{scenario}-{seed:05d}.safetensors"
 
 
 def env_config(preset_name: str, overrides: dict) -> dict:
@@ -293,108 +288,8 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     return rel, len(arrays["step"]), time.process_time() - t0
 
 
-def shard_meta(path: Path) -> dict:
-    """Header metadata of a shard (cheap: the tensors are not read); {} if it has none."""
-    with safe_open(str(path), framework="np") as f:
-        return json.loads((f.metadata() or {}).get(META_KEY, "{}"))
-
-
 def _write_json(path: Path, obj) -> None:
     write_json(path, obj, indent=1, sort_keys=True, newline=True)
-
-
-def _weights_hash(checkpoints: str) -> str:
-    """SHA-256 over every ``*.safetensors`` under a checkpoint root (names and checksums): on-policy data depends
-    on the driver's weights, so new weights in the same directory are another collection."""
-    h = hashlib.sha256()
-    root = Path(checkpoints)
-    for p in sorted(root.rglob("*.safetensors")):
-        h.update(f"{p.relative_to(root)}:{file_sha256(p)}\n".encode())
-    return h.hexdigest()
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """SHA-256 (hex) of a file's bytes (``hashlib.file_digest``): shard checksums (here and in agents.data.dataset)
-    and checkpoint fingerprints (agents.train.scorer)."""
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
-
-
-def env_source_hash() -> str:
-    """SHA-256 of the environment's Python sources (editwm_env/**/*.py): data collected by different simulator
-    code must not be mixed in one collection."""
-    import editwm_env
-
-    base = Path(editwm_env.__file__).parent
-    h = hashlib.sha256()
-    for p in sorted(base.rglob("*.py")):
-        h.update(str(p.relative_to(base)).encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()
-
-
-def unverified(path: Path, record: dict | None) -> str:
-    """Why the shard at ``path`` cannot be trusted against ``record`` ({"sha256", "bytes"} from the run that wrote
-    it; agents.data.integrity), or "" when it matches (reads every byte)."""
-    if record is None:
-        return "has no checksum record from the run that wrote it"
-    size = path.stat().st_size
-    if size != record["bytes"]:
-        return f"is {size} bytes, its record says {record['bytes']} (truncated or overwritten)"
-    if file_sha256(path) != record["sha256"]:
-        return "does not match its recorded SHA-256 (corrupt on disk)"
-    return ""
-
-
-def build_manifest(root: Path, jobs, args: Args, configs: dict, config_hash: str, source: str,
-                   records: dict[str, dict]) -> dict:
-    """The manifest of a complete collection, from its shards and the checksum ``records`` of the runs that wrote
-    them (agents.data.integrity; deterministic: no times, no paths outside root)."""
-    from editwm_env.metrics import METRIC_VERSION
-
-    shards, splits = [], {}
-    for split, scenario, seed in jobs:
-        rel = f"{split}/{shard_name(scenario, seed)}"
-        meta = shard_meta(root / rel)
-        n, size = int(meta["scenes"]), (root / rel).stat().st_size
-        if rel not in records or records[rel]["bytes"] != size:
-            raise RuntimeError(f"{root / rel} has no checksum record of {size} bytes from the run that wrote it "
-                               f"({JOURNAL} or manifest.json); rerun to collect it again")
-        shards.append({"path": rel, "split": split, "scenario": scenario, "seed": seed, "scenes": n,
-                       "frames": int(meta["frames"]), "bytes": size, "sha256": records[rel]["sha256"]})
-        s = splits.setdefault(split, {"episodes": 0, "scenes": 0, "frames": 0, "bytes": 0, "per_scenario": {}})
-        s["episodes"] += 1
-        s["scenes"] += n
-        s["frames"] += int(meta["frames"])
-        s["bytes"] += size
-        ps = s["per_scenario"].setdefault(scenario, {"episodes": 0, "scenes": 0})
-        ps["episodes"] += 1
-        ps["scenes"] += n
-    for split, s in splits.items():
-        seeds = sorted({sh["seed"] for sh in shards if sh["split"] == split})
-        s["seeds"] = [seeds[0], seeds[-1]]
-    scenes = sum(s["scenes"] for s in splits.values())
-    total = sum(s["bytes"] for s in splits.values())
-    skip = ("workers", "max_shards", "out") + (("driver", "checkpoints", "expert_mix", "round")
-                                                if args.driver == "expert" else ())
-    data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in skip}
-    data_args["config"] = parse_config(args.config)
-    return {"format": FORMAT, "metric_version": METRIC_VERSION, "config_hash": config_hash,
-            "env_source_sha256": source, "args": data_args,
-            "env_config": configs, "splits": splits, "scenes": scenes, "bytes": total,
-            "mb_per_1000_scenes": total / 1e6 / max(scenes, 1) * 1000, "shards": shards}
-
-
-def _full_configs(cfg: dict, scenarios: list[str]) -> dict:
-    """The exact, complete env config of every scenario (every field, after the scenario's defaults)."""
-    from editwm_env.config import EnvConfig, from_dict, to_dict
-    from editwm_env.env import SCENARIO_DEFAULTS
-
-    out = {}
-    for s in scenarios:
-        base = from_dict(EnvConfig, {"scene": SCENARIO_DEFAULTS[s]})
-        out[s] = json.loads(json.dumps(to_dict(from_dict(EnvConfig, cfg, base))))
-    return out
 
 
 def main(argv=None) -> dict | None:
@@ -429,9 +324,9 @@ def main(argv=None) -> dict | None:
         except EnvConfigConflict as e:
             raise SystemExit(str(e)) from e
         driver_id = {"driver": args.driver, "expert_mix": args.expert_mix, "round": args.round,
-                     "weights_sha256": _weights_hash(args.checkpoints) if getattr(agent, "checkpoints", None) else None}
+                     "weights_sha256": weights_hash(args.checkpoints) if getattr(agent, "checkpoints", None) else None}
     jobs = episode_jobs(args)
-    configs = _full_configs(cfg, parse_scenarios(args.scenarios))
+    configs = full_configs(cfg, parse_scenarios(args.scenarios))
     from editwm_env.metrics import METRIC_VERSION
 
     # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)

@@ -39,7 +39,7 @@ from safetensors import safe_open
 from torch.utils.data import Dataset
 
 from agents.editwm.presets import HISTORY_FRAMES
-from agents.data.collect import file_sha256
+from agents.data.integrity import file_sha256
 from agents.data.integrity import confined
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",

@@ -14,13 +14,14 @@ it: :func:`confined` refuses absolute paths and ``..``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import warnings
 from pathlib import Path, PurePosixPath
 
 __all__ = ["JOURNAL", "confined", "append_journal", "read_journal", "repair_journal", "recorded_checksums",
-           "clean_temporaries"]
+           "clean_temporaries", "file_sha256", "unverified"]
 
 JOURNAL = "checksums.jsonl"  # in the collection root, only while a collection is unfinished
 
@@ -112,3 +113,23 @@ def clean_temporaries(root: str | os.PathLike, splits) -> list[Path]:
     for p in stale:
         p.unlink()
     return stale
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes (``hashlib.file_digest``): shard checksums (here and in agents.data.dataset)
+    and checkpoint fingerprints (agents.train.scorer)."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def unverified(path: Path, record: dict | None) -> str:
+    """Why the shard at ``path`` cannot be trusted against ``record`` ({"sha256", "bytes"} from the run that wrote
+    it; agents.data.integrity), or "" when it matches (reads every byte)."""
+    if record is None:
+        return "has no checksum record from the run that wrote it"
+    size = path.stat().st_size
+    if size != record["bytes"]:
+        return f"is {size} bytes, its record says {record['bytes']} (truncated or overwritten)"
+    if file_sha256(path) != record["sha256"]:
+        return "does not match its recorded SHA-256 (corrupt on disk)"
+    return ""

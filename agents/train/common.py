@@ -254,7 +254,7 @@ def weights_sha256(module: torch.nn.Module) -> str:
 
 def file_fingerprint(path: str | Path) -> str:
     """First 16 hex digits of the SHA-256 of a file's bytes: ties a checkpoint to the exact file it read."""
-    from agents.data.collect import file_sha256
+    from agents.data.integrity import file_sha256
 
     return file_sha256(path)[:16]
 
