@@ -1,5 +1,5 @@
-"""The EditWM Gymnasium environment: the Env contract, determinism, privileged info, scenes (actions:
-tests/test_env_actions.py).
+"""The EditWM Gymnasium environment: the Env contract, observations, privileged info, config (determinism:
+tests/test_env_determinism.py; traffic and the expert: tests/test_env_traffic.py; actions: tests/test_env_actions.py).
 
 Most tests use the small config of ``conftest.py`` (8 vehicles, 5 s = 10 decisions, 32 x 64 cameras): none of
 the properties here depends on the scene size, and a small step is ~3x cheaper than a default one.
@@ -7,12 +7,9 @@ the properties here depends on the scene size, and a small step is ~3x cheaper t
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import pickle
 import re
 import warnings
-from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -23,11 +20,10 @@ import editwm_env
 from editwm_env.render.cameras import VIEW_NAMES
 from editwm_env.config import ConfigError, EnvConfig
 from editwm_env.env import EGO_FIELDS, HISTORY_FRAMES, EditWMEnv
-from editwm_env.forecast import run_forecast
-from editwm_env.core.frames import wrap_angle
 from editwm_env.metrics import COMPONENTS
 
 from conftest import SMALL_CONFIG, merge_config
+from envtools import assert_tree_equal, nearest_to_expert, rollout, trajectory
 
 ENV_IDS = editwm_env.ENV_IDS
 # the scenarios on roads (platoons ahead of and behind the ego); the junctions spawn highway-env's way instead
@@ -36,68 +32,6 @@ ROAD_IDS = tuple(i for i in ENV_IDS if i not in ("EditWM/Intersection-v0", "Edit
 OBS_KEYS = {"cameras", "ego", "candidates"}
 H, W = SMALL_CONFIG["camera"]["height"], SMALL_CONFIG["camera"]["width"]
 DECISIONS = int(round(SMALL_CONFIG["scene"]["duration"] * 2))  # 10
-
-
-# -- helpers ------------------------------------------------------------------------------------------------------
-def assert_tree_equal(a: Any, b: Any, path: str = "") -> None:
-    """Exact, recursive equality of dicts / lists / tuples / numpy arrays / scalars (NaN equals NaN)."""
-    where = path or "<root>"
-    if isinstance(a, dict):
-        assert isinstance(b, dict), f"{where}: dict vs {type(b).__name__}"
-        assert a.keys() == b.keys(), f"{where}: keys {sorted(a)} vs {sorted(b)}"
-        for k in a:
-            assert_tree_equal(a[k], b[k], f"{path}[{k!r}]")
-    elif isinstance(a, (list, tuple)):
-        assert type(a) is type(b) and len(a) == len(b), f"{where}: {type(a).__name__}[{len(a)}] vs {b!r}"
-        for i, (x, y) in enumerate(zip(a, b)):
-            assert_tree_equal(x, y, f"{path}[{i}]")
-    elif isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray), f"{where}: ndarray vs {type(b).__name__}"
-        assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {a.dtype}{a.shape} vs {b.dtype}{b.shape}"
-        assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), f"{where}: arrays differ"
-    elif isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
-        pass
-    else:
-        assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
-        assert a == b, f"{where}: {a!r} != {b!r}"
-
-
-def nearest_to_expert(obs: dict, info: dict) -> int:
-    """The candidate closest to the expert plan (a policy that depends on the observation and keeps driving)."""
-    d = np.linalg.norm(obs["candidates"][..., :2] - info["expert_plan"][None, :, :2], axis=-1).sum(axis=1)
-    return int(np.argmin(d))
-
-
-Policy = Callable[[dict, dict], Any]
-
-
-def rollout(env: gym.Env, seed: int | None, policy: Policy = nearest_to_expert, max_steps: int = 1000,
-            render: bool = False) -> dict:
-    """Reset with ``seed`` and play ``policy`` to the end (or ``max_steps``). Records everything returned."""
-    obs, info = env.reset(seed=seed)
-    out: dict = {"reset": (obs, info), "actions": [], "steps": [], "renders": []}
-    if render:
-        out["renders"].append(env.render())
-    for _ in range(max_steps):
-        action = policy(obs, info)
-        obs, reward, terminated, truncated, info = env.step(action)
-        out["actions"].append(action)
-        out["steps"].append((obs, reward, terminated, truncated, info))
-        if render:
-            out["renders"].append(env.render())
-        if terminated or truncated:
-            break
-    return out
-
-
-def trajectory(out: dict) -> dict:
-    """The parts of a rollout two runs must agree on."""
-    return {"reset": out["reset"], "actions": out["actions"], "steps": out["steps"]}
-
-
-def step_clones(envs: list, actions: list) -> list[list]:
-    """Step every env with the same actions; returns per env the list of step results."""
-    return [[env.step(a) for a in actions] for env in envs]
 
 
 # -- the Env contract ---------------------------------------------------------------------------------------------
@@ -279,103 +213,6 @@ def test_no_privileged_info_by_default(make_env):
     assert "expert_plan" in info and info["expert_plan"].shape == (8, 3)
 
 
-# -- reset ----------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_reset_with_the_same_seed_reproduces(make_env, env_id):
-    env = make_env(env_id)
-    first = rollout(env, 7, max_steps=3)
-    rollout(env, 8, max_steps=2)  # something else in between
-    again = rollout(env, 7, max_steps=3)
-    assert_tree_equal(trajectory(first), trajectory(again))
-    # an unseeded reset continues the seeded generator: a new, but reproducible, episode
-    env.reset(seed=7)
-    o1, _ = env.reset()
-    env.reset(seed=7)
-    o2, _ = env.reset()
-    assert_tree_equal(o1, o2)
-    assert not np.array_equal(o1["candidates"], first["reset"][0]["candidates"])
-
-
-# -- actions ------------------------------------------------------------------------------------------------------
-def _make_small_highway() -> gym.Env:
-    return gym.make("EditWM/Highway-v0", config=merge_config(SMALL_CONFIG, {"scene": {"duration": 1.5}}))
-
-
-def test_async_vector_env():
-    venv = gym.vector.AsyncVectorEnv([_make_small_highway] * 2)
-    try:
-        obs, info = venv.reset(seed=[11, 12])
-        assert obs["cameras"].shape == (2, 4, 4, H, W, 3) and obs["cameras"].dtype == np.uint8
-        assert obs["candidates"].shape == (2, 96, 8, 3) and obs["ego"].shape == (2, len(EGO_FIELDS))
-        # each sub-env is the same as a single env with its seed (the subprocess changes nothing)
-        single = _make_small_highway()
-        s_obs, _ = single.reset(seed=11)
-        for k in OBS_KEYS:
-            np.testing.assert_array_equal(obs[k][0], s_obs[k])
-        s_step = single.step(15)
-        single.close()
-        for t in range(4):  # the episode has 3 decisions: the 4th step is the vector env's autoreset
-            obs, reward, terminated, truncated, info = venv.step(np.array([15, 30]))
-            assert reward.shape == (2,) and np.all((reward >= 0) & (reward <= 1))
-            assert venv.single_observation_space.contains({k: v[0] for k, v in obs.items()})
-            if t == 0:
-                np.testing.assert_array_equal(obs["candidates"][0], s_step[0]["candidates"])
-                assert reward[0] == s_step[1]
-            if t == 2:
-                assert truncated.all() and not terminated.any()
-    finally:
-        venv.close()
-
-
-@pytest.mark.parametrize("clone", ["pickle", "deepcopy"])
-def test_clones_replay_identically(make_env, clone):
-    env = make_env("EditWM/Merge-v0", {"privileged_info": True})
-    obs, info = env.reset(seed=4)
-    env.step(nearest_to_expert(obs, info))
-    if clone == "pickle":
-        twin = pickle.loads(pickle.dumps(env))
-    else:
-        twin = copy.deepcopy(env)
-    actions = [15, 41, 9]
-    mine, theirs = step_clones([env, twin], actions)
-    assert_tree_equal(mine, theirs)
-    twin.close()
-
-
-# -- rendering ----------------------------------------------------------------------------------------------------
-def test_render_rgb_array_does_not_change_the_episode(make_env):
-    rendered = make_env("EditWM/TwoWay-v0", render_mode="rgb_array")
-    plain = make_env("EditWM/TwoWay-v0")
-    a = rollout(rendered, 9, max_steps=4, render=True)
-    b = rollout(plain, 9, max_steps=4)
-    assert_tree_equal(trajectory(a), trajectory(b))
-    for img in a["renders"]:
-        assert isinstance(img, np.ndarray) and img.dtype == np.uint8
-        assert img.ndim == 3 and img.shape[2] == 3 and img.shape[0] > H and img.shape[1] > W
-        assert img.std() > 0  # not a blank frame
-    assert not np.array_equal(a["renders"][0], a["renders"][-1])
-    assert plain.render() is None
-
-
-# -- the expert ---------------------------------------------------------------------------------------------------
-def play_expert(obs, info):
-    return info["expert_plan"]
-
-
-@pytest.mark.parametrize("env_id", ["EditWM/Highway-v0", "EditWM/Merge-v0"])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_expert_has_no_at_fault_collision(make_env, env_id, seed):
-    # the default traffic density (20 vehicles): the expert must cope with the real scene
-    env = make_env(env_id, {"action_mode": "trajectory", "render_cameras": False, "scene": {"vehicles": 20}})
-    run = rollout(env, seed, play_expert)
-    for _, _, terminated, _, info in run["steps"]:
-        c = info["collision"]
-        assert c is None or not c["at_fault"], f"at-fault collision at t = {c['time']:.1f} s: {c}"
-        assert info["termination"] != "collision_at_fault"
-    assert len(run["steps"]) == DECISIONS or run["steps"][-1][2]
-
-
-# -- configuration through gym.make -------------------------------------------------------------------------------
 def test_config_override_takes_effect(make_env):
     env = make_env("EditWM/Highway-v0", {"camera": {"height": 24, "width": 40}, "scene": {"lanes": 4}})
     assert env.observation_space["cameras"].shape == (4, 4, 24, 40, 3)
@@ -411,91 +248,3 @@ def test_unknown_config_key_raises(config, key, valid):
 
 
 # -- scenes -------------------------------------------------------------------------------------------------------
-def relative_traffic(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
-    """Every other vehicle's longitudinal offset along the ego heading [m] and heading relative to it [rad]."""
-    base = env.unwrapped
-    ego = base.world.ego
-    others = [v for v in base.world.road.vehicles if v is not ego]
-    fwd = np.array([np.cos(ego.heading), np.sin(ego.heading)])
-    along = np.array([(v.position - ego.position) @ fwd for v in others])
-    rel_h = np.array([wrap_angle(v.heading - ego.heading) for v in others])
-    return along, rel_h
-
-
-@pytest.mark.parametrize("vehicles", [8, 20])
-@pytest.mark.parametrize("env_id", ROAD_IDS)
-def test_traffic_ahead_and_behind(make_env, env_id, vehicles):
-    env = make_env(env_id, {"scene": {"vehicles": vehicles}, "render_cameras": False})
-    for seed in (0, 1):
-        env.reset(seed=seed)
-        along, rel_h = relative_traffic(env)
-        assert len(along) == vehicles
-        same = np.abs(rel_h) < np.pi / 4
-        assert (same & (along < -5.0)).any(), f"seed {seed}: no traffic behind the ego"
-        assert (same & (along > 5.0)).any(), f"seed {seed}: no traffic ahead of the ego"
-
-
-def test_two_way_has_oncoming_traffic(make_env):
-    env = make_env("EditWM/TwoWay-v0", {"render_cameras": False})
-    for seed in (0, 1, 2):
-        env.reset(seed=seed)
-        along, rel_h = relative_traffic(env)
-        oncoming = np.abs(wrap_angle(rel_h - np.pi)) < 0.2
-        assert (oncoming & (along > 0)).any(), f"seed {seed}: no oncoming vehicle ahead"
-        assert np.all(np.isclose(np.abs(rel_h[~oncoming]), 0.0, atol=0.3)), "traffic that is neither way"
-    for env_id in ("EditWM/Highway-v0", "EditWM/Merge-v0"):  # ... and only there
-        e = make_env(env_id, {"render_cameras": False})
-        e.reset(seed=0)
-        _, rel_h = relative_traffic(e)
-        assert np.all(np.abs(rel_h) < np.pi / 2)
-
-
-# -- the forecast ---------------------------------------------------------------------------------------------
-def world_snapshot(world) -> dict:
-    """Everything of a highway-env world that a forecast could change."""
-    def vehicle_state(v):
-        d = {"id": id(v), "type": type(v).__name__, "position": np.array(v.position, dtype=np.float64),
-             "heading": float(v.heading), "speed": float(v.speed), "crashed": bool(getattr(v, "crashed", False)),
-             "lane_index": v.lane_index, "road": v.road is road}
-        for attr in ("target_lane_index", "target_speed", "timer", "action", "collidable", "LENGTH", "WIDTH"):
-            if hasattr(v, attr):
-                val = getattr(v, attr)
-                d[attr] = copy.deepcopy(dict(val)) if isinstance(val, dict) else val
-        return d
-
-    road = world.road
-    network = road.network
-    lanes = [(a, b, i, np.array(lane.position(0.0, 0.0)), np.array(lane.position(lane.length, 0.0)),
-              float(lane.width_at(0.0)), tuple(lane.line_types), bool(lane.forbidden))
-             for a, tos in network.graph.items() for b, ids in tos.items() for i, lane in enumerate(ids)]
-    return {
-        "road": (id(road), type(road).__name__, sorted(vars(road)), id(network), sorted(vars(network))),
-        "lanes": lanes,
-        "vehicles": [vehicle_state(v) for v in road.vehicles],
-        "objects": [(id(o), np.array(o.position, dtype=np.float64)) for o in road.objects],
-        "time": world.time, "steps": world.steps,
-        "rng_world": copy.deepcopy(world.np_random.bit_generator.state),
-        "rng_road": copy.deepcopy(road.np_random.bit_generator.state),
-        "controlled": [id(v) for v in world.controlled_vehicles],
-    }
-
-
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_forecast_does_not_touch_the_world(make_env, env_id):
-    env = make_env(env_id, {"render_cameras": False})
-    obs, info = env.reset(seed=6)
-    env.step(nearest_to_expert(obs, info))
-    base = env.unwrapped
-    world, ego = base.world, base.world.ego
-    before = world_snapshot(world)
-    sc = base.config.scene
-    f1, _ = run_forecast(world, ego, sc.expert_target_speed, sc.lane_change_expert, base._intent)
-    assert_tree_equal(world_snapshot(world), before)
-    f2, _ = run_forecast(world, ego, sc.expert_target_speed, sc.lane_change_expert, base._intent)
-    assert_tree_equal(world_snapshot(world), before)
-    # and it is a pure function of the world: the same forecast twice, starting from the present
-    assert_tree_equal(dataclasses.asdict(f1), dataclasses.asdict(f2))
-    np.testing.assert_allclose(f1.expert_states[0], [*ego.position, ego.heading, ego.speed], atol=1e-12)
-    # the world still steps exactly like an untouched copy
-    twin = copy.deepcopy(base)
-    assert_tree_equal(env.step(15), twin.step(15))
