@@ -15,11 +15,11 @@ from editwm_env.config import SceneConfig, from_dict
 from editwm_env.env import SCENARIO_DEFAULTS
 from editwm_env.forecast import run_forecast
 from editwm_env.forecast import rollout as rollout_module
-from editwm_env.forecast.vector_road import array_math_is_scalar_math, supports, vector_forecast
+from editwm_env.forecast.vector_road import _rollout, array_math_is_scalar_math, supports, vector_forecast
 from editwm_env.scenarios import SceneWorld
 from test_forecast import assert_same_snapshot, bitwise_equal, world_snapshot
 
-VECTOR_SCENARIOS = ("highway", "two_way", "cut_in", "sudden_brake")
+VECTOR_SCENARIOS = ("highway", "merge", "two_way", "cut_in", "sudden_brake")
 
 
 def world_of(scenario: str, seed: int, vehicles: int = 30, **scene) -> SceneWorld:
@@ -93,7 +93,7 @@ def test_crashes_and_impacts_match():
     around each other: crashes (the expert's plan stopping where it crashed), impacts and the crashed vehicles'
     braking roll as on the accelerated road; the placements produce crashes in part of the trials only."""
     rng = np.random.default_rng(0)
-    crashes = 0
+    crashes = impacts = 0
     for trial in range(24):
         world = world_of("highway", seed=trial, vehicles=6)
         v = [x for x in world.road.vehicles if x is not world.ego]
@@ -108,12 +108,41 @@ def test_crashes_and_impacts_match():
             x.on_state_update()
         args = args_of(world)
         acc = run_forecast(*args, prune_margin=None, vectorised=False)
-        assert_same(acc, vector_forecast(*args), f"trial {trial}")
-        f = acc[0]
-        stopped = np.isclose(f.speed[1:], 0.0) | (np.diff(f.speed, axis=0) < -0.5 * f.speed[:-1])
-        crashes += bool(stopped.any() or (f.expert_states[1:, 3] == 0.0).any())
+        forecast, intent, sim = _rollout(*args)
+        assert_same(acc, (forecast, intent), f"trial {trial}")
+        crashes += sim.contacts["intersecting"] > 0
+        impacts += sim.contacts["will_intersect"] > 0
         world.close()
-    assert 3 <= crashes <= 21, f"{crashes} of 24 trials crashed: the placements miss the band"
+    assert 3 <= crashes <= 21 and impacts >= 3, f"{crashes} of 24 trials crashed ({impacts} with an impact): " \
+        "the placements miss the band"
+
+
+def test_the_ramp_and_its_obstacle_match():
+    """Merge: vehicles on the sine lane, one driving at the obstacle at the ramp's end (an impact that is the
+    whole transition, both crashed), one placed overlapping it: as on the accelerated road."""
+    crashes = 0
+    for trial in range(6):
+        world = world_of("merge", seed=trial, vehicles=10)
+        road = world.road
+        obstacle = road.objects[0]
+        ramp = [v for v in road.vehicles if v is not world.ego and v.lane_index[:2] == ("j", "k")]
+        assert ramp
+        v = ramp[0]
+        v.position = obstacle.position + np.array([-(6.0 + 3.0 * trial), 0.0])
+        v.heading, v.speed = 0.0, 12.0
+        v.on_state_update()
+        v.target_lane_index = v.lane_index
+        if trial % 2:
+            w = next(x for x in road.vehicles if x is not world.ego and x is not v)
+            w.position = obstacle.position + np.array([1.0, 0.5])
+            w.on_state_update()
+        args = args_of(world)
+        acc = run_forecast(*args, prune_margin=None, vectorised=False)
+        forecast, intent, sim = _rollout(*args)
+        assert_same(acc, (forecast, intent), f"merge trial {trial}")
+        crashes += sim.contacts["obstacle"] > 0
+        world.close()
+    assert crashes >= 2, f"only {crashes} of 6 trials hit the obstacle: the placements miss"
 
 
 def test_ties_in_the_neighbour_search_match():
@@ -130,10 +159,10 @@ def test_ties_in_the_neighbour_search_match():
     assert_same(run_forecast(*args, prune_margin=None, vectorised=False), vector_forecast(*args), "ties")
 
 
-@pytest.mark.parametrize("scenario", ("merge", "intersection", "roundabout"))
+@pytest.mark.parametrize("scenario", ("intersection", "roundabout"))
 def test_other_roads_decline(scenario):
-    """Merge (a sine lane, an obstacle) and the junctions (curves, priorities, routes) are not supported: the
-    vectorised rollout declines and run_forecast's default is the accelerated road's."""
+    """The junctions (curves, priorities, routes) are not supported: the vectorised rollout declines and
+    run_forecast's default is the accelerated road's."""
     world = world_of(scenario, seed=0, vehicles=6)
     assert not supports(world, world.ego)
     args = args_of(world)

@@ -11,12 +11,12 @@ the targets of the vehicles decided before it) and the exact polygon test of pai
 separate.
 
 Where it applies (:func:`vector_forecast` returns None otherwise, and the caller rolls the accelerated road): a plain
-highway-env ``Road`` without objects and without an ego route, every lane a ``StraightLane`` along an axis (its
-coordinates then need no rounding), every vehicle the project's :class:`~editwm_env.scenarios.world.TrafficVehicle`
-(a :class:`~editwm_env.scenarios.world.ScriptedVehicle` while no script drives it) or the expert, collidable and
-solid, highway-env 1.12.1. Highway, TwoWay, CutIn and SuddenBrake are such roads; Merge (a sine lane and an
-obstacle) and the junctions (curves, priorities, routes) are not. A vehicle whose lane-change timer fires at a dead
-end (a lane without a next one) hands the whole forecast back to the accelerated road.
+highway-env ``Road`` without an ego route; every lane a ``StraightLane`` or ``SineLane`` whose chord runs along an
+axis (its coordinates then need no rounding); obstacles only of highway-env's ``Obstacle``; every vehicle the
+project's :class:`~editwm_env.scenarios.world.TrafficVehicle` (a :class:`~editwm_env.scenarios.world.ScriptedVehicle`
+while no script drives it) or the expert, collidable and solid; highway-env 1.12.1. Highway, Merge, TwoWay, CutIn
+and SuddenBrake are such roads; the junctions (curves, priorities, routes) are not. A vehicle whose lane-change
+timer fires at a dead end (a lane without a next one) hands the whole forecast back to the accelerated road.
 
 Results. The arithmetic is highway-env's, so the forecast is bit for bit the accelerated road's wherever numpy's
 array functions (cos, sin, tan, arctan, arcsin, power) return what the same function returns on one number:
@@ -30,10 +30,10 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from highway_env.road.lane import StraightLane
+from highway_env.road.lane import SineLane, StraightLane
 from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
-from highway_env.vehicle.objects import RoadObject
+from highway_env.vehicle.objects import Obstacle, RoadObject
 
 from editwm_env.core.scene import boxes_from_road
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
@@ -95,12 +95,14 @@ def supports(world, ego) -> bool:
     from editwm_env.forecast.fast_road import _HIGHWAY_ENV_VERSION, _version
 
     road = world.road
-    if type(road) is not Road or road.objects or getattr(world, "ego_route", None) or road.record_history:
+    if type(road) is not Road or getattr(world, "ego_route", None) or road.record_history:
+        return False
+    if not all(type(o) is Obstacle and o.solid and o.collidable and o.check_collisions for o in road.objects):
         return False
     if _version("highway-env") != _HIGHWAY_ENV_VERSION or StraightLane.VEHICLE_LENGTH != _LANE_VEHICLE_LENGTH:
         return False
     for lane in road.network.lanes_list():
-        if type(lane) is not StraightLane or not all(float(c) in (-1.0, 0.0, 1.0) for c in lane.direction):
+        if type(lane) not in (StraightLane, SineLane) or not all(float(c) in (-1.0, 0.0, 1.0) for c in lane.direction):
             return False
     traffic, scripted = _vehicle_classes()
     if not any(v is ego for v in road.vehicles):
@@ -141,12 +143,25 @@ class _Lanes:
         self.width = np.array([f(l.width) for l in lanes])
         self.heading = np.array([f(l.heading) for l in lanes])
         self.speed_limit = np.array([np.nan if l.speed_limit is None else f(l.speed_limit) for l in lanes])
+        self.sine = [k for k, l in enumerate(lanes) if type(l) is SineLane]  # SineLane: r and heading_at vary with s
+        self.wave = {k: (lanes[k].amplitude, lanes[k].pulsation, lanes[k].phase) for k in self.sine}
         self.side = []  # network.side_lanes, as lane ids
         for _from, _to, _id in self.index:
             group = net.graph[_from][_to]
             self.side.append([self.id_of[(_from, _to, j)] for j in (_id - 1, _id + 1) if 0 <= j < len(group)])
         self.search = [self._search(road, ix) for ix in self.index]
         self.unconnected = all(len(search) == 1 for search in self.search)
+
+    def heading_at(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """lane.heading_at(s) for lane ids ``q`` and arc lengths ``s`` (same shape): the chord's heading, plus
+        SineLane's arctan(amplitude pulsation cos(pulsation s + phase))."""
+        h = self.heading[q]
+        for k in self.sine:
+            m = q == k
+            if m.any():
+                amplitude, pulsation, phase = self.wave[k]
+                h = np.where(m, h + np.arctan(amplitude * pulsation * np.cos(pulsation * s + phase)), h)
+        return h
 
     def _search(self, road: Road, lane_index: tuple) -> list:
         """highway-env 1.12.1 Road.neighbour_vehicles' (lane, offset) list, as (lane id, offset)."""
@@ -169,7 +184,7 @@ class _Lanes:
 
 _PARAMS = ("LENGTH", "WIDTH", "diagonal", "DELTA", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED",
            "TIME_WANTED", "ACC_MAX", "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED",
-           "LANE_CHANGE_DELAY", "KP_LATERAL", "KP_HEADING", "MAX_STEERING_ANGLE", "MAX_SPEED", "MIN_SPEED",
+           "LANE_CHANGE_DELAY", "TAU_PURSUIT", "KP_LATERAL", "KP_HEADING", "MAX_STEERING_ANGLE", "MAX_SPEED", "MIN_SPEED",
            "target_speed")
 
 
@@ -190,15 +205,20 @@ class _Traffic:
     """Every vehicle of the rollout as arrays (row k = ``vehicles[k]``, the road's order), and one sub-step of
     highway-env's ``road.act(); road.step(dt)`` on them."""
 
-    def __init__(self, vehicles: list, lanes: _Lanes, traffic_rows: np.ndarray):
+    def __init__(self, vehicles: list, objects: list, lanes: _Lanes, traffic_rows: np.ndarray):
+        """Rows 0 .. nv - 1 are the vehicles, the rest the road's obstacles (static: they never act or move, but
+        are found by the neighbour search and collided with, as highway-env's ``road.objects``)."""
         self.lanes = lanes
+        self.nv = len(vehicles)
+        vehicles = list(vehicles) + list(objects)
         n = self.n = len(vehicles)
+        self.is_vehicle = np.arange(n) < self.nv
         f = np.float64
         self.x = np.array([f(v.position[0]) for v in vehicles])
         self.y = np.array([f(v.position[1]) for v in vehicles])
         self.h = np.array([f(v.heading) for v in vehicles])
         self.v = np.array([f(v.speed) for v in vehicles])
-        self.timer = np.array([f(v.timer) for v in vehicles])
+        self.timer = np.array([f(getattr(v, "timer", 0.0)) for v in vehicles])
         self.crashed = np.array([bool(v.crashed) for v in vehicles])
         self.impact = np.zeros((n, 2))
         self.has_impact = np.zeros(n, dtype=bool)
@@ -206,13 +226,14 @@ class _Traffic:
             if v.impact is not None:
                 self.impact[k], self.has_impact[k] = v.impact, True
         self.lane = np.array([lanes.id_of[tuple(v.lane_index)] for v in vehicles])
-        self.target = np.array([lanes.id_of[tuple(v.target_lane_index)] for v in vehicles])
-        self.lane_change = np.array([bool(v.enable_lane_change) for v in vehicles])
-        self.traffic = traffic_rows  # the TrafficVehicle rows (their lane-change abort rule)
-        self.p = {name: np.array([f(getattr(v, name)) for v in vehicles]) for name in _PARAMS}
+        self.target = np.array([lanes.id_of[tuple(getattr(v, "target_lane_index", v.lane_index))] for v in vehicles])
+        self.lane_change = np.array([bool(getattr(v, "enable_lane_change", False)) for v in vehicles])
+        self.traffic = np.concatenate([traffic_rows, np.zeros(len(objects), dtype=bool)])  # TrafficVehicle rows
+        self.p = {name: np.array([f(getattr(v, name, 0.0)) for v in vehicles]) for name in _PARAMS}
         self.rows = np.arange(n)
         self.steer, self.acc = np.zeros(n), np.zeros(n)  # the last action (a crashed vehicle's is overridden)
         self._fresh = None  # (S, R) of the current positions, where _closest_lanes computed them
+        self.contacts = {"intersecting": 0, "will_intersect": 0, "obstacle": 0}  # counts of the exact tests' outcomes
         self._directions()
 
     def _directions(self) -> None:
@@ -223,7 +244,11 @@ class _Traffic:
         """Every vehicle's (s, r) on every lane (StraightLane.local_coordinates: delta . direction, in its order)."""
         L = self.lanes
         ddx, ddy = self.x[None, :] - L.x0, self.y[None, :] - L.y0  # (lanes, n)
-        return ddx * L.dx + ddy * L.dy, ddx * L.lx + ddy * L.ly
+        s, r = ddx * L.dx + ddy * L.dy, ddx * L.lx + ddy * L.ly
+        for k in L.sine:  # SineLane.local_coordinates
+            amplitude, pulsation, phase = L.wave[k]
+            r[k] = r[k] - amplitude * np.sin(pulsation * s[k] + phase)
+        return s, r
 
     def _coordinates(self) -> None:
         """What the drivers read during one act: lane coordinates, the neighbour-search tables, directions and
@@ -267,8 +292,8 @@ class _Traffic:
         """IDMVehicle.acceleration called on vehicles ``c`` with ego ``e`` and front ``f`` (index arrays; f = -1: no
         front vehicle; e = -1: no ego, 0 as highway-env returns): c's parameters, e's speed, desired speed and
         lane."""
-        if np.any(e < 0):
-            has_ego = e >= 0
+        has_ego = (e >= 0) & self.is_vehicle[np.maximum(e, 0)]  # an obstacle is no Vehicle: 0 as well
+        if not has_ego.all():
             return np.where(has_ego, self._accelerations(c, np.where(has_ego, e, c), f), 0.0)
         p, L = self.p, self.lanes
         lane_e = self.lane[e]
@@ -306,7 +331,7 @@ class _Traffic:
                                           < -self.p["LANE_CHANGE_MAX_BRAKING_IMPOSED"][i]):
                 target[i] = lane[i]
                 return
-        for k in range(self.n):
+        for k in range(self.nv):  # road.vehicles
             if k != i and lane[k] != target[i] and target[k] == target[i]:
                 d = self.S[lane[i], k] - self.S[lane[i], i]
                 d_star = self._desired_gaps(one, one, np.array([k]))[0]
@@ -334,7 +359,7 @@ class _Traffic:
         aborts; then steering and the IDM toward the target lanes of the vehicles changing lanes."""
         self._coordinates()
         L, p, lane, target = self.lanes, self.p, self.lane, self.target
-        rows = self.rows[~self.crashed]
+        rows = self.rows[self.is_vehicle & ~self.crashed]
         # ControlledVehicle.follow_road: past the end of its target lane (after_end) a vehicle targets the next one
         ends = np.zeros(self.n, dtype=bool)
         ends[rows] = self.S[target[rows], rows] > L.length[target[rows]] - _LANE_VEHICLE_LENGTH / 2
@@ -396,7 +421,8 @@ class _Traffic:
         speed = self.v[rows]
         lateral_speed_command = -p["KP_LATERAL"][rows] * r
         heading_command = np.arcsin(np.minimum(np.maximum(lateral_speed_command / _not_zero(speed), -1), 1))
-        heading_ref = L.heading[q] + np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4)
+        lane_future_heading = L.heading_at(q, self.S[q, rows] + speed * p["TAU_PURSUIT"][rows])
+        heading_ref = lane_future_heading + np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4)
         heading_rate_command = p["KP_HEADING"][rows] * _wrap(heading_ref - self.h[rows])
         slip_angle = np.arcsin(np.minimum(np.maximum(
             p["LENGTH"][rows] / 2 / _not_zero(speed) * heading_rate_command, -1), 1))
@@ -435,7 +461,11 @@ class _Traffic:
         """Vehicle.on_state_update: RoadNetwork.get_closest_lane_index (distance_with_heading, first argmin)."""
         L = self.lanes
         s, r = self._fresh = self._local()
-        angle = np.abs(_wrap(self.h[None, :] - L.heading[:, None]))
+        if L.sine:
+            q = np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape)
+            angle = np.abs(_wrap(self.h[None, :] - L.heading_at(q, s)))
+        else:
+            angle = np.abs(_wrap(self.h[None, :] - L.heading[:, None]))
         d = np.abs(r) + np.maximum(s - L.length[:, None], 0) + np.maximum(0 - s, 0) + 1.0 * angle
         self.lane = np.argmin(d, axis=0)
 
@@ -450,7 +480,8 @@ class _Traffic:
         dy = self.y[None, :] - self.y[:, None]
         dist = np.sqrt(dx * dx + dy * dy)
         reach = (p["diagonal"][:, None] + p["diagonal"][None, :]) / 2 + self.v[:, None] * dt
-        maybe = ~(dist > reach + _SLACK) & (self.rows[None, :] > self.rows[:, None])
+        # vehicle i against the vehicles after it, then the obstacles (Road.step), never an obstacle against another
+        maybe = ~(dist > reach + _SLACK) & (self.rows[None, :] > self.rows[:, None]) & self.is_vehicle[:, None]
         if not maybe.any():
             return
         ii, jj = np.nonzero(maybe)  # row-major: highway-env's order
@@ -460,9 +491,15 @@ class _Traffic:
             a = _Body(self.x[i], self.y[i], self.h[i], self.v[i], p["LENGTH"][i], p["WIDTH"][i], p["diagonal"][i])
             b = _Body(self.x[j], self.y[j], self.h[j], self.v[j], p["LENGTH"][j], p["WIDTH"][j], p["diagonal"][j])
             intersecting, will_intersect, transition = a._is_colliding(b, dt)
+            self.contacts["intersecting"] += bool(intersecting)
+            self.contacts["will_intersect"] += bool(will_intersect)
+            self.contacts["obstacle"] += bool(will_intersect and not self.is_vehicle[j])
             if will_intersect:
-                self.impact[i], self.impact[j] = transition / 2, -transition / 2
-                self.has_impact[i] = self.has_impact[j] = True
+                if self.is_vehicle[j]:
+                    self.impact[i], self.impact[j] = transition / 2, -transition / 2
+                    self.has_impact[i] = self.has_impact[j] = True
+                else:  # an obstacle: the vehicle takes the whole transition
+                    self.impact[i], self.has_impact[i] = transition, True
             if intersecting:
                 self.crashed[i] = self.crashed[j] = True
 
@@ -491,7 +528,13 @@ def vector_forecast(world, ego, target_speed: float, enable_lane_change: bool,
                     intent: ExpertIntent | None = None) -> tuple[Forecast, ExpertIntent] | None:
     """:func:`~editwm_env.forecast.rollout.run_forecast`'s unpruned look-ahead (the expert driving the ego for 4 s,
     every other vehicle highway-env's IDM + MOBIL) on arrays; None where :func:`supports` says no or the rollout
-    meets a lane's end (the caller then rolls the accelerated road). ``world`` is not modified."""
+    hands back (the caller then rolls the accelerated road). ``world`` is not modified."""
+    done = _rollout(world, ego, target_speed, enable_lane_change, intent)
+    return None if done is None else done[:2]
+
+
+def _rollout(world, ego, target_speed: float, enable_lane_change: bool, intent: ExpertIntent | None):
+    """:func:`vector_forecast` and the final :class:`_Traffic` (its crash flags and contact counts, for tests)."""
     if not supports(world, ego):
         return None
     road = world.road
@@ -504,8 +547,8 @@ def vector_forecast(world, ego, target_speed: float, enable_lane_change: bool,
     traffic_cls, _ = _vehicle_classes()
     traffic_rows = np.array([isinstance(v, traffic_cls) for v in vehicles])
     lanes = _Lanes(road)
-    sim = _Traffic(vehicles, lanes, traffic_rows)
-    others = np.array([k for k in range(len(vehicles)) if k != e], dtype=np.int64)
+    sim = _Traffic(vehicles, road.objects, lanes, traffic_rows)
+    others = np.array([k for k in range(sim.n) if k != e], dtype=np.int64)  # road_users' order: vehicles, objects
     T, M = DENSE_STEPS, len(others)
     xy, heading, speed = np.empty((T, M, 2)), np.empty((T, M)), np.empty((T, M))
     states = np.empty((T, 4))
@@ -533,4 +576,4 @@ def vector_forecast(world, ego, target_speed: float, enable_lane_change: bool,
         states[crashed_at:, :3] = states[crashed_at - 1, :3]
         states[crashed_at:, 3] = 0.0
     b = boxes_from_road(road, exclude=ego)
-    return Forecast(xy, heading, speed, b.length, b.width, b.kind, states, None), next_intent
+    return Forecast(xy, heading, speed, b.length, b.width, b.kind, states, None), next_intent, sim
