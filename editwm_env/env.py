@@ -260,6 +260,7 @@ class EditWMEnv(gym.Env):
         self._t = 0
         self._done = False
         self._frames: deque = deque(maxlen=HISTORY_FRAMES)
+        self.depth_frames: list = []  # with record_depth: every frame's depth image since reset
         self._history: deque = deque(maxlen=HISTORY_STATES)
         self._expert_planner.reset()
         self._forecaster.reset()
@@ -434,12 +435,23 @@ class EditWMEnv(gym.Env):
             h = np.concatenate([np.repeat(h[:1], HISTORY_STATES - len(h), axis=0), h])
         return h
 
+    record_depth: bool = False
+    """Set True (before ``reset``) to keep, beside every camera frame, the road users' depth image of its views
+    (:meth:`CameraRig.render`'s ``depth``): ``depth_frames``, a list growing from the first warm-up frame, one
+    (4, H, W) float32 array per frame [m, inf where no road user]. For the training data's auxiliary targets
+    (``agents.data.collect``); not part of the observation."""
+
     def _render_cameras(self) -> np.ndarray:
         cam = self.config.camera
         if self.rig is None:
             return np.zeros((len(VIEW_NAMES), cam.height, cam.width, 3), np.uint8)
         ego = ego_state_of(self._ego)
-        return self.rig.render(ego[:3], boxes_from_road(self.world.road, exclude=self._ego))
+        boxes = boxes_from_road(self.world.road, exclude=self._ego)
+        if not self.record_depth:
+            return self.rig.render(ego[:3], boxes)
+        frame, depth = self.rig.render(ego[:3], boxes, depth=True)
+        self.depth_frames.append(depth)
+        return frame
 
     def _ego_vector(self) -> np.ndarray:
         h = self._history_array()

@@ -297,3 +297,27 @@ def test_compose_shapes(rig, roadmap, empty):
     assert big.shape == (100 + 2 + 128, 1024, 3)
     with pytest.raises(ValueError, match="cameras"):
         compose(td, empty[:3])
+
+
+# -- the road users' depth image ------------------------------------------------------------------------------------
+def test_depth_image_known_answer(rig, empty):
+    """A 5 m vehicle 15 m ahead: its rear face is 12.5 m ahead of the camera (mounted at the ego centre), so the
+    ray through the front view's centre (pitched down 5 degrees, aimed 0.5 px off the axis) meets it after
+    12.5 / cos(5 deg) = 12.55 m; the depth is finite exactly on the pixels the vehicle changes, and the image is
+    the one rendered without depth."""
+    boxes = make_boxes([[215.0, 4.0]])
+    cfg = rig.config
+    assert cfg.mount_offsets[FRONT] == (0.0, 0.0) and cfg.pitch_deg == 5.0  # the constants of the known answer
+    img, depth = rig.render(EGO, boxes, depth=True)
+    assert np.array_equal(img, rig.render(EGO, boxes))
+    assert depth.shape == (4, cfg.height, cfg.width) and depth.dtype == np.float32
+    assert depth[FRONT, 32, 64] == pytest.approx(12.5 / np.cos(np.radians(5.0)), rel=5e-3)
+    np.testing.assert_array_equal(np.isfinite(depth), changed(img, empty))
+    assert np.all(depth[np.isfinite(depth)] >= 12.5)
+
+
+def test_depth_image_without_road_users_is_empty(rig):
+    img, depth = rig.render(EGO, Boxes.empty(), depth=True)
+    assert np.isinf(depth).all() and np.array_equal(img, rig.render(EGO, Boxes.empty()))
+    far = make_boxes([[200.0 + 400.0, 4.0]])  # beyond max_distance: not drawn, no depth
+    assert np.isinf(rig.render(EGO, far, depth=True)[1]).all()

@@ -289,3 +289,27 @@ def test_a_failing_episode_is_named_and_the_others_stay(tmp_path, monkeypatch):
     monkeypatch.setattr(collect_module, "collect_episode", real)
     collect([*ROUND_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0"])  # resumes
     assert json.loads((out / "manifest.json").read_text())["splits"]["fit"]["episodes"] == 2
+
+
+def test_depth_codes_known_answers():
+    from agents.data.collect import depth_code
+
+    d = np.array([np.inf, 2.0, 4.0, 8.0, 60.0, 150.0, 1e6], dtype=np.float32)
+    # 0 where no road user; 255 x 4 / max(d, 4) rounded, at least 1: 255, 255, 127.5 -> 128, 17, 6.8 -> 7, 1
+    assert depth_code(d).tolist() == [0, 255, 255, 128, 17, 7, 1]
+
+
+def test_depth_images_are_stored_beside_the_frames(tiny_data, tmp_path):
+    """--depth: every frame gets its depth image (the same frames as without it), nonzero exactly where a road
+    user is in view; the collection is another one (its config hash), so a rerun without --depth is refused."""
+    out = tmp_path / "depth"
+    m = collect([*TINY_ARGS, "--out", str(out), "--depth", "--val-episodes", "0", "--test-episodes", "0",
+                 "--fit-episodes", "1"])
+    assert m["args"]["depth"] is True and "depth" not in read_manifest(tiny_data)["args"]
+    a = _shard_arrays(out / "fit" / "highway-00000.safetensors")
+    b = _shard_arrays(tiny_data / "fit" / "highway-00000.safetensors")
+    assert np.array_equal(a["frames"], b["frames"]) and "depth" not in b
+    assert a["depth"].shape == a["frames"].shape[:4] and a["depth"].dtype == np.uint8
+    assert 0 < (a["depth"] > 0).mean() < 0.2
+    with pytest.raises(SystemExit, match="different env config"):
+        collect([*TINY_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0", "--fit-episodes", "1"])

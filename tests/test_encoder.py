@@ -245,3 +245,47 @@ def test_features_of_on_policy_rounds_are_cached_and_join_the_fit_split(data, tr
     assert len(ds["val"]) == len(SceneDataset(data, "val"))
     item = ds["fit"][len(base)]  # the round's first scene, with its features
     assert item["seed"] == 1000 and item["z_hist"].shape == (4, 64, DEBUG.d)
+
+
+def test_depth_objective_adds_the_weighted_depth_mse():
+    """With depth_weight, the loss is the RGB MSE + weight x the MSE of the fourth decoder channel against the
+    depth codes / 255 (known answer with a decoder that paints 0 everywhere); without depth codes it is the RGB
+    loss alone; without depth_weight the decoder has three channels, as every shipped checkpoint."""
+    torch.manual_seed(0)
+    enc = SlotEncoder(encoder_config(DEBUG))
+    assert SlotAutoencoder(enc).decoder.channels == 3
+    model = SlotAutoencoder(enc, depth_weight=2.5)
+    assert model.decoder.channels == 4
+    torch.nn.init.zeros_(model.decoder.head.weight)
+    torch.nn.init.zeros_(model.decoder.head.bias)
+    images = torch.randint(0, 256, (2, 4, 32, 64, 3), dtype=torch.uint8)
+    depth = torch.zeros(2, 4, 32, 64, dtype=torch.uint8)
+    depth[:, 0, 10:20, 30:40] = 200
+    rgb_only, recon = model(images)
+    assert recon.shape == (2, 4, 3, 32, 64)
+    loss, _ = model(images, depth=depth)
+    expected_depth = (200 / 255.0) ** 2 * (2 * 10 * 10) / depth.numel()
+    torch.testing.assert_close(loss - rgb_only, torch.tensor(2.5 * expected_depth), rtol=1e-5, atol=1e-7)
+
+
+def test_depth_weighted_training_learns_and_needs_depth_images(data, tmp_path):
+    from test_data import TINY_ARGS
+
+    from agents.data.collect import main as collect
+
+    with pytest.raises(SystemExit, match="has none: collect it with"):
+        train_encoder(["--data", str(data), "--out", str(tmp_path / "x"), "--steps", "2", "--depth-weight", "5",
+                       *TRAIN])
+    deep = tmp_path / "deep"
+    collect([*TINY_ARGS, "--out", str(deep), "--depth", "--fit-episodes", "1", "--test-episodes", "0"])
+    out = tmp_path / "enc"
+    args = ["--data", str(deep), "--out", str(out), "--steps", "12", *TRAIN]
+    assert train_encoder([*args, "--depth-weight", "5", "--stop-after", "6"]) == {}
+    with pytest.raises(SystemExit, match="--depth-weight 5.0"):
+        train_encoder([*args, "--depth-weight", "1"])
+    train_encoder([*args, "--depth-weight", "5"])
+    _, cfg = checkpoint.load(out / "encoder.safetensors")
+    assert cfg["args"]["depth_weight"] == 5.0 and len(cfg["history"]) == 12
+    losses = [loss for _, loss in cfg["history"]]
+    assert sum(losses[-3:]) < sum(losses[:3]), losses
+    FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder

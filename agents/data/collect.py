@@ -36,6 +36,7 @@ V = 4 views, K = 96 candidates)::
                                          the labels are filtered there (info["human_filter_applied"])
     expert_acted   int64   (S,)          1 where the expert's plan executed at this decision
     scenario, seed, step  int64 (S,)     scenario's data label (Scenario.label), episode seed, decision index
+    depth          uint8   (T, V, H, W)  with --depth only: every frame's road-user depth, :func:`depth_code`
 
 On-policy (DAgger) data: ``--driver AGENT --round R [--expert-mix BETA]`` lets an agent drive (the expert takes
 a decision with probability BETA), fit episodes only, seeds R x 1000 ..; a separate ``--out`` per round.
@@ -126,6 +127,9 @@ class Args:
     """On-policy round (>= 1 with a --driver other than the expert): fit seeds start at round x 1000 (at most 4;
     expert fit episodes use seeds below 1000), so rounds share no episode with each other, with the expert's
     fit, val and test episodes or with the benchmark; val and test are not collected in a round."""
+    depth: bool = False
+    """Also store every frame's road-user depth image (``depth``, uint8 (T, V, H, W), :func:`depth_code`): the
+    target of the encoder's ``--depth-weight`` objective. Part of the collection's identity (config hash)."""
 
 
 def env_config(preset_name: str, overrides: dict) -> dict:
@@ -175,13 +179,28 @@ def episode_jobs(args: Args) -> list[tuple[str, str, int]]:
     return jobs
 
 
-def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0) -> dict[str, np.ndarray]:
+DEPTH_NEAR = 4.0  # [m] depth codes saturate nearer than this
+
+
+def depth_code(depth: np.ndarray) -> np.ndarray:
+    """uint8 inverse depth of road-user pixels: 0 where a pixel shows none (inf), else
+    round(255 x DEPTH_NEAR / max(d, DEPTH_NEAR)) but at least 1 (255 within 4 m, 17 at 60 m, 7 at 150 m): near
+    vehicles finely resolved, every hit distinct from the background."""
+    d = np.asarray(depth, dtype=np.float64)
+    hit = np.isfinite(d)
+    code = np.rint(255.0 * DEPTH_NEAR / np.maximum(np.where(hit, d, DEPTH_NEAR), DEPTH_NEAR))
+    return np.where(hit, np.clip(code, 1, 255), 0).astype(np.uint8)
+
+
+def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0,
+                    depth: bool = False) -> dict[str, np.ndarray]:
     """Drive one episode and return the shard arrays (see the module docstring for names and shapes).
 
     ``driver``: None for the expert, else an :class:`agents.Agent` whose action executes at each decision unless
     the seeded draw (probability ``expert_mix``) hands that decision to the expert."""
     from editwm_env.core.frames import pose_world_to_ego
 
+    env.unwrapped.record_depth = depth
     obs, info = env.reset(seed=seed)
     mix_rng = np.random.default_rng([seed, 0x5EED])  # the expert-or-driver draws of this episode
     if driver is not None:
@@ -189,6 +208,7 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
     if obs["cameras"].shape[0] != HISTORY_FRAMES:
         raise RuntimeError(f"expected {HISTORY_FRAMES} history frames after reset, got {obs['cameras'].shape[0]}")
     frames = list(obs["cameras"])
+    depth_start = len(env.unwrapped.depth_frames) - HISTORY_FRAMES  # the warm-up's renders before the history
     decisions, realised = [], []  # per decision: its obs/info; per step: the final realised world state or None
     while True:
         t = len(decisions)
@@ -217,6 +237,11 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
     complete = [r is not None for r in realised]
     scenes = [t for t in range(len(decisions) - FUTURE_STEPS + 1) if all(complete[t:t + FUTURE_STEPS])]
     out: dict[str, np.ndarray] = {"frames": np.ascontiguousarray(np.stack(frames))}
+    if depth:
+        images = env.unwrapped.depth_frames[depth_start:]
+        if depth_start < 0 or len(images) != len(frames):
+            raise RuntimeError(f"{len(images)} depth images for {len(frames)} frames (seed {seed})")
+        out["depth"] = depth_code(np.stack(images))
     for key, dtype in (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
                        ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
                        ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64),
@@ -256,7 +281,8 @@ def make_driver(driver: str, checkpoints: str):
 
 
 def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
-             source: str, driver: tuple[str, str, float] = ("expert", "", 0.0)) -> tuple[str, int, float]:
+             source: str, driver: tuple[str, str, float] = ("expert", "", 0.0),
+             depth: bool = False) -> tuple[str, int, float]:
     """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds)."""
     import gymnasium as gym
 
@@ -270,7 +296,7 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     if driver[:2] not in _DRIVERS:
         _DRIVERS[driver[:2]] = make_driver(*driver[:2])
     try:
-        arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2])
+        arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2], depth)
     except Exception as e:  # which episode, for the report (the shards written so far stay; a rerun resumes)
         _ENVS.pop(key).close()  # a fresh env for this worker's next episode
         raise RuntimeError(f"{split} episode {scenario} seed {seed} failed: {type(e).__name__}: {e}") from e
@@ -330,8 +356,9 @@ def main(argv=None) -> dict | None:
     from editwm_env.metrics import METRIC_VERSION
 
     # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)
-    config_hash = hashlib.sha256(json.dumps([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else []),
-                                            sort_keys=True).encode()).hexdigest()
+    identity = ([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else [])
+                + (["depth"] if args.depth else []))  # and a collection with depth images by that
+    config_hash = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
     root, source = Path(args.out), env_source_hash()
     for split in SPLIT_SEED_START:
         (root / split).mkdir(parents=True, exist_ok=True)
@@ -375,10 +402,11 @@ def main(argv=None) -> dict | None:
     driver = (args.driver, args.checkpoints, args.expert_mix)
     if args.workers == 1:
         for job in todo:
-            done(_run_job(job, str(root), cfg, config_hash, source, driver))
+            done(_run_job(job, str(root), cfg, config_hash, source, driver, args.depth))
     elif todo:
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver) for job in todo]
+            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver, args.depth)
+                       for job in todo]
             for fut in as_completed(futures):
                 done(fut.result())
     bar.close()

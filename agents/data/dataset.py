@@ -254,10 +254,11 @@ class SceneDataset(Dataset):
 
 
 class FrameDataset(Dataset):
-    """Every frame of one split once: ``images`` uint8 (V, H, W, 3), ``shard`` and ``frame`` indices."""
+    """Every frame of one split once: ``images`` uint8 (V, H, W, 3), ``shard`` and ``frame`` indices; with
+    ``depth``, also ``depth`` uint8 (V, H, W) (a collection made with agents.data.collect --depth)."""
 
-    def __init__(self, root: str | os.PathLike, split: str):
-        self.root, self.split = Path(root), split
+    def __init__(self, root: str | os.PathLike, split: str, depth: bool = False):
+        self.root, self.split, self.depth = Path(root), split, depth
         self.entries = split_shards(root, split)
         self.shards = _Shards([self.root / e["path"] for e in self.entries])
         self._offsets = np.concatenate([[0], np.cumsum([e["frames"] for e in self.entries])]).astype(np.int64)
@@ -270,12 +271,15 @@ class FrameDataset(Dataset):
             raise IndexError(f"frame index {index} out of range for {len(self)} frames")
         s = bisect.bisect_right(self._offsets, index) - 1
         f = index - int(self._offsets[s])
-        return {"images": self.shards.read(s, "frames", slice(f, f + 1))[0], "shard": s, "frame": f}
+        item = {"images": self.shards.read(s, "frames", slice(f, f + 1))[0], "shard": s, "frame": f}
+        if self.depth:
+            item["depth"] = self.shards.read(s, "depth", slice(f, f + 1))[0]
+        return item
 
 
-def frames_dataset(root: str | os.PathLike, split: str) -> FrameDataset:
-    """Every camera frame of ``split`` (V views each), for encoder pretraining."""
-    return FrameDataset(root, split)
+def frames_dataset(root: str | os.PathLike, split: str, depth: bool = False) -> FrameDataset:
+    """Every camera frame of ``split`` (V views each), for encoder pretraining (``depth``: with its depth image)."""
+    return FrameDataset(root, split, depth)
 
 
 def data_roots(text: str | os.PathLike) -> list[Path]:

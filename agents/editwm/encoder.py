@@ -146,45 +146,55 @@ class SlotEncoder(nn.Module):
 
 
 class SlotDecoder(nn.Module):
-    """Slots of one view (B, S, d) -> normalised image (B, 3, H, W): patch-position queries attend to the slots
-    (pre-norm Transformer decoder layers) and a linear head paints each patch's pixels."""
+    """Slots of one view (B, S, d) -> normalised image (B, C, H, W): patch-position queries attend to the slots
+    (pre-norm Transformer decoder layers) and a linear head paints each patch's pixels (C = 3: RGB; 4: RGB and
+    the road users' inverse depth, :class:`SlotAutoencoder`'s ``depth_weight``)."""
 
-    def __init__(self, d: int, layers: int, heads: int, height: int, width: int, patch: int):
+    def __init__(self, d: int, layers: int, heads: int, height: int, width: int, patch: int, channels: int = 3):
         super().__init__()
-        self.grid, self.patch = (height // patch, width // patch), patch
+        self.grid, self.patch, self.channels = (height // patch, width // patch), patch, channels
         self.pos = nn.Parameter(torch.randn(self.grid[0] * self.grid[1], d) * 0.02)
         layer = nn.TransformerDecoderLayer(d, heads, 2 * d, dropout=0.0, activation="gelu", batch_first=True,
                                            norm_first=True)
         self.blocks = nn.TransformerDecoder(layer, layers)
         self.norm = nn.LayerNorm(d)
-        self.head = nn.Linear(d, 3 * patch * patch)
+        self.head = nn.Linear(d, channels * patch * patch)
 
     def forward(self, slots: torch.Tensor) -> torch.Tensor:
         B, p, (gh, gw) = slots.shape[0], self.patch, self.grid
         u = self.blocks(self.pos.expand(B, -1, -1), slots)  # (B, P, d)
-        x = self.head(self.norm(u))  # (B, P, 3 p p)
-        x = x.reshape(B, gh, gw, 3, p, p).permute(0, 3, 1, 4, 2, 5)  # (B, 3, gh, p, gw, p)
-        return x.reshape(B, 3, gh * p, gw * p)
+        C = self.channels
+        x = self.head(self.norm(u))  # (B, P, C p p)
+        x = x.reshape(B, gh, gw, C, p, p).permute(0, 3, 1, 4, 2, 5)  # (B, C, gh, p, gw, p)
+        return x.reshape(B, C, gh * p, gw * p)
 
 
 class SlotAutoencoder(nn.Module):
-    """Stage 0: encoder + decoder, trained to reconstruct every view from its own 16 slots."""
+    """Stage 0: encoder + decoder, trained to reconstruct every view from its own 16 slots; with ``depth_weight``
+    > 0 the decoder also paints each view's road-user inverse depth (a fourth channel, the collection's ``--depth``
+    images), an auxiliary objective that asks the slots where the vehicles are and how near."""
 
-    def __init__(self, encoder: SlotEncoder):
+    def __init__(self, encoder: SlotEncoder, depth_weight: float = 0.0):
         super().__init__()
         c = encoder.config
         self.encoder = encoder
-        self.decoder = SlotDecoder(c["d"], max(1, c["layers"]), c["heads"], c["height"], c["width"], c["patch"])
+        self.depth_weight = float(depth_weight)
+        self.decoder = SlotDecoder(c["d"], max(1, c["layers"]), c["heads"], c["height"], c["width"], c["patch"],
+                                   channels=4 if self.depth_weight > 0 else 3)
 
-    def forward(self, images: torch.Tensor, weight: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, images: torch.Tensor, weight: torch.Tensor | None = None,
+                depth: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 (B, V, H, W, 3) -> (MSE on normalised pixels (scalar), reconstruction (B, V, 3, H, W)).
 
         ``weight`` (B, V, H, W): per-pixel weights of the squared error (the loss is then the mean of weight x
-        error over pixels and channels, so every image still adds its own share); None: the plain MSE."""
+        error over pixels and channels, so every image still adds its own share); None: the plain MSE.
+        ``depth`` uint8 (B, V, H, W) depth codes (agents.data.collect.depth_code): with ``depth_weight`` the loss
+        adds ``depth_weight`` x the MSE of the fourth channel against code / 255; None: the RGB loss alone."""
         self.encoder.check(images)
         B, V = images.shape[:2]
         slots = self.encoder.slots(images)  # (B, V, S, d)
-        recon = self.decoder(slots.reshape(B * V, *slots.shape[2:]))  # (B V, 3, H, W)
+        out = self.decoder(slots.reshape(B * V, *slots.shape[2:]))  # (B V, C, H, W)
+        recon = out[:, :3]
         target = to_pixels(images.reshape(B * V, *images.shape[2:]))
         assert recon.shape == target.shape, (recon.shape, target.shape)
         if weight is None:
@@ -192,6 +202,9 @@ class SlotAutoencoder(nn.Module):
         else:
             w = weight.reshape(B * V, 1, *weight.shape[2:]).to(recon.dtype)
             loss = (w * (recon.float() - target) ** 2).mean()
+        if depth is not None and self.depth_weight > 0:
+            code = depth.reshape(B * V, 1, *depth.shape[2:]).to(out.device).float() / 255.0
+            loss = loss + self.depth_weight * F.mse_loss(out[:, 3:].float(), code)
         return loss, recon.reshape(B, V, *recon.shape[1:])
 
 

@@ -116,6 +116,10 @@ class Args(TrainArgs):
     """Extra weight of the pixels that differ from the background (each view's per-pixel median over fit frames,
     by more than 24 of 255 levels in a channel: vehicles, mostly) in the reconstruction loss: weight 1 + this.
     0: the plain MSE, where sky and road dominate and small vehicles barely count."""
+    depth_weight: float = 0.0
+    """Weight of the auxiliary depth objective: the decoder also paints each view's road-user inverse depth (the
+    collection's depth images: agents.data.collect --depth) and the loss adds this x its MSE (codes / 255). The
+    tokens are asked where the vehicles are and how near, which the RGB loss barely asks. 0: off."""
 
 
 def encoder_hash(encoder: SlotEncoder) -> str:
@@ -123,8 +127,8 @@ def encoder_hash(encoder: SlotEncoder) -> str:
     return common.weights_sha256(encoder)
 
 
-def _batch(frames, idx) -> torch.Tensor:
-    return torch.stack([frames[int(i)]["images"] for i in idx])  # (B, V, H, W, 3)
+def _batch(frames, idx, key: str = "images") -> torch.Tensor:
+    return torch.stack([frames[int(i)][key] for i in idx])  # (B, V, H, W, 3) images, (B, V, H, W) depth
 
 
 FOREGROUND_LEVELS = 24  # [of 255] a pixel this far from the background in some channel is foreground
@@ -260,11 +264,15 @@ def train(args: Args, out: Path, camera: dict) -> bool:
     steps = args.steps or DEFAULT_STEPS.get(preset.name, 1000)
     seed_everything(args.seed)
     enc = DinoV2Encoder(args.dinov2_dir, preset) if args.dinov2_dir else SlotEncoder(encoder_config(preset))
-    model = SlotAutoencoder(enc).to(args.device)
+    model = SlotAutoencoder(enc, args.depth_weight).to(args.device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
     base = data_roots(args.data)[0]  # the encoder trains on the base collection's frames
-    fit, val = frames_dataset(base, "fit"), frames_dataset(base, "val")
+    if args.depth_weight > 0 and not read_manifest(base)["args"].get("depth"):
+        raise SystemExit(f"--depth-weight needs the collection's depth images, and {base} has none: collect it with "
+                         "`python -m agents.data.collect ... --depth`")
+    fit = frames_dataset(base, "fit", depth=args.depth_weight > 0)
+    val = frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
     state_path = out / "train_state.safetensors"
@@ -275,10 +283,11 @@ def train(args: Args, out: Path, camera: dict) -> bool:
         if cfg.get("camera", {}) != camera:
             raise SystemExit(f"{state_path} was trained on frames of another camera rig ({cfg.get('camera', {})} vs "
                              f"{camera} off the defaults); use --fresh or another --out")
-        was = float(cfg.get("args", {}).get("foreground_weight", 0.0))
-        if was != args.foreground_weight:
-            raise SystemExit(f"{state_path} was trained with --foreground-weight {was}, not "
-                             f"{args.foreground_weight}; rerun with that value, or use --fresh or another --out")
+        for flag in ("foreground_weight", "depth_weight"):
+            was, now = float(cfg.get("args", {}).get(flag, 0.0)), float(getattr(args, flag))
+            if was != now:
+                raise SystemExit(f"{state_path} was trained with --{flag.replace('_', '-')} {was}, not {now}; rerun "
+                                 "with that value, or use --fresh or another --out")
         model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
         opt.load_state_dict(checkpoint.unflatten_state(
             {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}, cfg["optim"]))
@@ -308,13 +317,15 @@ def train(args: Args, out: Path, camera: dict) -> bool:
         gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
         idx = torch.randint(len(fit), (args.batch_size,), generator=gen)  # the global batch of this step
         if distributed.world() == 1:
-            images, n = _batch(fit, idx), len(idx)
+            mine, n = idx, len(idx)
         else:  # this process's share; an empty one computes the first frame with weight 0 (DDP needs a backward)
             part = distributed.share(idx.tolist())
-            images, n = _batch(fit, part or idx[:1].tolist()), len(part)
+            mine, n = part or idx[:1].tolist(), len(part)
+        images = _batch(fit, mine)
+        depth = _batch(fit, mine, "depth") if args.depth_weight > 0 else None
         weight = pixel_weights(images, bg, args.foreground_weight).to(args.device) if bg is not None else None
         with autocast(args.device, args.bf16):
-            loss, _ = net(images.to(args.device), weight)
+            loss, _ = net(images.to(args.device), weight, depth)
         loss = loss.float()  # (already float32: mse_loss autocasts to it)
         scale = distributed.loss_scale(n, len(idx))  # world x n / B: 1.0 in one process
         opt.zero_grad(set_to_none=True)
@@ -393,6 +404,8 @@ def feature_stats(data: str | Path, features: Path, split: str) -> dict:
         if len(hist):
             delta += float(((z[fut] - z[hist]) ** 2).sum(-1).mean(-1).sum())  # sum over scenes of per-token mean
             n_scenes += len(hist)
+    if frames == 0:  # a split the collection left empty (e.g. --test-episodes 0)
+        return {"scenes": 0, "frames": 0}
     mean = acc / frames  # (N, d)
     var = float((acc_sq / frames - mean ** 2).clamp_min(0).sum(-1).mean())  # per token: sum_c Var over frames
     d = mean.shape[-1]
@@ -438,7 +451,7 @@ def _run(args: Args) -> dict:
     ckpt = out / "encoder.safetensors"
     state, cfg = checkpoint.load(ckpt)
     frozen = FrozenEncoder.load(ckpt).to(args.device)
-    model = SlotAutoencoder(build_encoder(cfg["encoder"]))
+    model = SlotAutoencoder(build_encoder(cfg["encoder"]), float(cfg.get("args", {}).get("depth_weight", 0.0)))
     model.load_state_dict(state)
     model.to(args.device)
     val = frames_dataset(base, "val")

@@ -264,15 +264,18 @@ class CameraRig:
         self._reach = cfg.max_distance + float(np.abs(off).max())  # [m] farthest point a ray can reach from the ego
 
     # -- public --------------------------------------------------------------------------------------------
-    def render(self, ego_pose: np.ndarray, boxes: Boxes) -> np.ndarray:
+    def render(self, ego_pose: np.ndarray, boxes: Boxes, depth: bool = False):
         """Render all views.
 
         Args:
             ego_pose: (3,) ego world pose (x [m], y [m], heading [rad]) in highway-env's frame.
             boxes: road users other than the ego (world frame).
+            depth: also return the road users' depth image.
 
         Returns:
-            (4, H, W, 3) uint8 images in VIEW_NAMES order (front, left, right, rear).
+            (4, H, W, 3) uint8 images in VIEW_NAMES order (front, left, right, rear); with ``depth``, also
+            (4, H, W) float32: per pixel the distance along its ray to the nearest road user it shows [m], inf where
+            it shows none (sky, road, beyond max_distance). The images are the same either way.
         """
         pose = np.asarray(ego_pose, dtype=np.float64)
         if pose.shape != (3,) or not np.isfinite(pose).all():
@@ -286,8 +289,14 @@ class CameraRig:
         img[:, : self._g0] = self._base[:, : self._g0]
         img[:, self._g0 :] = self._paint_ground(pose).reshape(nv, -1, 3)
         img = img.reshape(-1, 3)
-        self._paint_boxes(img, pose, boxes)
-        return (img + 0.5).astype(np.uint8).reshape(nv, cfg.height, cfg.width, 3)
+        hits = self._paint_boxes(img, pose, boxes)
+        out = (img + 0.5).astype(np.uint8).reshape(nv, cfg.height, cfg.width, 3)
+        if not depth:
+            return out
+        z = np.full(nv * cfg.height * cfg.width, np.inf, dtype=np.float32)
+        if hits is not None:
+            z[hits[0]] = hits[1]
+        return out, z.reshape(nv, cfg.height, cfg.width)
 
     # -- ground --------------------------------------------------------------------------------------------
     def _fog(self, t: np.ndarray) -> np.ndarray:
@@ -317,16 +326,17 @@ class CameraRig:
         return np.take(self._palette, cls, axis=0) * scale[:, None] + self._ground_fogged  # (Ng, 3)
 
     # -- boxes ---------------------------------------------------------------------------------------------
-    def _paint_boxes(self, img: np.ndarray, pose: np.ndarray, boxes: Boxes) -> None:
-        """Intersect the rays with the boxes near the ego and write the nearest hits into ``img`` (N, 3)."""
+    def _paint_boxes(self, img: np.ndarray, pose: np.ndarray, boxes: Boxes) -> tuple | None:
+        """Intersect the rays with the boxes near the ego and write the nearest hits into ``img`` (N, 3). Returns
+        (flat pixel indices, distances [m]) of those hits, or None without any."""
         cfg = self.config
         if len(boxes) == 0:
-            return
+            return None
         half_diag = 0.5 * np.hypot(boxes.length, boxes.width)
         dist = np.hypot(boxes.xy[:, 0] - pose[0], boxes.xy[:, 1] - pose[1])
         keep = np.flatnonzero(dist - half_diag <= self._reach)
         if keep.size == 0:
-            return
+            return None
         centre, heading = world_to_ego(boxes.xy[keep], boxes.heading[keep], pose[:2], pose[2])  # ego frame
         kind = np.clip(boxes.kind[keep].astype(np.int64), 0, 1)
         ext = np.stack([boxes.length[keep] / 2, boxes.width[keep] / 2, self._box_height[kind] / 2], -1)  # (M, 3)
@@ -343,7 +353,7 @@ class CameraRig:
         # pixel rectangles each box can cover in each view, expanded to (pixel, rectangle) pairs
         bv, i0, j0, nrow, ncol = self._box_rectangles(centre, c, s, ext)
         if bv.size == 0:
-            return
+            return None
         nv = len(VIEW_NAMES)
         view, box = bv % nv, bv // nv  # (R,)
         row_rect = np.repeat(np.arange(bv.size), nrow)  # (rows,) one entry per rectangle row
@@ -370,7 +380,7 @@ class CameraRig:
             tfar = np.minimum(np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2)), np.maximum(tz1, tz2))
             hit = np.flatnonzero((tnear <= tfar) & (tnear > 0.0) & (tnear < self._t_limit[pix]))
         if hit.size == 0:
-            return
+            return None
         t, pix, rect = tnear[hit], pix[hit], pr[hit]
         on_x, on_y = tminx[hit] == t, tminy[hit] == t
         face = np.where(on_x, np.where(ldx[hit] < 0, 0, 1),
@@ -382,6 +392,7 @@ class CameraRig:
         t, pix, face, rect = t[win], pix[win], face[win], rect[win]
         col = face_colour[box[rect], face]  # (Hits, 3)
         img[pix] = col + self._fog(t)[:, None] * (self._horizon - col)
+        return pix, t
 
     def _box_rectangles(self, centre: np.ndarray, c: np.ndarray, s: np.ndarray, ext: np.ndarray):
         """Pixel rectangles covering each (box, view) projection, clipped to the image; empty ones dropped.
