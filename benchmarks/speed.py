@@ -313,7 +313,8 @@ def sweep(args: Args) -> dict:
                 for t in range(u.config.scene.decisions):
                     if t % args.sweep_every == 0:
                         fa = forecast_args(u)
-                        t_full, (full, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None, vectorised=False)
+                        t_full, (full, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=None,
+                                                    vectorised=False)
                         ms[None].append(t_full)
                         for m in margins:
                             t_m, (f, _) = time_ms(forecast_module.run_forecast, *fa, prune_margin=m, vectorised=False)
