@@ -217,3 +217,20 @@ def test_env_episode_is_the_same_without_it(monkeypatch):
 
 def test_array_math_probe_is_a_bool():
     assert isinstance(array_math_is_scalar_math(), bool)
+
+
+def test_a_lane_change_decided_at_a_dead_end_hands_back():
+    """A vehicle past the end of Highway's only road segment with its MOBIL timer about to fire: highway-env keeps
+    its lane (no next one) and decides a lane change there, which only its own loop does; the vectorised rollout
+    hands the forecast back and run_forecast's default equals the accelerated road's."""
+    world = world_of("highway", seed=0, vehicles=6)
+    v = next(x for x in world.road.vehicles if x is not world.ego)
+    lane = world.road.network.get_lane(v.lane_index)
+    v.position = lane.position(lane.length - 1.0, 0.0)
+    v.on_state_update()
+    v.target_lane_index, v.timer = v.lane_index, v.LANE_CHANGE_DELAY + 0.05
+    args = args_of(world)
+    assert supports(world, world.ego) and vector_forecast(*args) is None
+    f_def, i_def = run_forecast(*args, prune_margin=None)
+    f_acc, i_acc = run_forecast(*args, prune_margin=None, vectorised=False)
+    assert bitwise_equal(f_def, f_acc) and i_def == i_acc

@@ -185,8 +185,7 @@ class _Lanes:
 _PARAMS = ("LENGTH", "WIDTH", "diagonal", "DELTA", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED",
            "TIME_WANTED", "ACC_MAX", "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED",
            "LANE_CHANGE_DELAY", "TAU_PURSUIT", "KP_LATERAL", "KP_HEADING", "MAX_STEERING_ANGLE", "MAX_SPEED",
-           "MIN_SPEED",
-           "target_speed")
+           "MIN_SPEED", "target_speed")
 
 
 class _Body:
