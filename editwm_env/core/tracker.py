@@ -183,7 +183,6 @@ class _Reference:
         self.S_end = self.S[:, -1].copy()  # (K,)
         last_h = ref.heading[:, -1]
         self.end_dir = np.stack([np.cos(last_h), np.sin(last_h)])  # (2, K)
-        self.rxy_flat = np.stack([self.rx_flat, self.ry_flat])  # (2, K * 41)
         hT = np.ascontiguousarray(ref.heading.T)  # (41, K)
         self.cos_hT, self.sin_hT = np.cos(hT), np.sin(hT)
         self.xT = np.ascontiguousarray(ref.xy[:, :, 0].T)  # (41, K)
@@ -223,15 +222,15 @@ def _control(
     j = np.argmax(gt, axis=1)  # first knot beyond s_target (0 if none)
     count = np.where(ref.gt_flat.take(ref.rows41 + j), j, DENSE_STEPS)  # knots at or before s_target
     fi = ref.rows41 + np.minimum(np.maximum(count - 1, 0), DENSE_STEPS - 2)  # (K,) flat index of the segment
-    s01 = ref.S_flat.take(np.stack([fi, fi + 1]))  # (2, K) arc length at the segment's ends
-    s0 = s01[0]
-    length = s01[1] - s0
+    fi1 = fi + 1
+    s0 = ref.S_flat.take(fi)  # (K,) arc length at the segment's ends
+    length = ref.S_flat.take(fi1) - s0
     valid = length > 1e-9
     w = np.where(valid, np.minimum(np.maximum((s_target - s0) / np.where(valid, length, 1.0), 0.0), 1.0), 1.0)
     beyond = np.maximum(s_target - ref.S_end, 0.0)
-    p0 = ref.rxy_flat.take(fi, axis=1)  # (2, K)
-    txy = p0 + w * (ref.rxy_flat.take(fi + 1, axis=1) - p0) + beyond * ref.end_dir - np.stack([x, y])  # (2, K)
-    tx, ty = txy[0], txy[1]
+    px0, py0 = ref.rx_flat.take(fi), ref.ry_flat.take(fi)  # (K,) each: the segment's start
+    tx = px0 + w * (ref.rx_flat.take(fi1) - px0) + beyond * ref.end_dir[0] - x
+    ty = py0 + w * (ref.ry_flat.take(fi1) - py0) + beyond * ref.end_dir[1] - y
     dist = np.maximum(np.hypot(tx, ty), 1e-3)
     alpha = np.arctan2(ty, tx) - h
     curvature = 2.0 * np.sin(alpha) / dist
@@ -246,7 +245,7 @@ def limit_jerk(cfg: TrackerConfig, accel: np.ndarray, prev_accel: np.ndarray | N
     if prev_accel is None:
         return accel
     rate = np.where(accel < cfg.emergency_accel, cfg.emergency_jerk, cfg.max_jerk) * dt
-    return prev_accel + np.clip(accel - prev_accel, -rate, rate)
+    return prev_accel + np.minimum(np.maximum(accel - prev_accel, -rate), rate)  # np.clip's value, less dispatch
 
 
 def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int,
