@@ -21,8 +21,10 @@ timer fires at a dead end (a lane without a next one) hands the whole forecast b
 Results. The arithmetic is highway-env's, so the forecast is bit for bit the accelerated road's wherever numpy's
 array functions (cos, sin, tan, arctan, arcsin, power) return what the same function returns on one number:
 :func:`array_math_is_scalar_math` probes that (true on the AVX2 machines this was written on); where a CPU's SIMD
-routines round differently in the last bit, the two differ by rounding only. ``tests/test_forecast.py`` checks
-both; ``benchmarks/speed.py`` times it against the accelerated road side by side.
+routines round differently in the last bit, the two differ by rounding only. The probe also checks that ``np.dot``
+of two 2-vectors (IDM's projected relative speed) is the plain ``a0 b0 + a1 b1`` written here, which a BLAS could
+compute with a fused multiply-add. ``tests/test_vector_road.py`` checks both cases; ``benchmarks/speed.py`` times it
+against the accelerated road side by side.
 """
 
 from __future__ import annotations
@@ -65,8 +67,9 @@ def _wrap(x):
 @functools.cache
 def array_math_is_scalar_math() -> bool:
     """Whether numpy's cos, sin, tan, arctan, arcsin and power give, element by element, what they give for a single
-    number on this machine (some CPUs' SIMD routines round differently): then the vectorised forecast is the
-    accelerated road's bit for bit. A fixed sample of 4096 values per function, lengths 1 to 4096."""
+    number on this machine (some CPUs' SIMD routines round differently), and ``np.dot`` of two 2-vectors is
+    ``a0 b0 + a1 b1`` rounded twice (not a fused multiply-add): then the vectorised forecast is the accelerated
+    road's bit for bit. A fixed sample of 4096 values per function, lengths 1 to 4096."""
     rng = np.random.default_rng(0)
     x = rng.uniform(-4.0, 4.0, 4096)
     unit, positive = np.clip(x / 4.0, -1.0, 1.0), np.abs(x)
@@ -80,7 +83,8 @@ def array_math_is_scalar_math() -> bool:
             single = [fn(*[float(a[i]) if isinstance(a, np.ndarray) else a for a in part]) for i in range(n)]
             if not np.array_equal(whole, np.asarray(single, dtype=np.float64)):
                 return False
-    return True
+    a, b = rng.normal(size=(4096, 2)) * 30.0, rng.normal(size=(4096, 2))
+    return all(np.dot(p, q) == p[0] * q[0] + p[1] * q[1] for p, q in zip(a, b))
 
 
 def _vehicle_classes():
