@@ -16,8 +16,9 @@ from the simulator at that instant (ego frame, vehicles only, obstacles excluded
   (``occupied_left``, ``occupied_ego``, ``occupied_right``).
 
 A fact's probe reads the tokens of its own view (the 16 slot tokens of camera c are tokens 16c .. 16c+15:
-flattened, "tokens"; and their mean and max over slots, "pooled", which does not depend on which slot holds what)
-and is a ridge regression on standardised tokens, its penalty chosen by cross-validation over the probe-fit
+flattened, "tokens"; and their mean and max over slots, "pooled", which does not depend on which slot holds what;
+and "sorted": each frame's slots ordered by their projection on the fit frames' first principal component, then
+flattened, order-free yet keeping every slot) and is a ridge regression on standardised tokens, its penalty chosen by cross-validation over the probe-fit
 episodes; scores are on the other episodes (episodes alternate fit / eval per scenario, so they share no frame).
 Continuous facts report R^2 (on the frames where the fact exists, e.g. a vehicle ahead within range); yes/no facts
 the ROC AUC of the probe's output (0.5 = chance; unlike an accuracy it is not fooled by a rare class). The same
@@ -283,6 +284,19 @@ def encode(encoder, frames: np.ndarray, batch_size: int, progress: bool = True) 
     return np.concatenate(out)
 
 
+def sorted_slots(view_tokens: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    """(F, S x d): each frame's slots ordered by their projection on the first principal component of the
+    probe-fit frames' slot tokens, then flattened -- free of the slot order (which slot attention does not fix)
+    like the pooled readout, yet keeping every slot (a diagnostic: does the information move between slots?)."""
+    F, S, d = view_tokens.shape
+    flat = view_tokens[fit].reshape(-1, d).astype(np.float64)
+    centred = flat - flat.mean(0)
+    _, _, vt = np.linalg.svd(centred[:: max(1, len(centred) // 20000)], full_matrices=False)
+    key = view_tokens.astype(np.float64) @ vt[0]  # (F, S)
+    order = np.argsort(key, axis=1, kind="stable")
+    return np.take_along_axis(view_tokens, order[:, :, None], axis=1).reshape(F, S * d)
+
+
 def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray]) -> dict[str, dict]:
     """Every fact of :data:`FACTS` probed from its view's tokens and pixels. ``tokens`` (F, N, d) with
     N = 16 x views; ``pixels`` (F, V, P). Episodes alternate probe-fit (even) / eval (odd)."""
@@ -294,8 +308,9 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
         view_tokens = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)]  # (F, 16, d)
         X_tok = view_tokens.reshape(len(tokens), -1)
         X_pool = np.concatenate([view_tokens.mean(1), view_tokens.max(1)], -1)  # slot-order free: mean and max
+        X_sort = sorted_slots(view_tokens, fit)
         row = {"view": view, "kind": kind}
-        for src, X in (("tokens", X_tok), ("pooled", X_pool), ("pixels", pixels[:, c])):
+        for src, X in (("tokens", X_tok), ("pooled", X_pool), ("sorted", X_sort), ("pixels", pixels[:, c])):
             r = ridge_probe(X, data[fact], groups, fit, kind)
             row[src] = {k: v for k, v in r.items() if k not in ("y", "pred")}
             if src == "tokens":
@@ -306,18 +321,18 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
 
 # -- report ----------------------------------------------------------------------------------------------------------
 def table(results: dict[str, dict]) -> str:
-    lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pooled':>7} {'pixels':>7} {'chance':>7} "
-             f"{'n fit':>6} {'n eval':>6}", "-" * 80]
+    lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pooled':>7} {'sorted':>7} {'pixels':>7} "
+             f"{'chance':>7} {'n fit':>6} {'n eval':>6}", "-" * 88]
     for fact, r in results.items():
         metric = "R^2" if r["kind"] == "value" else "AUC"
         chance = "0" if r["kind"] == "value" else "0.5"
         lines.append(f"{fact:<16} {r['view']:<6} {metric:<8} {r['tokens']['score']:>7.3f} "
-                     f"{r['pooled']['score']:>7.3f} {r['pixels']['score']:>7.3f} {chance:>7} {r['tokens']['n_fit']:>6} "
-                     f"{r['tokens']['n_eval']:>6}")
+                     f"{r['pooled']['score']:>7.3f} {r['sorted']['score']:>7.3f} {r['pixels']['score']:>7.3f} "
+                     f"{chance:>7} {r['tokens']['n_fit']:>6} {r['tokens']['n_eval']:>6}")
     g = results[GOAL["fact"]]["tokens"]["score"]
     status = ("not measured (too few frames with a vehicle ahead: drive more --episodes)" if not np.isfinite(g)
               else "PASS" if g >= GOAL["at_least"] else f"MISS (by {GOAL['at_least'] - g:.3f})")
-    lines.append("-" * 80)
+    lines.append("-" * 88)
     lines.append(f"goal: R^2 of {GOAL['fact']} from the front tokens >= {GOAL['at_least']}: {g:.3f}  {status}")
     return "\n".join(lines)
 
@@ -337,9 +352,9 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
           title=f"{GOAL['fact']}: R^2 {r['tokens']['score']:.3f} (goal {GOAL['at_least']})")
     names = list(results)
     x = np.arange(len(names))
-    for off, src in ((-0.27, "tokens"), (0.0, "pooled"), (0.27, "pixels")):
+    for off, src in ((-0.3, "tokens"), (-0.1, "pooled"), (0.1, "sorted"), (0.3, "pixels")):
         b.bar(x + off, [max(results[n][src]["score"], -0.2) if np.isfinite(results[n][src]["score"]) else 0
-                        for n in names], 0.27, label=src)
+                        for n in names], 0.2, label=src)
     b.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
     b.axhline(GOAL["at_least"], color="k", ls="--", lw=1)
     b.set(ylabel="R^2 (values) / ROC AUC (yes/no)", ylim=(-0.2, 1.0), title=title)
