@@ -128,8 +128,9 @@ class Args:
     expert fit episodes use seeds below 1000), so rounds share no episode with each other, with the expert's
     fit, val and test episodes or with the benchmark; val and test are not collected in a round."""
     depth: bool = False
-    """Also store every frame's road-user depth image (``depth``, uint8 (T, V, H, W), :func:`depth_code`): the
-    target of the encoder's ``--depth-weight`` objective. Part of the collection's identity (config hash)."""
+    """Also store every frame's road-user depth image (shard array 'depth', uint8 (T, V, H, W): 255 x 4 m /
+    distance, 0 where no road user): the target of agents.train.encoder --depth-weight. Part of the collection's
+    identity (config hash)."""
 
 
 def env_config(preset_name: str, overrides: dict) -> dict:
