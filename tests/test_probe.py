@@ -130,3 +130,15 @@ def test_command_on_the_shipped_encoder_and_its_cache(tmp_path, capsys):
     again = probe.main(argv)
     assert "reusing the frames and facts" in capsys.readouterr().out
     assert json.dumps(again["facts"], sort_keys=True) == json.dumps(first["facts"], sort_keys=True)  # NaN-safe
+
+
+def test_patch_readout_probes_the_front_facts_from_the_backbone(tmp_path, capsys):
+    """--patches adds, for the front view's facts only, a probe from the backbone's patch tokens before the slot
+    pooling (flattened), and prints them beside the slot tokens' scores."""
+    argv = ["--scenarios", "highway", "--episodes", "2", "--duration", "4", "--out", str(tmp_path), "--no-progress",
+            "--threads", "1", "--patches"]
+    report = probe.main(argv)
+    front = {f for f, (view, _) in probe.FACTS.items() if view == "front"}
+    assert {f for f, r in report["facts"].items() if "patches" in r} == front
+    assert all(set(report["facts"][f]["patches"]) >= {"score", "n_fit", "n_eval"} for f in front)
+    assert "before the slot pooling" in capsys.readouterr().out

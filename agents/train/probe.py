@@ -94,6 +94,9 @@ class Args:
     """torch threads for encoding."""
     progress: bool = True
     """Show progress bars."""
+    patches: bool = False
+    """Also probe the front view's facts from its patch tokens before the slot pooling (the backbone's output,
+    flattened): does the encoder see the fact and the pooling drop it, or does it never see it?"""
 
 
 # -- facts -----------------------------------------------------------------------------------------------------------
@@ -319,6 +322,28 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
     return results
 
 
+@torch.no_grad()
+def probe_patches(encoder, data: dict[str, np.ndarray], batch_size: int) -> dict[str, dict]:
+    """The front view's facts probed from the backbone's patch tokens (F, P x d) of the front images: what the
+    encoder sees before its slot pooling keeps 16 summaries."""
+    from agents.editwm.encoder import to_pixels
+
+    backbone = encoder.encoder.backbone
+    front = VIEWS.index("front")
+    frames = data["frames"][:, front]  # (F, H, W, 3)
+    X = np.concatenate([backbone(to_pixels(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch_size]))))
+                        .reshape(min(batch_size, len(frames) - i), -1).numpy()
+                        for i in range(0, len(frames), batch_size)])
+    groups = data["episode"]
+    fit = groups % 2 == 0
+    out = {}
+    for fact, (view, kind) in FACTS.items():
+        if view == "front":
+            r = ridge_probe(X, data[fact], groups, fit, kind)
+            out[fact] = {k: v for k, v in r.items() if k not in ("y", "pred")}
+    return out
+
+
 # -- report ----------------------------------------------------------------------------------------------------------
 def table(results: dict[str, dict]) -> str:
     lines = [f"{'fact':<16} {'view':<6} {'metric':<8} {'tokens':>7} {'pooled':>7} {'sorted':>7} {'pixels':>7} "
@@ -440,6 +465,14 @@ def _probe(args: Args, path: Path, config: dict, cfg: dict, scenarios: list[str]
     tokens = encode(encoder, data["frames"], args.batch_size, args.progress)
     results = probe_all(tokens, pixel_features(data["frames"], args.pixel_factor), data)
     print(table(results))
+    if args.patches:
+        patch_results = probe_patches(encoder, data, args.batch_size)
+        for fact, r in patch_results.items():
+            results[fact]["patches"] = r
+        print("\nfront view from its patch tokens, before the slot pooling (flattened):")
+        for fact, r in patch_results.items():
+            print(f"{fact:<16} {'R^2' if FACTS[fact][1] == 'value' else 'AUC':<4} {r['score']:7.3f}"
+                  f"   (slot tokens {results[fact]['tokens']['score']:.3f})")
     title = f"linear probes: {path.parent}, {len(data['frames'])} frames"
     plot(results, out / "probe.png", title)
     report = {"checkpoint": str(path), "goal": GOAL, "frames": int(len(data["frames"])),
