@@ -209,7 +209,7 @@ class _Traffic:
     """Every vehicle of the rollout as arrays (row k = ``vehicles[k]``, the road's order), and one sub-step of
     highway-env's ``road.act(); road.step(dt)`` on them."""
 
-    def __init__(self, vehicles: list, objects: list, lanes: _Lanes, traffic_rows: np.ndarray):
+    def __init__(self, vehicles: list, objects: list, lanes: _Lanes):
         """Rows 0 .. nv - 1 are the vehicles, the rest the road's obstacles (static: they never act or move, but
         are found by the neighbour search and collided with, as highway-env's ``road.objects``)."""
         self.lanes = lanes
@@ -232,7 +232,8 @@ class _Traffic:
         self.lane = np.array([lanes.id_of[tuple(v.lane_index)] for v in vehicles])
         self.target = np.array([lanes.id_of[tuple(getattr(v, "target_lane_index", v.lane_index))] for v in vehicles])
         self.lane_change = np.array([bool(getattr(v, "enable_lane_change", False)) for v in vehicles])
-        self.traffic = np.concatenate([traffic_rows, np.zeros(len(objects), dtype=bool)])  # TrafficVehicle rows
+        traffic_cls, _ = _vehicle_classes()
+        self.traffic = np.array([isinstance(v, traffic_cls) for v in vehicles])  # TrafficVehicle rows (their abort)
         self.p = {name: np.array([f(getattr(v, name, 0.0)) for v in vehicles]) for name in _PARAMS}
         self.rows = np.arange(n)
         self.steer, self.acc = np.zeros(n), np.zeros(n)  # the last action (a crashed vehicle's is overridden)
@@ -418,7 +419,8 @@ class _Traffic:
         self.steer[rows], self.acc[rows] = steer, acc
 
     def _steering(self, rows: np.ndarray) -> np.ndarray:
-        """ControlledVehicle.steering_control toward each vehicle's target lane, clipped as IDMVehicle.act does."""
+        """ControlledVehicle.steering_control toward each vehicle's target lane (IDMVehicle.act clips it again to the
+        same bound, which changes nothing)."""
         L, p = self.lanes, self.p
         q = self.target[rows]
         r = self.R[q, rows]
@@ -432,7 +434,6 @@ class _Traffic:
             p["LENGTH"][rows] / 2 / _not_zero(speed) * heading_rate_command, -1), 1))
         steering_angle = np.arctan(2 * np.tan(slip_angle))
         limit = p["MAX_STEERING_ANGLE"][rows]
-        steering_angle = np.minimum(np.maximum(steering_angle, -limit), limit)
         return np.minimum(np.maximum(steering_angle, -limit), limit)
 
     def step(self, dt: float) -> None:
@@ -465,11 +466,8 @@ class _Traffic:
         """Vehicle.on_state_update: RoadNetwork.get_closest_lane_index (distance_with_heading, first argmin)."""
         L = self.lanes
         s, r = self._fresh = self._local()
-        if L.sine:
-            q = np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape)
-            angle = np.abs(_wrap(self.h[None, :] - L.heading_at(q, s)))
-        else:
-            angle = np.abs(_wrap(self.h[None, :] - L.heading[:, None]))
+        q = np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape)
+        angle = np.abs(_wrap(self.h[None, :] - L.heading_at(q, s)))
         d = np.abs(r) + np.maximum(s - L.length[:, None], 0) + np.maximum(0 - s, 0) + 1.0 * angle
         self.lane = np.argmin(d, axis=0)
 
@@ -548,10 +546,8 @@ def _rollout(world, ego, target_speed: float, enable_lane_change: bool, intent: 
     if type(expert) is not ExpertVehicle:  # pragma: no cover - make_expert's contract
         return None
     vehicles[e] = expert
-    traffic_cls, _ = _vehicle_classes()
-    traffic_rows = np.array([isinstance(v, traffic_cls) for v in vehicles])
     lanes = _Lanes(road)
-    sim = _Traffic(vehicles, road.objects, lanes, traffic_rows)
+    sim = _Traffic(vehicles, road.objects, lanes)
     others = np.array([k for k in range(sim.n) if k != e], dtype=np.int64)  # road_users' order: vehicles, objects
     T, M = DENSE_STEPS, len(others)
     xy, heading, speed = np.empty((T, M, 2)), np.empty((T, M)), np.empty((T, M))
