@@ -305,15 +305,16 @@ def probe_all(tokens: np.ndarray, pixels: np.ndarray, data: dict[str, np.ndarray
     N = 16 x views; ``pixels`` (F, V, P). Episodes alternate probe-fit (even) / eval (odd)."""
     groups = data["episode"]
     fit = groups % 2 == 0
+    readouts = {}  # view -> its token readouts, made once for all of the view's facts
+    for c, view in enumerate(VIEWS):
+        view_tokens = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)]  # (F, 16, d)
+        readouts[view] = (("tokens", view_tokens.reshape(len(tokens), -1)),
+                          ("pooled", np.concatenate([view_tokens.mean(1), view_tokens.max(1)], -1)),  # order-free
+                          ("sorted", sorted_slots(view_tokens, fit)), ("pixels", pixels[:, c]))
     results = {}
     for fact, (view, kind) in FACTS.items():
-        c = VIEWS.index(view)
-        view_tokens = tokens[:, SLOTS_PER_VIEW * c:SLOTS_PER_VIEW * (c + 1)]  # (F, 16, d)
-        X_tok = view_tokens.reshape(len(tokens), -1)
-        X_pool = np.concatenate([view_tokens.mean(1), view_tokens.max(1)], -1)  # slot-order free: mean and max
-        X_sort = sorted_slots(view_tokens, fit)
         row = {"view": view, "kind": kind}
-        for src, X in (("tokens", X_tok), ("pooled", X_pool), ("sorted", X_sort), ("pixels", pixels[:, c])):
+        for src, X in readouts[view]:
             r = ridge_probe(X, data[fact], groups, fit, kind)
             row[src] = {k: v for k, v in r.items() if k not in ("y", "pred")}
             if src == "tokens":
