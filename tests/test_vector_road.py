@@ -46,6 +46,15 @@ def assert_same(accelerated, vectorised, label: str) -> None:
     assert i_vec == i_acc, f"{label}: expert intent {i_vec} != {i_acc}"
 
 
+def rolls_as_accelerated(world, label: str):
+    """Assert the vectorised rollout of ``world``'s expert forecast is the accelerated road's; returns its final
+    traffic arrays (crash flags, contact counts)."""
+    args = args_of(world)
+    done = _rollout(*args)
+    assert_same(run_forecast(*args, prune_margin=None, vectorised=False), done and done[:2], label)
+    return done[2]
+
+
 @pytest.mark.parametrize("scenario", VECTOR_SCENARIOS)
 def test_vectorised_forecast_is_the_accelerated_roads(scenario):
     """Every 1 s of two dense worlds per scenario (the ego on highway-env's own loop in between, the intent
@@ -84,8 +93,7 @@ def test_lane_ends_and_u_turns_match():
                                     forward[0].position[1]])
     for v in (oncoming[0], forward[0]):
         v.on_state_update()
-    args = args_of(world)
-    assert_same(run_forecast(*args, prune_margin=None, vectorised=False), vector_forecast(*args), "lane ends")
+    rolls_as_accelerated(world, "lane ends")
 
 
 def test_crashes_and_impacts_match():
@@ -106,10 +114,7 @@ def test_crashes_and_impacts_match():
         v[2].position = v[1].position + rng.uniform(-7.0, 7.0, 2)
         for x in (v[1], v[2]):
             x.on_state_update()
-        args = args_of(world)
-        acc = run_forecast(*args, prune_margin=None, vectorised=False)
-        forecast, intent, sim = _rollout(*args)
-        assert_same(acc, (forecast, intent), f"trial {trial}")
+        sim = rolls_as_accelerated(world, f"trial {trial}")
         crashes += sim.contacts["intersecting"] > 0
         impacts += sim.contacts["will_intersect"] > 0
         world.close()
@@ -136,10 +141,7 @@ def test_the_ramp_and_its_obstacle_match():
             w = next(x for x in road.vehicles if x is not world.ego and x is not v)
             w.position = obstacle.position + np.array([1.0, 0.5])
             w.on_state_update()
-        args = args_of(world)
-        acc = run_forecast(*args, prune_margin=None, vectorised=False)
-        forecast, intent, sim = _rollout(*args)
-        assert_same(acc, (forecast, intent), f"merge trial {trial}")
+        sim = rolls_as_accelerated(world, f"merge trial {trial}")
         crashes += sim.contacts["obstacle"] > 0
         world.close()
     assert crashes >= 2, f"only {crashes} of 6 trials hit the obstacle: the placements miss"
@@ -155,8 +157,7 @@ def test_ties_in_the_neighbour_search_match():
     c.position = a.position.copy()
     for x in (b, c):
         x.on_state_update()
-    args = args_of(world)
-    assert_same(run_forecast(*args, prune_margin=None, vectorised=False), vector_forecast(*args), "ties")
+    rolls_as_accelerated(world, "ties")
 
 
 @pytest.mark.parametrize("scenario", ("intersection", "roundabout"))
