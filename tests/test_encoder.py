@@ -201,17 +201,22 @@ def test_weighted_loss_is_the_mse_under_unit_weights_and_favours_weighted_pixels
     torch.testing.assert_close(weighted, expected, rtol=1e-5, atol=0)
 
 
-def test_foreground_weighted_training_learns_and_refuses_a_changed_weight(data, tmp_path):
-    out = tmp_path / "fg"
+def assert_weighted_training_learns(data: Path, out: Path, flag: str, weight: float, other: float) -> None:
+    """12 steps with ``flag weight``, stopped after 6 and resumed: the resume refuses ``other``, the finished run
+    records the weight and its loss falls."""
     args = ["--data", str(data), "--out", str(out), "--steps", "12", *TRAIN]
-    assert train_encoder([*args, "--foreground-weight", "8", "--stop-after", "6"]) == {}
-    with pytest.raises(SystemExit, match="--foreground-weight 8.0"):
-        train_encoder([*args, "--foreground-weight", "2"])
-    train_encoder([*args, "--foreground-weight", "8"])
+    assert train_encoder([*args, flag, str(weight), "--stop-after", "6"]) == {}
+    with pytest.raises(SystemExit, match=f"{flag} {float(weight)}"):
+        train_encoder([*args, flag, str(other)])
+    train_encoder([*args, flag, str(weight)])
     _, cfg = checkpoint.load(out / "encoder.safetensors")
-    assert cfg["args"]["foreground_weight"] == 8.0 and len(cfg["history"]) == 12
+    assert cfg["args"][flag[2:].replace("-", "_")] == weight and len(cfg["history"]) == 12
     losses = [loss for _, loss in cfg["history"]]
     assert sum(losses[-3:]) < sum(losses[:3]), losses
+
+
+def test_foreground_weighted_training_learns_and_refuses_a_changed_weight(data, tmp_path):
+    assert_weighted_training_learns(data, tmp_path / "fg", "--foreground-weight", 8.0, 2.0)
 
 
 def test_resume_refuses_frames_of_another_camera_rig(data, tmp_path, monkeypatch):
@@ -279,13 +284,5 @@ def test_depth_weighted_training_learns_and_needs_depth_images(data, tmp_path):
     deep = tmp_path / "deep"
     collect([*TINY_ARGS, "--out", str(deep), "--depth", "--fit-episodes", "1", "--test-episodes", "0"])
     out = tmp_path / "enc"
-    args = ["--data", str(deep), "--out", str(out), "--steps", "12", *TRAIN]
-    assert train_encoder([*args, "--depth-weight", "5", "--stop-after", "6"]) == {}
-    with pytest.raises(SystemExit, match="--depth-weight 5.0"):
-        train_encoder([*args, "--depth-weight", "1"])
-    train_encoder([*args, "--depth-weight", "5"])
-    _, cfg = checkpoint.load(out / "encoder.safetensors")
-    assert cfg["args"]["depth_weight"] == 5.0 and len(cfg["history"]) == 12
-    losses = [loss for _, loss in cfg["history"]]
-    assert sum(losses[-3:]) < sum(losses[:3]), losses
+    assert_weighted_training_learns(deep, out, "--depth-weight", 5.0, 1.0)
     FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder
