@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from highway_env.vehicle.behavior import IDMVehicle
 
-__all__ = ["ExpertIntent", "ExpertVehicle", "make_expert"]
+__all__ = ["ExpertIntent", "ExpertVehicle", "make_expert", "stop_plan_at_crash"]
 
 
 @dataclass
@@ -124,3 +124,12 @@ def _make_expert(ego, road, target_speed: float, enable_lane_change: bool, inten
     )
     expert.LENGTH, expert.WIDTH = ego.LENGTH, ego.WIDTH
     return expert
+
+
+def stop_plan_at_crash(states, crashed_at: int | None) -> None:
+    """The expert's plan (rollout states (T, 4): x, y, heading, speed) stops where it crashed: from state
+    ``crashed_at`` on it keeps the last pose before the crash at speed 0 (highway-env pushes crashed vehicles
+    apart; a plan does not follow). In place; nothing when it did not crash (None)."""
+    if crashed_at is not None:
+        states[crashed_at:, :3] = states[crashed_at - 1, :3]
+        states[crashed_at:, 3] = 0.0

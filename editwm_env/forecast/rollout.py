@@ -23,7 +23,7 @@ import numpy as np
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
-from editwm_env.forecast.expert import ExpertIntent, make_expert
+from editwm_env.forecast.expert import ExpertIntent, make_expert, stop_plan_at_crash
 from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road, release
 from editwm_env.forecast.vector_road import vector_forecast
 
@@ -124,10 +124,7 @@ def run_forecast(
             next_intent = ExpertIntent(tuple(expert.target_lane_index), float(expert.timer),
                                        yielding=bool(getattr(road, "CARRIES_YIELD", False)
                                                      and getattr(expert, "is_yielding", False)))
-    if crashed_at is not None:
-        # highway-env pushes crashed vehicles apart; the expert's *plan* stops where it crashed instead
-        states[crashed_at:, :3] = states[crashed_at - 1, :3]
-        states[crashed_at:, 3] = 0.0
+    stop_plan_at_crash(states, crashed_at)
     b = boxes_from_road(road, exclude=expert)
     pruned = np.array([id(o) in road._ghosts for o in others], dtype=bool) if prune_margin is not None else None
     forecast = Forecast(xy, heading, speed, b.length, b.width, b.kind, states, pruned)

@@ -40,7 +40,7 @@ from highway_env.vehicle.objects import Obstacle, RoadObject
 from editwm_env.core.scene import boxes_from_road
 from editwm_env.core.tracker import DENSE_STEPS, PLAN_DT, SIM_DT
 from editwm_env.forecast.base import Forecast
-from editwm_env.forecast.expert import ExpertIntent, ExpertVehicle, make_expert
+from editwm_env.forecast.expert import ExpertIntent, ExpertVehicle, make_expert, stop_plan_at_crash
 
 __all__ = ["vector_forecast", "array_math_is_scalar_math", "supports"]
 
@@ -572,8 +572,6 @@ def _rollout(world, ego, target_speed: float, enable_lane_change: bool, intent: 
                 next_intent = ExpertIntent(tuple(lanes.index[sim.target[e]]), float(sim.timer[e]), yielding=False)
     except _Fallback:
         return None
-    if crashed_at is not None:  # as run_forecast: the expert's plan stops where it crashed
-        states[crashed_at:, :3] = states[crashed_at - 1, :3]
-        states[crashed_at:, 3] = 0.0
+    stop_plan_at_crash(states, crashed_at)
     b = boxes_from_road(road, exclude=ego)
     return Forecast(xy, heading, speed, b.length, b.width, b.kind, states, None), next_intent, sim
