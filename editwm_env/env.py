@@ -264,6 +264,7 @@ class EditWMEnv(gym.Env):
         self._history: deque = deque(maxlen=HISTORY_STATES)
         self._expert_planner.reset()
         self._forecaster.reset()
+        self._view_forecasters: dict = {}  # future_views' forecasters by name, made on first use
         self._expert: ExpertPlan | None = None
         self._prev_states = None
         self._chosen_plan = None
@@ -308,6 +309,22 @@ class EditWMEnv(gym.Env):
             prev_states=self._prev_states, cfg=self.metric_config, tracker_cfg=self.config.tracker,
             apply_human_filter=self._human_filter_applies(),
         )
+
+    def future_views(self, plans_ego: np.ndarray, forecast: str = "reactive"):
+        """The camera views 4 s ahead if the ego drove each of ``plans_ego (R, 8, 3)`` (ego frame, as
+        ``obs["candidates"]``), the other road users from the registered forecaster ``forecast``: a
+        :class:`~editwm_env.render.futures.FutureViews` (``frames (R, 4, H, W, 3)`` uint8). Counterfactual targets
+        for the world model (``agents.data.collect --counterfactuals``); reads the world, changes nothing."""
+        from editwm_env.render.futures import future_views
+
+        if self._candidates is None:
+            raise RuntimeError("call reset() before future_views()")
+        if self.rig is None:
+            raise RuntimeError("future_views needs the cameras: render_cameras is off")
+        if forecast not in self._view_forecasters:
+            self._view_forecasters[forecast] = make_forecaster(forecast, self.config.tracker)
+        return future_views(self.rig, self.world, self._ego, self._expert, plans_ego, self.config.tracker,
+                            self._view_forecasters[forecast])
 
     @property
     def _intent(self):

@@ -276,7 +276,7 @@ def test_stages_end_to_end(tmp_path, monkeypatch):
     assert s["normal"]["mse"] < s["copy"]["mse"]
     assert 0 <= s["improved_share"] <= 1 and abs(s["normal_bf16"]["relative_change"]) < 0.05
     assert (tmp_path / "eval" / "figure3_val.png").stat().st_size > 0
-    wm_eval.print_tables(results, "val")
+    wm_eval.print_tables(results, ["val"])
     # a retrained Normal makes the calibration stale: the editwm stage refuses it
     main(["normal", "--epochs", "3", *common])
     with pytest.raises(ValueError, match="rerun the calibrate stage"):

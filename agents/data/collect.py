@@ -37,6 +37,10 @@ V = 4 views, K = 96 candidates)::
     expert_acted   int64   (S,)          1 where the expert's plan executed at this decision
     scenario, seed, step  int64 (S,)     scenario's data label (Scenario.label), episode seed, decision index
     depth          uint8   (T, V, H, W)  with --depth only: every frame's road-user depth, :func:`depth_code`
+    cf_index       int64   (S, C)        with --counterfactuals C only: the candidates with a counterfactual future
+    cf_frames      uint8   (S, C, V, H, W, 3)  their views 4 s ahead (EditWMEnv.future_views, reactive forecast)
+    cf_per_plan    int64   (S,)          1 where those views' other vehicles are each plan's own (reactive) future,
+                                         0 where the forecast does not model the road (the expert's shared future)
 
 On-policy (DAgger) data: ``--driver AGENT --round R [--expert-mix BETA]`` lets an agent drive (the expert takes
 a decision with probability BETA), fit episodes only, seeds R x 1000 ..; a separate ``--out`` per round.
@@ -72,6 +76,7 @@ from tqdm import tqdm
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
 from agents.cli import dataclass_cli, parse_config, parse_scenarios, run_cli
+from agents.data.counterfactuals import choose_counterfactuals
 from agents.data.integrity import (JOURNAL, append_journal, clean_temporaries, file_sha256, recorded_checksums,
                                    repair_journal, unverified)
 from agents.data.manifest import (FORMAT, META_KEY, build_manifest, env_source_hash, full_configs, shard_meta,
@@ -87,6 +92,8 @@ SPLIT_SEED_START = {"fit": 0, "val": 5000, "test": 9000}
 BENCHMARK_SEED_START = 10_000  # benchmarks.closed_loop's seeds; never collected
 FUTURE_STEPS = 8  # decisions in 4 s: the world-model target and the realised expert future
 SUBSTEPS = 5
+MAX_COUNTERFACTUALS = 16  # views per scene: 393 KB each at the default camera size
+CF_FORECAST = "reactive"  # the other vehicles of a counterfactual future (editwm_env.forecast.FORECASTERS)
 
 
 @dataclass
@@ -131,6 +138,12 @@ class Args:
     """Also store every frame's road-user depth image (shard array 'depth', uint8 (T, V, H, W): 255 x 4 m /
     distance, 0 where no road user): the target of agents.train.encoder --depth-weight. Part of the collection's
     identity (config hash)."""
+    counterfactuals: int = 0
+    """Also store, per scene, the camera views 4 s ahead of this many candidates that did not execute (the
+    driver's choice, the best, the near miss, diverse modes: agents/data/counterfactuals.py), rendered with the
+    ego tracking each plan and the other vehicles from the reactive forecast (shard arrays cf_index (S, K),
+    cf_frames (S, K, V, H, W, 3), cf_per_plan (S,)): the world model's counterfactual targets. 0: none. Part of the
+    collection's identity."""
 
 
 def env_config(preset_name: str, overrides: dict) -> dict:
@@ -194,11 +207,12 @@ def depth_code(depth: np.ndarray) -> np.ndarray:
 
 
 def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0,
-                    depth: bool = False) -> dict[str, np.ndarray]:
+                    depth: bool = False, counterfactuals: int = 0) -> dict[str, np.ndarray]:
     """Drive one episode and return the shard arrays (see the module docstring for names and shapes).
 
     ``driver``: None for the expert, else an :class:`agents.Agent` whose action executes at each decision unless
-    the seeded draw (probability ``expert_mix``) hands that decision to the expert."""
+    the seeded draw (probability ``expert_mix``) hands that decision to the expert. ``counterfactuals``: the views
+    4 s ahead of this many other candidates per scene (:mod:`agents.data.counterfactuals`)."""
     from editwm_env.core.frames import pose_world_to_ego
 
     env.unwrapped.record_depth = depth
@@ -222,13 +236,19 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
             "expert_plan": info["expert_plan"], "ego_state_world": info["ego_state_world"],
             "expert_state": np.int64(info["human_filter_applied"]),
         })
-        plan, expert_acts = info["expert_plan"], True
+        plan, expert_acts, choice = info["expert_plan"], True, None
         if driver is not None and not mix_rng.random() < expert_mix:
             action = driver.act(obs, info if driver.privileged else None)
             if np.ndim(action) == 0:  # a candidate index (the env runs in trajectory mode)
-                action = obs["candidates"][int(action)]
+                choice = int(action)
+                action = obs["candidates"][choice]
             plan, expert_acts = np.asarray(action, dtype=np.float32), False
         decisions[-1]["expert_acted"] = np.int64(expert_acts)
+        if counterfactuals:
+            idx = choose_counterfactuals(obs["candidates"], info["candidate_scores_raw"], info["candidate_epdms"],
+                                         counterfactuals, info["expert_plan"], choice)
+            views = env.unwrapped.future_views(obs["candidates"][idx], forecast=CF_FORECAST)
+            decisions[-1].update(cf_index=idx, cf_frames=views.frames, cf_per_plan=np.int64(views.per_plan))
         obs, _, terminated, truncated, info = env.step(plan)
         frames.append(obs["cameras"][-1])
         states = info["realised"]["states"]
@@ -243,10 +263,13 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
         if depth_start < 0 or len(images) != len(frames):
             raise RuntimeError(f"{len(images)} depth images for {len(frames)} frames (seed {seed})")
         out["depth"] = depth_code(np.stack(images))
-    for key, dtype in (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
-                       ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
-                       ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64),
-                       ("expert_state", np.int64), ("expert_acted", np.int64)):
+    per_scene = (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
+                 ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
+                 ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64),
+                 ("expert_state", np.int64), ("expert_acted", np.int64))
+    if counterfactuals:
+        per_scene += (("cf_index", np.int64), ("cf_frames", np.uint8), ("cf_per_plan", np.int64))
+    for key, dtype in per_scene:
         shape = np.shape(decisions[0][key])
         vals = [decisions[t][key] for t in scenes]
         out[key] = np.stack(vals).astype(dtype) if vals else np.zeros((0, *shape), dtype)
@@ -283,8 +306,9 @@ def make_driver(driver: str, checkpoints: str):
 
 def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
              source: str, driver: tuple[str, str, float] = ("expert", "", 0.0),
-             depth: bool = False) -> tuple[str, int, float]:
-    """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds)."""
+             extras: dict | None = None) -> tuple[str, int, float]:
+    """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds).
+    ``extras``: collect_episode's optional arrays (``depth``, ``counterfactuals``)."""
     import gymnasium as gym
 
     import editwm_env  # noqa: F401  (registers the ids)
@@ -297,7 +321,7 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     if driver[:2] not in _DRIVERS:
         _DRIVERS[driver[:2]] = make_driver(*driver[:2])
     try:
-        arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2], depth)
+        arrays = collect_episode(_ENVS[key], scenario, seed, _DRIVERS[driver[:2]], driver[2], **(extras or {}))
     except Exception as e:  # which episode, for the report (the shards written so far stay; a rerun resumes)
         _ENVS.pop(key).close()  # a fresh env for this worker's next episode
         raise RuntimeError(f"{split} episode {scenario} seed {seed} failed: {type(e).__name__}: {e}") from e
@@ -330,6 +354,9 @@ def main(argv=None) -> dict | None:
                              ("--test-episodes", args.test_episodes, -1), ("--max-shards", args.max_shards, 0)):
         if value < low:
             raise SystemExit(f"{flag} must be >= {low} ({low}: the default), got {value}")
+    if not 0 <= args.counterfactuals <= MAX_COUNTERFACTUALS:
+        raise SystemExit(f"--counterfactuals must be in [0, {MAX_COUNTERFACTUALS}] (views per scene; 0: none), "
+                         f"got {args.counterfactuals}")
     if not (math.isfinite(args.expert_mix) and 0.0 <= args.expert_mix <= 1.0):
         raise SystemExit(f"--expert-mix must be a probability in [0, 1], got {args.expert_mix}")
     if args.driver == "expert":
@@ -358,7 +385,9 @@ def main(argv=None) -> dict | None:
 
     # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)
     identity = ([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else [])
-                + (["depth"] if args.depth else []))  # and a collection with depth images by that
+                + (["depth"] if args.depth else [])  # and a collection with depth images by that
+                + ([{"counterfactuals": args.counterfactuals, "forecast": CF_FORECAST}] if args.counterfactuals
+                   else []))
     config_hash = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
     root, source = Path(args.out), env_source_hash()
     for split in SPLIT_SEED_START:
@@ -401,12 +430,13 @@ def main(argv=None) -> dict | None:
         bar.update(1)
 
     driver = (args.driver, args.checkpoints, args.expert_mix)
+    extras = {"depth": args.depth, "counterfactuals": args.counterfactuals}
     if args.workers == 1:
         for job in todo:
-            done(_run_job(job, str(root), cfg, config_hash, source, driver, args.depth))
+            done(_run_job(job, str(root), cfg, config_hash, source, driver, extras))
     elif todo:
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver, args.depth)
+            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver, extras)
                        for job in todo]
             for fut in as_completed(futures):
                 done(fut.result())

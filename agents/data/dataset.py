@@ -21,6 +21,10 @@ a DataLoader batch adds a leading B)::
     scenario, seed, step  int               scenario's data label (editwm_env.scenarios), episode seed, decision
     z_hist         float32 (L, N, d)        encoder features of the history frames   (features=...)
     z_future       float32 (N, d)           encoder features of the frame 4 s later  (features=...)
+    cf_actions     float32 (C, 8, 3)        counterfactual plans (counterfactuals=C; agents.data.collect
+    cf_valid       bool    (C,)             --counterfactuals): which of the C rows the shard has
+    cf_z           float32 (C, N, d)        their futures' features 4 s later (features=...)
+    cf_images      uint8   (C, V, H, W, 3)  their views 4 s later (load_images=True)
 
 :func:`frames_dataset` gives every frame once (encoder pretraining): ``images`` uint8 (V, H, W, 3), ``shard``,
 ``frame``.
@@ -183,11 +187,18 @@ class SceneDataset(Dataset):
             ``z_hist`` and ``z_future``; None for no features.
         load_images: read the camera frames (``images``, ``future_images``); False for fast feature-only training.
         verify: check every shard's SHA-256 against the manifest first (reads every byte once).
+        counterfactuals: C > 0 adds each scene's first C counterfactual futures (agents.data.collect
+            --counterfactuals): ``cf_actions`` (C, 8, 3) their plans, ``cf_valid`` (C,) bool, and ``cf_z`` (C, N, d)
+            (with features) / ``cf_images`` (C, V, H, W, 3) (with images); zeros and False where a shard has fewer
+            (e.g. an aggregate whose base was collected without them).
     """
 
     def __init__(self, root: str | os.PathLike, split: str, features: str | os.PathLike | None = None,
-                 load_images: bool = True, verify: bool = False):
+                 load_images: bool = True, verify: bool = False, counterfactuals: int = 0):
+        if counterfactuals < 0:
+            raise ValueError(f"counterfactuals must be >= 0, got {counterfactuals}")
         self.root, self.split, self.load_images = Path(root), split, load_images
+        self.counterfactuals = int(counterfactuals)
         check_metric_version(root)
         if verify:
             verify_shards(root, split)
@@ -250,7 +261,29 @@ class SceneDataset(Dataset):
         if self.features is not None:
             item["z_hist"] = self.features.read(s, "z", slice(lo, hist + 1)).float()  # (L, N, d)
             item["z_future"] = self.features.read(s, "z", slice(fut, fut + 1))[0].float()  # (N, d)
+        if self.counterfactuals:
+            self._add_counterfactuals(item, s, r)
         return item
+
+    def _add_counterfactuals(self, item: dict, s: int, r: int) -> None:
+        C, f = self.counterfactuals, self.shards.handle(s)
+        have = min(C, f.get_slice("cf_index").get_shape()[1]) if "cf_index" in f.keys() else 0
+        valid = torch.zeros(C, dtype=torch.bool)
+        valid[:have] = True
+        idx = self.shards.read(s, "cf_index", slice(r, r + 1))[0, :have] if have else torch.zeros(0, dtype=torch.long)
+        actions = torch.zeros(C, *item["candidates"].shape[1:])
+        actions[:have] = item["candidates"][idx]
+        item["cf_actions"], item["cf_valid"] = actions, valid
+        if self.features is not None:
+            z = torch.zeros(C, *item["z_future"].shape)
+            if have:
+                z[:have] = self.features.read(s, "cf_z", slice(r, r + 1))[0, :have].float()
+            item["cf_z"] = z
+        if self.load_images:
+            images = torch.zeros(C, *item["future_images"].shape, dtype=torch.uint8)
+            if have:
+                images[:have] = self.shards.read(s, "cf_frames", slice(r, r + 1))[0, :have]
+            item["cf_images"] = images
 
 
 class FrameDataset(Dataset):

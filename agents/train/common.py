@@ -170,8 +170,11 @@ def open_feature_datasets(args: StageArgs, splits: list[str]) -> dict[str, Datas
                                 f"`python -m agents.train.encoder --data {args.data} --cache-only` (or pass "
                                 "--features)")
     roots = data_roots(args.data)
+    cf = getattr(args, "counterfactuals", 0)
+    if cf < 0:
+        raise SystemExit(f"--counterfactuals must be >= 0, got {cf}")
     return {s: aggregate(roots, s, lambda r, s=s: SceneDataset(r, s, features=args.features, load_images=False,
-                                                               verify=args.verify))
+                                                               verify=args.verify, counterfactuals=cf))
             for s in splits}
 
 

@@ -356,8 +356,10 @@ def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
 
 
 def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: int = 32) -> int:
-    """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d)); shards
-    whose feature file already carries this encoder's hash are skipped. Returns the number of files written.
+    """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d); a shard with
+    counterfactual views, agents.data.collect --counterfactuals C, also ``cf_z`` float16 (S, C, N, d)); shards
+    whose feature file already carries this encoder's hash (and ``cf_z`` where the shard has views) are skipped.
+    Returns the number of files written.
 
     The frames are encoded on the encoder's device. Under torchrun every process must call this: all of them list
     the same shards to do, process r writes every N-th of them, and all return once every file is written."""
@@ -370,8 +372,9 @@ def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: i
             if dst.exists():
                 try:
                     with safe_open(str(dst), framework="pt") as f:
-                        if json.loads((f.metadata() or {}).get("editwm", "{}")).get("encoder_hash") == tag:
-                            continue
+                        meta = json.loads((f.metadata() or {}).get("editwm", "{}"))
+                    if meta.get("encoder_hash") == tag and meta.get("sha256") == e["sha256"]:
+                        continue
                 except Exception:
                     pass  # unreadable: rewrite it
             todo.append((e, dst))
@@ -381,12 +384,22 @@ def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: i
     for e, dst in tqdm(mine, desc="features", unit="shard", disable=not is_main()):
         with safe_open(str(data / e["path"]), framework="pt") as f:
             frames = f.get_tensor("frames")  # (T, V, H, W, 3)
-        z = torch.cat([encoder.encode(frames[i:i + chunk].to(dev)).cpu()
-                       for i in range(0, len(frames), chunk)])  # (T, N, d)
-        _write_atomic(dst, {"z": z.half().contiguous()},
+            views = f.get_tensor("cf_frames") if "cf_frames" in f.keys() else None  # (S, C, V, H, W, 3)
+        tensors = {"z": _encode(encoder, frames, chunk, dev)}  # (T, N, d)
+        if views is not None:
+            tensors["cf_z"] = _encode(encoder, views.flatten(0, 1), chunk, dev).unflatten(0, views.shape[:2])
+        _write_atomic(dst, tensors,
                       {"encoder_hash": tag, "frames": len(frames), "source": e["path"], "sha256": e["sha256"]})
     distributed.barrier()  # every shard is written before any process reads the features
     return len(todo)
+
+
+def _encode(encoder: FrozenEncoder, frames: torch.Tensor, chunk: int, dev) -> torch.Tensor:
+    """``frames (T, V, H, W, 3)`` uint8 -> features ``(T, N, d)`` float16, contiguous, on the CPU."""
+    if not len(frames):
+        return torch.zeros(0, encoder.tokens, encoder.d, dtype=torch.float16)
+    return torch.cat([encoder.encode(frames[i:i + chunk].to(dev)).cpu()
+                      for i in range(0, len(frames), chunk)]).half().contiguous()
 
 
 def feature_stats(data: str | Path, features: Path, split: str) -> dict:

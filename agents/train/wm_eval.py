@@ -9,7 +9,8 @@ histogram and the share of scenes improved); five equal groups (quintiles) of sc
 group's mean MSE and relative reduction; per-camera MSE and reduction (tokens 16c .. 16c+15 are camera c). Writes
 ``wm_eval.json`` (every number) and ``figure3_<split>.png``, and prints the tables with the targets (on the last
 split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes improved, Normal below copy.
-``--bf16`` also measures how much bfloat16 autocast changes the MSE (allowed where < 1 %).
+``--bf16`` also measures how much bfloat16 autocast changes the MSE (allowed where < 1 %). ``--counterfactuals C``
+reports every split a second time on the futures of plans that did not execute (``<split>_counterfactual``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ class Args:
     """Cap on batches per split (0: all)."""
     num_workers: int = 0
     seed: int = 0
+    counterfactuals: int = 0
+    """Also evaluate on up to this many counterfactual futures per scene (agents.data.collect --counterfactuals):
+    every split is reported twice, on its realised futures ('<split>') and on its counterfactual ones
+    ('<split>_counterfactual', the plans that did not execute, rendered from the reactive forecast)."""
 
 
 def _errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, np.ndarray]:
@@ -66,13 +71,16 @@ def _errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, np.ndarray]:
 
 
 @torch.no_grad()
-def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True) -> dict[str, np.ndarray]:
+def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True,
+                 rows: str = "expert") -> dict[str, np.ndarray]:
     """Per-scene errors of copy / normal / editwm (and *_bf16 with ``args.bf16``): '<model>.mse' (S,),
-    '<model>.cos' (S,), '<model>.cam' (S, 4)."""
+    '<model>.cos' (S,), '<model>.cam' (S, 4); with ``rows='counterfactual'`` one per counterfactual future."""
     out: dict[str, list] = {}
     alpha = model.alpha.item()
-    for z_hist, ego, expert, z_plus in tqdm(batches(ds, args, shuffle=False), total=n_batches(ds, args),
+    for z_hist, ego, expert, z_plus in tqdm(batches(ds, args, shuffle=False, rows=rows), total=n_batches(ds, args),
                                             desc="wm_eval", leave=False):
+        if not len(z_hist):  # no counterfactual future in this batch
+            continue
         preds = {"copy": z_hist[:, -1]}
         for tag, bf16 in [("", False)] + ([("_bf16", True)] if args.bf16 else []):
             with torch.autocast("cpu" if args.device == "cpu" else "cuda", torch.bfloat16, enabled=bf16):
@@ -168,21 +176,27 @@ def target_rows(s: dict) -> list[tuple[str, str, str, bool, str]]:
     return rows
 
 
-def print_tables(results: dict[str, dict], target_split: str) -> None:
-    print(f"\n{'split':6} {'model':8} {'MSE':>9} {'cosine':>8} " + " ".join(f"{c:>7}" for c in CAMERAS))
+def _target_check(s: dict) -> list[dict]:
+    return [dict(zip(("what", "value", "goal", "passed", "margin"), r)) for r in target_rows(s)]
+
+
+def print_tables(results: dict[str, dict], target_splits: list[str]) -> None:
+    w = max(6, *map(len, results))
+    print(f"\n{'split':{w}} {'model':8} {'MSE':>9} {'cosine':>8} " + " ".join(f"{c:>7}" for c in CAMERAS))
     for split, s in results.items():
         for m in ("copy", "normal", "editwm"):
             if m in s:
                 cams = " ".join(f"{s[m]['camera_mse'][c]:7.4f}" for c in CAMERAS)
-                print(f"{split:6} {m:8} {s[m]['mse']:9.5f} {s[m]['cos']:8.5f} {cams}")
+                print(f"{split:{w}} {m:8} {s[m]['mse']:9.5f} {s[m]['cos']:8.5f} {cams}")
         for q in s.get("quintiles", []):
-            print(f"{split:6} Q{q['group']}  Normal {q['normal_mse']:.5f}  EditWM {q['editwm_mse']:.5f}  "
+            print(f"{split:{w}} Q{q['group']}  Normal {q['normal_mse']:.5f}  EditWM {q['editwm_mse']:.5f}  "
                   f"reduction {100 * q['reduction']:+.2f} %")
-    s = results[target_split]
-    print(f"\ntargets on {target_split} ({s['scenes']} scenes)")
-    print(f"{'':32} {'value':>12} {'goal':>12}  status  margin")
-    for what, value, goal, ok, margin in target_rows(s):
-        print(f"{what:32} {value:>12} {goal:>12}  {'PASS' if ok else 'MISS':6}  {margin}")
+    for target_split in target_splits:
+        s = results[target_split]
+        print(f"\ntargets on {target_split} ({s['scenes']} scenes)")
+        print(f"{'':32} {'value':>12} {'goal':>12}  status  margin")
+        for what, value, goal, ok, margin in target_rows(s):
+            print(f"{what:32} {value:>12} {goal:>12}  {'PASS' if ok else 'MISS':6}  {margin}")
 
 
 def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = True) -> dict[str, dict]:
@@ -190,11 +204,16 @@ def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = Tr
     model.eval()
     results = {}
     for split, ds in datasets.items():
-        err = scene_errors(model, ds, args, corrected)
-        results[split] = summarise(err)
-        if args.out and corrected:
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-            plot_split(results[split], err, split, Path(args.out) / f"figure3_{split}.png")
+        for rows, name in [("expert", split)] + ([("counterfactual", f"{split}_counterfactual")]
+                                                  if args.counterfactuals else []):
+            err = scene_errors(model, ds, args, corrected, rows)
+            if not len(err):
+                raise SystemExit(f"--counterfactuals {args.counterfactuals}: the {split} split has no "
+                                 "counterfactual futures (collect it with agents.data.collect --counterfactuals)")
+            results[name] = summarise(err)
+            if args.out and corrected:
+                Path(args.out).mkdir(parents=True, exist_ok=True)
+                plot_split(results[name], err, name, Path(args.out) / f"figure3_{name}.png")
     return results
 
 
@@ -215,13 +234,15 @@ def main(argv=None) -> dict:
     splits = parse_list(args.splits, "--splits")
     datasets = open_feature_datasets(args, splits)  # on-policy rounds after the base join the fit split only
     results = evaluate(model, datasets, args, corrected)
-    print_tables(results, splits[-1])
+    targets = [name for name in (splits[-1], f"{splits[-1]}_counterfactual") if name in results]
+    print_tables(results, targets)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"checkpoint": str(path), "stage": config.get("stage"), "alpha": model.alpha.item(),
               "targets": TARGETS, "args": dataclasses.asdict(args), "splits": results,
-              "target_check": {"split": splits[-1], "rows": [dict(zip(("what", "value", "goal", "passed", "margin"),
-                                                                      r)) for r in target_rows(results[splits[-1]])]}}
+              "target_check": {"split": splits[-1], "rows": _target_check(results[splits[-1]])}}
+    if len(targets) > 1:
+        report["target_check_counterfactual"] = {"split": targets[1], "rows": _target_check(results[targets[1]])}
     from editwm_env.io import write_json
     from editwm_env.provenance import provenance
 

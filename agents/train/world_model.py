@@ -70,6 +70,10 @@ class Args(StageArgs):
     """Training epochs (normal, editwm); a rerun with more epochs continues."""
     batch_size: int = 32
     """Scenes per step: the GLOBAL batch, split among torchrun's processes (each takes batch_size / N)."""
+    counterfactuals: int = 0
+    """Also train (and validate) on up to this many counterfactual futures per scene (a collection made with
+    agents.data.collect --counterfactuals): each is one more row (the scene's inputs, that plan, its rendered
+    future), so a step sees the batch's realised futures and all of its counterfactual ones. 0: realised only."""
 
 
 STAGE_FILES = {"normal": "normal.safetensors", "calibrate": "calibrated.safetensors", "editwm": "editwm.safetensors"}
@@ -80,25 +84,46 @@ open_datasets = common.open_feature_datasets  # tests replace this name to injec
 n_batches = common.n_batches
 
 
-def _tensors(b: dict, device: str) -> tuple[torch.Tensor, ...]:
-    """(z_hist (B, L, N, d), ego (B, 8), expert (B, 1, H, 3), z_future (B, N, d)) of a collated batch on
-    ``device``."""
-    return tuple(t.to(device) for t in (b["z_hist"], b["ego"], b["expert_future"][:, None], b["z_future"]))
+ROWS = ("expert", "all", "counterfactual")
 
 
-def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0):
-    """Batches of (z_hist, ego, expert, z_future) (see :func:`_tensors`) of one process (the whole batch)."""
-    return common.batches(ds, args, lambda b: _tensors(b, args.device), shuffle, epoch)
+def _tensors(b: dict, device: str, rows: str = "expert") -> tuple[torch.Tensor, ...]:
+    """(z_hist (R, L, N, d), ego (R, 8), plan (R, 1, H, 3), z_future (R, N, d)) of a collated batch of B scenes on
+    ``device``: one row per (scene, future). ``rows`` 'expert': the realised future of every scene (R = B);
+    'counterfactual': every valid counterfactual future of the batch (``cf_*``, agents.data.collect
+    --counterfactuals), the scene's inputs repeated; 'all': both, the realised ones first."""
+    z_hist, ego, plan, target = b["z_hist"], b["ego"], b["expert_future"], b["z_future"]
+    if rows not in ROWS:
+        raise ValueError(f"rows must be one of {ROWS}, got {rows!r}")
+    if rows != "expert" and "cf_valid" in b:
+        s, c = b["cf_valid"].nonzero(as_tuple=True)
+        cf = (z_hist[s], ego[s], b["cf_actions"][s, c], b["cf_z"][s, c])
+        z_hist, ego, plan, target = cf if rows == "counterfactual" else (
+            torch.cat([a, x]) for a, x in zip((z_hist, ego, plan, target), cf))
+    elif rows == "counterfactual":
+        z_hist, ego, plan, target = (t[:0] for t in (z_hist, ego, plan, target))
+    return tuple(t.to(device) for t in (z_hist, ego, plan[:, None], target))
+
+
+def _rows(args) -> str:
+    """The rows a stage trains and validates on: every future where it reads counterfactual ones."""
+    return "all" if getattr(args, "counterfactuals", 0) else "expert"
+
+
+def batches(ds: Dataset, args: Args, shuffle: bool, epoch: int = 0, rows: str | None = None):
+    """Batches of (z_hist, ego, plan, z_future) (see :func:`_tensors`) of one process (the whole batch)."""
+    rows = rows or _rows(args)
+    return common.batches(ds, args, lambda b: _tensors(b, args.device, rows), shuffle, epoch)
 
 
 def train_batches(ds: Dataset, args: Args, epoch: int):
     """(n, total, batch) of :func:`agents.train.common.train_batches`, batches as :func:`_tensors`."""
-    return common.train_batches(ds, args, epoch, lambda b: _tensors(b, args.device))
+    return common.train_batches(ds, args, epoch, lambda b: _tensors(b, args.device, _rows(args)))
 
 
 def eval_batches(ds: Dataset, args: Args):
     """This process's (non-empty) shares of the unshuffled batches; their sums are then all-reduced."""
-    return common.eval_batches(ds, args, lambda b: _tensors(b, args.device))
+    return common.eval_batches(ds, args, lambda b: _tensors(b, args.device, _rows(args)))
 
 
 def autocast(args: Args):
@@ -130,15 +155,20 @@ def save_resume(path: Path, model: WorldModel, opt, state: dict, args: Args) -> 
 
 def try_resume(path: Path, model: WorldModel, opt, args: Args) -> dict | None:
     """Restores model weights and optimizer from ``path``; returns its state (epoch, best, history) or None."""
-    return common.try_resume(path, args.fresh, lambda p: _restore(p, model, opt))
+    return common.try_resume(path, args.fresh, lambda p: _restore(p, model, opt, args.counterfactuals))
 
 
-def _restore(path: Path, model: WorldModel, opt) -> dict:
+def _restore(path: Path, model: WorldModel, opt, counterfactuals: int = 0) -> dict:
     """Loads the weights and optimizer state of the ``<stage>_last`` checkpoint ``path`` after checking that it
-    continues this model (same config; a correction: the same Normal); returns its config."""
+    continues this model (same config; a correction: the same Normal) on the same rows (``--counterfactuals``);
+    returns its config."""
     from agents.editwm.checkpoint import unflatten_state
 
     saved, config, extra = load_world_model(path)
+    was = config.get("args", {}).get("counterfactuals", 0)
+    if was != counterfactuals:
+        raise ValueError(f"{path} was trained with --counterfactuals {was}, not {counterfactuals}; rerun with "
+                         f"--counterfactuals {was}, or --fresh")
     if config["model"] != dataclasses.asdict(model.cfg):
         raise ValueError(f"{path} was trained with {config['model']}, not {dataclasses.asdict(model.cfg)}; "
                          "use another --out or --fresh")

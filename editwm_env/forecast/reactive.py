@@ -38,7 +38,7 @@ from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 
-__all__ = ["ReactiveForecaster", "TrafficParams", "react", "REACT_RADIUS", "CANDIDATE_REACH", "ON_LANE_MARGIN"]
+__all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH", "ON_LANE_MARGIN"]
 
 REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
@@ -436,10 +436,16 @@ class ReactiveForecaster(Forecaster):
                 f"the reactive forecaster re-runs IDM/MOBIL on highway-env's plain Road; this scene's road is a "
                 f"{type(world.road).__name__} (e.g. the intersection's junction priorities and routes), which it does "
                 f"not model: use forecast='expert' or 'exact' there")
-        state = ego_state_of(ego)
-        R = plans_world.shape[0]
-        ref = densify_plan(plans_world, state[:3], state[3])
-        ego_states, _, _ = rollout(self.tracker_cfg, np.broadcast_to(state, (R, 4)).copy(), ref,
-                                   accel0=accel_in_force(ego))
-        return react(expert.world_future, ego_states, TrafficParams.from_road(world.road, ego),
-                     self.lanes_of(world.road.network), self.radius)
+        return react(expert.world_future, track_plans(self.tracker_cfg, ego, plans_world),
+                     TrafficParams.from_road(world.road, ego), self.lanes_of(world.road.network), self.radius)
+
+
+def track_plans(tracker_cfg: TrackerConfig, ego, plans_world: np.ndarray) -> np.ndarray:
+    """``(R, 41, 4)`` world states (x, y, heading, speed) at 10 Hz of the ego tracking each of ``plans_world
+    (R, 8, 3)`` from its state now, with the metrics' tracker and the acceleration command in force: the ego of
+    every plan's reactive future (step 1 of the module docstring)."""
+    state = ego_state_of(ego)
+    ref = densify_plan(plans_world, state[:3], state[3])
+    states, _, _ = rollout(tracker_cfg, np.broadcast_to(state, (len(plans_world), 4)).copy(), ref,
+                           accel0=accel_in_force(ego))
+    return states
