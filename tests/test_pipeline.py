@@ -104,3 +104,15 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
+
+
+def test_counterfactuals_reach_collection_world_model_and_its_evaluation(tmp_path, capsys):
+    pipeline.main(["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
+                   "--counterfactuals", "4", "--dagger-rounds", "1", "--dagger-world-model"])
+    lines = {line.split("]")[0][1:]: line for line in capsys.readouterr().out.splitlines() if line.startswith("[")}
+    with_cf = {name for name, line in lines.items() if line.endswith("--counterfactuals 4")
+               or "--counterfactuals 4 " in line}
+    assert with_cf == {"collect", "normal", "calibrate", "editwm", "wm_eval", "round1_collect", "round1_normal",
+                       "round1_calibrate", "round1_editwm"}, with_cf
+    with pytest.raises(SystemExit, match="--counterfactuals must be >= 0"):
+        pipeline.main(["--dry-run", "--counterfactuals", "-2"])

@@ -128,6 +128,9 @@ class Args:
     """DAgger's beta: round r hands each decision to the expert with probability dagger_mix ** r."""
     dagger_world_model: bool = False
     """Also retrain the world model (Normal, calibration, EditWM) on each round's aggregate, not only the scorers."""
+    counterfactuals: int = 0
+    """Counterfactual futures per scene (agents.data.collect --counterfactuals): collected with the data (and the
+    rounds), trained on by the world-model stages and reported by wm_eval. 0: none, as in the shipped recipe."""
 
 
 def _paths(args: Args) -> tuple[Path, Path, Path]:
@@ -166,21 +169,24 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     scenarios = _scenarios(args)
     enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
            "--steps", str(s["encoder_steps"]), *threads]
+    if args.counterfactuals < 0:
+        raise SystemExit(f"--counterfactuals must be >= 0, got {args.counterfactuals}")
+    cf = ["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
-                                            "--scenarios", scenarios, "--config", args.collect_config],
+                                            "--scenarios", scenarios, "--config", args.collect_config, *cf],
                     data / "manifest.json"),
         "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
         "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
-                                                "--epochs", str(s["normal_epochs"]), *threads],
+                                                "--epochs", str(s["normal_epochs"]), *threads, *cf],
                    wm / "normal.safetensors"),
-        "calibrate": ("agents.train.world_model", ["calibrate", *common, "--out", str(wm), *threads],
+        "calibrate": ("agents.train.world_model", ["calibrate", *common, "--out", str(wm), *threads, *cf],
                       wm / "calibrated.safetensors"),
         "editwm": ("agents.train.world_model", ["editwm", *common, "--out", str(wm),
-                                                "--epochs", str(s["editwm_epochs"]), *threads],
+                                                "--epochs", str(s["editwm_epochs"]), *threads, *cf],
                    wm / "editwm.safetensors"),
         "wm_eval": ("agents.train.wm_eval", ["--data", str(data), "--features", str(feats), "--checkpoint", str(wm),
-                                       "--out", str(runs / "wm_eval")], runs / "wm_eval" / "wm_eval.json"),
+                                       "--out", str(runs / "wm_eval"), *cf], runs / "wm_eval" / "wm_eval.json"),
         "open_loop": ("benchmarks.open_loop", ["--data", str(data), "--features", str(feats),
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
@@ -230,7 +236,8 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
             "agents.data.collect", ["--preset", args.preset, "--out", str(rdata), "--workers", str(args.workers),
                                     "--scenarios", scenarios, "--config", args.collect_config,
                                     "--driver", args.dagger_driver, "--checkpoints", str(root), "--round", str(r),
-                                    "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)],
+                                    "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)]
+            + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []),
             rdata / "manifest.json")
         enc = _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after")
         out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
