@@ -61,7 +61,7 @@ from tqdm import tqdm
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli, parse_config, parse_list, parse_scenarios, run_cli
-from benchmarks import backends
+from agents import backends
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
 from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
@@ -165,7 +165,7 @@ def run_job(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | Non
 
 
 def run_jobs(todo: list[tuple], overrides: dict, cameras: bool, workers: int, agent_kwargs: dict | None = None):
-    """Yield finished rows, in completion order, from ``workers`` processes (or this one): benchmarks.backends'
+    """Yield finished rows, in completion order, from ``workers`` processes (or this one): agents.backends'
     process pool (SIGINT stops it within a second, keeping the rows that finished)."""
     return backends.run_local(run_job, todo, workers, (overrides, cameras, agent_kwargs))
 
@@ -180,7 +180,7 @@ def _ray_task(job: tuple, overrides: dict, cameras: bool, agent_kwargs: dict | N
 
 def run_jobs_ray(todo: list[tuple], overrides: dict, cameras: bool, workers: int, address: str | None = None,
                  task=_ray_task, agent_kwargs: dict | None = None):
-    """Yield finished rows, in completion order, from one Ray task per episode (benchmarks.backends.run_ray: a
+    """Yield finished rows, in completion order, from one Ray task per episode (agents.backends.run_ray: a
     local Ray without ``address``, a running cluster with 'auto' or host:port). An episode whose task failed for
     good comes back as a failed row, never dropped. ``agent_kwargs`` (learned agents' checkpoints / bf16) is passed
     to ``task`` as a 4th argument only when given, so a ``task(job, overrides, cameras)`` keeps working."""

@@ -64,7 +64,8 @@ def episode_rows(out: Path) -> list[dict]:
 
 # Tests that start processes of their own (torchrun workers, a local Ray cluster) run one after another on one xdist
 # worker, so they never share the two cores with each other or race for a free port.
-_MULTIPROCESS_MODULES = {"test_closed_loop_ray.py", "test_distributed.py", "test_distributed_scorer.py"}
+_MULTIPROCESS_MODULES = {"test_closed_loop_ray.py", "test_collect_ray.py", "test_distributed.py",
+                         "test_distributed_scorer.py"}
 
 
 def pytest_collection_modifyitems(config, items):

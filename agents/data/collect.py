@@ -2,6 +2,8 @@
 
     python -m agents.data.collect --preset debug --out data/debug
     python -m agents.data.collect --preset default --out data/default --workers 2
+    python -m agents.data.collect --preset default --out data/default --backend ray --workers 8   # a local Ray
+    python -m agents.data.collect --preset default --out data/default --backend ray --address auto  # a cluster
 
 The expert (IDM/MOBIL, :class:`agents.ExpertAgent`) drives every episode in trajectory mode with
 ``privileged_info=True``. Episodes are split by seed into world-model **fit** (seeds 0 ..), **val** (5000 ..) and a
@@ -55,6 +57,11 @@ journal's, agents.data.integrity): one that does not match or has none is report
 are skipped (after checking they were collected with the same config). The manifest takes its checksums from those
 records, never from hashing a file this run did not write, and the journal is removed once the manifest is written.
 An interrupted-then-resumed collection is byte-identical to an uninterrupted one.
+
+Where episodes run (agents.backends): ``--workers N`` spawned processes, each writing its shards (Ctrl-C stops them
+within about a second; the shards finished so far stay), or ``--backend ray``: one Ray task per episode (one CPU),
+retried twice where its worker dies, its arrays returned to this command, which writes the shard; an episode that
+fails for good is reported and left for the next run. The data are the same on every backend.
 """
 
 from __future__ import annotations
@@ -64,15 +71,14 @@ import json
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 from safetensors.numpy import save_file
 from tqdm import tqdm
 
+from agents import backends
 from agents.base import EnvConfigConflict, merge_env_config
 from agents.baselines import ExpertAgent
 from agents.cli import dataclass_cli, parse_config, parse_scenarios, run_cli
@@ -134,6 +140,12 @@ class Args:
     """On-policy round (>= 1 with a --driver other than the expert): fit seeds start at round x 1000 (at most 4;
     expert fit episodes use seeds below 1000), so rounds share no episode with each other, with the expert's
     fit, val and test episodes or with the benchmark; val and test are not collected in a round."""
+    backend: str = "local"
+    """Where episodes run: local (this process, or --workers spawned processes) or ray (one Ray task per episode,
+    retried twice if its worker dies; the shards are written by this command). pip install -e ".[ray]"."""
+    address: str = ""
+    """Ray only: empty starts a local Ray with --workers CPUs; 'auto' or host:port joins a running cluster (every
+    node needs this repository installed)."""
     depth: bool = False
     """Also store every frame's road-user depth image (shard array 'depth', uint8 (T, V, H, W): 255 x 4 m /
     distance, 0 where no road user): the target of agents.train.encoder --depth-weight. Part of the collection's
@@ -304,11 +316,11 @@ def make_driver(driver: str, checkpoints: str):
     return make_agent(spec, **spec.select({"checkpoints": checkpoints, "threads": 1}))
 
 
-def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
-             source: str, driver: tuple[str, str, float] = ("expert", "", 0.0),
-             extras: dict | None = None) -> tuple[str, int, float]:
-    """Collect one episode and write its shard atomically. Returns (relative path, scenes, CPU seconds).
-    ``extras``: collect_episode's optional arrays (``depth``, ``counterfactuals``)."""
+def _episode(job: tuple[str, str, int], cfg: dict, config_hash: str, source: str,
+             driver: tuple[str, str, float] = ("expert", "", 0.0),
+             extras: dict | None = None) -> tuple[dict, dict, float]:
+    """Collect one episode: (its shard arrays, the shard's metadata, CPU seconds). ``extras``: collect_episode's
+    optional arrays (``depth``, ``counterfactuals``). Envs and drivers are cached per process."""
     import gymnasium as gym
 
     import editwm_env  # noqa: F401  (registers the ids)
@@ -325,18 +337,42 @@ def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
     except Exception as e:  # which episode, for the report (the shards written so far stay; a rerun resumes)
         _ENVS.pop(key).close()  # a fresh env for this worker's next episode
         raise RuntimeError(f"{split} episode {scenario} seed {seed} failed: {type(e).__name__}: {e}") from e
-    rel = f"{split}/{shard_name(scenario, seed)}"
-    path = Path(root) / rel
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     meta = {"format": FORMAT, "config_hash": config_hash, "env_source_sha256": source, "split": split,
             "scenario": scenario, "seed": seed, "scenes": len(arrays["step"]), "frames": len(arrays["frames"]),
             "driver": driver[0]}
+    return arrays, meta, time.process_time() - t0
+
+
+def _write_shard(root: str, arrays: dict, meta: dict) -> str:
+    """Write one episode's shard atomically (temporary name, its checksum journalled, then renamed); returns its
+    path relative to ``root``."""
+    rel = f"{meta['split']}/{shard_name(meta['scenario'], meta['seed'])}"
+    path = Path(root) / rel
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     # one metadata key holding sorted JSON: safetensors writes several keys in a random order
     save_file(arrays, str(tmp), metadata={META_KEY: json.dumps(meta, sort_keys=True)})
     os.chmod(tmp, 0o644)
     append_journal(root, rel, file_sha256(tmp), tmp.stat().st_size)  # this run wrote it: its checksum, then rename
     os.replace(tmp, path)
-    return rel, len(arrays["step"]), time.process_time() - t0
+    return rel
+
+
+def _run_job(job: tuple[str, str, int], root: str, cfg: dict, config_hash: str,
+             source: str, driver: tuple[str, str, float] = ("expert", "", 0.0),
+             extras: dict | None = None) -> tuple[str, int, float]:
+    """Collect one episode and write its shard (local backend: in the worker). Returns (relative path, scenes,
+    CPU seconds)."""
+    arrays, meta, cpu = _episode(job, cfg, config_hash, source, driver, extras)
+    return _write_shard(root, arrays, meta), meta["scenes"], cpu
+
+
+def _ray_episode(job: tuple[str, str, int], *rest) -> tuple[dict, dict, float]:
+    """The body of one Ray task: :func:`_episode` on one core; the arrays go back to the command, which writes the
+    shard (a cluster's nodes need not share a disk with it)."""
+    import torch
+
+    torch.set_num_threads(1)
+    return _episode(job, *rest)
 
 
 def _write_json(path: Path, obj) -> None:
@@ -354,6 +390,12 @@ def main(argv=None) -> dict | None:
                              ("--test-episodes", args.test_episodes, -1), ("--max-shards", args.max_shards, 0)):
         if value < low:
             raise SystemExit(f"{flag} must be >= {low} ({low}: the default), got {value}")
+    if args.backend not in ("local", "ray"):
+        raise SystemExit(f"unknown --backend {args.backend!r}; available: local, ray")
+    if args.address and args.backend != "ray":
+        raise SystemExit("--address needs --backend ray")
+    if args.backend == "ray":
+        backends.import_ray()  # a clear error before any work when Ray is missing
     if not 0 <= args.counterfactuals <= MAX_COUNTERFACTUALS:
         raise SystemExit(f"--counterfactuals must be in [0, {MAX_COUNTERFACTUALS}] (views per scene; 0: none), "
                          f"got {args.counterfactuals}")
@@ -371,7 +413,8 @@ def main(argv=None) -> dict | None:
     driver_id: dict = {}
     if args.driver != "expert":
         agent = make_driver(args.driver, args.checkpoints)  # AgentError / missing checkpoints: before any work
-        _DRIVERS[(args.driver, args.checkpoints)] = agent  # --workers 1 drives with it (not loaded twice)
+        # --workers 1 drives with it (not loaded twice)
+        _DRIVERS[(args.driver, str(Path(args.checkpoints).resolve()))] = agent
         needs = {k: v for k, v in agent.env_config().items() if k not in ("action_mode", "privileged_info")}
         try:
             cfg = merge_env_config(needs, cfg, f"--driver {args.driver}", "the collection's config (--preset)")
@@ -429,18 +472,24 @@ def main(argv=None) -> dict | None:
         bar.set_postfix(scenes=scenes, scenes_per_s=f"{scenes / (time.perf_counter() - t0):.2f}", refresh=False)
         bar.update(1)
 
-    driver = (args.driver, args.checkpoints, args.expert_mix)
+    driver = (args.driver, str(Path(args.checkpoints).resolve()), args.expert_mix)  # workers may run elsewhere
     extras = {"depth": args.depth, "counterfactuals": args.counterfactuals}
-    if args.workers == 1:
-        for job in todo:
-            done(_run_job(job, str(root), cfg, config_hash, source, driver, extras))
-    elif todo:
-        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_run_job, job, str(root), cfg, config_hash, source, driver, extras)
-                       for job in todo]
-            for fut in as_completed(futures):
-                done(fut.result())
+    failed = []
+    if args.backend == "ray":
+        for job, result in backends.run_ray(_ray_episode, todo, args.workers, args.address or None,
+                                            (cfg, config_hash, source, driver, extras)):
+            if isinstance(result, BaseException):  # its worker died on every try, or the episode raised
+                failed.append(f"{job[0]} {job[1]} seed {job[2]}: {(str(result).splitlines() or [''])[0][:300]}")
+                continue
+            arrays, meta, cpu = result
+            done((_write_shard(str(root), arrays, meta), meta["scenes"], cpu))
+    else:
+        for result in backends.run_local(_run_job, todo, args.workers,
+                                         (str(root), cfg, config_hash, source, driver, extras)):
+            done(result)
     bar.close()
+    for line in failed:
+        print(f"failed: {line}")
     wall = time.perf_counter() - t0
     stats = {"new_shards": len(todo), "new_scenes": scenes, "wall_s": wall, "workers": args.workers,
              "scenes_per_s": scenes / wall if wall > 0 else None,

@@ -94,7 +94,7 @@ def build_manifest(root: Path, jobs, args, configs: dict, config_hash: str, sour
         s["seeds"] = [seeds[0], seeds[-1]]
     scenes = sum(s["scenes"] for s in splits.values())
     total = sum(s["bytes"] for s in splits.values())
-    skip = ("workers", "max_shards", "out") + (("driver", "checkpoints", "expert_mix", "round")
+    skip = ("workers", "max_shards", "out", "backend", "address") + (("driver", "checkpoints", "expert_mix", "round")
                                                 if args.driver == "expert" else ()) + (() if args.depth else ("depth",))
     skip += () if args.counterfactuals else ("counterfactuals",)
     data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in skip}

@@ -1,6 +1,7 @@
 """Where independent jobs run: this process, a pool of spawned worker processes, or Ray tasks (a local Ray or a
-cluster). Generic over the job function; :mod:`benchmarks.closed_loop` runs its episodes through these (see its
-docstring for the command-line side: ``--workers``, ``--backend``, ``--address``).
+cluster). Generic over the job function; :mod:`benchmarks.closed_loop` runs its episodes and
+:mod:`agents.data.collect` its collection episodes through these (see their docstrings for the command-line side:
+``--workers``, ``--backend``, ``--address``).
 
 Both runners yield results in completion order. The process pool stops within about a second on SIGINT (the
 results that finished but were not yielded yet are yielded first, then the workers are terminated and the
