@@ -35,9 +35,12 @@ def test_ray_collection_is_the_local_collection_and_a_failed_episode_is_rerun(tm
         return real(job, *rest)
 
     monkeypatch.setattr(collect_module, "_ray_episode", flaky)
+    # one local Ray for both runs (a command leaves a Ray it did not start running; the closed-loop Ray tests check
+    # that one it starts is shut down)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             _system_config={"worker_niceness": 0})
     assert collect([*TINY_ARGS, "--out", str(out), "--backend", "ray", "--workers", "2"]) is None  # one left
-    assert not ray.is_initialized()  # the Ray the command started is shut down again
-    assert not (out / "val").exists() or not any((out / "val").iterdir())
+    assert ray.is_initialized() and not any((out / "val").iterdir())
     monkeypatch.setattr(collect_module, "_ray_episode", real)
     assert collect([*TINY_ARGS, "--out", str(out), "--backend", "ray", "--workers", "2"]) is not None
     assert _files(out) == _files(base)  # every shard and the manifest (the backend is not recorded), byte for byte
