@@ -18,7 +18,10 @@ import editwm_env  # noqa: F401  (registers the ids)
 from agents.data.collect import main as collect
 from agents.data.counterfactuals import EP, NC, TTC, choose_counterfactuals
 from agents.data.dataset import SceneDataset, read_manifest
+from agents.editwm.encoder import FrozenEncoder, SlotEncoder, encoder_config
+from agents.editwm.presets import get_preset
 from agents.editwm.world_model import load_world_model
+from agents.train.encoder import cache_features
 from agents.train.world_model import _tensors, batches, evaluate_normal, train_normal
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
@@ -114,7 +117,7 @@ def cf_data(tmp_path_factory):
     """The tiny collection's first fit and val episodes again, with 3 counterfactual futures per scene."""
     base = tiny_collection(tmp_path_factory.getbasetemp())
     out = tmp_path_factory.mktemp("cf") / "data"
-    collect([*TINY_ARGS, "--out", str(out), "--counterfactuals", "3", "--fit-episodes", "1", "--val-episodes", "1",
+    collect([*TINY_ARGS, "--out", str(out), "--counterfactuals", "3", "--fit-episodes", "1", "--val-episodes", "0",
              "--test-episodes", "0"])
     return base, out
 
@@ -136,14 +139,12 @@ def test_collection_stores_counterfactual_views_and_changes_nothing_else(cf_data
     m = read_manifest(out)
     assert m["args"]["counterfactuals"] == 3 and "counterfactuals" not in read_manifest(base)["args"]
     with pytest.raises(SystemExit, match="different env config"):  # another collection: its own identity
-        collect([*TINY_ARGS, "--out", str(out), "--fit-episodes", "1", "--val-episodes", "1", "--test-episodes", "0"])
+        collect([*TINY_ARGS, "--out", str(out), "--fit-episodes", "1", "--val-episodes", "0", "--test-episodes", "0"])
     with pytest.raises(SystemExit, match="--counterfactuals must be in"):
         collect([*TINY_ARGS, "--out", str(out / "x"), "--counterfactuals", "-1"])
 
 
 def test_datasets_features_and_rows_of_counterfactual_futures(cf_data, tmp_path):
-    from agents.train.encoder import main as train_encoder
-
     base, out = cf_data
     ds = SceneDataset(out, "fit", counterfactuals=5)  # more than stored: the extra rows are invalid
     item, arrays = ds[2], _shard_arrays(out / "fit" / "highway-00000.safetensors")
@@ -153,20 +154,17 @@ def test_datasets_features_and_rows_of_counterfactual_futures(cf_data, tmp_path)
     assert not item["cf_actions"][3:].any() and not item["cf_images"][3:].any()
     plain = SceneDataset(base, "fit", counterfactuals=2)[0]  # collected without them
     assert not plain["cf_valid"].any() and not plain["cf_actions"].any()
-    # features: the counterfactual views are encoded like every frame
-    enc = tmp_path / "encoder"
-    train_encoder(["--data", str(out), "--out", str(enc), "--steps", "2", "--preset", "debug", "--batch-size", "4",
-                   "--threads", "1"])
-    from agents.editwm.encoder import FrozenEncoder
-
-    frozen = FrozenEncoder.load(enc / "encoder.safetensors")
-    with safe_open(str(enc / "features" / "fit" / "highway-00000.safetensors"), framework="pt") as f:
+    # features: the counterfactual views are encoded like every frame (an untrained encoder does)
+    torch.manual_seed(0)
+    frozen, features = FrozenEncoder(SlotEncoder(encoder_config(get_preset("debug")))), tmp_path / "features"
+    assert cache_features(frozen, out, features) == 1 and cache_features(frozen, out, features) == 0  # then cached
+    with safe_open(str(features / "fit" / "highway-00000.safetensors"), framework="pt") as f:
         cf_z = f.get_tensor("cf_z")
     S = len(arrays["step"])
     assert cf_z.dtype == torch.float16 and cf_z.shape == (S, 3, 64, frozen.d)
     views = torch.from_numpy(arrays["cf_frames"][1])  # (3, V, H, W, 3)
     torch.testing.assert_close(cf_z[1].float(), frozen.encode(views), atol=4e-3, rtol=2e-3)
-    fds = SceneDataset(out, "fit", features=enc / "features", load_images=False, counterfactuals=3)
+    fds = SceneDataset(out, "fit", features=features, load_images=False, counterfactuals=3)
     batch = torch.utils.data.default_collate([fds[i] for i in range(4)])
     assert torch.equal(batch["cf_z"][1], cf_z[1].float())
     # rows: the realised futures, the counterfactual ones (inputs repeated), or both

@@ -153,8 +153,8 @@ class Args:
     counterfactuals: int = 0
     """Also store, per scene, the camera views 4 s ahead of this many candidates that did not execute (the
     driver's choice, the best, the near miss, diverse modes: agents/data/counterfactuals.py), rendered with the
-    ego tracking each plan and the other vehicles from the reactive forecast (shard arrays cf_index (S, K),
-    cf_frames (S, K, V, H, W, 3), cf_per_plan (S,)): the world model's counterfactual targets. 0: none. Part of the
+    ego tracking each plan and the other vehicles from the reactive forecast (shard arrays cf_index (S, C),
+    cf_frames (S, C, V, H, W, 3), cf_per_plan (S,)): the world model's counterfactual targets. 0: none. Part of the
     collection's identity."""
 
 
