@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 __all__ = ["bootstrap_ci", "bootstrap_means", "cluster_bootstrap_ci", "paired_bootstrap", "hierarchical_means",
-           "hierarchical_bootstrap", "scene_bootstrap", "seed_t_interval", "t_quantile", "BCA_MAX_CELL", "LEVEL"]
+           "hierarchical_bootstrap", "scene_bootstrap", "seed_t_interval", "t_quantile", "variance_components",
+           "episodes_for_half_width", "BCA_MAX_CELL", "LEVEL"]
 
 LEVEL = 0.95
 _BOOTSTRAP_CELLS = 4_000_000  # resample indices drawn at once (bounds the memory of a bootstrap)
@@ -140,3 +141,41 @@ def seed_t_interval(values: np.ndarray, level: float = LEVEL) -> tuple[float, fl
         return float("nan"), float("nan")
     half = t_quantile(level, len(m) - 1) * m.std(ddof=1) / math.sqrt(len(m))
     return float(m.mean() - half), float(m.mean() + half)
+
+
+def variance_components(values: np.ndarray) -> dict[str, float]:
+    """Two-way random-effects decomposition of a crossed ``values (S, P)`` matrix (training seed x episode, one value
+    per cell): ``x_sp = mu + a_s + b_p + e_sp``. Returns the ANOVA estimates ``seed`` (var a), ``episode`` (var b)
+    and ``residual`` (var e), each clipped at 0; ``seed`` is nan with one seed, ``episode`` with one episode."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 2 or 0 in x.shape or not np.isfinite(x).all():
+        raise ValueError(f"values must be a finite, non-empty (seeds, episodes) matrix, got shape {x.shape}")
+    S, P = x.shape
+    grand, rows, cols = x.mean(), x.mean(1), x.mean(0)
+    if S == 1:  # one seed: the episode variance holds the residual
+        return {"seed": float("nan"), "episode": float(x.var(ddof=1)) if P > 1 else float("nan"), "residual": 0.0}
+    if P == 1:
+        return {"seed": float(x.var(ddof=1)), "episode": float("nan"), "residual": 0.0}
+    ms_seed = P * ((rows - grand) ** 2).sum() / (S - 1)
+    ms_ep = S * ((cols - grand) ** 2).sum() / (P - 1)
+    ms_res = ((x - rows[:, None] - cols[None] + grand) ** 2).sum() / ((S - 1) * (P - 1))
+    return {"seed": float(max((ms_seed - ms_res) / P, 0.0)), "episode": float(max((ms_ep - ms_res) / S, 0.0)),
+            "residual": float(ms_res)}
+
+
+def episodes_for_half_width(components: dict[str, float], seeds: int, half_width: float, level: float = LEVEL
+                            ) -> float:
+    """Episodes P at which the normal-approximation interval of the grand mean over ``seeds`` training seeds and P
+    episodes (all seeds on the same episodes) has at most ``half_width``: z^2 (var_a / S + (var_b + var_e / S) / P)
+    <= h^2. inf where the seeds alone already exceed it (more seeds are needed, not more episodes); with an
+    unknown seed variance (one seed measured) it is taken as 0, so the figure is a lower bound."""
+    from scipy.stats import norm
+
+    if seeds < 1 or not half_width > 0:
+        raise ValueError(f"need seeds >= 1 and half_width > 0, got {seeds}, {half_width}")
+    z2 = float(norm.ppf((1 + level) / 2)) ** 2
+    seed_var = 0.0 if math.isnan(components["seed"]) else components["seed"]
+    room = half_width ** 2 / z2 - seed_var / seeds
+    if room <= 0:
+        return float("inf")
+    return float(math.ceil((components["episode"] + components["residual"] / seeds) / room))
