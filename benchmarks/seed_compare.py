@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.cli import parse_list, run_cli
+from agents.cli import run_cli
 from benchmarks.compare import ALL, _HelpFormatter, _index, _number, _same_setting, load_rows, parse_pairs
 from benchmarks.stats import (LEVEL, episodes_for_half_width, hierarchical_bootstrap, scene_bootstrap,
                               variance_components)
