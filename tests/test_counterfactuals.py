@@ -17,7 +17,7 @@ from test_world_model import tiny_args
 import editwm_env  # noqa: F401  (registers the ids)
 from agents.data.collect import main as collect
 from agents.data.counterfactuals import EP, NC, TTC, choose_counterfactuals
-from agents.data.dataset import SceneDataset, read_manifest
+from agents.data.dataset import SceneDataset, read_manifest, stored_counterfactuals
 from agents.editwm.encoder import FrozenEncoder, SlotEncoder, encoder_config
 from agents.editwm.presets import get_preset
 from agents.editwm.world_model import load_world_model
@@ -152,8 +152,12 @@ def test_datasets_features_and_rows_of_counterfactual_futures(cf_data, tmp_path)
     assert torch.equal(item["cf_actions"][:3], item["candidates"][torch.from_numpy(arrays["cf_index"][2])])
     assert torch.equal(item["cf_images"][:3], torch.from_numpy(arrays["cf_frames"][2]))
     assert not item["cf_actions"][3:].any() and not item["cf_images"][3:].any()
-    plain = SceneDataset(base, "fit", counterfactuals=2)[0]  # collected without them
+    plain_ds = SceneDataset(base, "fit", counterfactuals=2)
+    plain = plain_ds[0]  # collected without them
     assert not plain["cf_valid"].any() and not plain["cf_actions"].any()
+    # what the stages check before any work (a --counterfactuals run on data without them is refused)
+    both = torch.utils.data.ConcatDataset([plain_ds, ds])
+    assert stored_counterfactuals(plain_ds) == 0 and stored_counterfactuals(ds) == stored_counterfactuals(both) == 3
     # features: the counterfactual views are encoded like every frame (an untrained encoder does)
     torch.manual_seed(0)
     frozen, features = FrozenEncoder(SlotEncoder(encoder_config(get_preset("debug")))), tmp_path / "features"

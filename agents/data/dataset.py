@@ -47,7 +47,8 @@ from agents.data.integrity import file_sha256
 from agents.data.integrity import confined
 
 __all__ = ["ShardError", "SceneDataset", "FrameDataset", "frames_dataset", "read_manifest", "split_shards",
-           "verify_shards", "verify_collection", "check_metric_version", "data_roots", "aggregate", "SCENE_KEYS"]
+           "verify_shards", "verify_collection", "check_metric_version", "data_roots", "aggregate",
+           "stored_counterfactuals", "SCENE_KEYS"]
 
 SCENE_KEYS = ("ego", "expert_future", "candidates", "labels", "labels_raw", "epdms", "expert_epdms")
 SPLITS = ("fit", "val", "test")
@@ -265,6 +266,11 @@ class SceneDataset(Dataset):
             self._add_counterfactuals(item, s, r)
         return item
 
+    def stored_counterfactuals(self) -> int:
+        """The most counterfactual futures per scene any shard of this split holds (0: none; reads headers only)."""
+        return max((self.shards.handle(s).get_slice("cf_index").get_shape()[1]
+                    for s in range(len(self.entries)) if "cf_index" in self.shards.handle(s).keys()), default=0)
+
     def _add_counterfactuals(self, item: dict, s: int, r: int) -> None:
         C, f = self.counterfactuals, self.shards.handle(s)
         have = min(C, f.get_slice("cf_index").get_shape()[1]) if "cf_index" in f.keys() else 0
@@ -340,6 +346,12 @@ def data_roots(text: str | os.PathLike) -> list[Path]:
                 raise ShardError(f"{root} and {names[key]} both hold {key}: collect each round with its own --round")
             names[key] = root
     return roots
+
+
+def stored_counterfactuals(ds: Dataset) -> int:
+    """:meth:`SceneDataset.stored_counterfactuals` of a dataset or of the parts of an :func:`aggregate`."""
+    parts = getattr(ds, "datasets", [ds])
+    return max((p.stored_counterfactuals() for p in parts if hasattr(p, "stored_counterfactuals")), default=0)
 
 
 def aggregate(roots: list[Path], split: str, make) -> Dataset:

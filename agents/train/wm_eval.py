@@ -207,9 +207,8 @@ def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = Tr
         for rows, name in [("expert", split)] + ([("counterfactual", f"{split}_counterfactual")]
                                                   if args.counterfactuals else []):
             err = scene_errors(model, ds, args, corrected, rows)
-            if not len(err):
-                raise SystemExit(f"--counterfactuals {args.counterfactuals}: the {split} split has no "
-                                 "counterfactual futures (collect it with agents.data.collect --counterfactuals)")
+            if not len(err):  # main checks the shards first; a dataset built by hand may still have none
+                raise ValueError(f"the {split} split has no {rows} futures to evaluate")
             results[name] = summarise(err)
             if args.out and corrected:
                 Path(args.out).mkdir(parents=True, exist_ok=True)
@@ -233,6 +232,13 @@ def main(argv=None) -> dict:
 
     splits = parse_list(args.splits, "--splits")
     datasets = open_feature_datasets(args, splits)  # on-policy rounds after the base join the fit split only
+    if args.counterfactuals:
+        from agents.data.dataset import stored_counterfactuals
+
+        for split, ds in datasets.items():
+            if not stored_counterfactuals(ds):
+                raise SystemExit(f"--counterfactuals {args.counterfactuals}: the {split} split of {args.data} has no "
+                                 "counterfactual futures (collect it with agents.data.collect --counterfactuals C)")
     results = evaluate(model, datasets, args, corrected)
     targets = [name for name in (splits[-1], f"{splits[-1]}_counterfactual") if name in results]
     print_tables(results, targets)

@@ -408,7 +408,14 @@ def main(argv=None) -> Path:
     init_command(args)
     seed_everything(args.seed)
     splits = [args.fit_split] + ([args.val_split] if args.stage != "calibrate" else [])
-    return wrote(STAGES[args.stage](args, open_datasets(args, splits)))  # once rank 0 has written the files
+    datasets = open_datasets(args, splits)
+    if args.counterfactuals:
+        from agents.data.dataset import stored_counterfactuals
+
+        if not stored_counterfactuals(datasets[args.fit_split]):
+            raise SystemExit(f"--counterfactuals {args.counterfactuals}: {args.data} holds no counterfactual futures "
+                             "in its fit split (collect with agents.data.collect --counterfactuals C)")
+    return wrote(STAGES[args.stage](args, datasets))  # once rank 0 has written the files
 
 
 if __name__ == "__main__":
