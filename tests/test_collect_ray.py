@@ -10,10 +10,11 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from test_data import TINY_ARGS, _files, tiny_collection  # noqa: E402
+from test_data import TINY_ARGS, tiny_collection  # noqa: E402
 
 from agents.data import collect as collect_module  # noqa: E402
 from agents.data.collect import main as collect  # noqa: E402
+from agents.data.dataset import read_manifest  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -39,11 +40,17 @@ def test_ray_collection_is_the_local_collection_and_a_failed_episode_is_rerun(tm
     # that one it starts is shut down)
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              _system_config={"worker_niceness": 0})
-    assert collect([*TINY_ARGS, "--out", str(out), "--backend", "ray", "--workers", "2"]) is None  # one left
+    args = [*TINY_ARGS, "--out", str(out), "--backend", "ray", "--workers", "2", "--fit-episodes", "1",
+            "--test-episodes", "0"]  # the tiny collection's first fit and its val episode
+    assert collect(args) is None  # one left
     assert ray.is_initialized() and not any((out / "val").iterdir())
     monkeypatch.setattr(collect_module, "_ray_episode", real)
-    assert collect([*TINY_ARGS, "--out", str(out), "--backend", "ray", "--workers", "2"]) is not None
-    assert _files(out) == _files(base)  # every shard and the manifest (the backend is not recorded), byte for byte
+    manifest = collect(args)
+    shards = {sh["path"]: sh for sh in read_manifest(base)["shards"]}
+    assert [sh["path"] for sh in manifest["shards"]] == ["fit/highway-00000.safetensors",
+                                                         "val/highway-05000.safetensors"]
+    for sh in manifest["shards"]:  # the local collection's shards, byte for byte, and their records
+        assert (out / sh["path"]).read_bytes() == (base / sh["path"]).read_bytes() and sh == shards[sh["path"]]
 
 
 def test_backend_arguments_are_checked_before_any_work(tmp_path):

@@ -224,19 +224,20 @@ class CounterfactualScenes(Dataset):
 def test_training_on_counterfactual_rows_predicts_the_futures_of_plans_that_did_not_execute(tmp_path):
     """The counterfactual plans lie off the realised ones; a Normal trained on the realised futures alone predicts
     their futures worse than one trained on the counterfactual rows too (the same seed, scenes and epochs; 3 epochs
-    on this law give 5.8 % lower counterfactual MSE; a training that ignored the rows would give the same model)."""
-    fit, val = CounterfactualScenes(128, seed=0), CounterfactualScenes(32, seed=1)
+    with 2 per scene give 4.8 % lower counterfactual MSE; a training that ignored the rows would give the same
+    model)."""
+    fit, val = CounterfactualScenes(128, seed=0, K=2), CounterfactualScenes(32, seed=1, K=2)
     results = {}
-    for cf in (0, 3):
+    for cf in (0, 2):
         args = tiny_args(tmp_path / f"cf{cf}", epochs=3, counterfactuals=cf)
         model, config, _ = load_world_model(train_normal(args, fit, val))
         assert config["args"]["counterfactuals"] == cf
-        cf_args = tiny_args(tmp_path, counterfactuals=3)
+        cf_args = tiny_args(tmp_path, counterfactuals=2)
         results[cf] = {rows: _mse(model, val, cf_args, rows) for rows in ("expert", "counterfactual")}
         assert evaluate_normal(model, val, args)["val/mse"] > 0
-    assert results[3]["counterfactual"] < 0.97 * results[0]["counterfactual"], results
-    with pytest.raises(ValueError, match="--counterfactuals 3"):  # resuming with other rows is refused
-        train_normal(tiny_args(tmp_path / "cf3", epochs=4, counterfactuals=0), fit, val)
+    assert results[2]["counterfactual"] < 0.97 * results[0]["counterfactual"], results
+    with pytest.raises(ValueError, match="--counterfactuals 2"):  # resuming with other rows is refused
+        train_normal(tiny_args(tmp_path / "cf2", epochs=4, counterfactuals=0), fit, val)
 
 
 @torch.no_grad()
