@@ -358,8 +358,8 @@ def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
 def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: int = 32) -> int:
     """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d); a shard with
     counterfactual views, agents.data.collect --counterfactuals C, also ``cf_z`` float16 (S, C, N, d)); shards
-    whose feature file already carries this encoder's hash (and ``cf_z`` where the shard has views) are skipped.
-    Returns the number of files written.
+    whose feature file already carries this encoder's hash and its data shard's checksum are skipped (a shard
+    collected again gets its features again). Returns the number of files written.
 
     The frames are encoded on the encoder's device. Under torchrun every process must call this: all of them list
     the same shards to do, process r writes every N-th of them, and all return once every file is written."""

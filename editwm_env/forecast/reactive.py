@@ -38,7 +38,8 @@ from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 
-__all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH", "ON_LANE_MARGIN"]
+__all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH",
+           "ON_LANE_MARGIN"]
 
 REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""

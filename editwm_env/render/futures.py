@@ -4,16 +4,16 @@ The world model learns the frame 4 s ahead given the scene and a plan; the episo
 the plan that executed. For any other plan this module renders that future with the project's own cameras
 (docs/DESIGN.md, "Counterfactual futures"):
 
-* the ego at the end of the plan as the metrics' tracker drives it from the ego's state now
-  (:func:`~editwm_env.forecast.reactive.track_plans`: the same simulated plan the scores are computed on);
+* the ego at the end of the plan as the metrics' tracker drives it from the ego's state now and the command in
+  force (:func:`~editwm_env.forecast.reactive.track_plans`, the ego of the reactive forecast's futures);
 * the other road users at 4 s in that plan's own future from a per-plan forecaster (default ``"reactive"``:
   IDM / MOBIL traffic reacting to the ego driving the plan; ``"exact"``: a highway-env copy rolled per plan). Where
   the forecaster does not model the road (the junctions' roads for ``"reactive"``), or for the shared ``"expert"``
   forecaster, the other road users come from the expert's shared future, and :attr:`FutureViews.per_plan` says so.
 
-Rendering reads arrays only (a :class:`~editwm_env.core.scene.Boxes` snapshot), so a frame rendered here from a
-state equals the env's own frame of that state (tested), and the views of the expert's plan against the shared
-future are the env's forecast of its own next frames.
+Rendering reads arrays only (a :class:`~editwm_env.core.scene.Boxes` snapshot, the env's own renderer): the views of
+the expert's plan against the shared future are within a grey level of the frame the cameras show after the expert
+drives those 4 s (it re-plans every 0.5 s, so they are close, not equal; ``tests/test_counterfactuals.py``).
 """
 
 from __future__ import annotations
