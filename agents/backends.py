@@ -109,6 +109,20 @@ def run_local(fn: Callable, jobs: Sequence, workers: int, extra: tuple = ()) -> 
             pool.shutdown(wait=True)
 
 
+BACKENDS = ("local", "ray")
+
+
+def check_backend_args(backend: str, address: str) -> None:
+    """SystemExit, before any work, for a ``--backend`` / ``--address`` pair a runner cannot use (an unknown backend,
+    an address without Ray, Ray not installed)."""
+    if backend not in BACKENDS:
+        raise SystemExit(f"unknown --backend {backend!r}; available: {', '.join(BACKENDS)}")
+    if address and backend != "ray":
+        raise SystemExit("--address needs --backend ray")
+    if backend == "ray":
+        import_ray()
+
+
 def import_ray():
     """``ray``, or SystemExit with the install command."""
     try:

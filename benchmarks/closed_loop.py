@@ -275,12 +275,7 @@ def main(argv=None) -> list[dict]:
         raise SystemExit("--num-seeds must be >= 1")
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
-    if args.backend not in ("local", "ray"):
-        raise SystemExit(f"unknown backend {args.backend!r}; available: local, ray")
-    if args.address and args.backend != "ray":
-        raise SystemExit("--address needs --backend ray")
-    if args.backend == "ray":
-        backends.import_ray()  # a clear error before any work when Ray is missing
+    backends.check_backend_args(args.backend, args.address)  # before any work (Ray missing included)
     check_run_args(args.seed_start, args.max_failure_rate, args.out)
     overrides = parse_config(args.config)
     seeds = list(range(args.seed_start, args.seed_start + args.num_seeds))

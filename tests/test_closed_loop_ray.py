@@ -89,7 +89,7 @@ def test_killed_worker_is_retried_never_dropped_or_duplicated(tmp_path):
 
 
 def test_bad_backend_arguments_are_clear():
-    with pytest.raises(SystemExit, match="unknown backend"):
+    with pytest.raises(SystemExit, match="unknown --backend"):
         closed_loop.main(["--backend", "spark"])
     with pytest.raises(SystemExit, match="--address needs --backend ray"):
         closed_loop.main(["--address", "auto"])

@@ -390,12 +390,7 @@ def main(argv=None) -> dict | None:
                              ("--test-episodes", args.test_episodes, -1), ("--max-shards", args.max_shards, 0)):
         if value < low:
             raise SystemExit(f"{flag} must be >= {low} ({low}: the default), got {value}")
-    if args.backend not in ("local", "ray"):
-        raise SystemExit(f"unknown --backend {args.backend!r}; available: local, ray")
-    if args.address and args.backend != "ray":
-        raise SystemExit("--address needs --backend ray")
-    if args.backend == "ray":
-        backends.import_ray()  # a clear error before any work when Ray is missing
+    backends.check_backend_args(args.backend, args.address)  # before any work (Ray missing included)
     if not 0 <= args.counterfactuals <= MAX_COUNTERFACTUALS:
         raise SystemExit(f"--counterfactuals must be in [0, {MAX_COUNTERFACTUALS}] (views per scene; 0: none), "
                          f"got {args.counterfactuals}")
