@@ -12,7 +12,7 @@ import torch
 from safetensors import safe_open
 from torch.utils.data import Dataset
 from test_data import TINY_ARGS, TINY_CONFIG, _shard_arrays, tiny_collection
-from test_world_model import tiny_args
+from test_world_model import law_features, synthetic_egos, synthetic_history, synthetic_law, tiny_args
 
 import editwm_env  # noqa: F401  (registers the ids)
 from agents.data.collect import main as collect
@@ -190,10 +190,8 @@ class CounterfactualScenes(Dataset):
 
     def __init__(self, n: int, seed: int, K: int = 3, d: int = 32):
         g = torch.Generator().manual_seed(seed)
-        law = torch.Generator().manual_seed(1234)  # the same dynamics in every split
-        W, s = torch.randn(8 * 3 + 8, d, generator=law) / 3, 0.5 + torch.rand(64, generator=law)
-        self.ego = torch.cat([10 + 5 * torch.rand(n, 1, generator=g), torch.randn(n, 3, generator=g),
-                              torch.eye(4)[torch.randint(0, 4, (n,), generator=g)]], 1)  # (n, 8)
+        W, s = synthetic_law(d)
+        self.ego = synthetic_egos(n, g)  # (n, 8)
         t = 0.5 * torch.arange(1, 9)  # (8,) [s]
 
         def plans(m: int, lateral: float) -> torch.Tensor:  # (n, m, 8, 3)
@@ -202,13 +200,11 @@ class CounterfactualScenes(Dataset):
             return torch.stack([v * t, lat * t ** 2 / 8, lat * t / 8], -1)
 
         def future(p: torch.Tensor) -> torch.Tensor:  # (n, m, 8, 3) -> (n, m, 64, d)
-            feats = torch.cat([p.flatten(2) / torch.tensor([20.0, 1.0, 1.0]).repeat(8),
-                               self.ego[:, None].expand(-1, p.shape[1], -1) / 5], -1)
+            feats = law_features(p, self.ego[:, None].expand(-1, p.shape[1], -1))
             return self.z_t[:, None] + s[:, None] * torch.tanh(feats @ W)[:, :, None]
 
         self.z_t = torch.randn(n, 64, d, generator=g)
-        self.z_hist = torch.stack([self.z_t + 0.1 * (i - 3) * torch.randn(n, 64, d, generator=g) for i in range(4)], 1)
-        self.z_hist[:, -1] = self.z_t
+        self.z_hist = synthetic_history(self.z_t, g)
         self.traj, self.cf_actions = plans(1, 0.05)[:, 0], plans(K, 1.5)
         self.z_future, self.cf_z = future(self.traj[:, None])[:, 0], future(self.cf_actions)
 

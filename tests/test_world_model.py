@@ -23,23 +23,43 @@ TINY = WorldModelConfig(d=16, heads=2, wm_layers=1, correction_layers=1, preset=
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
+def synthetic_law(d: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+    """W (32, d) and s (64,) of the synthetic law, the same in every split and dataset."""
+    law = torch.Generator().manual_seed(1234)
+    return torch.randn(8 * 3 + 8, d, generator=law) / 3, 0.5 + torch.rand(64, generator=law)
+
+
+def synthetic_egos(n: int, g: torch.Generator) -> torch.Tensor:
+    """(n, 8) ego states: speed, three kinematic values, a one-hot driving command."""
+    return torch.cat([10 + 5 * torch.rand(n, 1, generator=g), torch.randn(n, 3, generator=g),
+                      torch.eye(4)[torch.randint(0, 4, (n,), generator=g)]], 1)
+
+
+def law_features(traj: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+    """The law's input [plan; ego], (..., 32), for plans (..., 8, 3) and egos (..., 8)."""
+    return torch.cat([traj.flatten(-2) / torch.tensor([20.0, 1.0, 1.0]).repeat(8), ego / 5], -1)
+
+
+def synthetic_history(z_t: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    """(n, 4, 64, d) history tokens ending at z_t (n, 64, d)."""
+    z_hist = torch.stack([z_t + 0.1 * (i - 3) * torch.randn(*z_t.shape, generator=g) for i in range(4)], 1)
+    z_hist[:, -1] = z_t
+    return z_hist
+
+
 class SyntheticScenes(Dataset):
     """Items with the SceneDataset keys the world model reads (d = 32, the debug preset's width)."""
 
     def __init__(self, n: int, seed: int, d: int = 32, K: int = 3):
         g = torch.Generator().manual_seed(seed)
-        law = torch.Generator().manual_seed(1234)  # the same dynamics in every split
-        W, s = torch.randn(8 * 3 + 8, d, generator=law) / 3, 0.5 + torch.rand(64, generator=law)
-        self.ego = torch.cat([10 + 5 * torch.rand(n, 1, generator=g), torch.randn(n, 3, generator=g),
-                              torch.eye(4)[torch.randint(0, 4, (n,), generator=g)]], 1)  # (n, 8)
+        W, s = synthetic_law(d)
+        self.ego = synthetic_egos(n, g)  # (n, 8)
         t = 0.5 * torch.arange(1, 9)  # (8,) [s]
         v, lat = self.ego[:, :1] * (1 + 0.3 * torch.randn(n, 1, generator=g)), torch.randn(n, 1, generator=g)
         self.traj = torch.stack([v * t, lat * t ** 2 / 8, lat * t / 8], -1)  # (n, 8, 3)
-        feats = torch.cat([self.traj.flatten(1) / torch.tensor([20.0, 1.0, 1.0]).repeat(8), self.ego / 5], 1)
         z_t = torch.randn(n, 64, d, generator=g)
-        self.z_hist = torch.stack([z_t + 0.1 * (i - 3) * torch.randn(n, 64, d, generator=g) for i in range(4)], 1)
-        self.z_hist[:, -1] = z_t
-        self.z_future = z_t + s[:, None] * torch.tanh(feats @ W)[:, None]  # (n, 64, d)
+        self.z_hist = synthetic_history(z_t, g)
+        self.z_future = z_t + s[:, None] * torch.tanh(law_features(self.traj, self.ego) @ W)[:, None]  # (n, 64, d)
         self.candidates = self.traj[:, None] + torch.randn(n, K, 8, 3, generator=g)
 
     def __len__(self):
