@@ -34,7 +34,7 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     assert every[every.index("scorer_editwm") + 1:every.index("wm_eval")] == [
         "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal", "round1_scorer_editwm"]
     round1 = json.loads((tmp_path / "data_round1" / "manifest.json").read_text())
-    assert round1["args"]["driver"] == "editwm" and {sh["seed"] for sh in round1["shards"]} == {1000}
+    assert round1["args"]["driver"] == "nofuture" and {sh["seed"] for sh in round1["shards"]} == {1000}
     assert (tmp_path / "ckpt" / "encoder" / "features" / "fit" / "highway-01000.safetensors").is_file()
     from agents.editwm import checkpoint
 
@@ -83,27 +83,48 @@ def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
     pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run",
                    "--scenarios", "all"])
     lines = [line for line in capsys.readouterr().out.splitlines() if "--scenarios" in line]
-    assert len(lines) == 2 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
+    # collection, the two on-policy rounds' collections and closed loop
+    assert len(lines) == 4 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
     assert len(scenario_names()) == 7
     with pytest.raises(SystemExit, match="unknown scenario 'al' in --scenarios"):
         pipeline.main(["--dry-run", "--scenarios", "al"])
 
 
+def _round_lines(capsys) -> list[str]:
+    return [line for line in capsys.readouterr().out.splitlines() if line.startswith("[round")]
+
+
 def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     argv = ["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
-            "--dagger-rounds", "2", "--dagger-world-model", "--stages", "dagger"]
-    pipeline.main(argv)
-    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[round")]
+            "--dagger-world-model", "--stages", "dagger"]
+    pipeline.main(argv)  # the default preset's two rounds, driven by NoFuture
+    lines = _round_lines(capsys)
+    every = ("normal", "calibrate", "editwm", "scorer_nofuture", "scorer_normal", "scorer_editwm")
+    # before the last round only the next driver's scorer; the last round retrains every stage
     assert [line.split("]")[0][1:] for line in lines] == [
-        f"round{r}_{s}" for r in (1, 2) for s in ("collect", "features", "normal", "calibrate", "editwm",
-                                                  "scorer_nofuture", "scorer_normal", "scorer_editwm")]
+        "round1_collect", "round1_features", "round1_scorer_nofuture", "round2_collect", "round2_features",
+        *(f"round2_{s}" for s in every)]
     d = str(tmp_path / "d")
-    assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[8]  # beta = 0.5 ** r, a quarter of 100
-    assert f"--data {d},{d}_round1,{d}_round2" in lines[9] and "--cache-only" in lines[9]
-    assert "--stop-after" not in lines[9]  # the features of the trained encoder, no training
+    assert "--driver nofuture" in lines[0] and "--driver nofuture" in lines[3]
+    assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[3]  # beta = 0.5 ** r, a quarter of 100
+    assert f"--data {d},{d}_round1,{d}_round2" in lines[4] and "--cache-only" in lines[4]
+    assert "--stop-after" not in lines[4]  # the features of the trained encoder, no training
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
+    with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):
+        pipeline.main([*argv, "--dagger-rounds", "-2"])
+
+    # an EditWM driver needs the world model and its own scorer (adapted from NoFuture's) before the next round
+    pipeline.main([*argv, "--dagger-driver", "editwm", "--dagger-rounds", "3"])
+    names = [line.split("]")[0][1:] for line in _round_lines(capsys)]
+    for r in (1, 2):
+        assert [n for n in names if n.startswith(f"round{r}_")] == [
+            f"round{r}_{s}" for s in ("collect", "features", "normal", "calibrate", "editwm", "scorer_nofuture",
+                                      "scorer_editwm")]
+    assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("collect", "features", *every)]
+    pipeline.main(["--preset", "debug", "--dry-run", "--stages", "dagger"])  # the debug preset has no rounds
+    assert _round_lines(capsys) == []
 
 
 def test_counterfactuals_reach_collection_world_model_and_its_evaluation(tmp_path, capsys):

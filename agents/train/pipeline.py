@@ -24,18 +24,21 @@ Stages, in order (``--stages`` takes a comma-separated subset or a group: data, 
     closed_loop      python -m benchmarks.closed_loop             -> <runs>/closed_loop/
     compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
 
-On-policy (DAgger) rounds, ``--dagger-rounds R`` (0 in the shipped recipe), run after the scorer stages and
-before the evaluations; round r = 1 .. R:
+On-policy (DAgger) rounds, ``--dagger-rounds R`` (the preset's ``dagger_rounds``: 2 for default and paper, 0 for
+debug), run after the scorer stages and before the evaluations; round r = 1 .. R:
 
-    round<r>_collect          python -m agents.data.collect --driver editwm --round r --expert-mix 0.5^r
+    round<r>_collect          python -m agents.data.collect --driver nofuture --round r --expert-mix 0.5^r
                                                               -> <data>_round<r>/manifest.json
     round<r>_features         python -m agents.train.encoder --data <data>,<data>_round1..r --cache-only
+    round<r>_scorer_nofuture  the driver's scorer again (--fresh), on the aggregate: what round r + 1 drives with
     round<r>_normal, _calibrate, _editwm    (with --dagger-world-model) the world model again, on the aggregate
-    round<r>_scorer_nofuture, _normal, _editwm    the three scorers again (--fresh), on the aggregate
+    round<r>_scorer_normal, _editwm         the other scorers again (--fresh), on the aggregate
 
 The current planner drives (the expert takes each decision with probability 0.5^r), every visited scene is
 labelled under the closed-loop rule, and the next stages retrain on the base data plus rounds 1 .. r (val stays
-the base's expert episodes). Round r's driver is the planner of round r - 1.
+the base's expert episodes). Round r's driver is the planner of round r - 1, so a round before the last retrains
+only what the next driver needs (NoFuture: its scorer; Normal-only / EditWM: the NoFuture scorer they adapt from,
+their own, and with --dagger-world-model the world model); the last round retrains every stage.
 
 The settings that made the shipped ``checkpoints/default`` are this module's defaults for ``--preset default``
 (``SETTINGS``); seeds are the commands' defaults (0).
@@ -59,17 +62,17 @@ __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
 SETTINGS = {
     "debug": {"encoder_steps": 60, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
               "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 0,
-              "closed_loop_seeds": 1, "eval_max_scenes": 0},
+              "closed_loop_seeds": 1, "eval_max_scenes": 0, "dagger_rounds": 0},
     # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
     # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
     # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
     # cores), so the default adapts on a fixed 3000-scene subset of the fitting split
     "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 10,
                 "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 3000,
-                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0},
+                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 2},
     "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
               "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
-              "closed_loop_seeds": 20, "eval_max_scenes": 0},
+              "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 2},
 }
 
 # the scenarios the shipped checkpoints were collected on and evaluated in (the registry has more: cut_in,
@@ -118,10 +121,12 @@ class Args:
     """JSON environment overrides for the closed-loop evaluation."""
     dry_run: bool = False
     """Print the commands without running them."""
-    dagger_rounds: int = 0
-    """On-policy (DAgger) rounds after the scorer stages (0: none, as in the shipped recipe)."""
-    dagger_driver: str = "editwm"
-    """The agent that drives in the rounds (an agents.registry name; a learned one uses --root's checkpoints)."""
+    dagger_rounds: int = -1
+    """On-policy (DAgger) rounds after the scorer stages (-1: the preset's, 2 in the shipped default recipe; 0:
+    none)."""
+    dagger_driver: str = "nofuture"
+    """The agent that drives in the rounds (an agents.registry name; a learned one uses --root's checkpoints). The
+    shipped recipe's NoFuture is the cheapest to retrain between rounds (no world model in its loop)."""
     dagger_episodes: int = 0
     """Fit episodes per scenario and round (0: a quarter of the preset's, at least 1)."""
     dagger_mix: float = 0.5
@@ -223,13 +228,13 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
     and the training stages again on it (from scratch: ``--fresh``), each a documented command."""
     from agents.editwm.presets import get_preset
 
-    if args.dagger_rounds < 0 or args.dagger_episodes < 0:
-        raise SystemExit("--dagger-rounds and --dagger-episodes must be >= 0")
+    if args.dagger_episodes < 0:
+        raise SystemExit(f"--dagger-episodes must be >= 0, got {args.dagger_episodes}")
     if not 0.0 <= args.dagger_mix <= 1.0:
         raise SystemExit(f"--dagger-mix must be a probability in [0, 1], got {args.dagger_mix}")
     episodes = args.dagger_episodes or max(1, get_preset(args.preset).episodes_per_scenario // 4)
     out = {}
-    for r in range(1, args.dagger_rounds + 1):
+    for r in range(1, dagger_rounds(args) + 1):
         rdata = Path(f"{data}_round{r}")
         aggregate = ",".join([str(data)] + [f"{data}_round{i}" for i in range(1, r + 1)])
         out[f"round{r}_collect"] = (
@@ -241,7 +246,7 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
             rdata / "manifest.json")
         enc = _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after")
         out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
-        for stage in (*GROUPS["world_model"], *GROUPS["scorer"]):
+        for stage in _retrained(args, r):
             module, argv, output = cmds[stage]
             fresh = [] if stage == "calibrate" else ["--fresh"]
             out[f"round{r}_{stage}"] = (module, _with_data(argv, aggregate) + fresh, output)
@@ -263,11 +268,35 @@ def _with_data(argv: list[str], data: str) -> list[str]:
     return out
 
 
+# the training stages a learned driver needs before the next round (what it loads); any other driver, none
+DRIVER_STAGES = {"nofuture": ("scorer_nofuture",), "normal_only": ("world_model", "scorer_nofuture", "scorer_normal"),
+                 "editwm": ("world_model", "scorer_nofuture", "scorer_editwm")}
+
+
+def dagger_rounds(args: Args) -> int:
+    """``--dagger-rounds`` resolved: -1 is the preset's setting; below -1 is a SystemExit."""
+    if args.dagger_rounds < -1:
+        raise SystemExit(f"--dagger-rounds must be >= 0 (or -1: the preset's), got {args.dagger_rounds}")
+    if args.dagger_rounds == -1:
+        return SETTINGS[args.preset].get("dagger_rounds", 0) if args.preset in SETTINGS else 0
+    return args.dagger_rounds
+
+
+def _retrained(args: Args, r: int) -> list[str]:
+    """The training stages round ``r`` reruns on its aggregate: every one in the last round, before it only those
+    the next round's driver loads (the world model only with ``--dagger-world-model``)."""
+    wm = GROUPS["world_model"] if args.dagger_world_model else []
+    every = [*wm, *GROUPS["scorer"]]
+    if r == dagger_rounds(args):
+        return every
+    needs = DRIVER_STAGES.get(args.dagger_driver, ())
+    return [s for s in every if s in needs or ("world_model" in needs and s in GROUPS["world_model"])]
+
+
 def round_stages(args: Args) -> list[str]:
     """The stages of the on-policy rounds, in order (none without ``--dagger-rounds``)."""
-    wm = GROUPS["world_model"] if args.dagger_world_model else []
-    return [f"round{r}_{name}" for r in range(1, args.dagger_rounds + 1)
-            for name in ["collect", "features", *wm, *GROUPS["scorer"]]]
+    return [f"round{r}_{name}" for r in range(1, dagger_rounds(args) + 1)
+            for name in ["collect", "features", *_retrained(args, r)]]
 
 
 def order(args: Args) -> list[str]:
