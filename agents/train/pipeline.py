@@ -60,9 +60,11 @@ __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
 
 # per preset: the budgets used for the shipped checkpoints (default) and for the fast end-to-end run (debug)
 SETTINGS = {
-    "debug": {"encoder_steps": 60, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
-              "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 0,
-              "closed_loop_seeds": 1, "eval_max_scenes": 0, "dagger_rounds": 0},
+    # debug: every stage on real data in seconds; stage 4 runs the world model on all 96 candidates of each scene
+    # (most of the debug pipeline's time), so it adapts on 8 fit and 5 val scenes
+    "debug": {"encoder_steps": 30, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
+              "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 8,
+              "adapt_max_val_scenes": 5, "closed_loop_seeds": 1, "eval_max_scenes": 0, "dagger_rounds": 0},
     # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
     # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
     # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
