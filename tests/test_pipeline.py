@@ -31,8 +31,10 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     timings = pipeline.main(argv)
     every = pipeline.order(pipeline.dataclass_cli(pipeline.Args, argv))
     assert list(timings) == every  # every stage ran, in order: the on-policy round before the evaluations
-    assert every[every.index("scorer_editwm") + 1:every.index("wm_eval")] == [
-        "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal", "round1_scorer_editwm"]
+    # the base data trains only the round-1 driver's scorer (NoFuture); the last round trains all three
+    assert every[every.index("scorer_nofuture"):every.index("wm_eval")] == [
+        "scorer_nofuture", "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal",
+        "round1_scorer_editwm"]
     round1 = json.loads((tmp_path / "data_round1" / "manifest.json").read_text())
     assert round1["args"]["driver"] == "nofuture" and {sh["seed"] for sh in round1["shards"]} == {1000}
     assert (tmp_path / "ckpt" / "encoder" / "features" / "fit" / "highway-01000.safetensors").is_file()
@@ -125,6 +127,8 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("collect", "features", *every)]
     pipeline.main(["--preset", "debug", "--dry-run", "--stages", "dagger"])  # the debug preset has no rounds
     assert _round_lines(capsys) == []
+    with pytest.raises(SystemExit, match="'round2_scorer_normal' trains it"):  # the rounds train it, not the base
+        pipeline.main(["--preset", "default", "--dry-run", "--stages", "scorer_normal"])
 
 
 def test_counterfactuals_reach_collection_world_model_and_its_evaluation(tmp_path, capsys):

@@ -25,7 +25,8 @@ Stages, in order (``--stages`` takes a comma-separated subset or a group: data, 
     compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
 
 On-policy (DAgger) rounds, ``--dagger-rounds R`` (the preset's ``dagger_rounds``: 2 for default and paper, 0 for
-debug), run after the scorer stages and before the evaluations; round r = 1 .. R:
+debug), run after the scorer stages and before the evaluations (the base data then trains only the scorers round
+1's driver loads: NoFuture's, by default); round r = 1 .. R:
 
     round<r>_collect          python -m agents.data.collect --driver nofuture --round r --expert-mix 0.5^r
                                                               -> <data>_round<r>/manifest.json
@@ -302,9 +303,14 @@ def round_stages(args: Args) -> list[str]:
 
 
 def order(args: Args) -> list[str]:
-    """Every stage of this run's recipe, in order: :data:`ORDER` with the rounds before the evaluations."""
+    """Every stage of this run's recipe, in order: :data:`ORDER` with the rounds before the evaluations. With
+    rounds, the base data trains only the scorers round 1's driver loads (the last round trains all three)."""
     first_eval = ORDER.index(GROUPS["eval"][0])
-    return ORDER[:first_eval] + round_stages(args) + ORDER[first_eval:]
+    base = ORDER[:first_eval]
+    if dagger_rounds(args):
+        needs = DRIVER_STAGES.get(args.dagger_driver, ())
+        base = [s for s in base if s not in GROUPS["scorer"] or s in needs]
+    return base + round_stages(args) + ORDER[first_eval:]
 
 
 def selected(stages: str, args: Args | None = None) -> list[str]:
@@ -318,6 +324,11 @@ def selected(stages: str, args: Args | None = None) -> list[str]:
             out += groups[name]
         elif name in every:
             out.append(name)
+        elif name in ORDER and args is not None:  # a base scorer that the rounds train instead
+            last = f"round{dagger_rounds(args)}_{name}"
+            raise SystemExit(f"stage {name!r} is not part of this recipe: with on-policy rounds the base data trains "
+                             f"only the scorers the rounds' driver ({args.dagger_driver}) loads; the last round's "
+                             f"{last!r} trains it (or pass --dagger-rounds 0)")
         else:
             raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(every)}; groups: {', '.join(groups)}")
     return [s for s in every if s in out]
