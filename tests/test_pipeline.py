@@ -116,6 +116,10 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
         pipeline.main([*argv, "--dagger-mix", "2"])
     with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):
         pipeline.main([*argv, "--dagger-rounds", "-2"])
+    with pytest.raises(SystemExit, match="--dagger-driver: unknown agent 'nofutre'"):
+        pipeline.main([*argv, "--dagger-driver", "nofutre"])
+    with pytest.raises(SystemExit, match="--dagger-driver expert"):
+        pipeline.main([*argv, "--dagger-driver", "expert"])
 
     # an EditWM driver needs the world model and its own scorer (adapted from NoFuture's) before the next round
     pipeline.main([*argv, "--dagger-driver", "editwm", "--dagger-rounds", "3"])

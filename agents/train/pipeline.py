@@ -233,6 +233,16 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
 
     if args.dagger_episodes < 0:
         raise SystemExit(f"--dagger-episodes must be >= 0, got {args.dagger_episodes}")
+    if dagger_rounds(args):
+        from agents.registry import AgentError, agent_spec
+
+        try:  # an unknown driver is an error now, not hours later when round 1's collection starts
+            agent_spec(args.dagger_driver)
+        except AgentError as e:
+            raise SystemExit(f"--dagger-driver: {e}") from e
+        if args.dagger_driver == "expert":
+            raise SystemExit("--dagger-driver expert would collect the expert's own states again: on-policy rounds "
+                             "need another driver (nofuture, normal_only, editwm, ...)")
     if not 0.0 <= args.dagger_mix <= 1.0:
         raise SystemExit(f"--dagger-mix must be a probability in [0, 1], got {args.dagger_mix}")
     episodes = args.dagger_episodes or max(1, get_preset(args.preset).episodes_per_scenario // 4)
