@@ -281,9 +281,14 @@ def _with_data(argv: list[str], data: str) -> list[str]:
     return out
 
 
-# the training stages a learned driver needs before the next round (what it loads); any other driver, none
+# the training stages (or groups) a learned driver needs before the next round (what it loads); any other driver, none
 DRIVER_STAGES = {"nofuture": ("scorer_nofuture",), "normal_only": ("world_model", "scorer_nofuture", "scorer_normal"),
                  "editwm": ("world_model", "scorer_nofuture", "scorer_editwm")}
+
+
+def _driver_needs(args: Args) -> set[str]:
+    """The stages the rounds' driver loads, groups expanded (:data:`DRIVER_STAGES`)."""
+    return {s for name in DRIVER_STAGES.get(args.dagger_driver, ()) for s in GROUPS.get(name, [name])}
 
 
 def dagger_rounds(args: Args) -> int:
@@ -302,8 +307,7 @@ def _retrained(args: Args, r: int) -> list[str]:
     every = [*wm, *GROUPS["scorer"]]
     if r == dagger_rounds(args):
         return every
-    needs = DRIVER_STAGES.get(args.dagger_driver, ())
-    return [s for s in every if s in needs or ("world_model" in needs and s in GROUPS["world_model"])]
+    return [s for s in every if s in _driver_needs(args)]
 
 
 def round_stages(args: Args) -> list[str]:
@@ -318,8 +322,7 @@ def order(args: Args) -> list[str]:
     first_eval = ORDER.index(GROUPS["eval"][0])
     base = ORDER[:first_eval]
     if dagger_rounds(args):
-        needs = DRIVER_STAGES.get(args.dagger_driver, ())
-        base = [s for s in base if s not in GROUPS["scorer"] or s in needs]
+        base = [s for s in base if s not in GROUPS["scorer"] or s in _driver_needs(args)]
     return base + round_stages(args) + ORDER[first_eval:]
 
 
