@@ -68,10 +68,46 @@ _MULTIPROCESS_MODULES = {"test_closed_loop_ray.py", "test_collect_ray.py", "test
                          "test_distributed_scorer.py"}
 
 
+def _shared_fixture_keys(item) -> list[str]:
+    """The instances of costly fixtures ``item`` uses that its module shares between tests: module or session scope,
+    defined in the test module itself (not conftest's, pytest's or a plugin's), one per parameter when parametrised."""
+    info = getattr(item, "_fixtureinfo", None)
+    params = item.callspec.params if hasattr(item, "callspec") else {}
+    keys = []
+    for name in item.fixturenames:
+        defs = info.name2fixturedefs.get(name) if info is not None else None
+        if defs and defs[-1].scope in ("module", "session") and defs[-1].baseid == item.nodeid.split("::")[0]:
+            keys.append(f"{item.path.name}::{name}" + (f"={params[name]}" if name in params else ""))
+    return keys
+
+
+def _fixture_groups(items) -> dict:
+    """item -> xdist group name (no '[' / ']' / '@' in it: xdist's loadgroup takes a node id ending in ']' for an
+    ungrouped one): tests that share a fixture instance (directly or through a chain of tests) form one
+    group, so each instance is built once, on one worker, instead of once on each (e.g. test_env.py's per-env-id
+    episodes, ~10 s for the Roundabout under load)."""
+    parent: dict[str, str] = {}
+
+    def find(k: str) -> str:
+        while parent.setdefault(k, k) != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    keys = {item: _shared_fixture_keys(item) for item in items}
+    for ks in keys.values():
+        for k in ks[1:]:
+            parent[find(k)] = find(ks[0])
+    return {item: find(ks[0]) for item, ks in keys.items() if ks}
+
+
 def pytest_collection_modifyitems(config, items):
+    groups = _fixture_groups(items)
     for item in items:
         if item.path.name in _MULTIPROCESS_MODULES:
             item.add_marker(pytest.mark.xdist_group("multiprocess"))
+        elif item in groups:
+            item.add_marker(pytest.mark.xdist_group(groups[item]))
 
 
 @pytest.fixture

@@ -114,9 +114,8 @@ def test_nofuture_training_lowers_the_validation_loss(tmp_path):
         VAL.epdms.max(1).values.mean().item())
     assert config["variant"] == "nofuture" and config["stage"] == 3 and config["scorer"]["d"] == D
     assert config["args"]["lr"] == 3e-3 and "world_model" not in config
-    best = max(range(3), key=lambda e: (config_history(tmp_path, "val/selected_epdms")[e],
-                                        -config_history(tmp_path, "val/loss")[e]))
-    assert config["epoch"] == best + 1  # the best epoch by selected EPDMS, ties by loss
+    loss, selected = (config_history(tmp_path, k) for k in ("val/loss", "val/selected_epdms"))
+    assert config["epoch"] == min(range(3), key=lambda e: (loss[e], -selected[e])) + 1  # lowest loss (--select)
     assert (tmp_path / "scorer" / "nofuture_loss.png").stat().st_size > 0
     Scorer.from_state(state, config["scorer"])  # loads strictly, as the planner does
 
@@ -144,6 +143,20 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path):
     assert not torch.equal(weights(other)["e_tau.0.weight"], ref["e_tau.0.weight"])  # the seed matters
     fresh = train(dataclasses.replace(interrupted, fresh=True, epochs=1), FIT, VAL)  # --fresh starts over
     assert checkpoint.load_config(fresh)["epoch"] == 1
+
+
+def test_select_rules_keep_their_epoch_and_a_resume_keeps_its_rule(tmp_path, monkeypatch):
+    history = {"val/loss": [0.30, 0.20, 0.25], "val/selected_epdms": [0.90, 0.80, 0.95]}  # the rules disagree
+    evaluations = iter([{"val/loss": a, "val/selected_epdms": b, "val/mean_epdms": 0.5, "val/oracle_epdms": 1.0}
+                        for _ in range(2) for a, b in zip(*history.values())])
+    monkeypatch.setattr(train_scorer, "evaluate", lambda *a, **k: next(evaluations))
+    for rule, epoch in (("loss", 2), ("selected_epdms", 3)):
+        path = train(tiny_args(tmp_path / rule, epochs=3, max_batches=1, select=rule), FIT, VAL)
+        assert checkpoint.load_config(path)["epoch"] == epoch, rule
+    with pytest.raises(ValueError, match=r"kept its best epoch by --select loss, not selected_epdms.*--fresh"):
+        train(tiny_args(tmp_path / "loss", epochs=4, max_batches=1, select="selected_epdms"), FIT, VAL)
+    with pytest.raises(SystemExit, match=r"--select must be one of loss, selected_epdms; got 'best'"):
+        train_scorer.parse_args(["nofuture", "--select", "best"])
 
 
 def test_subsets_are_fixed_and_capped():

@@ -31,6 +31,7 @@ __all__ = ["TrainArgs", "StageArgs", "Panel", "run_command", "wrote", "seed_ever
            "try_resume", "optimizer_tensors", "weights_sha256", "file_fingerprint", "plot_curves", "RESUME_KEYS"]
 
 RESUME_KEYS = ("epoch", "best", "history")  # what a ``<stage>_last`` checkpoint carries besides weights
+OPTIONAL_RESUME_KEYS = ("select",)  # carried where the stage has them (the scorer's best-epoch rule)
 
 
 @dataclass
@@ -236,7 +237,7 @@ def try_resume(path: Path, fresh: bool, restore: Callable[[Path], dict]) -> dict
     config = restore(path)
     if is_main():
         print(f"resuming {path} at epoch {config['epoch']}")
-    return {k: config[k] for k in RESUME_KEYS}
+    return {**{k: config[k] for k in RESUME_KEYS}, **{k: config[k] for k in OPTIONAL_RESUME_KEYS if k in config}}
 
 
 def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str = "optim") -> tuple[dict[str, torch.Tensor], Any]:

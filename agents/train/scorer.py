@@ -15,7 +15,12 @@ adapted on futures.
 
 Validation after every epoch: the loss and the open-loop quality of the selection, the mean over validation scenes
 of ``epdms[argmax predicted score]`` (with the oracle ``max epdms``, the pool mean and the expert for reference).
-The best checkpoint has the highest selected EPDMS (ties: the lower loss).
+The best checkpoint (``--select``) has the lowest validation loss (ties: the higher selected EPDMS); ``--select
+selected_epdms`` keeps the highest selected EPDMS instead (ties: the lower loss), the rule before 2026-12. Selected
+EPDMS on expert-driven validation scenes is nearly saturated (0.949-0.951 for every epoch that learned anything):
+its differences between epochs are noise for driving, while the loss still measures every component's calibration
+-- on DAgger round 3 the EPDMS rule kept the first epoch (0.9499 vs 0.9494, loss 0.128 vs 0.102), which then had
+at-fault collisions in 59 of 60 held-out episodes, the second epoch in 2 (README, "Three on-policy rounds").
 
 Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.checkpoint):
 
@@ -97,6 +102,21 @@ class Args(StageArgs):
     """Cap on validation scenes (0: all): a fixed, evenly spaced subset."""
     bf16: bool = False
     """Run the frozen world model under bfloat16 autocast (CPU or CUDA) when producing futures."""
+    select: str = "loss"
+    """Which epoch <stage>.safetensors keeps: 'loss' (lowest validation BCE; ties: higher selected EPDMS) or
+    'selected_epdms' (highest validation selected EPDMS; ties: lower loss)."""
+
+
+SELECT_RULES = ("loss", "selected_epdms")
+
+
+def selection_key(metrics: dict, rule: str) -> list[float]:
+    """The key the best epoch maximises under ``rule`` (:data:`SELECT_RULES`), lexicographically."""
+    if rule == "loss":
+        return [-metrics["val/loss"], metrics["val/selected_epdms"]]
+    if rule == "selected_epdms":
+        return [metrics["val/selected_epdms"], -metrics["val/loss"]]
+    raise ValueError(f"--select must be one of {', '.join(SELECT_RULES)}; got {rule!r}")
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -366,7 +386,8 @@ def global_loss(loss: Tensor, labels: Tensor, n: int) -> tuple[float, float]:
 
 def train(args: Args, fit: Dataset, val: Dataset) -> Path:
     """One stage: epochs of BCE steps on ``fit`` (subset), validation on ``val`` (subset) after each, the best
-    checkpoint by selected EPDMS (ties: loss) and the last state for resuming. Returns the best checkpoint.
+    checkpoint by ``args.select`` (:func:`selection_key`) and the last state for resuming. Returns the best
+    checkpoint.
 
     Under torchrun every process runs this on its share of each global batch through DDP (see the module
     docstring); the logged losses and validation metrics are those of the global batches and the whole split."""
@@ -385,7 +406,12 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     best_path, last = out / STAGE_FILES[args.stage], out / f"{args.stage}_last.safetensors"
     opt = make_optimizer(scorer, args)
+    selection_key({"val/loss": 0.0, "val/selected_epdms": 0.0}, args.select)  # an unknown rule fails here
     state = try_resume(last, scorer, opt, config, args) or {"epoch": 0, "best": None, "history": {}}
+    if state["epoch"] and state.get("select", "selected_epdms") != args.select:
+        raise ValueError(f"{last} continues a run that kept its best epoch by --select "
+                         f"{state.get('select', 'selected_epdms')}, not {args.select}: pass that, or --fresh")
+    state["select"] = args.select
     for epoch in range(state["epoch"], args.epochs):
         start = time.perf_counter()
         net.train()  # the scorer itself in one process
@@ -413,7 +439,7 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         for k, v in metrics.items():
             state["history"].setdefault(k, []).append(v)
         state["epoch"] = epoch + 1
-        key = [metrics["val/selected_epdms"], -metrics["val/loss"]]  # higher is better, lexicographically
+        key = selection_key(metrics, args.select)  # higher is better, lexicographically
         # the metrics are all-reduced, so every rank takes the same decision; rank 0's is the one written
         if state["best"] is None or key > state["best"]:
             state["best"] = key
@@ -432,7 +458,10 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
 
 
 def parse_args(argv=None) -> Args:
-    return stage_cli(Args, STAGES, argv, __doc__)
+    args = stage_cli(Args, STAGES, argv, __doc__)
+    if args.select not in SELECT_RULES:
+        raise SystemExit(f"--select must be one of {', '.join(SELECT_RULES)}; got {args.select!r}")
+    return args
 
 
 def main(argv=None) -> Path:
