@@ -99,20 +99,21 @@ def _round_lines(capsys) -> list[str]:
 def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     argv = ["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
             "--dagger-world-model", "--stages", "dagger"]
-    pipeline.main(argv)  # the default preset's three rounds, driven by NoFuture
+    pipeline.main(argv)  # the default preset's two rounds, driven by NoFuture
     lines = _round_lines(capsys)
     every = ("normal", "calibrate", "editwm", "scorer_nofuture", "scorer_normal", "scorer_editwm")
     # before the last round only the next driver's scorer; the last round retrains every stage
     assert [line.split("]")[0][1:] for line in lines] == [
-        *(f"round{r}_{s}" for r in (1, 2) for s in ("collect", "features", "scorer_nofuture")),
-        "round3_collect", "round3_features", *(f"round3_{s}" for s in every)]
+        "round1_collect", "round1_features", "round1_scorer_nofuture", "round2_collect", "round2_features",
+        *(f"round2_{s}" for s in every)]
     d = str(tmp_path / "d")
-    assert all("--driver nofuture" in lines[i] for i in (0, 3, 6))
+    assert "--driver nofuture" in lines[0] and "--driver nofuture" in lines[3]
     assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[3]  # beta = 0.5 ** r, a quarter of 100
-    assert "--round 3 --expert-mix 0.125 --fit-episodes 25" in lines[6]
     assert f"--data {d},{d}_round1,{d}_round2" in lines[4] and "--cache-only" in lines[4]
     assert "--stop-after" not in lines[4]  # the features of the trained encoder, no training
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
+    # the rule that kept the shipped scorers' epochs, in every scorer stage of the default recipe
+    assert all("--select selected_epdms" in line for line in lines if "scorer_" in line)
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
     with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):
@@ -132,7 +133,7 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("collect", "features", *every)]
     pipeline.main(["--preset", "debug", "--dry-run", "--stages", "dagger"])  # the debug preset has no rounds
     assert _round_lines(capsys) == []
-    with pytest.raises(SystemExit, match="'round3_scorer_normal' trains it"):  # the rounds train it, not the base
+    with pytest.raises(SystemExit, match="'round2_scorer_normal' trains it"):  # the rounds train it, not the base
         pipeline.main(["--preset", "default", "--dry-run", "--stages", "scorer_normal"])
 
 

@@ -17,9 +17,9 @@ Validation after every epoch: the loss and the open-loop quality of the selectio
 of ``epdms[argmax predicted score]`` (with the oracle ``max epdms``, the pool mean and the expert for reference).
 The best checkpoint (``--select``) has the lowest validation loss (ties: the higher selected EPDMS); ``--select
 selected_epdms`` keeps the highest selected EPDMS instead (ties: the lower loss), the rule before 2026-12. Selected
-EPDMS on expert-driven validation scenes is nearly saturated (0.949-0.951 for every epoch that learned anything):
-its differences between epochs are noise for driving, while the loss still measures every component's calibration
--- on DAgger round 3 the EPDMS rule kept the first epoch (0.9499 vs 0.9494, loss 0.128 vs 0.102), which then had
+EPDMS on expert-driven validation scenes is nearly saturated (0.941-0.952 over every epoch of the DAgger rounds'
+scorers, oracle 0.956): its differences between epochs say little about driving, while the loss still measures
+every component's calibration -- on DAgger round 3 the EPDMS rule kept the first epoch (0.9499 vs 0.9494, loss 0.128 vs 0.102), which then had
 at-fault collisions in 59 of 60 held-out episodes, the second epoch in 2 (README, "Three on-policy rounds").
 
 Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.checkpoint):
