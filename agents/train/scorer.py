@@ -19,8 +19,9 @@ The best checkpoint (``--select``) has the lowest validation loss (ties: the hig
 selected_epdms`` keeps the highest selected EPDMS instead (ties: the lower loss), the rule before 2026-12. Selected
 EPDMS on expert-driven validation scenes is nearly saturated (0.941-0.952 over every epoch of the DAgger rounds'
 scorers, oracle 0.956): its differences between epochs say little about driving, while the loss still measures
-every component's calibration -- on DAgger round 3 the EPDMS rule kept the first epoch (0.9499 vs 0.9494, loss 0.128 vs 0.102), which then had
-at-fault collisions in 59 of 60 held-out episodes, the second epoch in 2 (README, "Three on-policy rounds").
+every component's calibration -- on DAgger round 3 the EPDMS rule kept the first epoch (0.9499 vs 0.9494, loss 0.128
+vs 0.102), which then had at-fault collisions in 59 of 60 held-out episodes, the second epoch in 2 (README, "Three
+on-policy rounds").
 
 Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.checkpoint):
 
@@ -107,16 +108,16 @@ class Args(StageArgs):
     'selected_epdms' (highest validation selected EPDMS; ties: lower loss)."""
 
 
-SELECT_RULES = ("loss", "selected_epdms")
+# --select rule -> the key the best epoch maximises (lexicographically), from the validation metrics
+SELECT_RULES = {"loss": lambda m: [-m["val/loss"], m["val/selected_epdms"]],
+                "selected_epdms": lambda m: [m["val/selected_epdms"], -m["val/loss"]]}
+LEGACY_SELECT = "selected_epdms"  # the rule of a <stage>_last checkpoint written before --select existed
 
 
-def selection_key(metrics: dict, rule: str) -> list[float]:
-    """The key the best epoch maximises under ``rule`` (:data:`SELECT_RULES`), lexicographically."""
-    if rule == "loss":
-        return [-metrics["val/loss"], metrics["val/selected_epdms"]]
-    if rule == "selected_epdms":
-        return [metrics["val/selected_epdms"], -metrics["val/loss"]]
-    raise ValueError(f"--select must be one of {', '.join(SELECT_RULES)}; got {rule!r}")
+def check_select(rule: str) -> None:
+    """ValueError naming the rules when ``rule`` is not one of :data:`SELECT_RULES`."""
+    if rule not in SELECT_RULES:
+        raise ValueError(f"--select must be one of {', '.join(SELECT_RULES)}; got {rule!r}")
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -386,7 +387,7 @@ def global_loss(loss: Tensor, labels: Tensor, n: int) -> tuple[float, float]:
 
 def train(args: Args, fit: Dataset, val: Dataset) -> Path:
     """One stage: epochs of BCE steps on ``fit`` (subset), validation on ``val`` (subset) after each, the best
-    checkpoint by ``args.select`` (:func:`selection_key`) and the last state for resuming. Returns the best
+    checkpoint by ``args.select`` (:data:`SELECT_RULES`) and the last state for resuming. Returns the best
     checkpoint.
 
     Under torchrun every process runs this on its share of each global batch through DDP (see the module
@@ -406,12 +407,12 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     best_path, last = out / STAGE_FILES[args.stage], out / f"{args.stage}_last.safetensors"
     opt = make_optimizer(scorer, args)
-    selection_key({"val/loss": 0.0, "val/selected_epdms": 0.0}, args.select)  # an unknown rule fails here
+    check_select(args.select)
     state = try_resume(last, scorer, opt, config, args) or {"epoch": 0, "best": None, "history": {}}
-    if state["epoch"] and state.get("select", "selected_epdms") != args.select:
-        raise ValueError(f"{last} continues a run that kept its best epoch by --select "
-                         f"{state.get('select', 'selected_epdms')}, not {args.select}: pass that, or --fresh")
-    state["select"] = args.select
+    kept_by = state.setdefault("select", LEGACY_SELECT if state["epoch"] else args.select)
+    if kept_by != args.select:
+        raise ValueError(f"{last} continues a run that kept its best epoch by --select {kept_by}, not "
+                         f"{args.select}: pass that, or --fresh")
     for epoch in range(state["epoch"], args.epochs):
         start = time.perf_counter()
         net.train()  # the scorer itself in one process
@@ -439,7 +440,7 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
         for k, v in metrics.items():
             state["history"].setdefault(k, []).append(v)
         state["epoch"] = epoch + 1
-        key = selection_key(metrics, args.select)  # higher is better, lexicographically
+        key = SELECT_RULES[args.select](metrics)  # higher is better, lexicographically
         # the metrics are all-reduced, so every rank takes the same decision; rank 0's is the one written
         if state["best"] is None or key > state["best"]:
             state["best"] = key
@@ -459,8 +460,10 @@ def train(args: Args, fit: Dataset, val: Dataset) -> Path:
 
 def parse_args(argv=None) -> Args:
     args = stage_cli(Args, STAGES, argv, __doc__)
-    if args.select not in SELECT_RULES:
-        raise SystemExit(f"--select must be one of {', '.join(SELECT_RULES)}; got {args.select!r}")
+    try:
+        check_select(args.select)  # before any data is read
+    except ValueError as e:
+        raise SystemExit(str(e)) from e
     return args
 
 
