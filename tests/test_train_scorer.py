@@ -12,6 +12,7 @@ Datasets are injected by calling ``train(args, fit, val)`` directly, or by monke
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import pytest
 import torch
@@ -259,6 +260,28 @@ def test_stage4_resume_and_world_model_checks(tmp_path):
     tiny_world_model(wm_path, d=16)
     with pytest.raises(ValueError, match=r"width d = 16.*reads 64 x 32"):
         train(tiny_args(tmp_path, "normal"), FIT, VAL)
+
+
+def test_adapting_only_the_future_branch_keeps_the_pretrained_weights(tmp_path):
+    pre = weights(train(tiny_args(tmp_path, epochs=1, max_batches=2), FIT, VAL))
+    tiny_world_model(tmp_path / "wm.safetensors")
+    args = tiny_args(tmp_path, "editwm", epochs=1, max_batches=2, adapt="future")
+    path = train(args, FIT, VAL)
+    adapted, config = checkpoint.load(path)
+    assert config["adapt"] == "future"
+    moved = {k for k in adapted if k not in pre or not torch.equal(adapted[k], pre[k])}
+    assert moved and all(k.startswith("future.") for k in moved), moved  # the no-future weights: bit for bit
+    assert adapted["future.p_f.weight"].abs().sum() > 0
+    (tmp_path / "all").mkdir()
+    shutil.copy(tmp_path / "scorer" / "nofuture.safetensors", tmp_path / "all")
+    everything = weights(train(dataclasses.replace(args, out=str(tmp_path / "all"), adapt="all"), FIT, VAL))
+    assert not torch.equal(everything["e_tau.0.weight"], pre["e_tau.0.weight"])  # --adapt all moves them
+    with pytest.raises(ValueError, match=r"--adapt future, not all: pass that, or --fresh"):
+        train(dataclasses.replace(args, epochs=2, adapt="all"), FIT, VAL)
+    with pytest.raises(SystemExit, match=r"--adapt future is for stage 4"):
+        train_scorer.parse_args(["nofuture", "--adapt", "future"])
+    with pytest.raises(SystemExit, match=r"--adapt must be one of all, future; got 'heads'"):
+        train_scorer.parse_args(["normal", "--adapt", "heads"])
 
 
 def test_help_exits_zero(capsys):

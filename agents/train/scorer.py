@@ -11,7 +11,8 @@ adapted on futures.
 * ``normal`` / ``editwm`` (stage 4) start from ``<out>/nofuture.safetensors`` with a fresh future branch (P_f zero,
   so the scorer starts exactly as the no-future one) and adapt it on the futures of the frozen world model:
   ``Z^N`` (normal) or ``Z^E`` (editwm). Both read the same data, labels, seed, subset and schedule: they differ only
-  in the futures.
+  in the futures. ``--adapt all`` (default) trains every weight; ``--adapt future`` only the future branch, so the
+  no-future scorer's weights stay exactly as pretrained.
 
 Validation after every epoch: the loss and the open-loop quality of the selection, the mean over validation scenes
 of ``epdms[argmax predicted score]`` (with the oracle ``max epdms``, the pool mean and the expert for reference).
@@ -103,6 +104,10 @@ class Args(StageArgs):
     """Cap on validation scenes (0: all): a fixed, evenly spaced subset."""
     bf16: bool = False
     """Run the frozen world model under bfloat16 autocast (CPU or CUDA) when producing futures."""
+    adapt: str = "all"
+    """Stage 4 only: which weights adaptation trains, 'all' (the whole scorer) or 'future' (only the future branch,
+    FutureAttention: the no-future scorer's weights stay exactly as pretrained, so the futures can only add to its
+    decisions)."""
     select: str = "loss"
     """Which epoch <stage>.safetensors keeps: 'loss' (lowest validation BCE; ties: higher selected EPDMS) or
     'selected_epdms' (highest validation selected EPDMS; ties: lower loss)."""
@@ -112,12 +117,22 @@ class Args(StageArgs):
 SELECT_RULES = {"loss": lambda m: [-m["val/loss"], m["val/selected_epdms"]],
                 "selected_epdms": lambda m: [m["val/selected_epdms"], -m["val/loss"]]}
 LEGACY_SELECT = "selected_epdms"  # the rule of a <stage>_last checkpoint written before --select existed
+ADAPT = ("all", "future")  # --adapt: the weights stage 4 trains
 
 
 def check_select(rule: str) -> None:
     """ValueError naming the rules when ``rule`` is not one of :data:`SELECT_RULES`."""
     if rule not in SELECT_RULES:
         raise ValueError(f"--select must be one of {', '.join(SELECT_RULES)}; got {rule!r}")
+
+
+def check_adapt(args: Args) -> None:
+    """ValueError when ``--adapt`` is not one of :data:`ADAPT`, or asks stage 3 to train only a future branch."""
+    if args.adapt not in ADAPT:
+        raise ValueError(f"--adapt must be one of {', '.join(ADAPT)}; got {args.adapt!r}")
+    if args.adapt != "all" and args.stage == "nofuture":
+        raise ValueError("--adapt future is for stage 4 (normal, editwm): the no-future scorer has no future branch "
+                         "to train on its own")
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -238,6 +253,7 @@ def setup(args: Args) -> Setup:
     future branch, P_f zero (normal, editwm), with the frozen world model."""
     if args.stage not in STAGES:
         raise ValueError(f"stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
+    check_adapt(args)
     seed_everything(args.seed)
     cfg = ScorerConfig.from_preset(get_preset(args.preset))
     config = {"scorer": dataclasses.asdict(cfg), "variant": args.stage, "stage": STAGE_NUMBER[args.stage],
@@ -248,7 +264,10 @@ def setup(args: Args) -> Setup:
     else:
         scorer, info = _pretrained(args, cfg)
         wm, wm_info = _world_model(args, cfg)
-        config.update(info, **wm_info)
+        config.update(info, **wm_info, adapt=args.adapt)
+        if args.adapt == "future":  # the optimizer (trainable parameters only) and DDP then skip the rest
+            scorer.requires_grad_(False)
+            scorer.future.requires_grad_(True)
     return Setup(scorer.to(args.device), wm, config)
 
 
@@ -352,6 +371,9 @@ def _restore(path: Path, scorer: Scorer, opt: torch.optim.Optimizer, config: dic
         if last.get(key) != config.get(key):
             raise ValueError(f"{path} continues a run on another {key.replace('_sha256', '')} checkpoint "
                              f"({last.get(key)}, now {config.get(key)}); rerun with --fresh")
+    if "adapt" in config and last.get("adapt", "all") != config["adapt"]:  # written before --adapt: all
+        raise ValueError(f"{path} continues a stage-4 run with --adapt {last.get('adapt', 'all')}, not "
+                         f"{config['adapt']}: pass that, or --fresh")
     own = scorer.state_dict()
     scorer.load_state_dict({k: saved[k] for k in own})
     opt.load_state_dict(checkpoint.unflatten_state({k: v for k, v in saved.items() if k not in own},
@@ -462,6 +484,7 @@ def parse_args(argv=None) -> Args:
     args = stage_cli(Args, STAGES, argv, __doc__)
     try:
         check_select(args.select)  # before any data is read
+        check_adapt(args)
     except ValueError as e:
         raise SystemExit(str(e)) from e
     return args
