@@ -24,6 +24,7 @@ from editwm_env.render.cameras import VIEW_NAMES, CameraRig
 from editwm_env.core.candidates import NUM_CANDIDATES, generate_candidates
 from editwm_env.config import ConfigError, EnvConfig, from_dict
 from editwm_env.forecast import ExpertPlan, ExpertPlanner, Forecast, make_forecaster
+from editwm_env.forecast.fast_road import step_road
 from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import ScoringInputs, current_accel
@@ -415,8 +416,7 @@ class EditWMEnv(gym.Env):
             prev, prev_boxes = ego_state_of(ego), boxes
             accel, d = control(self.config.tracker, prev[None], ref, k, prev_accel=accel)
             ego.act({"acceleration": float(accel[0]), "steering": float(d[0])})
-            road.act()
-            road.step(SIM_DT)
+            step_road(road, SIM_DT)  # highway-env's road.act() and road.step(), bit for bit, on faster classes
             self.world.steps += 1
             self.world.time += SIM_DT
             self.world.after_substep()  # the scenario's step hooks (event scenarios start their events there)

@@ -5,6 +5,11 @@ Rolling a copy of the world is 40 highway-env sub-steps, each O(n^2) in the vehi
 about a third of the work: cached lane coordinates, bounded searches, a vectorised collision pre-check; and it can
 turn far vehicles into cheap "ghosts" (pruning, see :mod:`editwm_env.forecast.rollout`). ``tests/test_forecast.py``
 checks both.
+
+The real world's own sub-steps run on the same classes (:func:`step_road`): its road and vehicles take the
+accelerated classes for one ``road.act()`` and ``road.step(dt)`` and get their own back right after, so everything
+else (forecast copies, pickling, the scenarios' step hooks) sees highway-env's classes. ``tests/test_env_fast_world.py``
+checks that whole episodes come out bit for bit as on highway-env's own loop.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import copy
 import importlib.metadata
 import math
+import weakref
 
 import numpy as np
 from highway_env import utils
@@ -25,7 +31,7 @@ from highway_env.vehicle.objects import Landmark, RoadObject
 
 from editwm_env.scenarios.regulation import CHECK_TIMES, EntryYieldRoad, can_yield, conflict
 
-__all__ = ["copy_road", "accelerate", "accelerates", "release"]  # the rest: internals of the rollouts and their tests
+__all__ = ["copy_road", "accelerate", "accelerates", "release", "step_road"]  # the rest: internals and their tests
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative
@@ -482,3 +488,32 @@ def accelerate(road: Road) -> None:
         fast = _fast_class(type(v))
         if fast is not None:
             v.__class__ = fast
+
+
+_FAST_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # a real road's network -> its fast view
+
+
+def step_road(road: Road, dt: float) -> None:
+    """``road.act(); road.step(dt)`` on a real (not copied) road, with the accelerated road's and vehicles' classes
+    for the duration of the call: highway-env's results bit for bit, in about a third of the time. A road of a
+    class without an accelerated version (:func:`accelerates`) runs as it is."""
+    fast = _ACCELERATED_ROADS.get(type(road))
+    if fast is None:
+        road.act()
+        road.step(dt)
+        return
+    plain, network = type(road), road.network
+    view = _FAST_NETWORKS.get(network)
+    if view is None:  # built once per network (its lane bounds); the graph and lanes are shared, not copied
+        view = _FAST_NETWORKS[network] = _ForecastNetwork(network)
+    swapped = [(v, type(v)) for v in road.vehicles if _fast_class(type(v)) is not None]
+    road.__class__, road.network = fast, view
+    for v, cls in swapped:
+        v.__class__ = _FAST_CLASSES[cls]
+    try:
+        road.act()
+        road.step(dt)
+    finally:
+        road.__class__, road.network = plain, network
+        for v, cls in swapped:
+            v.__class__ = cls

@@ -184,6 +184,8 @@ def build_intersection(world: SceneWorld) -> None:
     """highway-env's intersection with its traffic; the ego on the south approach with a seeded route."""
     from highway_env.road.regulation import RegulatedRoad
 
+    from editwm_env.forecast.fast_road import step_road
+
     sc = world.scene
     net = make_network()
     # highway-env's RegulatedRoad (the junction priorities), with the world's connected-lane neighbour search
@@ -196,8 +198,7 @@ def build_intersection(world: SceneWorld) -> None:
     for t in range(max(n_vehicles - 1, 0)):
         spawn_vehicle(world, float(np.linspace(0, 80, n_vehicles)[t]))
     for _ in range(3 * sc.simulation_frequency):
-        world.road.act()
-        world.road.step(1.0 / sc.simulation_frequency)
+        step_road(world.road, 1.0 / sc.simulation_frequency)  # road.act(); road.step(dt), bit for bit
     if n_vehicles:
         spawn_vehicle(world, 60.0, spawn_probability=1.0, go_straight=True, position_deviation=0.1,
                       speed_deviation=0.0)

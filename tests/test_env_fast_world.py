@@ -1,0 +1,106 @@
+"""The real world's sub-steps on the accelerated classes (editwm_env.forecast.fast_road.step_road) give highway-env's
+own loop's episodes bit for bit: every observation, reward, info and every vehicle's state after every decision,
+on every registered scenario, with random candidates (lane changes, events, collisions)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import editwm_env
+from editwm_env import env as env_module
+from editwm_env.forecast import fast_road
+
+from envtools import assert_tree_equal, nearest_to_expert
+
+# the default traffic (events need it), kinematics observations (no cameras to render), 12 decisions
+CONFIG = {"observation": {"type": "kinematics"}, "scene": {"duration": 6.0, "warmup": 1.5}}
+STEPS = 12
+
+
+def plain_step_road(road, dt: float) -> None:
+    """highway-env's own loop, as the env ran before step_road."""
+    road.act()
+    road.step(dt)
+
+
+def world_state(env) -> list:
+    """Every road user's state, in the road's order."""
+    road = env.unwrapped.world.road
+    return [(type(v).__name__, v.position.tolist(), float(v.heading), float(v.speed), v.lane_index,
+             getattr(v, "target_lane_index", None), getattr(v, "target_speed", None), bool(v.crashed))
+            for v in road.vehicles + road.objects]
+
+
+def random_candidates(seed: int):
+    rng = np.random.default_rng(seed)
+    return lambda obs, info: int(rng.integers(len(obs["candidates"])))
+
+
+def fastest(obs, info) -> int:
+    """The candidate furthest ahead, near its lane: rear-ends whatever brakes in front."""
+    c = obs["candidates"]
+    return int(np.argmax(c[:, -1, 0] - 5 * np.abs(c[:, -1, 1])))
+
+
+# per scenario (seed, policy, what must happen): random candidates by default; an event scenario's seed and policy
+# chosen so that its event (and for SuddenBrake the ego's crash into the braking lead) happens in the 12 decisions
+EPISODES = {"EditWM/CutIn-v0": (2, lambda seed: nearest_to_expert, {"events"}),
+            "EditWM/SuddenBrake-v0": (1, lambda seed: fastest, {"events", "collision"})}
+
+
+def episode(make_env, env_id: str) -> tuple[list, set]:
+    seed, policy, _ = EPISODES.get(env_id, (3, random_candidates, set()))
+    policy = policy(seed)
+    env = make_env(env_id, CONFIG, small=False)
+    obs, info = env.reset(seed=seed)
+    out, seen = [(obs, info, world_state(env))], set()
+    for _ in range(STEPS):
+        step = env.step(policy(obs, info))
+        obs, info = step[0], step[4]
+        seen |= {k for k in ("events", "collision") if info.get(k)}
+        out.append((*step, world_state(env)))
+        if step[2] or step[3]:
+            break
+    return out, seen
+
+
+@pytest.mark.parametrize("env_id", editwm_env.ENV_IDS)
+def test_episodes_on_the_accelerated_classes_are_highway_envs_bit_for_bit(make_env, env_id, monkeypatch):
+    fast, seen = episode(make_env, env_id)
+    with monkeypatch.context() as m:
+        m.setattr(env_module, "step_road", plain_step_road)  # the env's sub-steps
+        m.setattr(fast_road, "step_road", plain_step_road)  # the junction builder's warm-up traffic
+        plain, _ = episode(make_env, env_id)
+    assert_tree_equal(fast, plain)
+    assert EPISODES.get(env_id, (0, 0, set()))[2] <= seen, seen  # the event (and crash) this episode is for
+    classes = {name for *_, world in fast for name, *_ in world}
+    assert classes and not any(c.startswith("_") for c in classes), classes  # highway-env's classes between steps
+
+
+def test_step_road_restores_the_classes_and_runs_other_roads_as_they_are():
+    from highway_env.road.road import Road, RoadNetwork
+    from editwm_env.scenarios.world import TrafficVehicle
+
+    network = RoadNetwork.straight_road_network(lanes=2, length=500)
+    road = Road(network=network, np_random=np.random.default_rng(0), record_history=False)
+    for x in (10.0, 30.0):
+        road.vehicles.append(TrafficVehicle(road, network.get_lane(("0", "1", 0)).position(x, 0), speed=25.0))
+    reference = Road(network=network, np_random=np.random.default_rng(0), record_history=False)
+    reference.vehicles = [TrafficVehicle(reference, v.position.copy(), v.heading, v.speed) for v in road.vehicles]
+    for _ in range(20):
+        fast_road.step_road(road, 0.1)
+        plain_step_road(reference, 0.1)
+    assert type(road) is Road and road.network is network and {type(v) for v in road.vehicles} == {TrafficVehicle}
+    assert [v.position.tolist() for v in road.vehicles] == [v.position.tolist() for v in reference.vehicles]
+
+    class OwnRoad(Road):  # a road class without an accelerated version: stepped by its own methods
+        calls = 0
+
+        def act(self):
+            OwnRoad.calls += 1
+            super().act()
+
+    own = OwnRoad(network=network, np_random=np.random.default_rng(0), record_history=False)
+    fast_road.step_road(own, 0.1)
+    assert OwnRoad.calls == 1 and type(own) is OwnRoad
