@@ -321,3 +321,39 @@ def test_depth_image_without_road_users_is_empty(rig):
     assert np.isinf(depth).all() and np.array_equal(img, rig.render(EGO, Boxes.empty()))
     far = make_boxes([[200.0 + 400.0, 4.0]])  # beyond max_distance: not drawn, no depth
     assert np.isinf(rig.render(EGO, far, depth=True)[1]).all()
+
+
+@pytest.mark.parametrize("env_id", ["EditWM/Merge-v0", "EditWM/Intersection-v0", "EditWM/Roundabout-v0"])
+def test_per_lane_bounds_change_no_pixel(env_id, monkeypatch):
+    """The rig evaluates each lane only at the points within its box: every image equals the one painted with
+    every lane at every point, on the curved and sine lanes too, near and far from the road, with wide lines."""
+    import gymnasium as gym
+
+    from editwm_env.render import cameras
+
+    env = gym.make(env_id, config={"camera": {"height": 48, "width": 96, "marking_max_width": 2.5}})
+    env.reset(seed=0)
+    roadmap = env.unwrapped.roadmap
+    rigs = [CameraRig(env.unwrapped.config.camera, roadmap), CameraRig(CameraConfig(height=24, width=48), roadmap)]
+    env.close()
+    lanes = roadmap.lanes
+    rng = np.random.default_rng(0)
+    poses = []
+    for lane in rng.choice(len(lanes), 6, replace=False):  # on lanes, off them, and anywhere near the network
+        s = rng.uniform(0.0, lanes[lane].length)
+        for r in (0.0, 6.0):
+            xy = lanes[lane].position(np.array(s), np.array(r))
+            poses.append([*xy, float(lanes[lane].heading_at(np.array(s))) + rng.normal(0.0, 0.3)])
+    ground = cameras.ground_classes
+    no_bounds = lambda *a, bounds=None, **k: ground(*a, **k)  # noqa: E731
+    for rig in rigs:
+        for pose in poses:
+            pose = np.array(pose)
+            fast = rig.render(pose, make_boxes(np.zeros((0, 2))))
+            with monkeypatch.context() as m:
+                m.setattr(cameras, "ground_classes", no_bounds)
+                full = rig.render(pose, make_boxes(np.zeros((0, 2))))
+            np.testing.assert_array_equal(fast, full)
+    assert ground(lanes[:1], np.zeros((2, 2)), bounds=np.array([[50.0, 50.0, 60.0, 60.0]])).tolist() == [0, 0]
+    with pytest.raises(ValueError, match=r"bounds must be \(len\(lanes\), 4\) = \(1, 4\)"):
+        ground(lanes[:1], np.zeros((2, 2)), bounds=np.zeros((2, 4)))
