@@ -222,6 +222,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
             argv += ["--max-val-scenes", str(s["adapt_max_val_scenes"])]
         if s.get("scorer_select"):  # the rule that kept the shipped scorers' epochs (the command's default: loss)
             argv += ["--select", s["scorer_select"]]
+        if kind == "adapt" and s.get("adapt_weights"):  # which weights stage 4 trains (the command's default: all)
+            argv += ["--adapt", s["adapt_weights"]]
         cmds[f"scorer_{variant}"] = ("agents.train.scorer", argv, sc / f"{variant}.safetensors")
     if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
         cmds["encoder"] = ("agents.train.encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
