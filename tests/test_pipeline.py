@@ -85,8 +85,8 @@ def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
     pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run",
                    "--scenarios", "all"])
     lines = [line for line in capsys.readouterr().out.splitlines() if "--scenarios" in line]
-    # collection, the two on-policy rounds' collections and closed loop
-    assert len(lines) == 4 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
+    # collection, the three on-policy rounds' collections and closed loop
+    assert len(lines) == 5 and all(f"--scenarios {','.join(scenario_names())}" in line for line in lines)
     assert len(scenario_names()) == 7
     with pytest.raises(SystemExit, match="unknown scenario 'al' in --scenarios"):
         pipeline.main(["--dry-run", "--scenarios", "al"])
@@ -99,21 +99,26 @@ def _round_lines(capsys) -> list[str]:
 def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     argv = ["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
             "--dagger-world-model", "--stages", "dagger"]
-    pipeline.main(argv)  # the default preset's two rounds, driven by NoFuture
+    pipeline.main(argv)  # the default preset's three rounds, driven by NoFuture
     lines = _round_lines(capsys)
     every = ("normal", "calibrate", "editwm", "scorer_nofuture", "scorer_normal", "scorer_editwm")
     # before the last round only the next driver's scorer; the last round retrains every stage
     assert [line.split("]")[0][1:] for line in lines] == [
         "round1_collect", "round1_features", "round1_scorer_nofuture", "round2_collect", "round2_features",
-        *(f"round2_{s}" for s in every)]
+        "round2_scorer_nofuture", "round3_collect", "round3_features", *(f"round3_{s}" for s in every)]
     d = str(tmp_path / "d")
     assert "--driver nofuture" in lines[0] and "--driver nofuture" in lines[3]
     assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[3]  # beta = 0.5 ** r, a quarter of 100
+    assert "--round 3 --expert-mix 0.125 --fit-episodes 25" in lines[6]
     assert f"--data {d},{d}_round1,{d}_round2" in lines[4] and "--cache-only" in lines[4]
     assert "--stop-after" not in lines[4]  # the features of the trained encoder, no training
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
-    # the rule that kept the shipped scorers' epochs, in every scorer stage of the default recipe
-    assert all("--select selected_epdms" in line for line in lines if "scorer_" in line)
+    # the shipped recipe: every scorer stage keeps its epoch by the command's default (--select loss), and stage 4
+    # adapts only the future branch
+    assert not any("--select" in line for line in lines)
+    adapt = [line for line in lines if "scorer_normal]" in line or "scorer_editwm]" in line]
+    assert len(adapt) == 2 and all("--adapt future" in line for line in adapt)
+    assert not any("--adapt" in line for line in lines if "scorer_nofuture]" in line)
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
     with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):
@@ -133,7 +138,7 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("collect", "features", *every)]
     pipeline.main(["--preset", "debug", "--dry-run", "--stages", "dagger"])  # the debug preset has no rounds
     assert _round_lines(capsys) == []
-    with pytest.raises(SystemExit, match="'round2_scorer_normal' trains it"):  # the rounds train it, not the base
+    with pytest.raises(SystemExit, match="'round3_scorer_normal' trains it"):  # the rounds train it, not the base
         pipeline.main(["--preset", "default", "--dry-run", "--stages", "scorer_normal"])
 
 

@@ -24,7 +24,7 @@ Stages, in order (``--stages`` takes a comma-separated subset or a group: data, 
     closed_loop      python -m benchmarks.closed_loop             -> <runs>/closed_loop/
     compare          python -m benchmarks.compare                 -> <runs>/closed_loop/compare/
 
-On-policy (DAgger) rounds, ``--dagger-rounds R`` (the preset's ``dagger_rounds``: 2 for default and paper, 0 for
+On-policy (DAgger) rounds, ``--dagger-rounds R`` (the preset's ``dagger_rounds``: 3 for default and paper, 0 for
 debug), run after the scorer stages and before the evaluations (the base data then trains only the scorers round
 1's driver loads: NoFuture's, by default); round r = 1 .. R:
 
@@ -72,12 +72,11 @@ SETTINGS = {
     # cores), so the default adapts on a fixed 3000-scene subset of the fitting split
     "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 10,
                 "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 3000,
-                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 2,
-                "scorer_select": "selected_epdms"},
+                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 3,
+                "adapt_weights": "future"},
     "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
               "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
-              "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 2,
-              "scorer_select": "selected_epdms"},
+              "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 3, "adapt_weights": "future"},
 }
 
 # the scenarios the shipped checkpoints were collected on and evaluated in (the registry has more: cut_in,
@@ -127,7 +126,7 @@ class Args:
     dry_run: bool = False
     """Print the commands without running them."""
     dagger_rounds: int = -1
-    """On-policy (DAgger) rounds after the scorer stages (-1: the preset's, 2 in the shipped default recipe; 0:
+    """On-policy (DAgger) rounds after the scorer stages (-1: the preset's, 3 in the shipped default recipe; 0:
     none)."""
     dagger_driver: str = "nofuture"
     """The agent that drives in the rounds (an agents.registry name; a learned one uses --root's checkpoints). The
@@ -220,9 +219,9 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
             argv += ["--max-scenes", str(s[f"{kind}_max_scenes"])]
         if kind == "adapt" and s.get("adapt_max_val_scenes"):
             argv += ["--max-val-scenes", str(s["adapt_max_val_scenes"])]
-        if s.get("scorer_select"):  # the rule that kept the shipped scorers' epochs (the command's default: loss)
+        if s.get("scorer_select"):  # a --select other than the command's default (loss)
             argv += ["--select", s["scorer_select"]]
-        if kind == "adapt" and s.get("adapt_weights"):  # which weights stage 4 trains (the command's default: all)
+        if kind == "adapt" and s.get("adapt_weights"):  # the shipped recipe adapts only the future branch
             argv += ["--adapt", s["adapt_weights"]]
         cmds[f"scorer_{variant}"] = ("agents.train.scorer", argv, sc / f"{variant}.safetensors")
     if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
