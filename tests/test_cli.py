@@ -34,6 +34,7 @@ COMMANDS = [
     ("benchmarks.libraries", "--pairs"),
     ("benchmarks.forecast_fidelity", "--pairs"),
     ("benchmarks.oracle_modes", "--modes"),
+    ("benchmarks.fast_world", "--repeats"),
 ]
 
 
@@ -91,6 +92,7 @@ BAD_INPUT = [
     ("agents.train.encoder", ["--batch-size", "0"], "--batch-size must be >= 1"),
     ("benchmarks.world_model_speed", ["--presets", "nosuch"], "unknown preset 'nosuch'"),
     ("benchmarks.speed", ["--forecasts", "nosuch"], "unknown forecast 'nosuch'"),
+    ("benchmarks.fast_world", ["--settings", "nosuch"], "unknown setting 'nosuch'"),
     ("benchmarks.rl", ["--scenario", "nosuch"], "--scenario must be one of highway"),
     ("benchmarks.closed_loop", ["--agents", "nosuch"], "unknown agent 'nosuch'"),
     ("benchmarks.record", ["--agent", "expert", "--config", '{"scene": {"duration": -1}}'], "scene.duration"),
