@@ -38,12 +38,6 @@ class Args:
     """Alternating runs of each loop (the best is printed)."""
 
 
-def plain_step_road(road, dt: float) -> None:
-    """highway-env's own loop."""
-    road.act()
-    road.step(dt)
-
-
 def timed_run(env_id: str, config: dict, steps: int) -> tuple[float, float]:
     """(env steps/s, mean ms of the tracked sub-steps per step) over ``steps`` steps of the expert-nearest
     candidate from seed 0."""
@@ -84,7 +78,7 @@ def main(argv=None) -> dict:
     from editwm_env.forecast import fast_road
 
     ids = [ENV_ID_BY_NAME[name] for name in parse_scenarios(args.scenarios)]
-    loops = {"highway-env loop": plain_step_road, "step_road": fast_road.step_road}
+    loops = {"highway-env loop": fast_road.plain_step_road, "step_road": fast_road.step_road}
     out = {}
     try:
         for env_id in ids:

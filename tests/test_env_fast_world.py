@@ -10,18 +10,13 @@ import pytest
 import editwm_env
 from editwm_env import env as env_module
 from editwm_env.forecast import fast_road
+from editwm_env.forecast.fast_road import plain_step_road  # bound here: the test patches fast_road.step_road
 
 from envtools import assert_tree_equal, nearest_to_expert
 
 # the default traffic (events need it), kinematics observations (no cameras to render), 12 decisions
 CONFIG = {"observation": {"type": "kinematics"}, "scene": {"duration": 6.0, "warmup": 1.5}}
 STEPS = 12
-
-
-def plain_step_road(road, dt: float) -> None:
-    """highway-env's own loop, as the env ran before step_road."""
-    road.act()
-    road.step(dt)
 
 
 def world_state(env) -> list:

@@ -31,7 +31,7 @@ from highway_env.vehicle.objects import Landmark, RoadObject
 
 from editwm_env.scenarios.regulation import CHECK_TIMES, EntryYieldRoad, can_yield, conflict
 
-__all__ = ["copy_road", "accelerate", "accelerates", "release", "step_road"]  # the rest: internals and their tests
+__all__ = ["copy_road", "accelerate", "accelerates", "release", "step_road", "plain_step_road"]  # the rest: internals
 
 # -- the accelerated copy: the same arithmetic as highway-env 1.12.1, less of it ------------------------------------
 # Every shortcut below either memoises a pure function of unchanged inputs, skips work whose outcome a conservative
@@ -493,14 +493,20 @@ def accelerate(road: Road) -> None:
 _FAST_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # a real road's network -> its fast view
 
 
+def plain_step_road(road: Road, dt: float) -> None:
+    """highway-env's own sub-step, ``road.act(); road.step(dt)``, on the road's own classes: the reference that
+    :func:`step_road` reproduces (its tests and ``benchmarks.fast_world`` swap it in)."""
+    road.act()
+    road.step(dt)
+
+
 def step_road(road: Road, dt: float) -> None:
-    """``road.act(); road.step(dt)`` on a real (not copied) road, with the accelerated road's and vehicles' classes
-    for the duration of the call: highway-env's results bit for bit, in about a third of the time. A road of a
-    class without an accelerated version (:func:`accelerates`) runs as it is."""
+    """:func:`plain_step_road` on a real (not copied) road, with the accelerated road's and vehicles' classes for
+    the duration of the call: highway-env's results bit for bit, in about a third of the time. A road of a class
+    without an accelerated version (:func:`accelerates`) runs as it is."""
     fast = _ACCELERATED_ROADS.get(type(road))
     if fast is None:
-        road.act()
-        road.step(dt)
+        plain_step_road(road, dt)
         return
     plain, network = type(road), road.network
     view = _FAST_NETWORKS.get(network)
@@ -511,8 +517,7 @@ def step_road(road: Road, dt: float) -> None:
     for v, cls in swapped:
         v.__class__ = _FAST_CLASSES[cls]
     try:
-        road.act()
-        road.step(dt)
+        plain_step_road(road, dt)
     finally:
         road.__class__, road.network = plain, network
         for v, cls in swapped:
