@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from metrics_reference import convex_overlap, savgol_reference, straight_network, straight_states, two_way_network
@@ -18,6 +19,7 @@ from editwm_env.metrics.geometry import (
     centre_on_map,
     ego_areas,
     lane_frames,
+    lanes_near,
     pairwise_overlaps,
 )
 from editwm_env.core.roadmap import RoadMap
@@ -132,3 +134,52 @@ def test_comfort_signals_of_a_constant_turn():
     wrapped = states.copy()
     wrapped[:, 2] = (heading + 3.0 + np.pi) % (2 * np.pi) - np.pi
     np.testing.assert_allclose(comfort_signals(wrapped, MetricConfig()).yaw_rate, 0.2, atol=1e-9)
+
+
+@pytest.mark.parametrize("env_id", ["EditWM/Merge-v0", "EditWM/Intersection-v0", "EditWM/Roundabout-v0"])
+def test_lanes_ruled_out_by_their_boxes_hold_no_point(env_id, monkeypatch):
+    """ego_areas evaluates only the lanes whose strip box meets the points' box: on straight, sine and curved lanes,
+    for plans on, beside and across lanes, and for corners exactly on a strip's edges, the result is the one with
+    every lane evaluated at every point, bit for bit (and RoadMap's, off the edges, whose formula rounds
+    differently there); and every strip point lies in its lane's box."""
+    import gymnasium as gym
+
+    from editwm_env.metrics import geometry
+
+    env = gym.make(env_id, config={"camera": {"height": 24, "width": 48}})
+    env.reset(seed=0)
+    roadmap = env.unwrapped.roadmap
+    env.close()
+    lanes, bounds = roadmap.lanes, roadmap.strip_bounds
+    for lane, (x0, y0, x1, y1) in zip(lanes, bounds):
+        s = np.linspace(0.0, lane.length, 400)
+        for r in (-lane.width / 2, 0.0, lane.width / 2):
+            xy = lane.position(s, np.full_like(s, r))
+            assert (xy[:, 0] >= x0 - 1e-9).all() and (xy[:, 0] <= x1 + 1e-9).all(), lane.index
+            assert (xy[:, 1] >= y0 - 1e-9).all() and (xy[:, 1] <= y1 + 1e-9).all(), lane.index
+    rng = np.random.default_rng(1)
+    skipped = 0
+    for lane_i in rng.choice(len(lanes), min(8, len(lanes)), replace=False):
+        lane = lanes[lane_i]
+        for r0 in (0.0, lane.width / 2 + 1.2, 6.0):
+            s = rng.uniform(-5.0, lane.length + 5.0, (3, 6))  # (K plans, T states)
+            xy = lane.position(s, np.full_like(s, r0)) + rng.normal(0.0, 1.5, (3, 6, 2))
+            heading = lane.heading_at(s) + rng.normal(0.0, 0.4, (3, 6))
+            corners = box_corners(xy, heading, 5.0, 2.0)  # (3, 6, 4, 2)
+            # one plan's corners put exactly on the strip's edges (inside: the bounds are inclusive)
+            edge_s = np.array([0.0, lane.length, lane.length / 2, 0.0])
+            corners[0, 0] = lane.position(edge_s, np.array([-1, 1, 1, -1]) * lane.width / 2)
+            near = lanes_near(roadmap, corners)
+            skipped += len(lanes) - len(near)
+            areas = ego_areas(corners, roadmap)
+            with monkeypatch.context() as m:
+                m.setattr(geometry, "lanes_near", lambda *a: None)
+                every = ego_areas(corners, roadmap)
+            np.testing.assert_array_equal(areas.off_road, every.off_road)
+            np.testing.assert_array_equal(areas.straddling, every.straddling)
+            off_edges = corners[1:]
+            np.testing.assert_array_equal(~areas.off_road[1:], roadmap.drivable(off_edges).all(axis=-1))
+            np.testing.assert_array_equal(areas.straddling[1:],
+                                          ~roadmap.inside_mask(off_edges).all(axis=-1).any(axis=0))
+    assert skipped > 0  # the boxes did rule lanes out
+    assert lanes_near(roadmap, np.full((1, 1, 4, 2), np.nan)) is None  # not finite: every lane

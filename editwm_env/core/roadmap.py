@@ -142,6 +142,24 @@ class LaneGeometry:
             h = h + np.arctan(self.amplitude * self.pulsation * np.cos(self.pulsation * s + self.phase))
         return h
 
+    def strip_bounds(self) -> np.ndarray:
+        """(4,) world box ``(x_min, y_min, x_max, y_max)`` [m] holding the whole strip ``0 <= s <= length``,
+        ``|r| <= width / 2`` (what :meth:`contains` accepts): exact for straight lanes; a sine lane's strip is
+        boxed at its lateral offset widened by the amplitude; an arc's from its ends and the axis directions it
+        sweeps, at the inner and outer radius."""
+        half = self.width / 2
+        if self.kind == _CIRCULAR:
+            a0, a1 = sorted((self.start_phase, self.start_phase + self.cw * self.length / self.radius))
+            k = np.arange(np.ceil(a0 / (np.pi / 2)), np.floor(a1 / (np.pi / 2)) + 1)  # axis directions swept
+            phi = np.concatenate([[a0, a1], k * np.pi / 2])
+            rad = np.array([max(self.radius - half, 0.0), self.radius + half])
+            pts = self.center + (rad[:, None, None] * np.stack([np.cos(phi), np.sin(phi)], -1)).reshape(-1, 2)
+        else:
+            lateral = half + abs(self.amplitude)
+            end = self.start + self.length * self.direction
+            pts = np.array([p + sign * lateral * self.direction_lateral for p in (self.start, end) for sign in (-1, 1)])
+        return np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+
     def contains(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(..., 2) -> (...) bool: inside the lane strip, with *strict* longitudinal bounds [0, length]."""
         s, r = self.local_coordinates(xy)
@@ -189,6 +207,8 @@ class RoadMap:
 
             self.route_path = RoutePath(tuple(self.lane(i) for i in self.route),
                                         tuple(i in self.junction for i in self.route))
+        # (n_lanes, 4) world boxes (x_min, y_min, x_max, y_max) holding each lane strip (LaneGeometry.strip_bounds)
+        self.strip_bounds = np.array([lane.strip_bounds() for lane in lanes])
         # (n_lanes,) bool: lanes that may make a point oncoming (all but the junction connectors); None: all
         self._directional = (np.array([lane.index not in self.junction for lane in lanes])
                              if self.junction else None)

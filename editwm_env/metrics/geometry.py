@@ -22,6 +22,7 @@ __all__ = [
     "first_per_row",
     "relative_bearing",
     "lane_frames",
+    "lanes_near",
     "EgoAreas",
     "ego_areas",
     "CentreOnMap",
@@ -236,21 +237,23 @@ class EgoAreas:
     straddling: np.ndarray
 
 
-def lane_frames(roadmap: RoadMap, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lane_frames(roadmap: RoadMap, xy: np.ndarray, lanes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Lane coordinates of points in every lane: :meth:`RoadMap.local_all` with the straight and sine lanes'
     formulas written on separate x / y arrays (several times faster on large batches; same formulas).
 
     Args:
         xy: (..., 2) world positions [m].
+        lanes: indices into ``roadmap.lanes`` to compute (default: all), in the order given.
 
     Returns:
-        s, r: each (L, ...) [m], L = number of lanes.
+        s, r: each (L, ...) [m], L = number of lanes (or of ``lanes``).
     """
     xy = np.asarray(xy, dtype=np.float64)
     x, y = np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1])
-    s_all = np.empty((len(roadmap.lanes),) + x.shape)
+    chosen = [roadmap.lanes[i] for i in lanes] if lanes is not None else roadmap.lanes
+    s_all = np.empty((len(chosen),) + x.shape)
     r_all = np.empty_like(s_all)
-    for i, lane in enumerate(roadmap.lanes):
+    for i, lane in enumerate(chosen):
         if lane.kind in (_STRAIGHT, _SINE):
             dx, dy = x - lane.start[0], y - lane.start[1]
             s = dx * lane.direction[0] + dy * lane.direction[1]
@@ -263,20 +266,43 @@ def lane_frames(roadmap: RoadMap, xy: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return s_all, r_all
 
 
-def _lane_column(roadmap: RoadMap, attr: str, ndim: int) -> np.ndarray:
-    return np.array([getattr(lane, attr) for lane in roadmap.lanes]).reshape((-1,) + (1,) * ndim)
+def _lane_column(roadmap: RoadMap, attr: str, ndim: int, lanes: np.ndarray | None = None) -> np.ndarray:
+    chosen = [roadmap.lanes[i] for i in lanes] if lanes is not None else roadmap.lanes
+    return np.array([getattr(lane, attr) for lane in chosen]).reshape((-1,) + (1,) * ndim)
 
 
-def _inside(roadmap: RoadMap, s: np.ndarray, r: np.ndarray) -> np.ndarray:
+def _inside(roadmap: RoadMap, s: np.ndarray, r: np.ndarray, lanes: np.ndarray | None = None) -> np.ndarray:
     """(L, ...) lane coordinates -> (L, ...) bool, strictly inside each strip (:meth:`RoadMap.inside_mask`)."""
-    width = _lane_column(roadmap, "width", s.ndim - 1)
-    length = _lane_column(roadmap, "length", s.ndim - 1)
+    width = _lane_column(roadmap, "width", s.ndim - 1, lanes)
+    length = _lane_column(roadmap, "length", s.ndim - 1, lanes)
     return (np.abs(r) <= width / 2) & (s >= 0.0) & (s <= length)
 
 
+BOX_SLACK = 1e-3
+"""[m] by which :func:`ego_areas` grows each lane's strip box before ruling a lane out: far above the rounding of
+lane coordinates (~1e-12 m at these distances), so a lane it skips is one no point can be inside."""
+
+
+def lanes_near(roadmap: RoadMap, xy: np.ndarray) -> np.ndarray | None:
+    """Indices of the lanes whose strip box (:attr:`RoadMap.strip_bounds`, grown by :data:`BOX_SLACK`) meets the
+    bounding box of the points ``xy (..., 2)``: no point lies inside any other lane's strip. None (every lane) where
+    a coordinate is not finite."""
+    x, y = xy[..., 0], xy[..., 1]
+    lo_x, hi_x, lo_y, hi_y = x.min(initial=np.inf), x.max(initial=-np.inf), y.min(initial=np.inf), y.max(initial=-np.inf)
+    if not np.isfinite([lo_x, hi_x, lo_y, hi_y]).all():
+        return None
+    b = roadmap.strip_bounds
+    keep = ((b[:, 0] - BOX_SLACK <= hi_x) & (b[:, 2] + BOX_SLACK >= lo_x)
+            & (b[:, 1] - BOX_SLACK <= hi_y) & (b[:, 3] + BOX_SLACK >= lo_y))
+    return np.flatnonzero(keep)
+
+
 def ego_areas(corners: np.ndarray, roadmap: RoadMap) -> EgoAreas:
-    """``corners (K, T, 4, 2)`` -> :class:`EgoAreas`; ``~off_road`` equals ``RoadMap.drivable`` of every corner."""
-    inside = _inside(roadmap, *lane_frames(roadmap, corners))  # (L, K, T, 4)
+    """``corners (K, T, 4, 2)`` -> :class:`EgoAreas`; ``~off_road`` equals ``RoadMap.drivable`` of every corner.
+    Only the lanes near the corners (:func:`lanes_near`) are evaluated: the others hold none of them."""
+    corners = np.asarray(corners, dtype=np.float64)
+    near = lanes_near(roadmap, corners)
+    inside = _inside(roadmap, *lane_frames(roadmap, corners, near), near)  # (L near, K, T, 4)
     on_road = inside.any(axis=0)
     if len(roadmap.areas):  # paved areas (a junction's box) are drivable, but no lane: straddling is unchanged
         on_road = on_road | roadmap.in_area(corners)

@@ -109,14 +109,9 @@ boxes, side by side on 2 AMD EPYC cores: Roundabout 50 -> 9 ms, Intersection 19 
 
 
 def lane_aabbs(roadmap: RoadMap, margin: float = 1.0) -> np.ndarray:
-    """(n_lanes, 4) world axis-aligned bounds (xmin, ymin, xmax, ymax) [m] of every lane strip, grown by ``margin``."""
-    out = np.empty((len(roadmap.lanes), 4))
-    for i, lane in enumerate(roadmap.lanes):
-        s = np.linspace(0.0, lane.length, max(2, int(np.ceil(lane.length / 5.0)) + 1))
-        pts = np.concatenate([lane.position(s, -lane.width / 2), lane.position(s, lane.width / 2)])
-        out[i, :2] = pts.min(axis=0) - margin
-        out[i, 2:] = pts.max(axis=0) + margin
-    return out
+    """(n_lanes, 4) world axis-aligned bounds (xmin, ymin, xmax, ymax) [m] of every lane strip
+    (:attr:`RoadMap.strip_bounds`), grown by ``margin``."""
+    return roadmap.strip_bounds + np.array([-margin, -margin, margin, margin])
 
 
 def ground_classes(
