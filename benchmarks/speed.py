@@ -35,6 +35,7 @@ import dataclasses
 import importlib.metadata
 import os
 import platform
+import sys
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -51,7 +52,7 @@ from editwm_env import forecast as forecast_module
 from editwm_env.forecast import PRUNE_MARGIN, max_position_error
 from editwm_env.forecast.vector_road import array_math_is_scalar_math, vector_forecast
 from editwm_env.io import write_json
-from editwm_env.scenarios import ENV_ID_BY_NAME
+from editwm_env.scenarios import ENV_ID_BY_NAME, get_scenario
 
 SCENARIO_IDS = ENV_ID_BY_NAME  # name -> Gymnasium id, a live view of the scenario registry
 PHASES = ("simulate", "cameras", "forecast", "candidates", "scoring")
@@ -107,7 +108,16 @@ def parse_args(argv=None) -> Args:
     parse_config(args.config)
     from editwm_env.forecast import FORECASTERS
 
-    parse_list(args.forecasts, "--forecasts", str, nonempty=False, choices=sorted(FORECASTERS), item="forecast")
+    modes = parse_list(args.forecasts, "--forecasts", str, nonempty=False, choices=sorted(FORECASTERS), item="forecast")
+    spec = get_scenario(args.scenario)
+    unsupported = [m for m in modes if not spec.supports_forecast(m)]
+    explicit = any(a == "--forecasts" or a.startswith("--forecasts=") for a in (argv if argv is not None else sys.argv[1:]))
+    if unsupported and explicit:
+        raise SystemExit(f"--forecasts {args.forecasts}: {', '.join(unsupported)} not available on scenario "
+                         f"{spec.name!r} (it supports {', '.join(spec.forecasts)})")
+    if unsupported:  # the default list: time the modes this scenario has
+        print(f"note: scenario {spec.name!r} has no {', '.join(unsupported)} forecast; its row is skipped")
+        args = dataclasses.replace(args, forecasts=",".join(m for m in modes if m not in unsupported))
     return args
 
 
@@ -250,8 +260,24 @@ def run(args: Args) -> dict:
         undo()
 
     # score_plans alone, 96 candidates + the expert, on the last state, called exactly as the env calls it
+    # and, alternating with it, the same call with every lane evaluated at every corner (no lane boxes,
+    # metrics.geometry.lanes_near): the boxes' gain, and a check that they change no score
+    from editwm_env.metrics import geometry
+
+    near = geometry.lanes_near
     u._score_all()  # warm
-    score_ms = [time_ms(u._score_all)[0] for _ in range(args.score_repeats)]
+    score_ms, every_ms, same = [], [], True
+    for _ in range(args.score_repeats):
+        ms, boxed = time_ms(u._score_all)
+        score_ms.append(ms)
+        geometry.lanes_near = lambda *a: None
+        try:
+            ms, every = time_ms(u._score_all)
+        finally:
+            geometry.lanes_near = near
+        every_ms.append(ms)
+        same &= bool(np.array_equal(boxed.raw, every.raw) and np.array_equal(boxed.epdms, every.epdms))
+    n_lanes = len(u.roadmap.lanes)
     n_vehicles = len(u.world.road.vehicles) - 1
     env.close()
 
@@ -259,6 +285,7 @@ def run(args: Args) -> dict:
     without = np.asarray(rows["step"]) - np.asarray(rows["forecast"]) - np.asarray(rows["scoring"])
     s["step_without_forecast_scoring"] = stats(without)
     s["score_plans_alone"] = stats(score_ms)
+    s["score_plans_every_lane"] = stats(every_ms)
     raw = s["raw"]["median"]
     result = {
         "env_id": env_id,
@@ -267,6 +294,8 @@ def run(args: Args) -> dict:
         "config": cfg,
         "other_vehicles": n_vehicles,
         "candidates": int(u._candidates.shape[0]),
+        "lanes": n_lanes,
+        "lane_boxes_change_no_score": same,
         "prune_margin": PRUNE_MARGIN,
         "ms": s,
         "steps_per_s": 1e3 / s["step"]["median"],
@@ -404,6 +433,10 @@ def table(r: dict) -> str:
     lines.append(f"{'ratio env.step full / raw':<50}{ratio_full:>10.2f}x{'':>11}{'<= 3x':>11}  "
                  f"{verdict(ratio_full, 3.0)}")
     row("score_plans alone, 96 + expert", "score_plans_alone", target=10.0)
+    row(f"score_plans, every one of {r['lanes']} lanes at every corner", "score_plans_every_lane")
+    ok = r["lane_boxes_change_no_score"]
+    lines.append(f"{'lane boxes change no score, bit for bit':<50}{'yes' if ok else 'NO':>11}{'':>11}{'yes':>11}  "
+                 f"{'PASS' if ok else 'MISS'}")
     lines.append(rule)
     row("forecast before: highway-env loop, full deepcopy", "forecast_reference")
     row("forecast: accelerated road, no pruning", "forecast_unpruned")
@@ -499,7 +532,10 @@ def main(argv=None) -> dict:
                 print(f"forecast {mode!r}: env.step {m['step_ms']:.2f} ms (forecaster {m['forecaster_ms']:.2f} ms), raw "
                       f"highway-env {m['raw_ms']:.2f} ms on the same states: {m['ratio_full_vs_raw']:.2f}x "
                       f"(default forecast above: {result['ratio_full_vs_raw']:.2f}x)")
-        if args.rl_steps:
+        if args.rl_steps and get_scenario(args.scenario).name != "highway":
+            print("note: the RL-throughput rows compare with highway-env's highway-v0, so they run with --scenario "
+                  "highway only (--rl-steps 0 silences this)")
+        elif args.rl_steps:
             result["rl_steps_per_s"] = rl = rl_throughput(args)
             print("RL throughput, env steps/s (random actions, same decision rate and traffic): "
                   + ", ".join(f"{k} {v:.1f}" for k, v in rl.items()))

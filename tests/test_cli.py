@@ -92,6 +92,8 @@ BAD_INPUT = [
     ("agents.train.encoder", ["--batch-size", "0"], "--batch-size must be >= 1"),
     ("benchmarks.world_model_speed", ["--presets", "nosuch"], "unknown preset 'nosuch'"),
     ("benchmarks.speed", ["--forecasts", "nosuch"], "unknown forecast 'nosuch'"),
+    ("benchmarks.speed", ["--scenario", "roundabout", "--forecasts", "reactive"],
+     "reactive not available on scenario 'roundabout'"),
     ("benchmarks.fast_world", ["--settings", "nosuch"], "unknown setting 'nosuch'"),
     ("benchmarks.rl", ["--scenario", "nosuch"], "--scenario must be one of highway"),
     ("benchmarks.closed_loop", ["--agents", "nosuch"], "unknown agent 'nosuch'"),

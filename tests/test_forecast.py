@@ -336,9 +336,13 @@ def test_speed_benchmark_smoke(tmp_path, capsys):
                          "--score-repeats", "1", "--no-progress", "--json", str(out)])
     text = capsys.readouterr().out
     for figure in ("raw highway-env", "env.step: forecast", "ratio env.step full / raw", "score_plans alone",
-                   "bit for bit", "pruning error"):
+                   "bit for bit", "pruning error", "lane boxes change no score", "RL-throughput rows compare with"):
         assert figure in text
     saved = json.loads(out.read_text())
-    assert saved["forecast_unpruned_bitwise_equal_to_highway_env"] is True
+    assert saved["forecast_unpruned_bitwise_equal_to_highway_env"] is True and saved["lane_boxes_change_no_score"]
+    # the RL rows (highway-v0 is their reference: --scenario highway only)
+    rl = speed.rl_throughput(speed.Args(scenario="highway", rl_steps=2))
+    assert set(rl) == {"editwm_kinematics_fast_reward", "editwm_full_scoring_no_cameras", "highway_env_highway_v0"}
+    assert all(v > 0 for v in rl.values())
     assert saved["ms"]["step"]["n"] == 2 and saved["machine"]["cores"] >= 1
     assert result["ratio_full_vs_raw"] > 0
