@@ -270,7 +270,7 @@ def run(args: Args) -> dict:
     for _ in range(args.score_repeats):
         ms, boxed = time_ms(u._score_all)
         score_ms.append(ms)
-        geometry.lanes_near = lambda *a: None
+        geometry.lanes_near = lambda *a, **k: None
         try:
             ms, every = time_ms(u._score_all)
         finally:

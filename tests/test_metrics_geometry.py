@@ -138,7 +138,8 @@ def test_comfort_signals_of_a_constant_turn():
 
 @pytest.mark.parametrize("env_id", ["EditWM/Merge-v0", "EditWM/Intersection-v0", "EditWM/Roundabout-v0"])
 def test_lanes_ruled_out_by_their_boxes_hold_no_point(env_id, monkeypatch):
-    """ego_areas evaluates only the lanes whose strip box meets the points' box: on straight, sine and curved lanes,
+    """ego_areas and centre_on_map evaluate only the lanes whose strip box meets the points' box (centre_on_map: grown
+    by CENTRELINE_REACH, the others read only where a state is farther): on straight, sine and curved lanes,
     for plans on, beside and across lanes, and for corners exactly on a strip's edges, the result is the one with
     every lane evaluated at every point, bit for bit (and RoadMap's, off the edges, whose formula rounds
     differently there); and every strip point lies in its lane's box."""
@@ -157,11 +158,18 @@ def test_lanes_ruled_out_by_their_boxes_hold_no_point(env_id, monkeypatch):
             xy = lane.position(s, np.full_like(s, r))
             assert (xy[:, 0] >= x0 - 1e-9).all() and (xy[:, 0] <= x1 + 1e-9).all(), lane.index
             assert (xy[:, 1] >= y0 - 1e-9).all() and (xy[:, 1] <= y1 + 1e-9).all(), lane.index
+        # a point within CENTRELINE_REACH of the strip, beside it, keeps the lane among the near ones
+        for s1 in np.linspace(0.0, lane.length, 7):
+            for u in (0.5, 2.0, geometry.CENTRELINE_REACH - 0.01):
+                for side in (-1, 1):
+                    p = lane.position(np.array(s1), np.array(side * (lane.width / 2 + u)))
+                    assert roadmap.index_of[lane.index] in lanes_near(roadmap, p[None],
+                                                                      grow=geometry.CENTRELINE_REACH), lane.index
     rng = np.random.default_rng(1)
-    skipped = 0
+    skipped = far_off = 0
     for lane_i in rng.choice(len(lanes), min(8, len(lanes)), replace=False):
         lane = lanes[lane_i]
-        for r0 in (0.0, lane.width / 2 + 1.2, 6.0):
+        for r0 in (0.0, lane.width / 2 + 1.2, 6.0, 15.0):  # 15 m: beyond CENTRELINE_REACH of every near lane
             s = rng.uniform(-5.0, lane.length + 5.0, (3, 6))  # (K plans, T states)
             xy = lane.position(s, np.full_like(s, r0)) + rng.normal(0.0, 1.5, (3, 6, 2))
             heading = lane.heading_at(s) + rng.normal(0.0, 0.4, (3, 6))
@@ -171,15 +179,19 @@ def test_lanes_ruled_out_by_their_boxes_hold_no_point(env_id, monkeypatch):
             corners[0, 0] = lane.position(edge_s, np.array([-1, 1, 1, -1]) * lane.width / 2)
             near = lanes_near(roadmap, corners)
             skipped += len(lanes) - len(near)
-            areas = ego_areas(corners, roadmap)
+            states = np.concatenate([xy, heading[..., None], np.ones_like(heading)[..., None]], -1)  # (3, 6, 4)
+            areas, centre = ego_areas(corners, roadmap), centre_on_map(states, roadmap)
             with monkeypatch.context() as m:
-                m.setattr(geometry, "lanes_near", lambda *a: None)
-                every = ego_areas(corners, roadmap)
+                m.setattr(geometry, "lanes_near", lambda *a, **k: None)
+                every, centre_every = ego_areas(corners, roadmap), centre_on_map(states, roadmap)
             np.testing.assert_array_equal(areas.off_road, every.off_road)
             np.testing.assert_array_equal(areas.straddling, every.straddling)
+            np.testing.assert_array_equal(centre.oncoming, centre_every.oncoming)
+            np.testing.assert_array_equal(centre.centreline_distance, centre_every.centreline_distance)
+            far_off += int((centre.centreline_distance > geometry.CENTRELINE_REACH).any())
             off_edges = corners[1:]
             np.testing.assert_array_equal(~areas.off_road[1:], roadmap.drivable(off_edges).all(axis=-1))
             np.testing.assert_array_equal(areas.straddling[1:],
                                           ~roadmap.inside_mask(off_edges).all(axis=-1).any(axis=0))
-    assert skipped > 0  # the boxes did rule lanes out
+    assert skipped > 0 and far_off > 0  # the boxes did rule lanes out; some states needed the far lanes too
     assert lanes_near(roadmap, np.full((1, 1, 4, 2), np.nan)) is None  # not finite: every lane

@@ -283,17 +283,22 @@ BOX_SLACK = 1e-3
 lane coordinates (~1e-12 m at these distances), so a lane it skips is one no point can be inside."""
 
 
-def lanes_near(roadmap: RoadMap, xy: np.ndarray) -> np.ndarray | None:
-    """Indices of the lanes whose strip box (:attr:`RoadMap.strip_bounds`, grown by :data:`BOX_SLACK`) meets the
-    bounding box of the points ``xy (..., 2)``: no point lies inside any other lane's strip. None (every lane) where
-    a coordinate is not finite."""
+CENTRELINE_REACH = 5.0
+"""[m] :func:`centre_on_map` reads the lanes within this of the states' box first; only where a state is farther
+than this from all their centrelines are the other lanes read too."""
+
+
+def lanes_near(roadmap: RoadMap, xy: np.ndarray, grow: float = 0.0) -> np.ndarray | None:
+    """Indices of the lanes whose strip box (:attr:`RoadMap.strip_bounds`, grown by ``grow`` + :data:`BOX_SLACK`)
+    meets the bounding box of the points ``xy (..., 2)``. No point lies inside any other lane's strip, nor within
+    ``grow`` of it laterally where the lane's longitudinal range holds the point (|r| > width / 2 + grow). None
+    (every lane) where a coordinate is not finite."""
     x, y = xy[..., 0], xy[..., 1]
     lo_x, hi_x, lo_y, hi_y = x.min(initial=np.inf), x.max(initial=-np.inf), y.min(initial=np.inf), y.max(initial=-np.inf)
     if not np.isfinite([lo_x, hi_x, lo_y, hi_y]).all():
         return None
-    b = roadmap.strip_bounds
-    keep = ((b[:, 0] - BOX_SLACK <= hi_x) & (b[:, 2] + BOX_SLACK >= lo_x)
-            & (b[:, 1] - BOX_SLACK <= hi_y) & (b[:, 3] + BOX_SLACK >= lo_y))
+    b, m = roadmap.strip_bounds, grow + BOX_SLACK
+    keep = (b[:, 0] - m <= hi_x) & (b[:, 2] + m >= lo_x) & (b[:, 1] - m <= hi_y) & (b[:, 3] + m >= lo_y)
     return np.flatnonzero(keep)
 
 
@@ -323,15 +328,32 @@ class CentreOnMap:
     centreline_distance: np.ndarray
 
 
+def _centreline_distance(roadmap: RoadMap, s: np.ndarray, r: np.ndarray, lanes: np.ndarray | None) -> np.ndarray:
+    """(L, ...) lane coordinates of ``lanes`` -> (...) |r| to the nearest of their centrelines whose range holds the
+    point, inf if none."""
+    if s.shape[0] == 0:
+        return np.full(s.shape[1:], np.inf)
+    length = _lane_column(roadmap, "length", s.ndim - 1, lanes)
+    return np.where((s >= 0.0) & (s <= length), np.abs(r), np.inf).min(axis=0)
+
+
 def centre_on_map(states: np.ndarray, roadmap: RoadMap) -> CentreOnMap:
-    """``states (K, T, 4)`` -> :class:`CentreOnMap`, from one pass of lane coordinates."""
-    s, r = lane_frames(roadmap, states[..., :2])  # (L, K, T)
-    inside = _inside(roadmap, s, r)
-    heading = np.stack([lane.heading_at(s[i]) for i, lane in enumerate(roadmap.lanes)])  # (L, K, T)
+    """``states (K, T, 4)`` -> :class:`CentreOnMap`. Only the lanes near the states (:func:`lanes_near` grown by
+    :data:`CENTRELINE_REACH`) are read, unless a state is farther than that from all of their centrelines: the others
+    hold no state and are farther from each, so the result is the same as from every lane, bit for bit."""
+    xy = np.asarray(states[..., :2], dtype=np.float64)
+    near = lanes_near(roadmap, xy, grow=CENTRELINE_REACH)
+    s, r = lane_frames(roadmap, xy, near)  # (L near, K, T)
+    inside = _inside(roadmap, s, r, near)
+    lanes = roadmap.lanes if near is None else [roadmap.lanes[i] for i in near]
+    heading = np.stack([lane.heading_at(s[i]) for i, lane in enumerate(lanes)]) if lanes else s  # (L near, K, T)
     opposed = np.abs(wrap_angle(heading - states[None, ..., 2])) >= np.pi / 2
     if roadmap.junction:  # junction connectors never make a point oncoming (RoadMap.opposite_direction_cover)
-        opposed &= np.array([lane.index not in roadmap.junction for lane in roadmap.lanes]).reshape(
+        opposed &= np.array([lane.index not in roadmap.junction for lane in lanes], dtype=bool).reshape(
             (-1,) + (1,) * (opposed.ndim - 1))
-    length = _lane_column(roadmap, "length", s.ndim - 1)
-    dist = np.where((s >= 0.0) & (s <= length), np.abs(r), np.inf).min(axis=0)
+    dist = _centreline_distance(roadmap, s, r, near)
+    if near is not None and (dist > CENTRELINE_REACH).any():  # far from every near centreline: read the others too
+        far = np.setdiff1d(np.arange(len(roadmap.lanes)), near)
+        if len(far):
+            dist = np.minimum(dist, _centreline_distance(roadmap, *lane_frames(roadmap, xy, far), far))
     return CentreOnMap(oncoming=(inside & opposed).any(axis=0), centreline_distance=dist)
