@@ -12,7 +12,8 @@ both resampled, the episodes shared by the seeds: benchmarks.stats.hierarchical_
 (seeds held fixed) beside it, the two-way variance components (between seeds, between episodes, residual:
 benchmarks.stats.variance_components), and **the episodes that would give a half-width of ``--half-width``** with
 these S seeds (benchmarks.stats.episodes_for_half_width; "more seeds" where the seed variance alone exceeds it; with
-one directory the seed variance is unknown and the count a lower bound). ``--out`` writes ``seed_compare.json``.
+one directory the seed variance is unknown and the count a lower bound). ``--out`` writes ``seed_compare.json`` and its plot
+``seed_compare.png``.
 
 The directories must share the metric version and env config (as benchmarks.compare checks).
 """
@@ -82,6 +83,37 @@ def _print(name: str, stats: list[dict], half_width: float) -> None:
               f"{np.sqrt(c['residual']):7.4f}  {need_text}")
 
 
+def plot(result: dict, path: Path, metric: str) -> Path:
+    """One panel per pair: per scenario (and over all), each training seed's mean difference (dots), the grand mean
+    with its hierarchical 95 % interval (thick) and the episode-only one (thin, beside it), and the zero line."""
+    from benchmarks.compare import _pyplot
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(result), figsize=(4.2 * len(result) + 0.6, 3.6), squeeze=False)
+    for ax, (name, stats) in zip(axes.flat, result.items()):
+        x = np.arange(len(stats))
+        for i, s in enumerate(stats):
+            seeds = np.asarray(s["per_seed"])
+            ax.scatter(np.full(len(seeds), i - 0.12), seeds, s=14, color="0.45", zorder=3,
+                       label="one training seed" if i == 0 else None)
+            for dx, ci, lw, label in ((0.0, s["ci_hierarchical"], 3.0, "mean, hierarchical 95 % CI"),
+                                      (0.12, s["ci_episodes"], 1.2, "episodes-only 95 % CI")):
+                lo, hi = ci
+                if np.isfinite(lo) and np.isfinite(hi):
+                    ax.errorbar(i + dx, s["diff"], yerr=[[s["diff"] - lo], [hi - s["diff"]]], fmt="o" if dx == 0 else
+                                "none", color="C0" if dx == 0 else "C1", lw=lw, capsize=3, ms=5,
+                                label=label if i == 0 else None)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xticks(x, [s["scenario"] for s in stats], fontsize=8)
+        ax.set_title(f"{name} ({stats[-1]['seeds']} training seeds)", fontsize=10)
+        ax.set_ylabel(f"{metric} difference")
+    axes.flat[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=_HelpFormatter)
     p.add_argument("dirs", nargs="+", metavar="DIR", help="closed-loop output directories, one per training seed")
@@ -122,7 +154,7 @@ def main(argv=None) -> dict:
         write_json(out / "seed_compare.json", {**provenance(config={"args": vars(args)}), "dirs": args.dirs,
                                                "metric": args.metric, "level": LEVEL, "half_width": args.half_width,
                                                "pairs": result}, default=float)
-        print(f"\nwrote {out / 'seed_compare.json'}")
+        print(f"\nwrote {out / 'seed_compare.json'} and {plot(result, out / 'seed_compare.png', args.metric)}")
     return result
 
 

@@ -73,6 +73,7 @@ def test_seed_compare_widens_the_interval_by_the_seed_variance(tmp_path, capsys)
     assert s["episodes_needed"] == math.inf  # three seeds this far apart cannot give +-0.01
     assert "more seeds" in capsys.readouterr().out
     assert json.loads((tmp_path / "out" / "seed_compare.json").read_text())["pairs"]["editwm-normal_only"]
+    assert (tmp_path / "out" / "seed_compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     single = seed_compare.main([dirs[0], "--pairs", "editwm-normal_only", "--half-width", "0.005"])
     need = single["editwm-normal_only"][-1]["episodes_needed"]
     assert math.isfinite(need) and need > 0 and "a lower bound" in capsys.readouterr().out
