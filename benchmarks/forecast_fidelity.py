@@ -35,12 +35,18 @@ from editwm_env.forecast.exact import ExactForecaster
 from editwm_env.forecast.reactive import ReactiveForecaster
 from editwm_env.io import write_json
 from editwm_env.metrics import INDEX, score_plans
-from editwm_env.scenarios import ENV_ID_BY_NAME
+from editwm_env.scenarios import ENV_ID_BY_NAME, get_scenario
 
 __all__ = ["Args", "collect", "summarise", "main"]
 
 MODES = ("reactive", "expert")
 INTERACTION_M = 0.1  # [m] a pair interacts if the exact future moves a near vehicle this far from the shared one
+
+
+def _measurable(name: str) -> bool:
+    """Whether scenario ``name`` has both per-plan modes compared here (the junctions have neither reactive ...)."""
+    spec = get_scenario(name)
+    return spec.supports_forecast("reactive") and spec.supports_forecast("exact")
 
 
 @dataclass
@@ -49,8 +55,9 @@ class Args:
 
     pairs: int = 500
     """(state, plan) pairs in all (split evenly over the scenarios)."""
-    scenarios: str = ",".join(ENV_ID_BY_NAME)
-    """Comma-separated registered scenarios."""
+    scenarios: str = ",".join(n for n in ENV_ID_BY_NAME if _measurable(n))
+    """Comma-separated registered scenarios that have the reactive and exact forecasts (the default: all of
+    those)."""
     plans_per_state: int = 4
     """Candidates drawn (without replacement) at each state."""
     states_per_episode: int = 3
@@ -73,6 +80,9 @@ def parse_args(argv=None) -> Args:
     for name in parse_list(args.scenarios, "--scenarios", str):
         if name not in ENV_ID_BY_NAME:
             p.error(f"--scenarios: unknown scenario {name!r}; registered: {', '.join(ENV_ID_BY_NAME)}")
+        if not _measurable(name):
+            raise SystemExit(f"--scenarios: scenario {name!r} has no reactive or no exact forecast (it supports "
+                             f"{', '.join(get_scenario(name).forecasts)}); scenarios with both: {Args.scenarios}")
     if args.pairs < 1 or args.plans_per_state < 1 or args.states_per_episode < 1:
         p.error("--pairs, --plans-per-state and --states-per-episode must be >= 1")
     if args.plans_per_state > 96:

@@ -94,6 +94,8 @@ BAD_INPUT = [
     ("benchmarks.speed", ["--forecasts", "nosuch"], "unknown forecast 'nosuch'"),
     ("benchmarks.speed", ["--scenario", "roundabout", "--forecasts", "reactive"],
      "reactive not available on scenario 'roundabout'"),
+    ("benchmarks.forecast_fidelity", ["--scenarios", "highway,intersection"],
+     "scenario 'intersection' has no reactive or no exact forecast"),
     ("benchmarks.fast_world", ["--settings", "nosuch"], "unknown setting 'nosuch'"),
     ("benchmarks.rl", ["--scenario", "nosuch"], "--scenario must be one of highway"),
     ("benchmarks.closed_loop", ["--agents", "nosuch"], "unknown agent 'nosuch'"),

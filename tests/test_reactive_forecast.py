@@ -5,7 +5,8 @@ copy rolled per plan, the ground truth), on hand-built highway-env scenes with k
   agree on how much);
 * a vehicle far from the ego keeps the shared future exactly, in every plan;
 * MOBIL sees the ego: a vehicle does not change lanes in front of the ego (highway-env refuses a change whose new
-  follower is the ego), although it does in the expert's shared future;
+  follower is the ego), although it does in the expert's shared future; a change that follows an aborted try is
+  decided where the try left the lane;
 * the exact rollout's ego is the metrics' simulated plan; per-plan shapes; the env runs with both modes;
 * the fidelity benchmark's smoke run.
 """
@@ -127,6 +128,39 @@ def test_no_lane_change_in_front_of_the_ego_although_the_shared_future_has_one()
     assert exact.xy[1, -1, v, 1] < 5.0 and reactive.xy[1, -1, v, 1] < 5.0  # changed, later than in the shared
     assert reactive.xy[1, 20, v, 1] > shared.xy[20, v, 1] + 2.0
     np.testing.assert_allclose(reactive.xy[:, -1, v], exact.xy[:, -1, v], atol=1.0)
+
+
+def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_lane():
+    # the expert's future: V (lane 0, y = 0) leaves its lane at state 6 (0.2 m per state), aborts at 13 (1.4 m out),
+    # turns back until 17 (0.6 m: not settled) and crosses into lane 1 (y = 4) at the second try. MOBIL decided at
+    # state 6, so a plan whose ego is V's new follower on lane 1 from the start vetoes the change there; the plan
+    # whose ego stays on lane 0 vetoes nothing
+    from types import SimpleNamespace
+
+    from editwm_env.forecast.reactive import TrafficParams, _lane_changes
+
+    T = DENSE_STEPS
+    up = lambda n: np.full(n, 0.2)  # noqa: E731
+    offset = np.concatenate([[0.0], np.cumsum(np.concatenate([np.zeros(6), up(7), -up(4), up(T - 18)]))])
+    assert offset[6] == 0 and offset[13] == pytest.approx(1.4) and offset[17] == pytest.approx(0.6)
+    lane = (offset > 2.0).astype(np.int64)[:, None]  # (T, 1): lane 1 once past the middle
+    Rl = np.stack([offset, offset - 4.0])[:, :, None]  # (L, T, M): lateral position on each lane
+    S = np.broadcast_to((50.0 + 2.0 * np.arange(T))[None, :, None], (2, T, 1)).copy()
+    s_ego = 20.0 + 2.0 * np.arange(T)  # 30 m behind V
+    Se = np.broadcast_to(s_ego, (2, 2, T)).copy()  # (L, R, T)
+    Re = np.stack([np.stack([np.full(T, -4.0), np.zeros(T)]),  # plan 0: on lane 1
+                   np.stack([np.zeros(T), np.full(T, 4.0)])], axis=1)  # plan 1: on lane 0
+    one = lambda x: np.array([x])  # noqa: E731
+    params = TrafficParams(idm=one(True), abort=one(True), target_speed=one(25.0), acc_max=one(6.0),
+                           comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
+                           time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
+                           tau_back=one(0.8))
+    lanes = SimpleNamespace(half=np.array([3.0, 3.0]), segment=np.array([0, 0]))
+    tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
+    assert [e[:4] for e in events] == [(0, 0, 1, 6)] and events[0][4] == 17  # first decision, the crossing try
+    assert len(vetoes) == 1 and vetoes[0][:2] == (0, 0)
+    assert vetoes[0][2].tolist() == [6, -1]
+    assert (tgt[17:np.flatnonzero(lane[:, 0])[0], 0] == 1).all()  # steering to lane 1 during the crossing try
 
 
 # -- exact --------------------------------------------------------------------------------------------------------

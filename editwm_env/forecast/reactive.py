@@ -39,12 +39,14 @@ from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 
 __all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH",
-           "ON_LANE_MARGIN"]
+           "ON_LANE_MARGIN", "SETTLED"]
 
 REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
 CANDIDATE_REACH = 150.0
 """[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
+SETTLED = 0.1
+"""[m] a vehicle this close to its lateral position before a try at a lane change has settled back on its lane."""
 ON_LANE_MARGIN = 1.0
 """[m] highway-env's neighbour search counts a road user on a lane within width / 2 + this of its centreline."""
 _NOT_ZERO = 1e-2  # highway_env.utils.not_zero's eps
@@ -129,11 +131,20 @@ def _idm(p: TrafficParams, u: np.ndarray, v: np.ndarray, v0: np.ndarray, gap: np
     return acc - np.where(has_front, ca * np.power(d_star / _not_zero(gap), 2), 0.0)
 
 
+def _motion_start(offset: np.ndarray, t: int) -> int:
+    """The last state at or before ``t`` from which ``offset`` (a vehicle's lateral position towards its next lane,
+    per state) grew by more than 5 mm per state all the way to ``t``."""
+    while t > 0 and offset[t] - offset[t - 1] > 0.005:
+        t -= 1
+    return t
+
+
 def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
     """The first lane change of each vehicle ``U`` in the shared future and the plans whose ego vetoes it.
 
     Returns ``tgt (T, U)`` the lane each vehicle steers to in the shared future (its next lane from the start of
-    the change to the crossing), the changes ``[(k, l1, l2, td)]`` (td: the state MOBIL decided at), and the
+    the change to the crossing), the changes ``[(k, l1, l2, first, td)]`` (td: the state the motion that crosses
+    started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded it), and the
     safety vetoes ``[(k, l1, ta (R,) first vetoed state, -1 for none)]``.
     """
     T, M = lane.shape
@@ -147,12 +158,17 @@ def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
         tc = int(change[0])
         l1, l2 = lu[tc - 1], lu[tc]
         toward = np.sign(Rl[l1, tc, u] - Rl[l1, tc - 1, u])
-        td = tc - 1  # the decision: the last state before the lateral motion towards l2 started
-        while td > 0 and (Rl[l1, td, u] - Rl[l1, td - 1, u]) * toward > 0.005:
-            td -= 1
+        td = _motion_start(Rl[l1, :tc, u] * toward, tc - 1)  # the last state before the motion towards l2
         tgt[td:tc, k] = l2
-        events.append((k, l1, l2, td))
-        window = np.arange(td, tc if params.abort[u] else td + 1)  # MOBIL decides once; TrafficVehicle re-checks
+        # an earlier try that was aborted (the vehicle had not settled back on l1 when this one started): MOBIL's
+        # first decision is where that try left the lane, and a plan that vetoes it keeps the vehicle on l1 from
+        # there on (without this, every plan kept the aborted excursion of the expert's future)
+        first = td
+        offset = Rl[l1, :td + 1, u] * toward
+        if offset[td] > offset.min() + SETTLED:
+            first = _motion_start(offset, int(np.flatnonzero(offset <= offset.min() + SETTLED)[-1]))
+        events.append((k, l1, l2, first, td))
+        window = np.arange(first, tc if params.abort[u] else first + 1)  # MOBIL decides once; TrafficVehicle re-checks
         s_u = S[l2, window, u]  # (W,)
         behind = (np.abs(Re[l2][:, window]) <= lanes.half[l2]) & (Se[l2][:, window] < s_u)  # (R, W)
         on2 = (np.abs(Rl[l2, window]) <= lanes.half[l2]) & (np.arange(M) != u)  # (W, M)
@@ -263,7 +279,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     # MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the vehicle's
     # front on its lane or on the target lane when it decided, the change happens in plan r only if it still gains
     # LANE_CHANGE_MIN_ACC_GAIN (POLITENESS is 0 in highway-env)
-    for k, l1, l2, td in events:
+    for k, l1, l2, td, _ in events:
         uu, cc, pv = np.full(R, U[k]), np.tile(cand[k], (R, 1)), np.tile(pad_inf[k], (R, 1))
         z = np.zeros(cc.shape)
         ins = [scene(td, np.full(R, l), uu, cc, pv, z, np.zeros(R), z, z, Se_t[td].take(l * R + np.arange(R)),
@@ -311,10 +327,10 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             old = first[k][1]
             ta = np.where((old >= 0) & ((ta < 0) | (old < ta)), old, ta)
         first[k] = (l1, ta)
-    changes = {k: (l2, td) for k, _, l2, td in events}
+    changes = {k: (l2, first, td) for k, _, l2, first, td in events}
     for k, (l1, ta) in first.items():
         u = U[k]
-        l2, td = changes[k]
+        l2, first_decision, td = changes[k]
         for r in np.flatnonzero(ta >= 0):
             after = ts >= ta[r]
             lane_q_all[r, after, k] = tgt_q_all[r, after, k] = l1
@@ -324,10 +340,11 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             # MOBIL looks again every LANE_CHANGE_DELAY: the change starts over (the shared one, delayed) once
             # plan r's ego neither is the new follower nor takes the gain away
             step = max(1, int(round(params.lc_delay[u] / SIM_DT)))
-            for t2 in range(td + step, T, step):
+            for t2 in range(first_decision + step, T, step):
                 if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not _may_change(r, k, t2, l1, l2):
                     continue
-                later, src = ts >= t2, ts[ts >= t2] - (t2 - td)
+                later = ts >= t2
+                src = np.minimum(ts[later] - (t2 - td), T - 1)  # the crossing try, from t2 on (the last state held)
                 lane_q_all[r, later, k], tgt_q_all[r, later, k] = lane[src, u], tgt[src, k]
                 dR[r, later, u] = Rl[l1, src, u] - Rl[l1, later, u]
                 break
