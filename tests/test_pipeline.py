@@ -77,6 +77,19 @@ def test_dry_run_prints_every_command(tmp_path, capsys):
                    "agents.train.scorer editwm", "benchmarks.open_loop", "benchmarks.closed_loop"):
         assert f"python -m {module}" in out
     assert "--stop-after 900" in out  # the shipped default encoder's time box is part of the recipe
+    assert "--seed" not in out  # the shipped recipe: every command's default seed
+
+
+def test_a_training_seed_replicate_seeds_every_training_stage_and_nothing_else(tmp_path, capsys):
+    pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run",
+                   "--train-seed", "2"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
+    training = [line for line in lines if "agents.train.encoder" in line or "agents.train.world_model" in line
+                or "agents.train.scorer" in line]
+    assert len(training) >= 7 and all(line.count("--seed 2") == 1 for line in training)
+    assert not any("--seed" in line for line in lines if line not in training)  # collections, evaluations
+    with pytest.raises(SystemExit, match="--train-seed must be >= 0"):
+        pipeline.main(["--dry-run", "--train-seed", "-1"])
 
 
 def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):

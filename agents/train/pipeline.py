@@ -42,7 +42,8 @@ only what the next driver needs (NoFuture: its scorer; Normal-only / EditWM: the
 their own, and with --dagger-world-model the world model); the last round retrains every stage.
 
 The settings that made the shipped ``checkpoints/default`` are this module's defaults for ``--preset default``
-(``SETTINGS``); seeds are the commands' defaults (0).
+(``SETTINGS``); seeds are the commands' defaults (0); ``--train-seed N`` seeds every training stage with N instead
+(a training-seed replicate: its own ``--data``, ``--root`` and ``--runs``).
 """
 
 from __future__ import annotations
@@ -137,6 +138,10 @@ class Args:
     """DAgger's beta: round r hands each decision to the expert with probability dagger_mix ** r."""
     dagger_world_model: bool = False
     """Also retrain the world model (Normal, calibration, EditWM) on each round's aggregate, not only the scorers."""
+    train_seed: int = 0
+    """Seeds every training stage (``--seed`` of the encoder, world-model and scorer commands; 0: their default, the
+    shipped recipe). A training-seed replicate for ``benchmarks.seed_compare``: give it its own --data, --root and
+    --runs (the rounds' collections depend on the planners, so they are the replicate's own too)."""
     counterfactuals: int = 0
     """Counterfactual futures per scene (agents.data.collect --counterfactuals): collected with the data (and the
     rounds), trained on by the world-model stages and reported by wm_eval. 0: none, as in the shipped recipe."""
@@ -172,7 +177,11 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     data, root, runs = _paths(args)
     feats, wm, sc = root / "encoder" / "features", root / "world_model", root / "scorer"
     common = ["--data", str(data), "--features", str(feats), "--preset", args.preset]
-    threads = ["--threads", str(args.threads)] if args.threads else []
+    if args.train_seed < 0:
+        raise SystemExit(f"--train-seed must be >= 0, got {args.train_seed}")
+    # the training commands' options: threads and (a replicate) the seed
+    threads = (["--threads", str(args.threads)] if args.threads else []) + \
+        (["--seed", str(args.train_seed)] if args.train_seed else [])
     seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
     closed_cfg = _closed_loop_config(args)
     scenarios = _scenarios(args)
