@@ -161,6 +161,13 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     assert len(vetoes) == 1 and vetoes[0][:2] == (0, 0)
     assert vetoes[0][2].tolist() == [6, -1]
     assert (tgt[17:np.flatnonzero(lane[:, 0])[0], 0] == 1).all()  # steering to lane 1 during the crossing try
+    # no aborted try: V arrives from the far side of lane 0 (a change from lane -1 settling, 2 m out), settles on
+    # the centreline by state 10 and leaves for lane 1 at state 20: MOBIL decided there
+    offset = np.concatenate([np.linspace(-2.0, 0.0, 11), np.zeros(9), 0.2 * np.arange(1, T - 19)])
+    lane = (offset > 2.0).astype(np.int64)[:, None]
+    Rl = np.stack([offset, offset - 4.0])[:, :, None]
+    _, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
+    assert [e[3:] for e in events] == [(19, 19)] and vetoes[0][2].tolist() == [19, -1]
 
 
 # -- exact --------------------------------------------------------------------------------------------------------

@@ -46,7 +46,8 @@ REACT_RADIUS = 200.0
 CANDIDATE_REACH = 150.0
 """[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
 SETTLED = 0.1
-"""[m] a vehicle this close to its lateral position before a try at a lane change has settled back on its lane."""
+"""[m] a vehicle at most this far from its lane's centreline towards the next lane has not left it (an aborted try at
+a lane change that ends farther out is still under way when the next try starts)."""
 ON_LANE_MARGIN = 1.0
 """[m] highway-env's neighbour search counts a road user on a lane within width / 2 + this of its centreline."""
 _NOT_ZERO = 1e-2  # highway_env.utils.not_zero's eps
@@ -164,9 +165,9 @@ def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
         # first decision is where that try left the lane, and a plan that vetoes it keeps the vehicle on l1 from
         # there on (without this, every plan kept the aborted excursion of the expert's future)
         first = td
-        offset = Rl[l1, :td + 1, u] * toward
-        if offset[td] > offset.min() + SETTLED:
-            first = _motion_start(offset, int(np.flatnonzero(offset <= offset.min() + SETTLED)[-1]))
+        offset = Rl[l1, :td + 1, u] * toward  # from l1's centreline, positive towards l2
+        if offset[td] > SETTLED and (offset <= SETTLED).any():
+            first = _motion_start(offset, int(np.flatnonzero(offset <= SETTLED)[-1]))
         events.append((k, l1, l2, first, td))
         window = np.arange(first, tc if params.abort[u] else first + 1)  # MOBIL decides once; TrafficVehicle re-checks
         s_u = S[l2, window, u]  # (W,)
