@@ -2,8 +2,9 @@
 
     python -m benchmarks.forecast_fidelity --pairs 500 --json runs/forecast_fidelity.json
 
-(state, plan) pairs from every registered scenario: states from expert-driven episodes (seeds ``--seed`` ...,
-the expert plan executed at every decision) at seeded decision times, plans drawn uniformly from that decision's
+(state, plan) pairs from every scenario with both per-plan modes: states from episodes driven by ``--driver``
+(seeds ``--seed`` ...; ``expert``: the expert plan executed at every decision, ``oracle``: the candidate of the best
+per-step EPDMS, whose states are the risky ones a closed-loop agent drives to) at seeded decision times, plans drawn uniformly from that decision's
 96 candidates. For each pair the plan's future of the other road users is forecast three ways -- ``exact`` (a
 highway-env copy rolled 4 s with the ego tracking the plan: the truth), ``reactive`` and the shared ``expert``
 future -- and compared:
@@ -40,6 +41,7 @@ from editwm_env.scenarios import ENV_ID_BY_NAME, get_scenario
 __all__ = ["Args", "collect", "summarise", "main"]
 
 MODES = ("reactive", "expert")
+DRIVERS = ("expert", "oracle")
 INTERACTION_M = 0.1  # [m] a pair interacts if the exact future moves a near vehicle this far from the shared one
 
 
@@ -61,7 +63,10 @@ class Args:
     plans_per_state: int = 4
     """Candidates drawn (without replacement) at each state."""
     states_per_episode: int = 3
-    """Decision times drawn per expert-driven episode."""
+    """Decision times drawn per episode."""
+    driver: str = "expert"
+    """Who drives the episodes the states come from: expert (the expert plan) or oracle (the candidate with the
+    best per-step EPDMS under the default forecast: agent-driven states, closer ones)."""
     seed: int = 20_000
     """First episode seed (episode seeds are consecutive); also seeds the draws."""
     near: float = 50.0
@@ -87,6 +92,8 @@ def parse_args(argv=None) -> Args:
         p.error("--pairs, --plans-per-state and --states-per-episode must be >= 1")
     if args.plans_per_state > 96:
         p.error(f"--plans-per-state must be <= 96 (the candidates), got {args.plans_per_state}")
+    if args.driver not in DRIVERS:
+        raise SystemExit(f"--driver must be one of {', '.join(DRIVERS)}, got {args.driver!r}")
     parse_config(args.config)  # a clear error before any work
     return args
 
@@ -142,12 +149,13 @@ def collect(args: Args) -> list[dict]:
     rng = np.random.default_rng(args.seed)
     records: list[dict] = []
     bar = tqdm(total=per_scenario * len(scenarios), desc="forecast fidelity", disable=not args.progress)
-    config = merge_nested(parse_config(args.config), {"render_cameras": False, "action_mode": "trajectory"})
+    config = merge_nested(parse_config(args.config), {"render_cameras": False, "action_mode": "trajectory",
+                                                      "privileged_info": args.driver == "oracle"})
     for scenario in scenarios:
         got, seed = 0, args.seed
         env = gym.make(ENV_ID_BY_NAME[scenario], config=config)
         while got < per_scenario:
-            _, info = env.reset(seed=seed)
+            obs, info = env.reset(seed=seed)
             decisions = env.unwrapped.config.scene.decisions
             times = set(rng.choice(decisions, size=min(args.states_per_episode, decisions), replace=False).tolist())
             for t in range(decisions):
@@ -156,7 +164,9 @@ def collect(args: Args) -> list[dict]:
                     records += new
                     got += len(new)
                     bar.update(len(new))
-                _, _, terminated, truncated, info = env.step(info["expert_plan"])
+                plan = (info["expert_plan"] if args.driver == "expert"
+                        else obs["candidates"][int(np.argmax(info["candidate_epdms"]))])
+                obs, _, terminated, truncated, info = env.step(plan)
                 if terminated or truncated or got >= per_scenario:
                     break
             seed += 1
@@ -188,7 +198,7 @@ def summarise(records: list[dict]) -> dict:
 
 def table(s: dict) -> str:
     lines = [f"forecast fidelity vs exact: {s['pairs']} (state, plan) pairs ({s['interacting_pairs']} interacting) "
-             f"from {', '.join(s['scenarios'])}; exact {s['exact_ms_mean']:.0f} ms / plan, reactive "
+             f"from {', '.join(s['scenarios'])}, {s.get('driver', 'expert')}-driven states; exact {s['exact_ms_mean']:.0f} ms / plan, reactive "
              f"{s['reactive_ms_mean']:.1f} ms / plan (for these few plans)",
              f"{'pairs':<12}{'mode':<10}{'vehicles':>9}{'err med':>10}{'err p95':>10}{'err max':>10}{'NC agree':>10}"
              f"{'TTC agree':>11}", "-" * 82]
@@ -204,7 +214,7 @@ def table(s: dict) -> str:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     records = collect(args)
-    summary = summarise(records)
+    summary = {**summarise(records), "driver": args.driver}
     print(table(summary))
     if args.json:
         from editwm_env.provenance import provenance

@@ -96,6 +96,7 @@ BAD_INPUT = [
      "reactive not available on scenario 'roundabout'"),
     ("benchmarks.forecast_fidelity", ["--scenarios", "highway,intersection"],
      "scenario 'intersection' has no reactive or no exact forecast"),
+    ("benchmarks.forecast_fidelity", ["--driver", "random"], "--driver must be one of expert, oracle"),
     ("benchmarks.fast_world", ["--settings", "nosuch"], "unknown setting 'nosuch'"),
     ("benchmarks.rl", ["--scenario", "nosuch"], "--scenario must be one of highway"),
     ("benchmarks.closed_loop", ["--agents", "nosuch"], "unknown agent 'nosuch'"),

@@ -216,6 +216,10 @@ def test_fidelity_benchmark_smoke(tmp_path):
     for key in ("all/reactive", "all/expert"):
         assert 0.0 <= s[key]["nc_agreement"] <= 1.0 and 0.0 <= s[key]["ttc_agreement"] <= 1.0
         assert s[key]["err_median_m"] >= 0.0
+    # the states an agent drives to: the oracle drives, the same pairs are drawn from its episodes
+    s = forecast_fidelity.main(["--pairs", "2", "--plans-per-state", "2", "--states-per-episode", "1",
+                                "--scenarios", "highway", "--config", tiny, "--no-progress", "--driver", "oracle"])
+    assert s["pairs"] == 2 and s["driver"] == "oracle" and 0.0 <= s["all/reactive"]["nc_agreement"] <= 1.0
 
 
 def test_oracle_modes_crosses_the_forecast_modes_with_the_filter_settings():
