@@ -3,9 +3,9 @@ cluster). Generic over the job function; :mod:`benchmarks.closed_loop` runs its 
 :mod:`agents.data.collect` its collection episodes through these (see their docstrings for the command-line side:
 ``--workers``, ``--backend``, ``--address``).
 
-Both runners yield results in completion order. The process pool stops within about a second on SIGINT (the
-results that finished but were not yielded yet are yielded first, then the workers are terminated and the
-KeyboardInterrupt re-raised); the Ray runner retries a task whose worker died (``RAY_MAX_RETRIES`` times) and
+Both runners yield results in completion order. The process pool stops within about a second on SIGINT or SIGTERM
+(the results that finished but were not yielded yet are yielded first, then the workers are terminated and a
+KeyboardInterrupt raised); workers whose main process was killed outright leave within a second; the Ray runner retries a task whose worker died (``RAY_MAX_RETRIES`` times) and
 reports a task that failed for good as its exception, never drops it.
 """
 
@@ -20,39 +20,59 @@ RAY_MAX_RETRIES = 2  # a worker that dies mid-job (killed, out of memory) has it
 
 def _init_worker() -> None:
     import signal
+    import threading
 
     import torch
 
     torch.set_num_threads(1)  # one core per worker
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle: it terminates us
+    # a main process killed outright (SIGKILL, out of memory) cannot terminate us: we leave once it is gone, rather
+    # than run on as orphans
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="parent-watchdog").start()
+
+
+def _exit_with_parent(parent: int, every: float = 1.0) -> None:
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(every)
+    os._exit(1)
 
 
 class _SigintFlag:
-    """Records SIGINT while a pool runs (then calls the handler that was in force, which raises KeyboardInterrupt),
-    so that the waiting loop stops even if that KeyboardInterrupt was raised, and lost, inside other code. Restores
-    the previous handler when closed; a no-op outside the main thread."""
+    """Records SIGINT and SIGTERM while a pool runs (then calls the handler that was in force, which for SIGINT
+    raises KeyboardInterrupt; SIGTERM raises it too unless a handler of its own was installed), so that the waiting
+    loop stops even if that KeyboardInterrupt was raised, and lost, inside other code: ``kill`` stops a run as Ctrl-C
+    does, its workers terminated and its finished results kept (before, the main process died at once and its
+    workers ran on as orphans). Restores the previous handlers when closed; a no-op outside the main thread."""
 
     def __init__(self):
         import signal
 
         self.raised = False
-        self._previous = None
-        try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread: signals are not ours to handle
-            pass
+        self._previous: dict = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: signals are not ours to handle
+                break
 
     def _handle(self, signum, frame):
         self.raised = True
-        if callable(self._previous):
-            self._previous(signum, frame)
+        import signal
+
+        previous = self._previous.get(signum)
+        if callable(previous):
+            previous(signum, frame)
+        elif signum == signal.SIGTERM and previous == signal.SIG_DFL:  # terminate now: an interrupt instead, so
+            raise KeyboardInterrupt(f"signal {signum}")  # that the pool is stopped first
 
     def close(self) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous = {}
 
 
 def _stop_pool(pool) -> None:

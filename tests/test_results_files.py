@@ -93,10 +93,35 @@ def test_torn_last_line_is_skipped_with_a_warning_and_repaired(tmp_path, frozen_
     assert log.read_text() == good and _resume(out)["reused"] == 2  # repaired; the good rows reused
 
 
-def test_sigint_with_two_workers_stops_early_and_keeps_finished_rows(tmp_path):
-    """SIGINT stops a 2-worker run long before its 80 episodes, keeping the rows finished so far. How fast it stops
-    (about a second) is a timing figure and is not asserted: the bounds below only guard against a hang, so the
-    test holds on a loaded machine."""
+def _children(pid: int) -> set[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.add(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return fields[0] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
+def test_a_signal_stops_a_two_worker_run_early_keeps_finished_rows_and_leaves_no_worker(tmp_path, sig):
+    """SIGINT and SIGTERM stop a 2-worker run long before its 80 episodes, keeping the rows finished so far, with a
+    one-line message; SIGKILL cannot be handled, but the rows written so far stay and the workers leave on their own
+    (before, SIGTERM left both workers running as orphans for minutes). How fast it stops (about a second) is a
+    timing figure and is not asserted: the bounds below only guard against a hang, so the test holds on a loaded
+    machine."""
     out = tmp_path / "s"
     cfg = json.dumps({"scene": {"vehicles": 4, "duration": 8.0, "warmup": 1.5}, "camera": {"height": 16, "width": 32}})
     cmd = [sys.executable, "-m", "benchmarks.closed_loop", "--agents", "keep_lane,random", "--scenarios", "highway",
@@ -104,6 +129,7 @@ def test_sigint_with_two_workers_stops_early_and_keeps_finished_rows(tmp_path):
     env = {**os.environ, "SDL_VIDEODRIVER": "offscreen", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "episodes.jsonl"
+    workers: set[int] = set()
     try:
         deadline = time.monotonic() + 600  # a hang guard only
         while not (log.exists() and log.read_text().count("\n") >= 1):
@@ -111,13 +137,21 @@ def test_sigint_with_two_workers_stops_early_and_keeps_finished_rows(tmp_path):
             assert time.monotonic() < deadline, "no row within 600 s"
             time.sleep(0.2)
         seen = _lines(log)
-        proc.send_signal(signal.SIGINT)
+        workers = _children(proc.pid)  # the pool's workers (and multiprocessing's resource tracker)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=600)  # a hang guard only: an orderly stop takes about a second
+        deadline = time.monotonic() + 120  # a hang guard only: a killed run's workers leave within a second or two
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode != 0 and "interrupted:" in err and "Traceback" not in err, err
+    assert len(workers) >= 2, workers
+    assert not [w for w in workers if _alive(w)], "a worker outlived its run"
+    assert proc.returncode != 0
+    if sig != signal.SIGKILL:
+        assert "interrupted:" in err and "Traceback" not in err, err
     kept = _lines(log)
     assert kept[:len(seen)] == seen and len(kept) < 80, "finished rows kept; the run did stop early"
     assert len({(r["scenario"], r["agent"], r["seed"]) for r in kept}) == len(kept), "no row written twice"
