@@ -11,7 +11,9 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    target lane (the ego is a plain ``Vehicle`` without a desired speed, so the braking MOBIL predicts for it is
    unbounded), and the scenes' ``TrafficVehicle`` aborts one under way for the same reason. Where the ego of plan r
    is the nearest follower in the target lane when the change starts (or, for a ``TrafficVehicle``, before it
-   crosses into the lane), the vehicle stays in (returns to) its lane in future r.
+   crosses into the lane), the vehicle stays in (returns to) its lane in future r. A change that follows a try the
+   vehicle aborted while still off its lane's centreline towards the target lane (more than :data:`SETTLED`) counts
+   from where that try left the lane: MOBIL decided there, and a plan that vetoes it keeps the whole excursion off.
 4. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
    0.1 s the leader is the nearest road user ahead on the vehicle's lane (and on its target lane during a lane
    change; highway-env takes the smaller acceleration) among the others and *the ego of plan r*, and the
