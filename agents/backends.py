@@ -5,8 +5,9 @@ cluster). Generic over the job function; :mod:`benchmarks.closed_loop` runs its 
 
 Both runners yield results in completion order. The process pool stops within about a second on SIGINT or SIGTERM
 (the results that finished but were not yielded yet are yielded first, then the workers are terminated and a
-KeyboardInterrupt raised); workers whose main process was killed outright leave within a second; the Ray runner retries a task whose worker died (``RAY_MAX_RETRIES`` times) and
-reports a task that failed for good as its exception, never drops it.
+KeyboardInterrupt raised); workers whose main process was killed outright leave within a second; the Ray runner
+retries a task whose worker died (``RAY_MAX_RETRIES`` times) and reports a task that failed for good as its
+exception, never drops it.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@
 
 (state, plan) pairs from every scenario with both per-plan modes: states from episodes driven by ``--driver``
 (seeds ``--seed`` ...; ``expert``: the expert plan executed at every decision, ``oracle``: the candidate of the best
-per-step EPDMS, whose states are the risky ones a closed-loop agent drives to) at seeded decision times, plans drawn uniformly from that decision's
-96 candidates. For each pair the plan's future of the other road users is forecast three ways -- ``exact`` (a
+per-step EPDMS, whose states are the risky ones a closed-loop agent drives to) at seeded decision times, plans drawn
+uniformly from that decision's 96 candidates. For each pair the plan's future of the other road users is forecast three ways -- ``exact`` (a
 highway-env copy rolled 4 s with the ego tracking the plan: the truth), ``reactive`` and the shared ``expert``
 future -- and compared:
 
@@ -198,7 +198,8 @@ def summarise(records: list[dict]) -> dict:
 
 def table(s: dict) -> str:
     lines = [f"forecast fidelity vs exact: {s['pairs']} (state, plan) pairs ({s['interacting_pairs']} interacting) "
-             f"from {', '.join(s['scenarios'])}, {s.get('driver', 'expert')}-driven states; exact {s['exact_ms_mean']:.0f} ms / plan, reactive "
+             f"from {', '.join(s['scenarios'])}, {s.get('driver', 'expert')}-driven states; exact "
+             f"{s['exact_ms_mean']:.0f} ms / plan, reactive "
              f"{s['reactive_ms_mean']:.1f} ms / plan (for these few plans)",
              f"{'pairs':<12}{'mode':<10}{'vehicles':>9}{'err med':>10}{'err p95':>10}{'err max':>10}{'NC agree':>10}"
              f"{'TTC agree':>11}", "-" * 82]
