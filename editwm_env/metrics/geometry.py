@@ -250,7 +250,7 @@ def lane_frames(roadmap: RoadMap, xy: np.ndarray, lanes: np.ndarray | None = Non
     """
     xy = np.asarray(xy, dtype=np.float64)
     x, y = np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1])
-    chosen = [roadmap.lanes[i] for i in lanes] if lanes is not None else roadmap.lanes
+    chosen = _lanes_of(roadmap, lanes)
     s_all = np.empty((len(chosen),) + x.shape)
     r_all = np.empty_like(s_all)
     for i, lane in enumerate(chosen):
@@ -266,9 +266,13 @@ def lane_frames(roadmap: RoadMap, xy: np.ndarray, lanes: np.ndarray | None = Non
     return s_all, r_all
 
 
+def _lanes_of(roadmap: RoadMap, lanes: np.ndarray | None) -> list:
+    """The lane geometries at indices ``lanes`` (None: every lane), in that order."""
+    return roadmap.lanes if lanes is None else [roadmap.lanes[i] for i in lanes]
+
+
 def _lane_column(roadmap: RoadMap, attr: str, ndim: int, lanes: np.ndarray | None = None) -> np.ndarray:
-    chosen = [roadmap.lanes[i] for i in lanes] if lanes is not None else roadmap.lanes
-    return np.array([getattr(lane, attr) for lane in chosen]).reshape((-1,) + (1,) * ndim)
+    return np.array([getattr(lane, attr) for lane in _lanes_of(roadmap, lanes)]).reshape((-1,) + (1,) * ndim)
 
 
 def _inside(roadmap: RoadMap, s: np.ndarray, r: np.ndarray, lanes: np.ndarray | None = None) -> np.ndarray:
@@ -345,7 +349,7 @@ def centre_on_map(states: np.ndarray, roadmap: RoadMap) -> CentreOnMap:
     near = lanes_near(roadmap, xy, grow=CENTRELINE_REACH)
     s, r = lane_frames(roadmap, xy, near)  # (L near, K, T)
     inside = _inside(roadmap, s, r, near)
-    lanes = roadmap.lanes if near is None else [roadmap.lanes[i] for i in near]
+    lanes = _lanes_of(roadmap, near)
     heading = np.stack([lane.heading_at(s[i]) for i, lane in enumerate(lanes)]) if lanes else s  # (L near, K, T)
     opposed = np.abs(wrap_angle(heading - states[None, ..., 2])) >= np.pi / 2
     if roadmap.junction:  # junction connectors never make a point oncoming (RoadMap.opposite_direction_cover)
