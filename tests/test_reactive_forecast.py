@@ -154,7 +154,8 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     params = TrafficParams(idm=one(True), abort=one(True), target_speed=one(25.0), acc_max=one(6.0),
                            comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
                            time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
-                           tau_back=one(0.8))
+                           tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
+                           kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3))
     lanes = SimpleNamespace(half=np.array([3.0, 3.0]), segment=np.array([0, 0]))
     tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
     assert [e[:4] for e in events] == [(0, 0, 1, 6)] and events[0][4] == 17  # first decision, the crossing try
@@ -167,7 +168,27 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     lane = (offset > 2.0).astype(np.int64)[:, None]
     Rl = np.stack([offset, offset - 4.0])[:, :, None]
     _, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
-    assert [e[3:] for e in events] == [(19, 19)] and vetoes[0][2].tolist() == [19, -1]
+    assert [e[3:] for e in events] == [(19, 19, True)] and vetoes[0][2].tolist() == [19, -1]
+
+
+def test_a_plan_that_cuts_in_front_of_a_faster_car_makes_it_change_lanes_as_in_highway_env():
+    # V (lane 0, y = 0, 25 m/s, wants 30) is 40 m behind the ego (lane 1, 20 m/s). In the expert's future the ego
+    # keeps lane 1 and V keeps its free lane. Plans 1 and 2 move the ego into lane 0 in front of V: V's MOBIL, firing
+    # every second on its own timer, then finds lane 1 free and better, and V changes to it (highway-env's exact
+    # rollouts: y about 3.6 m at 4 s); the reactive futures must change it too, at the same time and as fast
+    world, ego = scene([(60.0, 0, 25.0, 30.0)], ego_speed=20.0)
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, 0.0, dy=-4.0), straight_plan(ego, -1.0, dy=-4.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    v = 0
+    assert np.abs(shared.xy[:, v, 1]).max() < 1e-9  # the shared future: V stays on lane 0
+    np.testing.assert_array_equal(reactive.xy[0, :, v], shared.xy[:, v])  # plan 0 keeps the expert's lane
+    for r in (1, 2):
+        assert exact.xy[r, -1, v, 1] > 3.0, "highway-env: V changes to lane 1 behind the cut-in"
+        moved = np.flatnonzero(np.abs(exact.xy[r, :, v, 1]) > 1e-6)[0]  # the state after MOBIL decided
+        assert np.flatnonzero(np.abs(reactive.xy[r, :, v, 1]) > 1e-6)[0] == moved
+        np.testing.assert_allclose(reactive.xy[r, :, v, 1], exact.xy[r, :, v, 1], atol=0.05)  # the steering's path
+        np.testing.assert_allclose(reactive.xy[r, :, v, 0], exact.xy[r, :, v, 0], atol=0.3)
+        np.testing.assert_allclose(reactive.heading[r, :, v], exact.heading[r, :, v], atol=0.02)  # constant v
 
 
 # -- exact --------------------------------------------------------------------------------------------------------

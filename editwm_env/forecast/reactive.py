@@ -41,13 +41,16 @@ from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 
 __all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH",
-           "ON_LANE_MARGIN", "SETTLED"]
+           "ON_LANE_MARGIN", "SETTLED", "TRY_OUT"]
 
 REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
 CANDIDATE_REACH = 150.0
 """[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
 SETTLED = 0.1
+TRY_OUT = 0.3
+"""[m] a vehicle this far from its lane's centreline (having left it from at most :data:`SETTLED`) has started a
+lane change, completed in the horizon or not."""
 """[m] a vehicle at most this far from its lane's centreline towards the next lane has not left it (an aborted try at
 a lane change that ends farther out is still under way when the next try starts)."""
 ON_LANE_MARGIN = 1.0
@@ -62,11 +65,16 @@ class TrafficParams:
     ``abort`` bool (aborts a lane change when the ego becomes its new follower: the scenes' ``TrafficVehicle``),
     ``target_speed`` [m/s], ``acc_max``, ``comfort_max``, ``comfort_min`` [m/s^2], ``distance_wanted`` [m],
     ``time_wanted`` [s], ``delta`` [], ``min_gain`` [m/s^2] MOBIL's ``LANE_CHANGE_MIN_ACC_GAIN``, ``lc_delay`` [s]
-    its ``LANE_CHANGE_DELAY``; ``tau_back`` [s] how fast an aborted lane change returns to its lane.
+    its ``LANE_CHANGE_DELAY``; ``tau_back`` [s] how fast an aborted lane change returns to its lane. For lane changes
+    a plan triggers (MOBIL firing every ``LANE_CHANGE_DELAY``): ``mobil`` bool (an IDM driver that changes lanes
+    by MOBIL's incentive: ``enable_lane_change``, no route lane, ``POLITENESS`` 0), ``timer`` [s] its lane-change
+    timer now, ``max_braking`` [m/s^2] ``LANE_CHANGE_MAX_BRAKING_IMPOSED``, and the steering of
+    ``ControlledVehicle``: ``kp_lateral``, ``kp_heading`` [1/s], ``max_steering`` [rad].
     """
 
     FIELDS = ("idm", "abort", "target_speed", "acc_max", "comfort_max", "comfort_min", "distance_wanted",
-              "time_wanted", "delta", "min_gain", "lc_delay", "tau_back")
+              "time_wanted", "delta", "min_gain", "lc_delay", "tau_back", "mobil", "timer", "max_braking",
+              "kp_lateral", "kp_heading", "max_steering")
 
     def __init__(self, **arrays: np.ndarray):
         if set(arrays) != set(self.FIELDS):
@@ -75,7 +83,7 @@ class TrafficParams:
         if len(shapes) != 1 or len(next(iter(shapes))) != 1:
             raise ValueError(f"TrafficParams fields must all be (M,), got shapes {sorted(shapes)}")
         for k, v in arrays.items():
-            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort") else np.float64))
+            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort", "mobil") else np.float64))
 
     @staticmethod
     def from_road(road, ego) -> "TrafficParams":
@@ -85,9 +93,14 @@ class TrafficParams:
 
         users = road_users(road, exclude=ego)
         get = lambda name, default=0.0: np.array([float(getattr(u, name, default) or 0.0) for u in users])  # noqa
+        idm = np.array([isinstance(u, IDMVehicle) and not u.crashed and getattr(u, "script", None) is None
+                        for u in users], dtype=bool)
+        free = np.array([bool(getattr(u, "enable_lane_change", False)) and not (u.route and u.route[0][2] is not None)
+                         if isinstance(u, IDMVehicle) else False for u in users], dtype=bool)
         return TrafficParams(
-            idm=np.array([isinstance(u, IDMVehicle) and not u.crashed and getattr(u, "script", None) is None
-                          for u in users], dtype=bool),
+            idm=idm, mobil=idm & free & (get("POLITENESS") == 0.0), timer=get("timer"),
+            max_braking=get("LANE_CHANGE_MAX_BRAKING_IMPOSED", 2.0), kp_lateral=get("KP_LATERAL"),
+            kp_heading=get("KP_HEADING"), max_steering=get("MAX_STEERING_ANGLE"),
             abort=np.array([isinstance(u, TrafficVehicle) for u in users], dtype=bool),
             target_speed=get("target_speed"), acc_max=get("ACC_MAX"), comfort_max=get("COMFORT_ACC_MAX"),
             comfort_min=get("COMFORT_ACC_MIN", -5.0), distance_wanted=get("DISTANCE_WANTED"),
@@ -108,6 +121,13 @@ class _Lanes:
         segments = {g.index[:2]: None for g in roadmap.lanes}
         ids = {seg: i for i, seg in enumerate(segments)}
         self.segment = np.array([ids[g.index[:2]] for g in roadmap.lanes])  # (L,) road segment (from, to) id
+        self.width = np.array([g.width for g in roadmap.lanes])
+        # RoadNetwork.side_lanes in its order: the lane id - 1, then id + 1 of the same segment (-1: none)
+        at = {tuple(g.index): i for i, g in enumerate(roadmap.lanes)}
+        self.sides = np.array([[at.get((a, b, j + d), -1) for d in (-1, 1)] for a, b, j in at], dtype=np.int64)  # (L, 2)
+        self.side = np.zeros((len(at),) * 2, bool)  # (L, L): side[l, l2] l2 is a side lane of l
+        for l, pair in enumerate(self.sides):
+            self.side[l, pair[pair >= 0]] = True
 
     def closest(self, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """highway-env's ``get_closest_lane_index`` for ``xy (..., 2)``, ``heading (...)``: lane ``(...)`` int, and
@@ -134,6 +154,41 @@ def _idm(p: TrafficParams, u: np.ndarray, v: np.ndarray, v0: np.ndarray, gap: np
     return acc - np.where(has_front, ca * np.power(d_star / _not_zero(gap), 2), 0.0)
 
 
+def _firing(timer: np.ndarray, delay: np.ndarray, mob: np.ndarray, T: int) -> np.ndarray:
+    """``(T, U)`` bool: the states at which each MOBIL driver's lane-change policy runs while it keeps its lane
+    (IDMVehicle.change_lane_policy: ``do_every(LANE_CHANGE_DELAY, timer)``, the timer reset there and advanced by
+    every sub-step's ``step``), from its ``timer`` now."""
+    fire = np.zeros((T, timer.size), bool)
+    timer = timer.copy()
+    for t in range(T - 1):
+        fire[t] = mob & (delay < timer)
+        timer = np.where(fire[t], 0.0, timer) + SIM_DT
+    return fire
+
+
+def _steer_to(p: TrafficParams, u: np.ndarray, r: np.ndarray, h: np.ndarray, v: np.ndarray, length: np.ndarray,
+              n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A lane change of vehicles ``u (P,)`` on a straight lane: ControlledVehicle.steering_control toward the
+    target lane's centreline and the kinematic bicycle of Vehicle.step, from lateral position ``r`` [m] and heading
+    ``h`` [rad] relative to the target lane, at constant speed ``v``, for ``n`` sub-steps. Returns ``(P, n + 1)``
+    lateral positions and relative headings (column 0 the start), and ``(P, n)`` how much less than ``v dt`` each
+    sub-step moves along the lane [m]."""
+    rs, hs, short = [r], [h], []
+    half = length / 2
+    for _ in range(n):
+        heading_command = np.arcsin(np.clip(-p.kp_lateral[u] * r / _not_zero(v), -1, 1))
+        heading_rate = p.kp_heading[u] * wrap_angle(np.clip(heading_command, -np.pi / 4, np.pi / 4) - h)
+        slip = np.arcsin(np.clip(half / _not_zero(v) * heading_rate, -1, 1))
+        steering = np.clip(np.arctan(2 * np.tan(slip)), -p.max_steering[u], p.max_steering[u])
+        beta = np.arctan(0.5 * np.tan(steering))
+        short.append(v * (np.cos(h + beta) - 1) * SIM_DT)
+        r = r + v * np.sin(h + beta) * SIM_DT
+        h = h + v * np.sin(beta) / half * SIM_DT
+        rs.append(r)
+        hs.append(h)
+    return np.stack(rs, axis=1), np.stack(hs, axis=1), np.stack(short, axis=1).reshape(len(u), n)
+
+
 def _motion_start(offset: np.ndarray, t: int) -> int:
     """The last state at or before ``t`` from which ``offset`` (a vehicle's lateral position towards its next lane,
     per state) grew by more than 5 mm per state all the way to ``t``."""
@@ -142,12 +197,40 @@ def _motion_start(offset: np.ndarray, t: int) -> int:
     return t
 
 
+def _try_without_crossing(lu: np.ndarray, rl: np.ndarray, lanes: _Lanes):
+    """A lane change that a vehicle starts in the shared future but never completes in it (aborted, or still under
+    way at the horizon), from its lane per state ``lu (T,)`` and lateral positions on every lane ``rl (L, T)``: the
+    first time it is more than :data:`TRY_OUT` off its lane's centreline, having left it from at most
+    :data:`SETTLED`. Returns ``(l1, l2, start, end)`` (the lane, the side lane it steered to, the state the motion
+    started at and the state it stopped moving out) or None."""
+    T = lu.size
+    r = rl[lu, np.arange(T)]  # on its own lane
+    out = np.flatnonzero(np.abs(r) > TRY_OUT)
+    if out.size == 0:
+        return None
+    te = int(out[0])
+    toward = np.sign(r[te])
+    offset = r * toward
+    start = _motion_start(offset, te)
+    l1 = lu[start]
+    if offset[start] > SETTLED or lu[te] != l1:  # already off the centreline when the horizon starts: undecidable
+        return None
+    sides = [l2 for l2 in lanes.sides[l1] if l2 >= 0 and np.sign(rl[l1, start] - rl[l2, start]) == toward]
+    if not sides:
+        return None
+    end = te
+    while end + 1 < T and offset[end + 1] - offset[end] > 0.005:
+        end += 1
+    return l1, sides[0], start, end + 1
+
+
 def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
     """The first lane change of each vehicle ``U`` in the shared future and the plans whose ego vetoes it.
 
     Returns ``tgt (T, U)`` the lane each vehicle steers to in the shared future (its next lane from the start of
-    the change to the crossing), the changes ``[(k, l1, l2, first, td)]`` (td: the state the motion that crosses
-    started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded it), and the
+    the change to the crossing), the changes ``[(k, l1, l2, first, td, crosses)]`` (td: the state the motion that
+    crosses started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded it;
+    ``crosses`` False for a try that never reaches l2 in the horizon, :func:`_try_without_crossing`), and the
     safety vetoes ``[(k, l1, ta (R,) first vetoed state, -1 for none)]``.
     """
     T, M = lane.shape
@@ -157,20 +240,27 @@ def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
         lu = lane[:, u]
         change = np.flatnonzero((lu[1:] != lu[:-1]) & (lanes.segment[lu[1:]] == lanes.segment[lu[:-1]])) + 1
         if change.size == 0:
-            continue
-        tc = int(change[0])
-        l1, l2 = lu[tc - 1], lu[tc]
-        toward = np.sign(Rl[l1, tc, u] - Rl[l1, tc - 1, u])
-        td = _motion_start(Rl[l1, :tc, u] * toward, tc - 1)  # the last state before the motion towards l2
-        tgt[td:tc, k] = l2
-        # an earlier try that was aborted (the vehicle had not settled back on l1 when this one started): MOBIL's
-        # first decision is where that try left the lane, and a plan that vetoes it keeps the vehicle on l1 from
-        # there on (without this, every plan kept the aborted excursion of the expert's future)
-        first = td
-        offset = Rl[l1, :td + 1, u] * toward  # from l1's centreline, positive towards l2
-        if offset[td] > SETTLED and (offset <= SETTLED).any():
-            first = _motion_start(offset, int(np.flatnonzero(offset <= SETTLED)[-1]))
-        events.append((k, l1, l2, first, td))
+            found = _try_without_crossing(lu, Rl[:, :, u], lanes)
+            if found is None:
+                continue
+            l1, l2, td, tc = found
+            tgt[td:tc, k] = l2
+            events.append((k, l1, l2, td, td, False))
+            first = td
+        else:
+            tc = int(change[0])
+            l1, l2 = lu[tc - 1], lu[tc]
+            toward = np.sign(Rl[l1, tc, u] - Rl[l1, tc - 1, u])
+            td = _motion_start(Rl[l1, :tc, u] * toward, tc - 1)  # the last state before the motion towards l2
+            tgt[td:tc, k] = l2
+            # an earlier try that was aborted (the vehicle had not settled back on l1 when this one started): MOBIL's
+            # first decision is where that try left the lane, and a plan that vetoes it keeps the vehicle on l1
+            # from there on (without this, every plan kept the aborted excursion of the expert's future)
+            first = td
+            offset = Rl[l1, :td + 1, u] * toward  # from l1's centreline, positive towards l2
+            if offset[td] > SETTLED and (offset <= SETTLED).any():
+                first = _motion_start(offset, int(np.flatnonzero(offset <= SETTLED)[-1]))
+            events.append((k, l1, l2, first, td, True))
         window = np.arange(first, tc if params.abort[u] else first + 1)  # MOBIL decides once; TrafficVehicle re-checks
         s_u = S[l2, window, u]  # (W,)
         behind = (np.abs(Re[l2][:, window]) <= lanes.half[l2]) & (Se[l2][:, window] < s_u)  # (R, W)
@@ -182,16 +272,21 @@ def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
     return tgt, events, vetoes
 
 
-def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes):
+def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes, mob: np.ndarray):
     """Possible leaders of each vehicle: road users ever on one of its lanes, from 1 m behind it to
-    :data:`CANDIDATE_REACH` ahead. Returns ``cand (U, C)`` object indices (padded with the vehicle itself),
-    ``pad (U, C)`` and ``used (U, L)`` (the lanes each vehicle is on or steers to)."""
+    :data:`CANDIDATE_REACH` ahead. A vehicle that a plan may make change lanes (``mob (U,)``) counts its side
+    lanes among its lanes and is counted on them as a possible leader of the others. Returns ``cand (U, C)``
+    object indices (padded with the vehicle itself), ``pad (U, C)`` and ``used (U, L)`` (the lanes each vehicle
+    is on or steers to, or may change to)."""
     T = lane.shape[0]
     nU = U.size
     used = np.zeros((nU, len(lanes.half)), bool)
     used[np.repeat(np.arange(nU), T), lane[:, U].T.ravel()] = True
     used[np.repeat(np.arange(nU), T), tgt.T.ravel()] = True
     on_any = np.abs(Rl) <= lanes.half[:, None, None] + 0.5  # (L, T, M)
+    if mob.any():
+        used[mob] |= (used[mob].astype(np.int64) @ lanes.side.astype(np.int64)) > 0
+        on_any[:, :, U[mob]] |= lanes.side[lane[:, U[mob]]].transpose(2, 0, 1)
     gap = S[:, :, None, :] - S[:, :, U, None]  # (L, T, U, M) along each lane, from u
     reach = on_any[:, :, None, :] & (gap >= -1.0) & (gap <= CANDIDATE_REACH)
     mask = (reach & used.T[:, None, :, None]).any(axis=(0, 1))  # (U, M)
@@ -203,12 +298,13 @@ def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes):
     return cand, cand == U[:, None], used
 
 
-def _ego_ahead(Se, Re, S, U, used, lanes: _Lanes) -> np.ndarray:
-    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, ahead within reach."""
+def _ego_near(Se, Re, S, U, used, lanes: _Lanes, back: np.ndarray) -> np.ndarray:
+    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, from ``back[k]`` [m]
+    behind it to :data:`CANDIDATE_REACH` ahead."""
     out = np.zeros((Se.shape[1], U.size), bool)
     for l in np.flatnonzero(used.any(axis=0)):
         g = Se[l][:, :, None] - S[l][None, :, U]  # (R, T, U)
-        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -1.0) & (g <= CANDIDATE_REACH)
+        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -back) & (g <= CANDIDATE_REACH)
         out |= m.any(axis=1) & used[:, l][None]
     return out
 
@@ -242,7 +338,12 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     C = np.cos(hd[None] - LH)  # (L, T, M): how an object's own motion projects on each lane
 
     tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
-    cand, pad, used = _candidates(lane, tgt, S, Rl, U, lanes)
+    # MOBIL drivers that keep their lane in the shared future: a plan may make them change (the ego in front of
+    # them is slow, or no longer blocks the lane they want); their lane-change timers fire as in highway-env
+    mob = params.mobil[U].copy()
+    mob[[e[0] for e in events]] = False
+    fire = _firing(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
+    cand, pad, used = _candidates(lane, tgt, S, Rl, U, lanes, mob)
 
     S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
     Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
@@ -282,7 +383,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     # MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the vehicle's
     # front on its lane or on the target lane when it decided, the change happens in plan r only if it still gains
     # LANE_CHANGE_MIN_ACC_GAIN (POLITENESS is 0 in highway-env)
-    for k, l1, l2, td, _ in events:
+    for k, l1, l2, td, *_ in events:
         uu, cc, pv = np.full(R, U[k]), np.tile(cand[k], (R, 1)), np.tile(pad_inf[k], (R, 1))
         z = np.zeros(cc.shape)
         ins = [scene(td, np.full(R, l), uu, cc, pv, z, np.zeros(R), z, z, Se_t[td].take(l * R + np.arange(R)),
@@ -320,7 +421,9 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
 
     # -- the (plan, vehicle) pairs that can differ from the shared future: the plan's or the expert's ego is ever
     # a possible leader, a lane change is vetoed, or (chains) a possible leader is such a vehicle
-    active = _ego_ahead(Se, Re, S, U, used, lanes) | _ego_ahead(Sx[:, None], Rx[:, None], S, U, used, lanes)
+    back = np.where(mob, CANDIDATE_REACH, 1.0)  # the ego as a new follower decides a MOBIL driver's change too
+    active = (_ego_near(Se, Re, S, U, used, lanes, back)
+              | _ego_near(Sx[:, None], Rx[:, None], S, U, used, lanes, back))
     dR = np.zeros((R, T, M))  # lateral correction [m] of a vetoed lane change
     lane_q_all = np.repeat(lane[None][:, :, U], R, axis=0)  # (R, T, U)
     tgt_q_all = np.repeat(tgt[None], R, axis=0)
@@ -330,26 +433,31 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             old = first[k][1]
             ta = np.where((old >= 0) & ((ta < 0) | (old < ta)), old, ta)
         first[k] = (l1, ta)
-    changes = {k: (l2, first, td) for k, _, l2, first, td in events}
+    changes = {k: (l2, first, td, crosses) for k, _, l2, first, td, crosses in events}
+    gained = np.zeros((R, T, nU))  # along the lane [m] per sub-step a vetoed change does not lose to its heading
     for k, (l1, ta) in first.items():
         u = U[k]
-        l2, first_decision, td = changes[k]
+        l2, first_decision, td, crosses = changes[k]
+        lost = sp[:, u] * (1 - np.cos(hd[:, u] - LH[lane[:, u], ts, u])) * SIM_DT  # (T,) in the shared future
         for r in np.flatnonzero(ta >= 0):
             after = ts >= ta[r]
             lane_q_all[r, after, k] = tgt_q_all[r, after, k] = l1
             back = Rl[l1, ta[r], u] * np.exp(-(ts[after] - ta[r]) * SIM_DT / params.tau_back[u])
             dR[r, after, u] = back - Rl[l1, after, u]
+            gained[r, after, k] = lost[after]
             active[r, k] = True
             # MOBIL looks again every LANE_CHANGE_DELAY: the change starts over (the shared one, delayed) once
-            # plan r's ego neither is the new follower nor takes the gain away
+            # plan r's ego neither is the new follower nor takes the gain away (a try that never crossed in the
+            # shared future has no crossing to replay: vetoed, the vehicle keeps its lane)
             step = max(1, int(round(params.lc_delay[u] / SIM_DT)))
-            for t2 in range(first_decision + step, T, step):
+            for t2 in range(first_decision + step, T, step) if crosses else ():
                 if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not _may_change(r, k, t2, l1, l2):
                     continue
                 later = ts >= t2
                 src = np.minimum(ts[later] - (t2 - td), T - 1)  # the crossing try, from t2 on (the last state held)
                 lane_q_all[r, later, k], tgt_q_all[r, later, k] = lane[src, u], tgt[src, k]
                 dR[r, later, u] = Rl[l1, src, u] - Rl[l1, later, u]
+                gained[r, later, k] = 0.0
                 break
     leads = (cand[:, :, None] == U[None, None, :]).any(axis=1).astype(np.int64)  # (U, U): k is a leader of k'
     while True:
@@ -369,6 +477,83 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     ds, dv = np.zeros(R * M), np.zeros(R * M)  # flat (plan, object) corrections: along the lane [m], speed [m/s]
     dR_flat = dR.transpose(1, 0, 2).reshape(T, R * M)
     out_ds, out_dv = np.zeros((r_q.size, T)), np.zeros((r_q.size, T))
+    fire_q = fire[:, k_q].T & mob[k_q][:, None]  # (Q, T)
+    h_over = np.full((r_q.size, T), np.nan)  # the heading of a vehicle changing lanes as a plan made it
+    zero_q = np.zeros(r_q.size)
+
+    triggered = np.zeros(r_q.size, bool)
+    ds_step = gained[r_q, :, k_q]  # along the lane [m] per sub-step: a vetoed change's gain, a triggered one's loss
+
+    def trigger(t, q, lcq, corr, ego_q, pr_cur, sh_cur) -> np.ndarray:
+        """MOBIL at state t for the firing pairs ``q`` in plan r's scene and in the shared one (the expert as the
+        ego); where only plan r's says change, the vehicle steers to that side lane from t on (highway-env's
+        steering, :func:`_steer_to`). Returns the lane each pair now targets (-1: none)."""
+        ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq = corr
+        uu, rr, l1 = u_q[q], r_q[q], lcq[q]
+        self_a = _idm(params, uu, sp[t, uu] + dv_uq, np.minimum(np.maximum(params.target_speed[uu], 0.0),
+                                                                 lanes.limit[l1]), *(x[q] for x in pr_cur[:3]))
+        kk = k_q[q]
+        sh_a = _idm(params, uu, sp[t, uu], np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1]),
+                    *(x[kk] for x in sh_cur[:3]))
+        start, shared_yes = np.full(q.size, -1), np.zeros(q.size, bool)
+        z = np.zeros(c_q[q].shape)
+        for side in (0, 1):  # RoadNetwork.side_lanes' order; the last lane MOBIL accepts wins
+            l2 = lanes.sides[l1, side]
+            ok = l2 >= 0
+            l2 = np.where(ok, l2, l1)
+            yes = ok & mobil(t, q, l1, l2, ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq, Se_t[t].take(l2 * R + rr),
+                             Re_t[t].take(l2 * R + rr), *ego_q, self_a)
+            shared_yes |= ok & mobil(t, q, l1, l2, z, zero_q[q], z, z, zero_q[q], zero_q[q], Sx[l2, t], Rx[l2, t],
+                                     np.full(q.size, shared.expert_states[t, 3]),
+                                     np.full(q.size, shared.expert_states[t, 2]), sh_a)
+            start = np.where(yes, l2, start)
+        start = np.where(shared_yes, -1, start)
+        go = start >= 0
+        if not go.any():
+            return start
+        i, l2, uu, rr, l1 = q[go], start[go], uu[go], rr[go], l1[go]
+        triggered[i] = True
+        tgt_q[i, t:] = l2[:, None]
+        r_sim, h_sim, ds_step[i, t:T - 1] = _steer_to(params, uu, Rl[l2, t, uu] + dr_uq[go], hd[t, uu] - LH[l2, t, uu],
+                                 sp[t, uu] + dv_uq[go], shared.length[uu], T - 1 - t)  # (n, T - t) each
+        later = ts[t + 1:]
+        corr_r = r_sim[:, 1:] - Rl[l2[:, None], later[None], uu[:, None]]
+        dR[rr[:, None], later[None], uu[:, None]] = corr_r
+        dR_flat[later[None], (rr * M + uu)[:, None]] = corr_r
+        l1_in_l2 = (Rl[l2, t, uu] - Rl[l1, t, uu])[:, None]  # l1's centreline in l2's frame
+        lane_q[i[:, None], later[None]] = np.where(np.abs(r_sim[:, 1:]) < np.abs(r_sim[:, 1:] - l1_in_l2),
+                                                   l2[:, None], lane_q[i[:, None], later[None]])
+        h_over[i[:, None], later[None]] = LH[l2[:, None], later[None], uu[:, None]] + h_sim[:, 1:]
+        return start
+
+    def mobil(t, q, l1, l2, ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq, s_e, r_e, v_e, h_e, self_a):
+        """IDMVehicle.mobil (no route, POLITENESS 0) at state t for the pairs ``q`` from lane l1 to its side lane
+        l2, the ego at ``s_e, r_e`` on l2 with speed ``v_e``, heading ``h_e``, the plan's corrections as in
+        ``scene``, ``self_a`` the vehicle's IDM on l1: does it change? The new follower is the ego or the nearest
+        other road user behind on l2 at its shared position."""
+        uu = u_q[q]
+        v = sp[t, uu] + dv_uq
+        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        s2 = S_t[t].take(l2 * M + uu) + ds_uq * C_t[t].take(l2 * M + uu)
+        r2 = R_t[t].take(l2 * M + uu) + dr_uq
+        reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
+                 & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
+        front = scene(t, l2, uu, c_q[q], pad_inf[k_q[q]], ds_cq, ds_uq, dv_cq, dr_cq, s_e, r_e, v_e, h_e)
+        gain = _idm(params, uu, v, v0, *front[:3]) - self_a
+        s_o = S[l2, t]  # (n, M)
+        behind = ((np.abs(Rl[l2, t]) <= lanes.half[l2][:, None]) & (s_o < s2[:, None])
+                  & (np.arange(M)[None] != uu[:, None]))
+        s_rear = np.where(behind, s_o, -np.inf).max(axis=1, initial=-np.inf)
+        m = np.where(behind, s_o, -np.inf).argmax(axis=1) if M else np.zeros(uu.size, np.int64)
+        ego_rear = (np.abs(r_e) <= lanes.half[l2]) & (s_e < s2) & (s_e > s_rear)
+        other = np.isfinite(s_rear) & ~ego_rear & (shared.kind[m] == 0)
+        v_m = np.where(ego_rear, v_e, sp[t, m])
+        v0_m = np.where(ego_rear, 0.0, np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[t, m]]))
+        h_m = np.where(ego_rear, h_e, hd[t, m])
+        brake = _idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
+                     np.ones(uu.size, bool))
+        unsafe = (ego_rear | other) & (brake < -params.max_braking[uu])
+        return reach & ~unsafe & ~(gain < params.min_gain[uu])
     a_shared_all = (sp[1:] - sp[:-1]) / SIM_DT  # (T - 1, M) what highway-env applied
     for t in range(T - 1):
         # the shared scene (the expert is the ego), for every vehicle of U
@@ -386,8 +571,15 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         ve_q, he_q = ego_states[r_q, t, 3], ego_states[r_q, t, 2]
         p_in = lambda l: scene(t, l, u_q, c_q, pad_inf[k_q], ds_c, ds_u, dv_c, dr_c,  # noqa: E731
                                Se_t[t].take(l * R + r_q), Re_t[t].take(l * R + r_q), ve_q, he_q)
+        pr_cur = p_in(lcq)
+        q = np.flatnonzero(fire_q[:, t] & (ltq == lcq) & ~triggered)
+        if q.size:  # MOBIL fires: the changes plan r's ego makes a driver take, where the shared scene's did not
+            ltq = ltq.copy()
+            start = trigger(t, q, lcq, (ds_c[q], ds_u[q], dv_c[q], dr_c[q], dv_u[q], dR_flat[t].take(ru[q])),
+                            (ve_q[q], he_q[q]), pr_cur, sh_cur)
+            ltq[q] = np.where(start >= 0, start, ltq[q])
         pr_changing = ltq != lcq
-        pr_cur, pr_tgt = p_in(lcq), (p_in(ltq) if pr_changing.any() else None)
+        pr_tgt = p_in(ltq) if pr_changing.any() else None
         a_pr = accel(u_q, lcq, pr_cur, pr_tgt, sp[t, u_q] + dv_u, pr_changing)
         # unchanged inputs leave the shared acceleration exactly as it was
         same = (lcq == lc[k_q]) & (ltq == lt[k_q]) & (ds_u == 0) & (dv_u == 0) & (dR_flat[t].take(ru) == 0)
@@ -399,7 +591,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         a_s = a_shared_all[t, u_q]
         lim = params.acc_max[u_q]
         da = np.where(same, 0.0, np.clip(a_s + a_pr - a_sh[k_q], -lim, lim) - a_s)
-        ds[ru] = ds_u + dv_u * SIM_DT
+        ds[ru] = ds_u + dv_u * SIM_DT + ds_step[:, t]
         dv[ru] = np.maximum(dv_u + da * SIM_DT, -sp[t + 1, u_q])  # never reversing
         out_ds[:, t + 1], out_dv[:, t + 1] = ds[ru], dv[ru]
 
@@ -413,6 +605,9 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     vetoed = dr_q != 0
     if vetoed.any():
         out_h[r_q, :, u_q] = np.where(vetoed, LH[lane_q, ts[None], u_q[:, None]], out_h[r_q, :, u_q])
+    changed = np.isfinite(h_over)
+    if changed.any():
+        out_h[r_q, :, u_q] = np.where(changed, h_over, out_h[r_q, :, u_q])
     return result()
 
 
