@@ -274,39 +274,75 @@ def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
 
 def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes, mob: np.ndarray):
     """Possible leaders of each vehicle: road users ever on one of its lanes, from 1 m behind it to
-    :data:`CANDIDATE_REACH` ahead. A vehicle that a plan may make change lanes (``mob (U,)``) counts its side
-    lanes among its lanes and is counted on them as a possible leader of the others. Returns ``cand (U, C)``
-    object indices (padded with the vehicle itself), ``pad (U, C)`` and ``used (U, L)`` (the lanes each vehicle
-    is on or steers to, or may change to)."""
+    :data:`CANDIDATE_REACH` ahead. A vehicle that a plan may make change lanes (``mob (U,)``) also looks at its
+    side lanes and is counted on them as a possible leader of the others. Returns ``cand (U, C)`` object indices
+    (padded with the vehicle itself), ``pad (U, C)``, ``used (U, L)`` (the lanes each vehicle is on or steers to)
+    and ``side (U, C)``: the candidate is one only through a side lane (it matters where a plan makes a lane
+    change)."""
     T = lane.shape[0]
     nU = U.size
     used = np.zeros((nU, len(lanes.half)), bool)
     used[np.repeat(np.arange(nU), T), lane[:, U].T.ravel()] = True
     used[np.repeat(np.arange(nU), T), tgt.T.ravel()] = True
     on_any = np.abs(Rl) <= lanes.half[:, None, None] + 0.5  # (L, T, M)
-    if mob.any():
-        used[mob] |= (used[mob].astype(np.int64) @ lanes.side.astype(np.int64)) > 0
-        on_any[:, :, U[mob]] |= lanes.side[lane[:, U[mob]]].transpose(2, 0, 1)
     gap = S[:, :, None, :] - S[:, :, U, None]  # (L, T, U, M) along each lane, from u
-    reach = on_any[:, :, None, :] & (gap >= -1.0) & (gap <= CANDIDATE_REACH)
-    mask = (reach & used.T[:, None, :, None]).any(axis=(0, 1))  # (U, M)
-    mask[np.arange(nU), U] = False
-    cand = np.tile(U[:, None], (1, max(1, int(mask.sum(axis=1).max()))))
+    near = (gap >= -1.0) & (gap <= CANDIDATE_REACH)
+    mask = (on_any[:, :, None, :] & near & used.T[:, None, :, None]).any(axis=(0, 1))  # (U, M)
+    full = mask
+    if mob.any():
+        looks = used.copy()
+        looks[mob] |= (used[mob].astype(np.int64) @ lanes.side.astype(np.int64)) > 0
+        counted = on_any.copy()
+        counted[:, :, U[mob]] |= lanes.side[lane[:, U[mob]]].transpose(2, 0, 1)
+        full = (counted[:, :, None, :] & near & looks.T[:, None, :, None]).any(axis=(0, 1))
+    full[np.arange(nU), U] = False
+    cand = np.tile(U[:, None], (1, max(1, int(full.sum(axis=1).max()))))
+    side = np.zeros(cand.shape, bool)
     for k in range(nU):
-        c = np.flatnonzero(mask[k])
+        c = np.flatnonzero(full[k])
         cand[k, :c.size] = c
-    return cand, cand == U[:, None], used
+        side[k, :c.size] = ~mask[k, c]
+    return cand, cand == U[:, None], used, side
 
 
-def _ego_near(Se, Re, S, U, used, lanes: _Lanes, back: np.ndarray) -> np.ndarray:
-    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, from ``back[k]`` [m]
-    behind it to :data:`CANDIDATE_REACH` ahead."""
+def _ego_ahead(Se, Re, S, U, used, lanes: _Lanes) -> np.ndarray:
+    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, ahead within reach."""
     out = np.zeros((Se.shape[1], U.size), bool)
     for l in np.flatnonzero(used.any(axis=0)):
         g = Se[l][:, :, None] - S[l][None, :, U]  # (R, T, U)
-        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -back) & (g <= CANDIDATE_REACH)
+        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -1.0) & (g <= CANDIDATE_REACH)
         out |= m.any(axis=1) & used[:, l][None]
     return out
+
+
+def _mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes: _Lanes) -> np.ndarray:
+    """``(R, U)`` bool: at one of vehicle k's MOBIL firings (``fire (T, U)``), plan r's ego is one of the road users
+    MOBIL weighs -- the nearest ahead on the vehicle's lane, the nearest ahead or behind on one of its side lanes
+    (the others at their shared positions; ahead within :data:`CANDIDATE_REACH`) -- or the expert is, which can make
+    every plan's decision differ from the shared one."""
+    R, M = Se.shape[1], S.shape[2]
+    t_e, k_e = np.nonzero(fire)
+    hits = np.zeros((U.size, R), np.int64)
+    if t_e.size == 0:
+        return hits.T > 0
+    u_e = U[k_e]
+    l1 = lane[t_e, u_e]
+    for l, side in ((l1, False), (lanes.sides[l1, 0], True), (lanes.sides[l1, 1], True)):
+        ok = l >= 0
+        l = np.where(ok, l, l1)
+        s_u = S[l, t_e, u_e]  # (E,)
+        gap = S[l, t_e] - s_u[:, None]  # (E, M)
+        on = (np.abs(Rl[l, t_e]) <= lanes.half[l][:, None]) & (np.arange(M)[None] != u_e[:, None])
+        front = np.minimum(np.where(on & (gap >= 0), gap, np.inf).min(axis=1, initial=np.inf), CANDIDATE_REACH)
+        rear = np.where(on & (gap < 0), -gap, np.inf).min(axis=1, initial=np.inf)
+        for se, re, expert in ((Se[l, :, t_e], Re[l, :, t_e], False), (Sx[l, t_e][:, None], Rx[l, t_e][:, None], True)):
+            g = se - s_u[:, None]  # (E, R) or (E, 1)
+            on_e = (np.abs(re) <= lanes.half[l][:, None]) & ok[:, None]
+            role = on_e & (g >= -1.0) & (g <= front[:, None])
+            if side:
+                role |= on_e & (g < 0) & (-g <= rear[:, None])
+            np.add.at(hits, k_e, np.broadcast_to(role, (t_e.size, R)).astype(np.int64))
+    return hits.T > 0
 
 
 def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: _Lanes,
@@ -343,22 +379,38 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     mob = params.mobil[U].copy()
     mob[[e[0] for e in events]] = False
     fire = _firing(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
-    cand, pad, used = _candidates(lane, tgt, S, Rl, U, lanes, mob)
+    roles = _mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes)  # (R, U)
+    mob &= roles.any(axis=0)
+    cand, pad, used, side = _candidates(lane, tgt, S, Rl, U, lanes, mob)
 
     S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
     Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
 
+
+    def at(a_t: np.ndarray, t, idx: np.ndarray) -> np.ndarray:
+        """``a_t[t].take(idx)`` for a state t, or per row for states ``t (P,)`` (``idx (P, ...)``)."""
+        if np.ndim(t) == 0:
+            return a_t[t].take(idx)
+        return a_t.take(np.reshape(t, (-1,) + (1,) * (np.ndim(idx) - 1)) * a_t.shape[1] + idx)
+
+    LM = S_t.shape[1]
+
     def scene(t, l_q, uu, cc, padv, ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e):
-        """IDM inputs at state t of vehicles ``uu (P,)`` on lanes ``l_q (P,)``, candidates ``cc (P, C)`` and the
-        ego (``s_e, r_e`` on that lane, speed ``v_e``, heading ``h_e``, each (P,)), with the plan's corrections
-        ``ds_c, dv_c, dr_c (P, C)``, ``ds_u (P,)`` -> gap [m] (inf: none), front speed along the vehicle [m/s],
-        has front, the front is the ego; all (P,)."""
+        """IDM inputs at state t (or per row, states ``t (P,)``) of vehicles ``uu (P,)`` on lanes ``l_q (P,)``,
+        candidates ``cc (P, C)`` and the ego (``s_e, r_e`` on that lane, speed ``v_e``, heading ``h_e``, each (P,)),
+        with the plan's corrections ``ds_c, dv_c, dr_c (P, C)``, ``ds_u (P,)`` -> gap [m] (inf: none), front speed
+        along the vehicle [m/s], has front, the front is the ego; all (P,)."""
         fc = l_q[:, None] * M + cc
         fu = l_q * M + uu
-        c_c = C_t[t].take(fc)
-        s_self = S_t[t].take(fu) + ds_u * C_t[t].take(fu)
-        s_all = np.concatenate([S_t[t].take(fc) + ds_c * c_c, s_e[:, None]], axis=1)
-        r_all = np.concatenate([R_t[t].take(fc) + dr_c * c_c + padv, r_e[:, None]], axis=1)
+        if np.ndim(t) == 0:  # one state: its rows
+            S_r, R_r, C_r, sp_r, hd_r, ob = S_t[t], R_t[t], C_t[t], sp[t], hd[t], 0
+        else:  # a state per row: flat indices
+            S_r, R_r, C_r, sp_r, hd_r, ob = S_t, R_t, C_t, sp, hd, t * M
+            fc, fu = fc + (t * LM)[:, None], fu + t * LM
+        c_c = C_r.take(fc)
+        s_self = S_r.take(fu) + ds_u * C_r.take(fu)
+        s_all = np.concatenate([S_r.take(fc) + ds_c * c_c, s_e[:, None]], axis=1)
+        r_all = np.concatenate([R_r.take(fc) + dr_c * c_c + padv, r_e[:, None]], axis=1)
         ok = (np.abs(r_all) <= lanes.half[l_q][:, None]) & (s_all >= s_self[:, None])
         d = np.where(ok, s_all - s_self[:, None], np.inf)
         j = d.argmin(axis=1)
@@ -367,10 +419,10 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         ego = j == cc.shape[1]
         jc = np.minimum(j, cc.shape[1] - 1)
         obj = cc[rows, jc]
-        v_f = np.where(ego, v_e, sp[t].take(obj) + dv_c[rows, jc])
-        h_f = np.where(ego, h_e, hd[t].take(obj))
+        v_f = np.where(ego, v_e, sp_r.take(obj + ob) + dv_c[rows, jc])
+        h_f = np.where(ego, h_e, hd_r.take(obj + ob))
         has = np.isfinite(gap)
-        return gap, np.where(has, v_f * np.cos(h_f - hd[t].take(uu)), 0.0), has, ego & has
+        return gap, np.where(has, v_f * np.cos(h_f - hd_r.take(uu + ob)), 0.0), has, ego & has
 
     def accel(uu, l_cur, cur, tgt_inputs, v, changing):
         v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l_cur])
@@ -421,9 +473,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
 
     # -- the (plan, vehicle) pairs that can differ from the shared future: the plan's or the expert's ego is ever
     # a possible leader, a lane change is vetoed, or (chains) a possible leader is such a vehicle
-    back = np.where(mob, CANDIDATE_REACH, 1.0)  # the ego as a new follower decides a MOBIL driver's change too
-    active = (_ego_near(Se, Re, S, U, used, lanes, back)
-              | _ego_near(Sx[:, None], Rx[:, None], S, U, used, lanes, back))
+    active = _ego_ahead(Se, Re, S, U, used, lanes) | _ego_ahead(Sx[:, None], Rx[:, None], S, U, used, lanes)
     dR = np.zeros((R, T, M))  # lateral correction [m] of a vetoed lane change
     lane_q_all = np.repeat(lane[None][:, :, U], R, axis=0)  # (R, T, U)
     tgt_q_all = np.repeat(tgt[None], R, axis=0)
@@ -459,86 +509,33 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                 dR[r, later, u] = Rl[l1, src, u] - Rl[l1, later, u]
                 gained[r, later, k] = 0.0
                 break
-    leads = (cand[:, :, None] == U[None, None, :]).any(axis=1).astype(np.int64)  # (U, U): k is a leader of k'
-    while True:
-        grown = active | ((active.astype(np.int64) @ leads.T) > 0)
-        if (grown == active).all():
-            break
-        active = grown
-    r_q, k_q = np.nonzero(active)
-    if r_q.size == 0:
-        return result()
-    u_q, c_q = U[k_q], cand[k_q]  # (Q,), (Q, C)
-    lane_q, tgt_q = lane_q_all[r_q, :, k_q], tgt_q_all[r_q, :, k_q]  # (Q, T)
-    rc = r_q[:, None] * M + c_q  # flat (plan, object) of the candidates
-    ru = r_q * M + u_q
+    is_u = cand[:, :, None] == U[None, None, :]  # (U, C, U)
+    leads = (is_u & ~side[:, :, None]).any(axis=1).astype(np.int64)  # (U, U): k is a leader of k'
+    side_leads = (is_u & side[:, :, None]).any(axis=1).astype(np.int64)  # ... through a side lane
 
-    zc, zu = np.zeros(cand.shape), np.zeros(nU)
-    ds, dv = np.zeros(R * M), np.zeros(R * M)  # flat (plan, object) corrections: along the lane [m], speed [m/s]
-    dR_flat = dR.transpose(1, 0, 2).reshape(T, R * M)
-    out_ds, out_dv = np.zeros((r_q.size, T)), np.zeros((r_q.size, T))
-    fire_q = fire[:, k_q].T & mob[k_q][:, None]  # (Q, T)
-    h_over = np.full((r_q.size, T), np.nan)  # the heading of a vehicle changing lanes as a plan made it
-    zero_q = np.zeros(r_q.size)
+    def closure(pairs: np.ndarray, changers: np.ndarray) -> np.ndarray:
+        """Chains: a vehicle whose possible leader can differ from the shared future in plan r can differ too;
+        through a side lane only where the leader may change lanes in plan r (``changers (R, U)``)."""
+        while True:
+            grown = (pairs | ((pairs.astype(np.int64) @ leads.T) > 0)
+                     | (((pairs & changers).astype(np.int64) @ side_leads.T) > 0))
+            if (grown == pairs).all():
+                return pairs
+            pairs = grown
 
-    triggered = np.zeros(r_q.size, bool)
-    ds_step = gained[r_q, :, k_q]  # along the lane [m] per sub-step: a vetoed change's gain, a triggered one's loss
-
-    def trigger(t, q, lcq, corr, ego_q, pr_cur, sh_cur) -> np.ndarray:
-        """MOBIL at state t for the firing pairs ``q`` in plan r's scene and in the shared one (the expert as the
-        ego); where only plan r's says change, the vehicle steers to that side lane from t on (highway-env's
-        steering, :func:`_steer_to`). Returns the lane each pair now targets (-1: none)."""
-        ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq = corr
-        uu, rr, l1 = u_q[q], r_q[q], lcq[q]
-        self_a = _idm(params, uu, sp[t, uu] + dv_uq, np.minimum(np.maximum(params.target_speed[uu], 0.0),
-                                                                 lanes.limit[l1]), *(x[q] for x in pr_cur[:3]))
-        kk = k_q[q]
-        sh_a = _idm(params, uu, sp[t, uu], np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1]),
-                    *(x[kk] for x in sh_cur[:3]))
-        start, shared_yes = np.full(q.size, -1), np.zeros(q.size, bool)
-        z = np.zeros(c_q[q].shape)
-        for side in (0, 1):  # RoadNetwork.side_lanes' order; the last lane MOBIL accepts wins
-            l2 = lanes.sides[l1, side]
-            ok = l2 >= 0
-            l2 = np.where(ok, l2, l1)
-            yes = ok & mobil(t, q, l1, l2, ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq, Se_t[t].take(l2 * R + rr),
-                             Re_t[t].take(l2 * R + rr), *ego_q, self_a)
-            shared_yes |= ok & mobil(t, q, l1, l2, z, zero_q[q], z, z, zero_q[q], zero_q[q], Sx[l2, t], Rx[l2, t],
-                                     np.full(q.size, shared.expert_states[t, 3]),
-                                     np.full(q.size, shared.expert_states[t, 2]), sh_a)
-            start = np.where(yes, l2, start)
-        start = np.where(shared_yes, -1, start)
-        go = start >= 0
-        if not go.any():
-            return start
-        i, l2, uu, rr, l1 = q[go], start[go], uu[go], rr[go], l1[go]
-        triggered[i] = True
-        tgt_q[i, t:] = l2[:, None]
-        r_sim, h_sim, ds_step[i, t:T - 1] = _steer_to(params, uu, Rl[l2, t, uu] + dr_uq[go], hd[t, uu] - LH[l2, t, uu],
-                                 sp[t, uu] + dv_uq[go], shared.length[uu], T - 1 - t)  # (n, T - t) each
-        later = ts[t + 1:]
-        corr_r = r_sim[:, 1:] - Rl[l2[:, None], later[None], uu[:, None]]
-        dR[rr[:, None], later[None], uu[:, None]] = corr_r
-        dR_flat[later[None], (rr * M + uu)[:, None]] = corr_r
-        l1_in_l2 = (Rl[l2, t, uu] - Rl[l1, t, uu])[:, None]  # l1's centreline in l2's frame
-        lane_q[i[:, None], later[None]] = np.where(np.abs(r_sim[:, 1:]) < np.abs(r_sim[:, 1:] - l1_in_l2),
-                                                   l2[:, None], lane_q[i[:, None], later[None]])
-        h_over[i[:, None], later[None]] = LH[l2[:, None], later[None], uu[:, None]] + h_sim[:, 1:]
-        return start
-
-    def mobil(t, q, l1, l2, ds_cq, ds_uq, dv_cq, dr_cq, dv_uq, dr_uq, s_e, r_e, v_e, h_e, self_a):
-        """IDMVehicle.mobil (no route, POLITENESS 0) at state t for the pairs ``q`` from lane l1 to its side lane
-        l2, the ego at ``s_e, r_e`` on l2 with speed ``v_e``, heading ``h_e``, the plan's corrections as in
-        ``scene``, ``self_a`` the vehicle's IDM on l1: does it change? The new follower is the ego or the nearest
-        other road user behind on l2 at its shared position."""
-        uu = u_q[q]
-        v = sp[t, uu] + dv_uq
+    def mobil(t, uu, kk, l1, l2, corr, s_e, r_e, v_e, h_e, self_a):
+        """IDMVehicle.mobil (no route, POLITENESS 0) at state t (or per row) for vehicles ``uu`` (``kk`` in U) from
+        lane l1 to its side lane l2, the ego at ``s_e, r_e`` on l2 with speed ``v_e``, heading ``h_e``, the plan's
+        corrections ``corr`` as in ``scene``, ``self_a`` the vehicle's IDM on l1: does it change? The new follower
+        is the ego or the nearest other road user behind on l2 at its shared position."""
+        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
+        v = sp[t, uu] + dv_u
         v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
-        s2 = S_t[t].take(l2 * M + uu) + ds_uq * C_t[t].take(l2 * M + uu)
-        r2 = R_t[t].take(l2 * M + uu) + dr_uq
+        s2 = at(S_t, t, l2 * M + uu) + ds_u * at(C_t, t, l2 * M + uu)
+        r2 = at(R_t, t, l2 * M + uu) + dr_u
         reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
                  & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
-        front = scene(t, l2, uu, c_q[q], pad_inf[k_q[q]], ds_cq, ds_uq, dv_cq, dr_cq, s_e, r_e, v_e, h_e)
+        front = scene(t, l2, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e)
         gain = _idm(params, uu, v, v0, *front[:3]) - self_a
         s_o = S[l2, t]  # (n, M)
         behind = ((np.abs(Rl[l2, t]) <= lanes.half[l2][:, None]) & (s_o < s2[:, None])
@@ -554,6 +551,91 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                      np.ones(uu.size, bool))
         unsafe = (ego_rear | other) & (brake < -params.max_braking[uu])
         return reach & ~unsafe & ~(gain < params.min_gain[uu])
+
+    def choice(t, kk, l1, corr, ego) -> np.ndarray:
+        """Per row, the side lane MOBIL picks at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 with
+        the corrections ``corr``: RoadNetwork.side_lanes' order, the last lane accepted; -1 for none. ``ego(l, t,
+        i)`` gives the ego's (s, r, speed, heading) on lanes l for rows i."""
+        uu, n = U[kk], kk.size
+        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
+        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        cur = scene(t, l1, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, *ego(l1, t, np.arange(n)))
+        self_a = _idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
+        two = lambda x: np.concatenate([x, x])  # noqa: E731 -- both side lanes at once
+        t2 = t if np.ndim(t) == 0 else two(t)
+        l2 = lanes.sides[l1].T.ravel()  # every row's side 0, then its side 1
+        ok = l2 >= 0
+        l2 = np.where(ok, l2, two(l1))
+        yes = ok & mobil(t2, two(uu), two(kk), two(l1), l2, tuple(two(x) for x in corr),
+                         *ego(l2, t2, two(np.arange(n))), two(self_a))
+        l2, yes = l2.reshape(2, n), yes.reshape(2, n)
+        return np.where(yes[1], l2[1], np.where(yes[0], l2[0], -1))
+
+    shared_pick = np.full((T, nU), -1)  # MOBIL's pick in the shared scene at each firing of a vehicle that may
+    # change lanes in a plan (the expert as the ego, no corrections: the same for every plan)
+    t_e, k_e = np.nonzero(fire & mob[None])
+    if t_e.size:
+        z, z1 = np.zeros((t_e.size, cand.shape[1])), np.zeros(t_e.size)
+        expert_ego = lambda l, t_, i: (Sx[l, t_], Rx[l, t_], shared.expert_states[t_, 3],  # noqa: E731
+                                       shared.expert_states[t_, 2])
+        shared_pick[t_e, k_e] = choice(t_e, k_e, lane[t_e, U[k_e]], (z, z1, z, z, z1, z1), expert_ego)
+
+    def decide(t, kk, rr, l1, corr) -> np.ndarray:
+        """MOBIL's decision at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 in plan ``rr``'s scene
+        (corrections ``corr``), where the shared scene's (the expert as the ego, no corrections) keeps the lane:
+        the side lane it changes to, else -1."""
+        plan_ego = lambda l, t_, i: (at(Se_t, t_, l * R + rr[i]), at(Re_t, t_, l * R + rr[i]),  # noqa: E731
+                                     ego_states[rr[i], t_, 3], ego_states[rr[i], t_, 2])
+        return np.where(shared_pick[t, kk] >= 0, -1, choice(t, kk, l1, corr, plan_ego))
+
+    # -- MOBIL drivers whose decision plan r's ego may change (``roles``): at each firing, the decision with the
+    # shared scene and plan r's ego. The pairs that would change are active, and so are the vehicles that follow
+    # them on the lane they would take; inside the loop the decision is taken again with the corrections in force
+    # (a change it makes that this screen missed has no followers reacting to it on its new lane)
+    may = roles & mob[None]  # (R, U)
+    changers = np.zeros_like(active)
+    t_e, k_e = np.nonzero(fire & may.any(axis=0)[None])
+    if t_e.size:
+        e, r_l = np.nonzero(may[:, k_e].T)  # (event, plan) rows
+        t_l, k_l = t_e[e], k_e[e]
+        zc_l, z_l = np.zeros((e.size, cand.shape[1])), np.zeros(e.size)
+        go = decide(t_l, k_l, r_l, lane[t_l, U[k_l]], (zc_l, z_l, zc_l, zc_l, z_l, z_l)) >= 0
+        changers[r_l[go], k_l[go]] = True
+    active = closure(active | changers, changers)
+    r_q, k_q = np.nonzero(active)
+    if r_q.size == 0:
+        return result()
+    u_q, c_q = U[k_q], cand[k_q]  # (Q,), (Q, C)
+    lane_q, tgt_q = lane_q_all[r_q, :, k_q], tgt_q_all[r_q, :, k_q]  # (Q, T)
+    rc = r_q[:, None] * M + c_q  # flat (plan, object) of the candidates
+    ru = r_q * M + u_q
+
+    zc, zu = np.zeros(cand.shape), np.zeros(nU)
+    ds, dv = np.zeros(R * M), np.zeros(R * M)  # flat (plan, object) corrections: along the lane [m], speed [m/s]
+    dR_flat = dR.transpose(1, 0, 2).reshape(T, R * M)
+    out_ds, out_dv = np.zeros((r_q.size, T)), np.zeros((r_q.size, T))
+    fire_q = fire[:, k_q].T & may[r_q, k_q][:, None]  # (Q, T)
+    h_over = np.full((r_q.size, T), np.nan)  # the heading of a vehicle changing lanes as a plan made it
+    triggered = np.zeros(r_q.size, bool)
+    ds_step = gained[r_q, :, k_q]  # along the lane [m] per sub-step: a vetoed change's gain, a triggered one's loss
+
+    def change(t, i, l2, dr_u, dv_u) -> None:
+        """Pairs ``i`` start a lane change to ``l2`` at state t (lateral correction ``dr_u``, speed correction
+        ``dv_u`` now): highway-env's steering (:func:`_steer_to`) from t on."""
+        uu, rr, l1 = u_q[i], r_q[i], lane_q[i, t]
+        triggered[i] = True
+        tgt_q[i, t:] = l2[:, None]
+        r_sim, h_sim, ds_step[i, t:T - 1] = _steer_to(params, uu, Rl[l2, t, uu] + dr_u, hd[t, uu] - LH[l2, t, uu],
+                                                      sp[t, uu] + dv_u, shared.length[uu], T - 1 - t)
+        later = ts[t + 1:]
+        corr_r = r_sim[:, 1:] - Rl[l2[:, None], later[None], uu[:, None]]
+        dR[rr[:, None], later[None], uu[:, None]] = corr_r
+        dR_flat[later[None], (rr * M + uu)[:, None]] = corr_r
+        l1_in_l2 = (Rl[l2, t, uu] - Rl[l1, t, uu])[:, None]  # l1's centreline in l2's frame
+        lane_q[i[:, None], later[None]] = np.where(np.abs(r_sim[:, 1:]) < np.abs(r_sim[:, 1:] - l1_in_l2),
+                                                   l2[:, None], lane_q[i[:, None], later[None]])
+        h_over[i[:, None], later[None]] = LH[l2[:, None], later[None], uu[:, None]] + h_sim[:, 1:]
+
     a_shared_all = (sp[1:] - sp[:-1]) / SIM_DT  # (T - 1, M) what highway-env applied
     for t in range(T - 1):
         # the shared scene (the expert is the ego), for every vehicle of U
@@ -573,11 +655,16 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                                Se_t[t].take(l * R + r_q), Re_t[t].take(l * R + r_q), ve_q, he_q)
         pr_cur = p_in(lcq)
         q = np.flatnonzero(fire_q[:, t] & (ltq == lcq) & ~triggered)
+        if q.size:  # pairs whose corrections are all 0 decide as the screen did: only the changers among them
+            q = q[changers[r_q[q], k_q[q]] | (ds_u[q] != 0) | (dv_u[q] != 0) | (dR_flat[t].take(ru[q]) != 0)
+                  | (ds_c[q] != 0).any(axis=1) | (dv_c[q] != 0).any(axis=1) | (dr_c[q] != 0).any(axis=1)]
         if q.size:  # MOBIL fires: the changes plan r's ego makes a driver take, where the shared scene's did not
-            ltq = ltq.copy()
-            start = trigger(t, q, lcq, (ds_c[q], ds_u[q], dv_c[q], dr_c[q], dv_u[q], dR_flat[t].take(ru[q])),
-                            (ve_q[q], he_q[q]), pr_cur, sh_cur)
-            ltq[q] = np.where(start >= 0, start, ltq[q])
+            dr_u = dR_flat[t].take(ru[q])
+            start = decide(t, k_q[q], r_q[q], lcq[q], (ds_c[q], ds_u[q], dv_c[q], dr_c[q], dv_u[q], dr_u))
+            go = start >= 0
+            if go.any():
+                change(t, q[go], start[go], dr_u[go], dv_u[q[go]])
+                ltq = tgt_q[:, t]
         pr_changing = ltq != lcq
         pr_tgt = p_in(ltq) if pr_changing.any() else None
         a_pr = accel(u_q, lcq, pr_cur, pr_tgt, sp[t, u_q] + dv_u, pr_changing)
