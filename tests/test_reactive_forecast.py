@@ -137,7 +137,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     # whose ego stays on lane 0 vetoes nothing
     from types import SimpleNamespace
 
-    from editwm_env.forecast.reactive import TrafficParams, _lane_changes
+    from editwm_env.forecast.lane_model import TrafficParams, lane_changes
 
     T = DENSE_STEPS
     up = lambda n: np.full(n, 0.2)  # noqa: E731
@@ -157,7 +157,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
                            tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
                            kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3))
     lanes = SimpleNamespace(half=np.array([3.0, 3.0]), segment=np.array([0, 0]))
-    tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
+    tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
     assert [e[:4] for e in events] == [(0, 0, 1, 6)] and events[0][4] == 17  # first decision, the crossing try
     assert len(vetoes) == 1 and vetoes[0][:2] == (0, 0)
     assert vetoes[0][2].tolist() == [6, -1]
@@ -167,7 +167,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     offset = np.concatenate([np.linspace(-2.0, 0.0, 11), np.zeros(9), 0.2 * np.arange(1, T - 19)])
     lane = (offset > 2.0).astype(np.int64)[:, None]
     Rl = np.stack([offset, offset - 4.0])[:, :, None]
-    _, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
+    _, events, vetoes = lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
     assert [e[3:] for e in events] == [(19, 19, True)] and vetoes[0][2].tolist() == [19, -1]
 
 

@@ -14,7 +14,18 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    crosses into the lane), the vehicle stays in (returns to) its lane in future r. A change that follows a try the
    vehicle aborted while still off its lane's centreline towards the target lane (more than :data:`SETTLED`) counts
    from where that try left the lane: MOBIL decided there, and a plan that vetoes it keeps the whole excursion off.
-4. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
+   A try that never reaches the other lane in the shared future (more than :data:`TRY_OUT` out, then aborted or
+   still under way at 4 s) is vetoed the same way.
+4. **Lane changes a plan triggers.** A MOBIL driver (``enable_lane_change``, no route lane, ``POLITENESS`` 0) that
+   keeps its lane in the shared future runs MOBIL when its own lane-change timer fires (every
+   ``LANE_CHANGE_DELAY``, from the timer it has now), as in highway-env. Where plan r's ego is one of the road
+   users MOBIL weighs there (the nearest ahead on its lane, the nearest ahead or behind on a side lane), or the
+   expert is, the decision is taken in plan r's scene -- the incentive ``IDM(new front) - IDM(old front) >=
+   LANE_CHANGE_MIN_ACC_GAIN``, the safety of the new follower (the ego as the new follower always vetoes) -- and
+   where plan r's says change and the shared scene's does not, the vehicle steers to that lane from then on with
+   highway-env's ``steering_control`` and bicycle (:func:`steer_to_lane`, at the speed it had when it decided), and
+   the vehicles behind it on that lane follow it.
+5. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
    0.1 s the leader is the nearest road user ahead on the vehicle's lane (and on its target lane during a lane
    change; highway-env takes the smaller acceleration) among the others and *the ego of plan r*, and the
    acceleration changes by ``IDM(plan r's scene) - IDM(shared scene with the expert ego)`` with
@@ -24,8 +35,10 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
 
 A vehicle whose IDM inputs never differ from the shared scene's keeps the shared future exactly (bit for bit), so
 vehicles far from the ego, static obstacles, scripted vehicles (their events drive them) and pruned ghosts are the
-shared future's. What is not modelled: lane changes the plan would newly trigger (e.g. overtaking a slow ego) and
-a plan's ego crashing (it keeps its plan). ``benchmarks.forecast_fidelity`` measures it against ``exact``.
+shared future's. What is not modelled: a plan's ego crashing (it keeps its plan; in highway-env both then slow
+down together), the abort of a change a plan triggered, a second lane change of
+the same vehicle, and crashes among the other vehicles that differ from the shared future's.
+``benchmarks.forecast_fidelity`` measures it against ``exact``.
 """
 
 from __future__ import annotations
@@ -33,319 +46,23 @@ from __future__ import annotations
 import numpy as np
 from highway_env.road.road import Road
 
-from editwm_env.core.frames import wrap_angle
 from editwm_env.core.roadmap import RoadMap
-from editwm_env.core.scene import ego_state_of, road_users
+from editwm_env.core.scene import ego_state_of
 from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_plan, rollout
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
+from editwm_env.forecast.lane_model import (CANDIDATE_REACH, ON_LANE_MARGIN, SETTLED, TRY_OUT, Lanes,
+                                            TrafficParams, ego_ahead, firing_states, idm, lane_changes,
+                                            mobil_roles, possible_leaders, steer_to_lane)
 
 __all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH",
            "ON_LANE_MARGIN", "SETTLED", "TRY_OUT"]
 
 REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
-CANDIDATE_REACH = 150.0
-"""[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
-SETTLED = 0.1
-TRY_OUT = 0.3
-"""[m] a vehicle this far from its lane's centreline (having left it from at most :data:`SETTLED`) has started a
-lane change, completed in the horizon or not."""
-"""[m] a vehicle at most this far from its lane's centreline towards the next lane has not left it (an aborted try at
-a lane change that ends farther out is still under way when the next try starts)."""
-ON_LANE_MARGIN = 1.0
-"""[m] highway-env's neighbour search counts a road user on a lane within width / 2 + this of its centreline."""
-_NOT_ZERO = 1e-2  # highway_env.utils.not_zero's eps
 
 
-class TrafficParams:
-    """Per road user (M, in forecast order) what the re-integration needs, read from the highway-env objects.
-
-    Fields, each ``(M,)``: ``idm`` bool (an IDM driver to re-integrate: ``IDMVehicle``, not crashed, not scripted),
-    ``abort`` bool (aborts a lane change when the ego becomes its new follower: the scenes' ``TrafficVehicle``),
-    ``target_speed`` [m/s], ``acc_max``, ``comfort_max``, ``comfort_min`` [m/s^2], ``distance_wanted`` [m],
-    ``time_wanted`` [s], ``delta`` [], ``min_gain`` [m/s^2] MOBIL's ``LANE_CHANGE_MIN_ACC_GAIN``, ``lc_delay`` [s]
-    its ``LANE_CHANGE_DELAY``; ``tau_back`` [s] how fast an aborted lane change returns to its lane. For lane changes
-    a plan triggers (MOBIL firing every ``LANE_CHANGE_DELAY``): ``mobil`` bool (an IDM driver that changes lanes
-    by MOBIL's incentive: ``enable_lane_change``, no route lane, ``POLITENESS`` 0), ``timer`` [s] its lane-change
-    timer now, ``max_braking`` [m/s^2] ``LANE_CHANGE_MAX_BRAKING_IMPOSED``, and the steering of
-    ``ControlledVehicle``: ``kp_lateral``, ``kp_heading`` [1/s], ``max_steering`` [rad].
-    """
-
-    FIELDS = ("idm", "abort", "target_speed", "acc_max", "comfort_max", "comfort_min", "distance_wanted",
-              "time_wanted", "delta", "min_gain", "lc_delay", "tau_back", "mobil", "timer", "max_braking",
-              "kp_lateral", "kp_heading", "max_steering")
-
-    def __init__(self, **arrays: np.ndarray):
-        if set(arrays) != set(self.FIELDS):
-            raise ValueError(f"TrafficParams needs exactly {self.FIELDS}, got {sorted(arrays)}")
-        shapes = {np.shape(a) for a in arrays.values()}
-        if len(shapes) != 1 or len(next(iter(shapes))) != 1:
-            raise ValueError(f"TrafficParams fields must all be (M,), got shapes {sorted(shapes)}")
-        for k, v in arrays.items():
-            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort", "mobil") else np.float64))
-
-    @staticmethod
-    def from_road(road, ego) -> "TrafficParams":
-        from highway_env.vehicle.behavior import IDMVehicle
-
-        from editwm_env.scenarios.world import TrafficVehicle
-
-        users = road_users(road, exclude=ego)
-        get = lambda name, default=0.0: np.array([float(getattr(u, name, default) or 0.0) for u in users])  # noqa
-        idm = np.array([isinstance(u, IDMVehicle) and not u.crashed and getattr(u, "script", None) is None
-                        for u in users], dtype=bool)
-        free = np.array([bool(getattr(u, "enable_lane_change", False)) and not (u.route and u.route[0][2] is not None)
-                         if isinstance(u, IDMVehicle) else False for u in users], dtype=bool)
-        return TrafficParams(
-            idm=idm, mobil=idm & free & (get("POLITENESS") == 0.0), timer=get("timer"),
-            max_braking=get("LANE_CHANGE_MAX_BRAKING_IMPOSED", 2.0), kp_lateral=get("KP_LATERAL"),
-            kp_heading=get("KP_HEADING"), max_steering=get("MAX_STEERING_ANGLE"),
-            abort=np.array([isinstance(u, TrafficVehicle) for u in users], dtype=bool),
-            target_speed=get("target_speed"), acc_max=get("ACC_MAX"), comfort_max=get("COMFORT_ACC_MAX"),
-            comfort_min=get("COMFORT_ACC_MIN", -5.0), distance_wanted=get("DISTANCE_WANTED"),
-            time_wanted=get("TIME_WANTED"), delta=get("DELTA", 4.0), min_gain=get("LANE_CHANGE_MIN_ACC_GAIN", 0.2),
-            lc_delay=get("LANE_CHANGE_DELAY", 1.0),
-            tau_back=get("TAU_LATERAL", 0.6) + get("TAU_HEADING", 0.2),
-        )
-
-
-class _Lanes:
-    """The shared scene in lane coordinates: every object and ego position in every lane (L lanes)."""
-
-    def __init__(self, roadmap: RoadMap, speed_limits: np.ndarray):
-        self.map = roadmap
-        self.half = np.array([g.width / 2 for g in roadmap.lanes]) + ON_LANE_MARGIN  # (L,)
-        self.length = np.array([g.length for g in roadmap.lanes])
-        self.limit = speed_limits  # (L,) [m/s], inf where the lane has none
-        segments = {g.index[:2]: None for g in roadmap.lanes}
-        ids = {seg: i for i, seg in enumerate(segments)}
-        self.segment = np.array([ids[g.index[:2]] for g in roadmap.lanes])  # (L,) road segment (from, to) id
-        self.width = np.array([g.width for g in roadmap.lanes])
-        # RoadNetwork.side_lanes in its order: the lane id - 1, then id + 1 of the same segment (-1: none)
-        at = {tuple(g.index): i for i, g in enumerate(roadmap.lanes)}
-        self.sides = np.array([[at.get((a, b, j + d), -1) for d in (-1, 1)] for a, b, j in at], dtype=np.int64)  # (L, 2)
-        self.side = np.zeros((len(at),) * 2, bool)  # (L, L): side[l, l2] l2 is a side lane of l
-        for l, pair in enumerate(self.sides):
-            self.side[l, pair[pair >= 0]] = True
-
-    def closest(self, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """highway-env's ``get_closest_lane_index`` for ``xy (..., 2)``, ``heading (...)``: lane ``(...)`` int, and
-        ``s``, ``r``, lane heading, each ``(L, ...)`` for every lane."""
-        s, r = self.map.local_all(xy)
-        lh = np.stack([g.heading_at(s[i]) for i, g in enumerate(self.map.lanes)])
-        length = self.length.reshape((-1,) + (1,) * (s.ndim - 1))
-        dist = np.abs(r) + np.maximum(s - length, 0) + np.maximum(-s, 0) + np.abs(wrap_angle(heading[None] - lh))
-        return dist.argmin(axis=0), s, r, lh
-
-
-def _not_zero(x: np.ndarray) -> np.ndarray:
-    return np.where(np.abs(x) > _NOT_ZERO, x, np.where(x >= 0, _NOT_ZERO, -_NOT_ZERO))
-
-
-def _idm(p: TrafficParams, u: np.ndarray, v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_front: np.ndarray,
-         has_front: np.ndarray) -> np.ndarray:
-    """highway-env's ``IDMVehicle.acceleration`` for vehicles ``u (U,)`` (broadcast with the rest, (..., U)):
-    own speed ``v``, desired speed ``v0`` [m/s], centre gap along the lane to the front ``gap`` [m], the front's
-    speed along the vehicle's direction ``v_front`` [m/s] (used where ``has_front``)."""
-    ca, cmin = p.comfort_max[u], p.comfort_min[u]
-    acc = ca * (1 - np.power(np.maximum(v, 0) / np.abs(_not_zero(v0)), p.delta[u]))
-    d_star = p.distance_wanted[u] + v * p.time_wanted[u] + v * (v - v_front) / (2 * np.sqrt(-ca * cmin))
-    return acc - np.where(has_front, ca * np.power(d_star / _not_zero(gap), 2), 0.0)
-
-
-def _firing(timer: np.ndarray, delay: np.ndarray, mob: np.ndarray, T: int) -> np.ndarray:
-    """``(T, U)`` bool: the states at which each MOBIL driver's lane-change policy runs while it keeps its lane
-    (IDMVehicle.change_lane_policy: ``do_every(LANE_CHANGE_DELAY, timer)``, the timer reset there and advanced by
-    every sub-step's ``step``), from its ``timer`` now."""
-    fire = np.zeros((T, timer.size), bool)
-    timer = timer.copy()
-    for t in range(T - 1):
-        fire[t] = mob & (delay < timer)
-        timer = np.where(fire[t], 0.0, timer) + SIM_DT
-    return fire
-
-
-def _steer_to(p: TrafficParams, u: np.ndarray, r: np.ndarray, h: np.ndarray, v: np.ndarray, length: np.ndarray,
-              n: int) -> tuple[np.ndarray, np.ndarray]:
-    """A lane change of vehicles ``u (P,)`` on a straight lane: ControlledVehicle.steering_control toward the
-    target lane's centreline and the kinematic bicycle of Vehicle.step, from lateral position ``r`` [m] and heading
-    ``h`` [rad] relative to the target lane, at constant speed ``v``, for ``n`` sub-steps. Returns ``(P, n + 1)``
-    lateral positions and relative headings (column 0 the start), and ``(P, n)`` how much less than ``v dt`` each
-    sub-step moves along the lane [m]."""
-    rs, hs, short = [r], [h], []
-    half = length / 2
-    for _ in range(n):
-        heading_command = np.arcsin(np.clip(-p.kp_lateral[u] * r / _not_zero(v), -1, 1))
-        heading_rate = p.kp_heading[u] * wrap_angle(np.clip(heading_command, -np.pi / 4, np.pi / 4) - h)
-        slip = np.arcsin(np.clip(half / _not_zero(v) * heading_rate, -1, 1))
-        steering = np.clip(np.arctan(2 * np.tan(slip)), -p.max_steering[u], p.max_steering[u])
-        beta = np.arctan(0.5 * np.tan(steering))
-        short.append(v * (np.cos(h + beta) - 1) * SIM_DT)
-        r = r + v * np.sin(h + beta) * SIM_DT
-        h = h + v * np.sin(beta) / half * SIM_DT
-        rs.append(r)
-        hs.append(h)
-    return np.stack(rs, axis=1), np.stack(hs, axis=1), np.stack(short, axis=1).reshape(len(u), n)
-
-
-def _motion_start(offset: np.ndarray, t: int) -> int:
-    """The last state at or before ``t`` from which ``offset`` (a vehicle's lateral position towards its next lane,
-    per state) grew by more than 5 mm per state all the way to ``t``."""
-    while t > 0 and offset[t] - offset[t - 1] > 0.005:
-        t -= 1
-    return t
-
-
-def _try_without_crossing(lu: np.ndarray, rl: np.ndarray, lanes: _Lanes):
-    """A lane change that a vehicle starts in the shared future but never completes in it (aborted, or still under
-    way at the horizon), from its lane per state ``lu (T,)`` and lateral positions on every lane ``rl (L, T)``: the
-    first time it is more than :data:`TRY_OUT` off its lane's centreline, having left it from at most
-    :data:`SETTLED`. Returns ``(l1, l2, start, end)`` (the lane, the side lane it steered to, the state the motion
-    started at and the state it stopped moving out) or None."""
-    T = lu.size
-    r = rl[lu, np.arange(T)]  # on its own lane
-    out = np.flatnonzero(np.abs(r) > TRY_OUT)
-    if out.size == 0:
-        return None
-    te = int(out[0])
-    toward = np.sign(r[te])
-    offset = r * toward
-    start = _motion_start(offset, te)
-    l1 = lu[start]
-    if offset[start] > SETTLED or lu[te] != l1:  # already off the centreline when the horizon starts: undecidable
-        return None
-    sides = [l2 for l2 in lanes.sides[l1] if l2 >= 0 and np.sign(rl[l1, start] - rl[l2, start]) == toward]
-    if not sides:
-        return None
-    end = te
-    while end + 1 < T and offset[end + 1] - offset[end] > 0.005:
-        end += 1
-    return l1, sides[0], start, end + 1
-
-
-def _lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: _Lanes):
-    """The first lane change of each vehicle ``U`` in the shared future and the plans whose ego vetoes it.
-
-    Returns ``tgt (T, U)`` the lane each vehicle steers to in the shared future (its next lane from the start of
-    the change to the crossing), the changes ``[(k, l1, l2, first, td, crosses)]`` (td: the state the motion that
-    crosses started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded it;
-    ``crosses`` False for a try that never reaches l2 in the horizon, :func:`_try_without_crossing`), and the
-    safety vetoes ``[(k, l1, ta (R,) first vetoed state, -1 for none)]``.
-    """
-    T, M = lane.shape
-    tgt = lane[:, U].copy()
-    vetoes, events = [], []
-    for k, u in enumerate(U):
-        lu = lane[:, u]
-        change = np.flatnonzero((lu[1:] != lu[:-1]) & (lanes.segment[lu[1:]] == lanes.segment[lu[:-1]])) + 1
-        if change.size == 0:
-            found = _try_without_crossing(lu, Rl[:, :, u], lanes)
-            if found is None:
-                continue
-            l1, l2, td, tc = found
-            tgt[td:tc, k] = l2
-            events.append((k, l1, l2, td, td, False))
-            first = td
-        else:
-            tc = int(change[0])
-            l1, l2 = lu[tc - 1], lu[tc]
-            toward = np.sign(Rl[l1, tc, u] - Rl[l1, tc - 1, u])
-            td = _motion_start(Rl[l1, :tc, u] * toward, tc - 1)  # the last state before the motion towards l2
-            tgt[td:tc, k] = l2
-            # an earlier try that was aborted (the vehicle had not settled back on l1 when this one started): MOBIL's
-            # first decision is where that try left the lane, and a plan that vetoes it keeps the vehicle on l1
-            # from there on (without this, every plan kept the aborted excursion of the expert's future)
-            first = td
-            offset = Rl[l1, :td + 1, u] * toward  # from l1's centreline, positive towards l2
-            if offset[td] > SETTLED and (offset <= SETTLED).any():
-                first = _motion_start(offset, int(np.flatnonzero(offset <= SETTLED)[-1]))
-            events.append((k, l1, l2, first, td, True))
-        window = np.arange(first, tc if params.abort[u] else first + 1)  # MOBIL decides once; TrafficVehicle re-checks
-        s_u = S[l2, window, u]  # (W,)
-        behind = (np.abs(Re[l2][:, window]) <= lanes.half[l2]) & (Se[l2][:, window] < s_u)  # (R, W)
-        on2 = (np.abs(Rl[l2, window]) <= lanes.half[l2]) & (np.arange(M) != u)  # (W, M)
-        between = on2[None] & (S[l2, window][None] > Se[l2][:, window, None]) & (S[l2, window][None] < s_u[:, None])
-        veto = behind & ~between.any(axis=-1)  # (R, W): plan r's ego is the new follower in l2
-        if veto.any():
-            vetoes.append((k, l1, np.where(veto.any(axis=1), window[veto.argmax(axis=1)], -1)))
-    return tgt, events, vetoes
-
-
-def _candidates(lane, tgt, S, Rl, U, lanes: _Lanes, mob: np.ndarray):
-    """Possible leaders of each vehicle: road users ever on one of its lanes, from 1 m behind it to
-    :data:`CANDIDATE_REACH` ahead. A vehicle that a plan may make change lanes (``mob (U,)``) also looks at its
-    side lanes and is counted on them as a possible leader of the others. Returns ``cand (U, C)`` object indices
-    (padded with the vehicle itself), ``pad (U, C)``, ``used (U, L)`` (the lanes each vehicle is on or steers to)
-    and ``side (U, C)``: the candidate is one only through a side lane (it matters where a plan makes a lane
-    change)."""
-    T = lane.shape[0]
-    nU = U.size
-    used = np.zeros((nU, len(lanes.half)), bool)
-    used[np.repeat(np.arange(nU), T), lane[:, U].T.ravel()] = True
-    used[np.repeat(np.arange(nU), T), tgt.T.ravel()] = True
-    on_any = np.abs(Rl) <= lanes.half[:, None, None] + 0.5  # (L, T, M)
-    gap = S[:, :, None, :] - S[:, :, U, None]  # (L, T, U, M) along each lane, from u
-    near = (gap >= -1.0) & (gap <= CANDIDATE_REACH)
-    mask = (on_any[:, :, None, :] & near & used.T[:, None, :, None]).any(axis=(0, 1))  # (U, M)
-    full = mask
-    if mob.any():
-        looks = used.copy()
-        looks[mob] |= (used[mob].astype(np.int64) @ lanes.side.astype(np.int64)) > 0
-        counted = on_any.copy()
-        counted[:, :, U[mob]] |= lanes.side[lane[:, U[mob]]].transpose(2, 0, 1)
-        full = (counted[:, :, None, :] & near & looks.T[:, None, :, None]).any(axis=(0, 1))
-    full[np.arange(nU), U] = False
-    cand = np.tile(U[:, None], (1, max(1, int(full.sum(axis=1).max()))))
-    side = np.zeros(cand.shape, bool)
-    for k in range(nU):
-        c = np.flatnonzero(full[k])
-        cand[k, :c.size] = c
-        side[k, :c.size] = ~mask[k, c]
-    return cand, cand == U[:, None], used, side
-
-
-def _ego_ahead(Se, Re, S, U, used, lanes: _Lanes) -> np.ndarray:
-    """``(R, U)`` bool: the ego (``Se``/``Re (L, R, T)``) is ever on one of vehicle k's lanes, ahead within reach."""
-    out = np.zeros((Se.shape[1], U.size), bool)
-    for l in np.flatnonzero(used.any(axis=0)):
-        g = Se[l][:, :, None] - S[l][None, :, U]  # (R, T, U)
-        m = (np.abs(Re[l]) <= lanes.half[l])[:, :, None] & (g >= -1.0) & (g <= CANDIDATE_REACH)
-        out |= m.any(axis=1) & used[:, l][None]
-    return out
-
-
-def _mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes: _Lanes) -> np.ndarray:
-    """``(R, U)`` bool: at one of vehicle k's MOBIL firings (``fire (T, U)``), plan r's ego is one of the road users
-    MOBIL weighs -- the nearest ahead on the vehicle's lane, the nearest ahead or behind on one of its side lanes
-    (the others at their shared positions; ahead within :data:`CANDIDATE_REACH`) -- or the expert is, which can make
-    every plan's decision differ from the shared one."""
-    R, M = Se.shape[1], S.shape[2]
-    t_e, k_e = np.nonzero(fire)
-    hits = np.zeros((U.size, R), np.int64)
-    if t_e.size == 0:
-        return hits.T > 0
-    u_e = U[k_e]
-    l1 = lane[t_e, u_e]
-    for l, side in ((l1, False), (lanes.sides[l1, 0], True), (lanes.sides[l1, 1], True)):
-        ok = l >= 0
-        l = np.where(ok, l, l1)
-        s_u = S[l, t_e, u_e]  # (E,)
-        gap = S[l, t_e] - s_u[:, None]  # (E, M)
-        on = (np.abs(Rl[l, t_e]) <= lanes.half[l][:, None]) & (np.arange(M)[None] != u_e[:, None])
-        front = np.minimum(np.where(on & (gap >= 0), gap, np.inf).min(axis=1, initial=np.inf), CANDIDATE_REACH)
-        rear = np.where(on & (gap < 0), -gap, np.inf).min(axis=1, initial=np.inf)
-        for se, re, expert in ((Se[l, :, t_e], Re[l, :, t_e], False), (Sx[l, t_e][:, None], Rx[l, t_e][:, None], True)):
-            g = se - s_u[:, None]  # (E, R) or (E, 1)
-            on_e = (np.abs(re) <= lanes.half[l][:, None]) & ok[:, None]
-            role = on_e & (g >= -1.0) & (g <= front[:, None])
-            if side:
-                role |= on_e & (g < 0) & (-g <= rear[:, None])
-            np.add.at(hits, k_e, np.broadcast_to(role, (t_e.size, R)).astype(np.int64))
-    return hits.T > 0
-
-
-def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: _Lanes,
+def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: Lanes,
           radius: float = REACT_RADIUS) -> Forecast:
     """The per-plan futures: ``shared`` (the expert's, one future) with the IDM vehicles re-integrated against
     the ego of every plan, ``ego_states (R, 41, 4)`` world (x, y, heading, speed). Returns R futures."""
@@ -373,15 +90,15 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     Sx, Rx = lanes.map.local_all(shared.expert_states[:, :2])  # (L, T)
     C = np.cos(hd[None] - LH)  # (L, T, M): how an object's own motion projects on each lane
 
-    tgt, events, vetoes = _lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
+    tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
     # MOBIL drivers that keep their lane in the shared future: a plan may make them change (the ego in front of
     # them is slow, or no longer blocks the lane they want); their lane-change timers fire as in highway-env
     mob = params.mobil[U].copy()
     mob[[e[0] for e in events]] = False
-    fire = _firing(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
-    roles = _mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes)  # (R, U)
+    fire = firing_states(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
+    roles = mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes)  # (R, U)
     mob &= roles.any(axis=0)
-    cand, pad, used, side = _candidates(lane, tgt, S, Rl, U, lanes, mob)
+    cand, pad, used, side = possible_leaders(lane, tgt, S, Rl, U, lanes, mob)
 
     S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
     Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
@@ -426,9 +143,9 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
 
     def accel(uu, l_cur, cur, tgt_inputs, v, changing):
         v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l_cur])
-        a = _idm(params, uu, v, v0, *cur[:3])
+        a = idm(params, uu, v, v0, *cur[:3])
         if tgt_inputs is not None:
-            a = np.where(changing, np.minimum(a, _idm(params, uu, v, v0, *tgt_inputs[:3])), a)
+            a = np.where(changing, np.minimum(a, idm(params, uu, v, v0, *tgt_inputs[:3])), a)
         return np.clip(a, -params.acc_max[uu], params.acc_max[uu])
 
     pad_inf = np.where(pad, np.inf, 0.0)
@@ -448,7 +165,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         if not ego_front.any():
             continue
         v, v0 = sp[td, U[k]], min(max(params.target_speed[U[k]], 0.0), lanes.limit[l1])
-        gain = _idm(params, U[k], v, v0, *ins[1][:3]) - _idm(params, U[k], v, v0, *ins[0][:3])
+        gain = idm(params, U[k], v, v0, *ins[1][:3]) - idm(params, U[k], v, v0, *ins[0][:3])
         refuse = ego_front & (gain < params.min_gain[U[k]])
         if refuse.any():
             vetoes.append((k, l1, np.where(refuse, td, -1)))
@@ -469,11 +186,11 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         if not (ins[0][3][0] or ins[1][3][0]):
             return True
         v, v0 = sp[t, u], min(max(params.target_speed[u], 0.0), lanes.limit[l1])
-        return bool(_idm(params, u, v, v0, *ins[1][:3]) - _idm(params, u, v, v0, *ins[0][:3]) >= params.min_gain[u])
+        return bool(idm(params, u, v, v0, *ins[1][:3]) - idm(params, u, v, v0, *ins[0][:3]) >= params.min_gain[u])
 
     # -- the (plan, vehicle) pairs that can differ from the shared future: the plan's or the expert's ego is ever
     # a possible leader, a lane change is vetoed, or (chains) a possible leader is such a vehicle
-    active = _ego_ahead(Se, Re, S, U, used, lanes) | _ego_ahead(Sx[:, None], Rx[:, None], S, U, used, lanes)
+    active = ego_ahead(Se, Re, S, U, used, lanes) | ego_ahead(Sx[:, None], Rx[:, None], S, U, used, lanes)
     dR = np.zeros((R, T, M))  # lateral correction [m] of a vetoed lane change
     lane_q_all = np.repeat(lane[None][:, :, U], R, axis=0)  # (R, T, U)
     tgt_q_all = np.repeat(tgt[None], R, axis=0)
@@ -536,7 +253,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
                  & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
         front = scene(t, l2, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e)
-        gain = _idm(params, uu, v, v0, *front[:3]) - self_a
+        gain = idm(params, uu, v, v0, *front[:3]) - self_a
         s_o = S[l2, t]  # (n, M)
         behind = ((np.abs(Rl[l2, t]) <= lanes.half[l2][:, None]) & (s_o < s2[:, None])
                   & (np.arange(M)[None] != uu[:, None]))
@@ -547,7 +264,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         v_m = np.where(ego_rear, v_e, sp[t, m])
         v0_m = np.where(ego_rear, 0.0, np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[t, m]]))
         h_m = np.where(ego_rear, h_e, hd[t, m])
-        brake = _idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
+        brake = idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
                      np.ones(uu.size, bool))
         unsafe = (ego_rear | other) & (brake < -params.max_braking[uu])
         return reach & ~unsafe & ~(gain < params.min_gain[uu])
@@ -560,7 +277,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
         v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
         cur = scene(t, l1, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, *ego(l1, t, np.arange(n)))
-        self_a = _idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
+        self_a = idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
         two = lambda x: np.concatenate([x, x])  # noqa: E731 -- both side lanes at once
         t2 = t if np.ndim(t) == 0 else two(t)
         l2 = lanes.sides[l1].T.ravel()  # every row's side 0, then its side 1
@@ -621,11 +338,11 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
 
     def change(t, i, l2, dr_u, dv_u) -> None:
         """Pairs ``i`` start a lane change to ``l2`` at state t (lateral correction ``dr_u``, speed correction
-        ``dv_u`` now): highway-env's steering (:func:`_steer_to`) from t on."""
+        ``dv_u`` now): highway-env's steering (:func:`steer_to_lane`) from t on."""
         uu, rr, l1 = u_q[i], r_q[i], lane_q[i, t]
         triggered[i] = True
         tgt_q[i, t:] = l2[:, None]
-        r_sim, h_sim, ds_step[i, t:T - 1] = _steer_to(params, uu, Rl[l2, t, uu] + dr_u, hd[t, uu] - LH[l2, t, uu],
+        r_sim, h_sim, ds_step[i, t:T - 1] = steer_to_lane(params, uu, Rl[l2, t, uu] + dr_u, hd[t, uu] - LH[l2, t, uu],
                                                       sp[t, uu] + dv_u, shared.length[uu], T - 1 - t)
         later = ts[t + 1:]
         corr_r = r_sim[:, 1:] - Rl[l2[:, None], later[None], uu[:, None]]
@@ -713,18 +430,18 @@ class ReactiveForecaster(Forecaster):
     def __init__(self, tracker_cfg: TrackerConfig | None = None, radius: float = REACT_RADIUS):
         self.tracker_cfg = tracker_cfg if tracker_cfg is not None else TrackerConfig()
         self.radius = float(radius)
-        self._lanes: tuple | None = None  # (network, _Lanes) of the current scene
+        self._lanes: tuple | None = None  # (network, Lanes) of the current scene
 
     def reset(self) -> None:
         self._lanes = None
 
-    def lanes_of(self, network) -> _Lanes:
+    def lanes_of(self, network) -> Lanes:
         if self._lanes is None or self._lanes[0] is not network:
             limits = []
             for a, tos in network.graph.items():
                 for b, group in tos.items():
                     limits += [np.inf if ln.speed_limit is None else float(ln.speed_limit) for ln in group]
-            self._lanes = (network, _Lanes(RoadMap.from_network(network), np.array(limits)))
+            self._lanes = (network, Lanes(RoadMap.from_network(network), np.array(limits)))
         return self._lanes[1]
 
     def forecast(self, world, ego, plans_world: np.ndarray | None, expert: ExpertPlan) -> Forecast:
