@@ -168,7 +168,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     lane = (offset > 2.0).astype(np.int64)[:, None]
     Rl = np.stack([offset, offset - 4.0])[:, :, None]
     _, events, vetoes = lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
-    assert [e[3:] for e in events] == [(19, 19, True)] and vetoes[0][2].tolist() == [19, -1]
+    assert [e[3:5] + e[6:] for e in events] == [(19, 19, True)] and vetoes[0][2].tolist() == [19, -1]
 
 
 def test_a_plan_that_cuts_in_front_of_a_faster_car_makes_it_change_lanes_as_in_highway_env():
@@ -189,6 +189,67 @@ def test_a_plan_that_cuts_in_front_of_a_faster_car_makes_it_change_lanes_as_in_h
         np.testing.assert_allclose(reactive.xy[r, :, v, 1], exact.xy[r, :, v, 1], atol=0.05)  # the steering's path
         np.testing.assert_allclose(reactive.xy[r, :, v, 0], exact.xy[r, :, v, 0], atol=0.3)
         np.testing.assert_allclose(reactive.heading[r, :, v], exact.heading[r, :, v], atol=0.02)  # constant v
+
+
+def test_a_try_that_never_crosses_is_vetoed_then_made_when_mobil_fires_again_as_in_highway_env():
+    # V (lane 0, 16 m/s, wants 30) is stuck behind a 10 m/s car; the expert (lane 1, 26 m/s, 90 m behind V) keeps
+    # its lane. In the expert's future V starts into lane 1 and turns back 1.1 m out: a try that never crosses.
+    # Plan 1 leaves lane 1 for lane 2: highway-env (exact) makes no try while that plan's ego is V's new follower,
+    # and changes V into lane 1 when its MOBIL timer fires after the ego has gone (11 states later: a 1 s delay on
+    # a timer advanced 0.1 s a sub-step); plan 0 keeps lane 1 and V stays. The reactive futures must do the same.
+    world, ego = scene([(190.0, 0, 16.0, 30.0), (210.0, 0, 10.0, 10.0)], ego_speed=26.0)
+    expert = ExpertPlanner(target_speed=30.0, enable_lane_change=False).plan(world, ego)
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, 0.0, dy=4.0)])
+    shared = expert.world_future
+    reactive = ReactiveForecaster().forecast(world, ego, plans, expert)
+    exact = ExactForecaster().forecast(world, ego, plans, expert)
+    v, y = 0, shared.xy[:, 0, 1]
+    assert 0.5 < y.max() < 2.0 and y[-1] < 0.1, "the shared future: a try that turns back"
+    for f in (exact, reactive):
+        assert np.abs(f.xy[0, :, v, 1]).max() < 0.1  # plan 0: V stays on lane 0 (no excursion either)
+        assert np.abs(f.xy[1, :20, v, 1]).max() < 1e-6 and f.xy[1, -1, v, 1] > 3.0  # plan 1: no try, then across
+    start = [np.flatnonzero(f.xy[1, :, v, 1] > 1e-6)[0] for f in (exact, reactive)]
+    assert start[0] == start[1]
+    np.testing.assert_allclose(reactive.xy[1, :, v], exact.xy[1, :, v], atol=0.25)
+
+
+def test_an_abort_is_the_experts_only_where_it_was_the_nearest_follower_and_no_one_else_brakes_too_hard():
+    # V (object 0) tries for lane 1 over states 0..4 at s = 100 m; who is behind it on lane 1 decides whose the
+    # abort was: the expert 20 m behind, alone -> the expert's; another car between them -> not; another car behind
+    # the expert that V's cut-in would make brake hard (fast, close) -> not the expert's alone
+    from types import SimpleNamespace
+
+    from editwm_env.forecast.lane_model import TrafficParams, aborted_by_expert
+
+    T, w = 5, np.arange(5)
+    lanes = SimpleNamespace(half=np.array([3.0, 3.0]), limit=np.array([np.inf, np.inf]))
+
+    def case(others: list[tuple[float, float]]):  # others on lane 1: (s, speed)
+        M = 1 + len(others)
+        S = np.zeros((2, T, M))
+        S[:, :, 0] = 100.0
+        Rl = np.zeros((2, T, M))
+        Rl[1, :, 0] = -3.5  # V on lane 0 (3.5 m from lane 1's centreline)
+        Rl[0, :, 1:] = 4.0
+        speed = np.full((T, M), 20.0)
+        for j, (s_j, v_j) in enumerate(others, start=1):
+            S[:, :, j], speed[:, j] = s_j, v_j
+        lane = np.zeros((T, M), np.int64)
+        lane[:, 1:] = 1
+        one = lambda x: np.full(M, x)  # noqa: E731
+        params = TrafficParams(idm=one(True), abort=one(True), target_speed=one(20.0), acc_max=one(6.0),
+                               comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
+                               time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
+                               tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
+                               kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3))
+        Sx, Rx = np.full((2, T), 80.0), np.zeros((2, T))
+        Rx[0] = 4.0
+        return aborted_by_expert(0, 1, w, lane, S, Rl, Sx, Rx, speed, np.zeros((T, M)), params, lanes)
+
+    assert case([])  # the expert alone behind V on lane 1
+    assert not case([(90.0, 20.0)])  # another car between the expert and V: its follower is not the expert
+    assert case([(40.0, 20.0)])  # a slow-enough car 60 m behind: it would not brake hard
+    assert not case([(70.0, 35.0)])  # a fast car 30 m behind V: it would brake hard -> V aborts anyway
 
 
 # -- exact --------------------------------------------------------------------------------------------------------

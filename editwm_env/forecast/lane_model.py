@@ -16,7 +16,7 @@ from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.scene import road_users
 from editwm_env.core.tracker import SIM_DT
 
-__all__ = ["TrafficParams", "Lanes", "idm", "not_zero", "firing_states", "steer_to_lane", "motion_start",
+__all__ = ["TrafficParams", "Lanes", "idm", "not_zero", "firing_states", "refirings", "steer_to_lane", "motion_start",
            "try_without_crossing", "lane_changes", "possible_leaders", "ego_ahead", "mobil_roles", "CANDIDATE_REACH",
            "SETTLED", "TRY_OUT", "ON_LANE_MARGIN"]
 
@@ -141,6 +141,19 @@ def firing_states(timer: np.ndarray, delay: np.ndarray, mob: np.ndarray, T: int)
     return fire
 
 
+def refirings(delay: float, start: int, T: int) -> list[int]:
+    """The states after ``start`` (where a vehicle's lane-change policy ran, resetting its timer) at which it runs
+    again while the vehicle keeps its lane: every ``LANE_CHANGE_DELAY`` on highway-env's timer (0.1 s added per
+    sub-step, so a 1 s delay fires every 11 states)."""
+    out, timer = [], 0.0
+    for t in range(start + 1, T):
+        timer += SIM_DT
+        if delay < timer:
+            out.append(t)
+            timer = 0.0
+    return out
+
+
 def steer_to_lane(p: TrafficParams, u: np.ndarray, r: np.ndarray, h: np.ndarray, v: np.ndarray, length: np.ndarray,
               n: int) -> tuple[np.ndarray, np.ndarray]:
     """A lane change of vehicles ``u (P,)`` on a straight lane: ControlledVehicle.steering_control toward the
@@ -203,10 +216,11 @@ def lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: Lanes):
     """The first lane change of each vehicle ``U`` in the shared future and the plans whose ego vetoes it.
 
     Returns ``tgt (T, U)`` the lane each vehicle steers to in the shared future (its next lane from the start of
-    the change to the crossing), the changes ``[(k, l1, l2, first, td, crosses)]`` (td: the state the motion that
-    crosses started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded it;
-    ``crosses`` False for a try that never reaches l2 in the horizon, :func:`try_without_crossing`), and the
-    safety vetoes ``[(k, l1, ta (R,) first vetoed state, -1 for none)]``.
+    the change to the crossing), the changes ``[(k, l1, l2, first, td, tc, crosses)]`` (td: the state the motion
+    that crosses started at; first: the state MOBIL first decided at, earlier than td where an aborted try preceded
+    it; tc: the first state on l2, or for a try that never reaches l2 in the horizon -- ``crosses`` False,
+    :func:`try_without_crossing` -- the state it stopped moving out), and the safety vetoes ``[(k, l1, ta (R,)
+    first vetoed state, -1 for none)]``.
     """
     T, M = lane.shape
     tgt = lane[:, U].copy()
@@ -220,7 +234,7 @@ def lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: Lanes):
                 continue
             l1, l2, td, tc = found
             tgt[td:tc, k] = l2
-            events.append((k, l1, l2, td, td, False))
+            events.append((k, l1, l2, td, td, tc, False))
             first = td
         else:
             tc = int(change[0])
@@ -235,7 +249,7 @@ def lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: Lanes):
             offset = Rl[l1, :td + 1, u] * toward  # from l1's centreline, positive towards l2
             if offset[td] > SETTLED and (offset <= SETTLED).any():
                 first = motion_start(offset, int(np.flatnonzero(offset <= SETTLED)[-1]))
-            events.append((k, l1, l2, first, td, True))
+            events.append((k, l1, l2, first, td, tc, True))
         window = np.arange(first, tc if params.abort[u] else first + 1)  # MOBIL decides once; TrafficVehicle re-checks
         s_u = S[l2, window, u]  # (W,)
         behind = (np.abs(Re[l2][:, window]) <= lanes.half[l2]) & (Se[l2][:, window] < s_u)  # (R, W)
@@ -245,6 +259,27 @@ def lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: Lanes):
         if veto.any():
             vetoes.append((k, l1, np.where(veto.any(axis=1), window[veto.argmax(axis=1)], -1)))
     return tgt, events, vetoes
+
+
+def aborted_by_expert(u: int, l2: int, window: np.ndarray, lane, S, Rl, Sx, Rx, speed, heading,
+                      params: TrafficParams, lanes: Lanes) -> bool:
+    """Whether the expert made vehicle ``u`` abort its try for lane l2 in the shared future (the scenes'
+    ``TrafficVehicle`` aborts when its new follower would brake harder than ``LANE_CHANGE_MAX_BRAKING_IMPOSED``):
+    at one state of ``window`` the expert (``Sx``/``Rx (L, T)``) was its nearest follower on l2, and no other road
+    user behind it there would brake that hard at any of them (without the expert, the change would have gone on)."""
+    s_u = S[l2, window, u]  # (W,)
+    on2 = (np.abs(Rl[l2, window]) <= lanes.half[l2]) & (np.arange(S.shape[2]) != u)  # (W, M)
+    behind = on2 & (S[l2, window] < s_u[:, None])
+    s_rear = np.where(behind, S[l2, window], -np.inf).max(axis=1, initial=-np.inf)
+    expert_rear = (np.abs(Rx[l2, window]) <= lanes.half[l2]) & (Sx[l2, window] < s_u) & (Sx[l2, window] > s_rear)
+    if not expert_rear.any():
+        return False
+    has = np.isfinite(s_rear) & behind.any(axis=1)
+    m = np.where(behind, S[l2, window], -np.inf).argmax(axis=1) if S.shape[2] else np.zeros(window.size, np.int64)
+    v0 = np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[window, m]])
+    brake = idm(params, np.full(window.size, u), speed[window, m], v0, s_u - np.where(has, s_rear, 0.0),
+                speed[window, u] * np.cos(heading[window, u] - heading[window, m]), np.ones(window.size, bool))
+    return not (has & params.idm[m] & (brake < -params.max_braking[u])).any()
 
 
 def possible_leaders(lane, tgt, S, Rl, U, lanes: Lanes, mob: np.ndarray):

@@ -53,7 +53,8 @@ from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 from editwm_env.forecast.lane_model import (CANDIDATE_REACH, ON_LANE_MARGIN, SETTLED, TRY_OUT, Lanes,
                                             TrafficParams, ego_ahead, firing_states, idm, lane_changes,
-                                            mobil_roles, possible_leaders, steer_to_lane)
+                                            mobil_roles, possible_leaders, refirings, steer_to_lane,
+                                            aborted_by_expert)
 
 __all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT_RADIUS", "CANDIDATE_REACH",
            "ON_LANE_MARGIN", "SETTLED", "TRY_OUT"]
@@ -200,32 +201,44 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             old = first[k][1]
             ta = np.where((old >= 0) & ((ta < 0) | (old < ta)), old, ta)
         first[k] = (l1, ta)
-    changes = {k: (l2, first, td, crosses) for k, _, l2, first, td, crosses in events}
-    gained = np.zeros((R, T, nU))  # along the lane [m] per sub-step a vetoed change does not lose to its heading
+    changes = {k: (l2, first, td, crosses) for k, _, l2, first, td, _, crosses in events}
+    # along the lane [m] per sub-step that each vehicle's heading off its lane costs it in the shared future
+    lost = sp * (1 - np.cos(hd - LH[lane, ts[:, None], np.arange(M)[None]])) * SIM_DT  # (T, M)
+    gained = np.zeros((R, T, nU))  # ... that a vetoed change does not lose
+    complete_at = np.full((R, nU), -1)  # the state a try that never crossed in the shared future goes on from
     for k, (l1, ta) in first.items():
         u = U[k]
         l2, first_decision, td, crosses = changes[k]
-        lost = sp[:, u] * (1 - np.cos(hd[:, u] - LH[lane[:, u], ts, u])) * SIM_DT  # (T,) in the shared future
         for r in np.flatnonzero(ta >= 0):
             after = ts >= ta[r]
             lane_q_all[r, after, k] = tgt_q_all[r, after, k] = l1
             back = Rl[l1, ta[r], u] * np.exp(-(ts[after] - ta[r]) * SIM_DT / params.tau_back[u])
             dR[r, after, u] = back - Rl[l1, after, u]
-            gained[r, after, k] = lost[after]
+            gained[r, after, k] = lost[after, u]
             active[r, k] = True
             # MOBIL looks again every LANE_CHANGE_DELAY: the change starts over (the shared one, delayed) once
             # plan r's ego neither is the new follower nor takes the gain away (a try that never crossed in the
-            # shared future has no crossing to replay: vetoed, the vehicle keeps its lane)
-            step = max(1, int(round(params.lc_delay[u] / SIM_DT)))
-            for t2 in range(first_decision + step, T, step) if crosses else ():
+            # shared future has no crossing to replay: its change is steered as highway-env steers, from then on)
+            for t2 in refirings(params.lc_delay[u], first_decision, T):
                 if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not _may_change(r, k, t2, l1, l2):
                     continue
+                if not crosses:
+                    complete_at[r, k] = t2
+                    break
                 later = ts >= t2
                 src = np.minimum(ts[later] - (t2 - td), T - 1)  # the crossing try, from t2 on (the last state held)
                 lane_q_all[r, later, k], tgt_q_all[r, later, k] = lane[src, u], tgt[src, k]
                 dR[r, later, u] = Rl[l1, src, u] - Rl[l1, later, u]
                 gained[r, later, k] = 0.0
                 break
+    # a try that the expert made a TrafficVehicle abort in the shared future (the expert its new follower there, no
+    # one else who would brake too hard) goes on to the other lane in every plan that does not veto it
+    for k, l1, l2, _, td, tc, crosses in events:
+        if not crosses and params.abort[U[k]] and aborted_by_expert(U[k], l2, np.arange(td, min(tc + 1, T)), lane, S, Rl,
+                                                                   Sx, Rx, sp, hd, params, lanes):
+            plans = first[k][1] < 0 if k in first else np.ones(R, bool)
+            complete_at[plans, k] = td
+    active |= complete_at >= 0
     is_u = cand[:, :, None] == U[None, None, :]  # (U, C, U)
     leads = (is_u & ~side[:, :, None]).any(axis=1).astype(np.int64)  # (U, U): k is a leader of k'
     side_leads = (is_u & side[:, :, None]).any(axis=1).astype(np.int64)  # ... through a side lane
@@ -318,6 +331,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         zc_l, z_l = np.zeros((e.size, cand.shape[1])), np.zeros(e.size)
         go = decide(t_l, k_l, r_l, lane[t_l, U[k_l]], (zc_l, z_l, zc_l, zc_l, z_l, z_l)) >= 0
         changers[r_l[go], k_l[go]] = True
+    changers |= complete_at >= 0
     active = closure(active | changers, changers)
     r_q, k_q = np.nonzero(active)
     if r_q.size == 0:
@@ -335,6 +349,8 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     h_over = np.full((r_q.size, T), np.nan)  # the heading of a vehicle changing lanes as a plan made it
     triggered = np.zeros(r_q.size, bool)
     ds_step = gained[r_q, :, k_q]  # along the lane [m] per sub-step: a vetoed change's gain, a triggered one's loss
+    complete_q = complete_at[r_q, k_q]  # (Q,) the state an aborted try goes on from, -1: none
+    complete_l2 = {k: l2 for k, _, l2, *_ in events}
 
     def change(t, i, l2, dr_u, dv_u) -> None:
         """Pairs ``i`` start a lane change to ``l2`` at state t (lateral correction ``dr_u``, speed correction
@@ -342,8 +358,9 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         uu, rr, l1 = u_q[i], r_q[i], lane_q[i, t]
         triggered[i] = True
         tgt_q[i, t:] = l2[:, None]
-        r_sim, h_sim, ds_step[i, t:T - 1] = steer_to_lane(params, uu, Rl[l2, t, uu] + dr_u, hd[t, uu] - LH[l2, t, uu],
-                                                      sp[t, uu] + dv_u, shared.length[uu], T - 1 - t)
+        r_sim, h_sim, short = steer_to_lane(params, uu, Rl[l2, t, uu] + dr_u, hd[t, uu] - LH[l2, t, uu],
+                                            sp[t, uu] + dv_u, shared.length[uu], T - 1 - t)
+        ds_step[i, t:T - 1] = short + lost[t:T - 1, uu].T  # its own heading's cost instead of the shared one's
         later = ts[t + 1:]
         corr_r = r_sim[:, 1:] - Rl[l2[:, None], later[None], uu[:, None]]
         dR[rr[:, None], later[None], uu[:, None]] = corr_r
@@ -371,6 +388,10 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         p_in = lambda l: scene(t, l, u_q, c_q, pad_inf[k_q], ds_c, ds_u, dv_c, dr_c,  # noqa: E731
                                Se_t[t].take(l * R + r_q), Re_t[t].take(l * R + r_q), ve_q, he_q)
         pr_cur = p_in(lcq)
+        c = np.flatnonzero(complete_q == t)
+        if c.size:  # an aborted try goes on
+            change(t, c, np.array([complete_l2[k] for k in k_q[c]]), dR_flat[t].take(ru[c]), dv_u[c])
+            ltq = tgt_q[:, t]
         q = np.flatnonzero(fire_q[:, t] & (ltq == lcq) & ~triggered)
         if q.size:  # pairs whose corrections are all 0 decide as the screen did: only the changers among them
             q = q[changers[r_q[q], k_q[q]] | (ds_u[q] != 0) | (dv_u[q] != 0) | (dR_flat[t].take(ru[q]) != 0)
