@@ -6,7 +6,9 @@ copy rolled per plan, the ground truth), on hand-built highway-env scenes with k
 * a vehicle far from the ego keeps the shared future exactly, in every plan;
 * MOBIL sees the ego: a vehicle does not change lanes in front of the ego (highway-env refuses a change whose new
   follower is the ego), although it does in the expert's shared future; a change that follows an aborted try is
-  decided where the try left the lane;
+  decided where the try left the lane; a try that never crosses is vetoed, then made when MOBIL fires again; an
+  abort is the expert's only where it was the nearest follower and no one else would brake too hard;
+* lane changes a plan triggers: the ego cuts in ahead of a faster car, which changes lanes as in highway-env;
 * the exact rollout's ego is the metrics' simulated plan; per-plan shapes; the env runs with both modes;
 * the fidelity benchmark's smoke run.
 """

@@ -15,7 +15,11 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    vehicle aborted while still off its lane's centreline towards the target lane (more than :data:`SETTLED`) counts
    from where that try left the lane: MOBIL decided there, and a plan that vetoes it keeps the whole excursion off.
    A try that never reaches the other lane in the shared future (more than :data:`TRY_OUT` out, then aborted or
-   still under way at 4 s) is vetoed the same way.
+   still under way at 4 s) is vetoed the same way; where the expert made it abort (the expert its new follower,
+   nobody else behind who would brake too hard: :func:`~editwm_env.forecast.lane_model.aborted_by_expert`), the
+   plans that do not veto it let it go on to the other lane, and in the plans that veto a try MOBIL looks again on
+   the vehicle's timer (:func:`~editwm_env.forecast.lane_model.refirings`) and, once the ego no longer stops it,
+   the change is made: the shared one delayed where it crossed, steered as highway-env steers where it did not.
 4. **Lane changes a plan triggers.** A MOBIL driver (``enable_lane_change``, no route lane, ``POLITENESS`` 0) that
    keeps its lane in the shared future runs MOBIL when its own lane-change timer fires (every
    ``LANE_CHANGE_DELAY``, from the timer it has now), as in highway-env. Where plan r's ego is one of the road
@@ -23,7 +27,7 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    expert is, the decision is taken in plan r's scene -- the incentive ``IDM(new front) - IDM(old front) >=
    LANE_CHANGE_MIN_ACC_GAIN``, the safety of the new follower (the ego as the new follower always vetoes) -- and
    where plan r's says change and the shared scene's does not, the vehicle steers to that lane from then on with
-   highway-env's ``steering_control`` and bicycle (:func:`steer_to_lane`, at the speed it had when it decided), and
+   highway-env's ``steering_control`` and bicycle (:func:`~editwm_env.forecast.lane_model.steer_to_lane`, at its speed then), and
    the vehicles behind it on that lane follow it.
 5. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
    0.1 s the leader is the nearest road user ahead on the vehicle's lane (and on its target lane during a lane
