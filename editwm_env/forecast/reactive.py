@@ -27,8 +27,8 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    expert is, the decision is taken in plan r's scene -- the incentive ``IDM(new front) - IDM(old front) >=
    LANE_CHANGE_MIN_ACC_GAIN``, the safety of the new follower (the ego as the new follower always vetoes) -- and
    where plan r's says change and the shared scene's does not, the vehicle steers to that lane from then on with
-   highway-env's ``steering_control`` and bicycle (:func:`~editwm_env.forecast.lane_model.steer_to_lane`, at its speed then), and
-   the vehicles behind it on that lane follow it.
+   highway-env's ``steering_control`` and bicycle (:func:`~editwm_env.forecast.lane_model.steer_to_lane`, at its
+   speed then), and the vehicles behind it on that lane follow it.
 5. **IDM car-following re-integrated** for the IDM vehicles within :data:`REACT_RADIUS` of the ego: at every
    0.1 s the leader is the nearest road user ahead on the vehicle's lane (and on its target lane during a lane
    change; highway-env takes the smaller acceleration) among the others and *the ego of plan r*, and the
@@ -238,8 +238,9 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     # a try that the expert made a TrafficVehicle abort in the shared future (the expert its new follower there, no
     # one else who would brake too hard) goes on to the other lane in every plan that does not veto it
     for k, l1, l2, _, td, tc, crosses in events:
-        if not crosses and params.abort[U[k]] and aborted_by_expert(U[k], l2, np.arange(td, min(tc + 1, T)), lane, S, Rl,
-                                                                   Sx, Rx, sp, hd, params, lanes):
+        window = np.arange(td, min(tc + 1, T))
+        if not crosses and params.abort[U[k]] and aborted_by_expert(U[k], l2, window, lane, S, Rl, Sx, Rx, sp, hd,
+                                                                   params, lanes):
             plans = first[k][1] < 0 if k in first else np.ones(R, bool)
             complete_at[plans, k] = td
     active |= complete_at >= 0
