@@ -295,6 +295,18 @@ def test_latency_benchmark_entry(ckpt, capsys):
         learned.main(["--checkpoints", str(ckpt), "--variant", "nope"])
 
 
+def test_the_world_model_dtype_is_bf16_only_where_the_cpu_multiplies_it_natively(monkeypatch):
+    from agents.editwm.planner import world_model_bf16
+    from editwm_env import provenance
+
+    for native, want in ((True, True), (False, False), (None, False)):  # None: unknown (no /proc/cpuinfo)
+        monkeypatch.setattr(provenance, "cpu_info", lambda native=native: {"model": "x", "bf16_native": native})
+        assert world_model_bf16("auto") is want
+        assert world_model_bf16("fp32") is False and world_model_bf16("bf16") is True
+    with pytest.raises(ValueError, match="auto, fp32, bf16"):
+        world_model_bf16("fp16")
+
+
 def test_importing_agents_does_not_load_the_models():
     import subprocess
     import sys

@@ -89,6 +89,7 @@ BAD_INPUT = [
     ("agents.train.wm_eval", ["--checkpoint", "/nonexistent/w.safetensors"], "does not exist"),
     ("agents.train.scorer", ["nofuture", "--max-scenes", "-3"], "--max-scenes must be a finite number >= 0"),
     ("agents.train.world_model", ["normal", "--preset", "nosuch"], "unknown preset 'nosuch'"),
+    ("agents.editwm.agent", ["--dtype", "fp16"], "--dtype must be one of auto, fp32, bf16; got 'fp16'"),
     ("agents.train.encoder", ["--batch-size", "0"], "--batch-size must be >= 1"),
     ("benchmarks.world_model_speed", ["--presets", "nosuch"], "unknown preset 'nosuch'"),
     ("benchmarks.speed", ["--forecasts", "nosuch"], "unknown forecast 'nosuch'"),

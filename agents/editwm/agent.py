@@ -24,7 +24,8 @@ the two paths.
 The agent reads only ``obs`` (``privileged = False``; ``info`` is ignored). Timings: ``time.perf_counter`` around
 the whole ``act`` and around each part, kept per episode (cleared by :meth:`PlannerAgent.reset`).
 
-Latency benchmark (one Highway episode's first N decisions, cameras at the encoder's image size)::
+Latency benchmark (one Highway episode's first N decisions, cameras at the encoder's image size; the world model
+in bfloat16 where the CPU multiplies it natively, else float32: ``--dtype auto``, the default)::
 
     python -m agents.editwm.agent --checkpoints checkpoints/default --variant editwm --decisions 20
 """
@@ -32,6 +33,7 @@ Latency benchmark (one Highway episode's first N decisions, cameras at the encod
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -44,7 +46,7 @@ from agents.base import Agent, env_config_for
 from agents.cli import run_cli
 from agents.editwm import checkpoint
 from agents.editwm.encoder import FrozenEncoder, encoder_camera
-from agents.editwm.planner import VARIANTS, Planner, encoder_path, scorer_path, world_model_path
+from agents.editwm.planner import DTYPES, VARIANTS, Planner, encoder_path, scorer_path, world_model_bf16, world_model_path
 from agents.registry import variants
 
 __all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "AGENT_VARIANTS",
@@ -280,8 +282,9 @@ class BenchArgs:
     episodes continue the count)."""
     seed: int = 10_000
     """Seed of the (first) episode."""
-    bf16: bool = False
-    """bfloat16 autocast in the world model."""
+    dtype: str = "auto"
+    """World-model dtype: auto (bfloat16 where the CPU multiplies it natively -- AVX512-BF16 or AMX-BF16, read from
+    /proc/cpuinfo -- else float32), fp32 or bf16 (bf16 moves the world model's test MSE by < 0.01 %)."""
     threads: int = 0
     """torch CPU threads (0: torch's default)."""
     scenario: str = "highway"
@@ -295,6 +298,7 @@ def main(argv=None) -> dict:
 
     import editwm_env  # noqa: F401  (registers the environments)
     from agents.cli import dataclass_cli, parse_config
+    from editwm_env.provenance import cpu_info
 
     args = dataclass_cli(BenchArgs, argv)
     variant = AGENT_VARIANTS.get(args.variant, args.variant)
@@ -306,8 +310,15 @@ def main(argv=None) -> dict:
     from editwm_env.scenarios import ENV_ID_BY_NAME as ids
     if args.scenario not in ids:
         raise SystemExit(f"unknown scenario {args.scenario!r}; available: {', '.join(ids)}")
+    if args.dtype not in DTYPES:
+        raise SystemExit(f"--dtype must be one of {', '.join(DTYPES)}; got {args.dtype!r}")
+    bf16 = world_model_bf16(args.dtype)
+    cpu = cpu_info()
+    if bf16 and cpu["bf16_native"] is not True:
+        print(f"warning: --dtype bf16 on a CPU without native bfloat16 ({cpu['model']}): expect it 7-12x slower "
+              f"than fp32", file=sys.stderr)
     try:
-        agent = PlannerAgent(variant, args.checkpoints, args.bf16, args.threads)
+        agent = PlannerAgent(variant, args.checkpoints, bf16, args.threads)
     except (FileNotFoundError, ValueError, checkpoint.CheckpointError) as e:
         raise SystemExit(str(e)) from e
     cfg = parse_config(args.config)
@@ -340,7 +351,8 @@ def main(argv=None) -> dict:
     steady = _stats([t for t, c in zip(times["total"], cached) if c])  # only the newest frame encoded
     print(f"{agent.name} ({variant}) from {args.checkpoints}: {summary['total']['n']} decisions on {args.scenario} "
           f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}, cameras {agent.image_hw[0]} x "
-          f"{agent.image_hw[1]}, torch threads {torch.get_num_threads()}, bf16 {args.bf16}; "
+          f"{agent.image_hw[1]}, torch threads {torch.get_num_threads()}, world model {'bf16' if bf16 else 'fp32'} "
+          f"(--dtype {args.dtype}), CPU {cpu['model']} (native bf16: {cpu['bf16_native']}); "
           f"{len(cached) - sum(cached)} decision(s) encoded all L frames, {sum(cached)} only the newest"
           + (f" (episodes ended early, in collisions: {len(seeds)} episodes)" if len(seeds) > 1 else ""))
     print(f"{'part':26s} {'mean':>8s} {'p50':>8s} {'p90':>8s}  [ms]")

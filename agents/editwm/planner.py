@@ -38,7 +38,10 @@ from agents.editwm.scorer import Scorer, ScorerConfig
 from agents.editwm.world_model import WorldModel, load_world_model
 
 __all__ = ["VARIANTS", "Planner", "NonFiniteScoresError", "load_scorer", "scorer_path", "world_model_path",
-           "encoder_path", "autocast"]
+           "encoder_path", "autocast", "DTYPES", "world_model_bf16"]
+
+DTYPES = ("auto", "fp32", "bf16")
+"""World-model dtypes a latency run can ask for: auto picks bf16 only where the CPU multiplies it natively."""
 
 VARIANTS = ("nofuture", "normal", "editwm")
 """Planner variants: which futures the scorer reads (none, Z^N, Z^E)."""
@@ -106,6 +109,20 @@ def load_scorer(path: str | os.PathLike, variant: str) -> tuple[Scorer, dict]:
 def autocast(enabled: bool):
     """bfloat16 autocast on CPU when ``enabled`` (the world model's matmuls), else a no-op context."""
     return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
+
+
+def world_model_bf16(dtype: str) -> bool:
+    """Whether the world model runs under bfloat16 autocast for ``dtype``: 'bf16' yes, 'fp32' no, 'auto' exactly
+    where the CPU multiplies bfloat16 natively (:func:`editwm_env.provenance.cpu_info`: AVX512-BF16, AMX-BF16 or
+    Arm BF16 in ``/proc/cpuinfo``; unknown counts as no). Read from the CPU's flags, never timed, so the choice is
+    the same on every run on one machine; without native bf16 its matmuls run 7-12x slower than float32."""
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}; got {dtype!r}")
+    if dtype == "auto":
+        from editwm_env.provenance import cpu_info
+
+        return cpu_info()["bf16_native"] is True
+    return dtype == "bf16"
 
 
 class Planner(nn.Module):
