@@ -107,15 +107,13 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
 
     S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
     Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
-
+    LM = S_t.shape[1]
 
     def at(a_t: np.ndarray, t, idx: np.ndarray) -> np.ndarray:
         """``a_t[t].take(idx)`` for a state t, or per row for states ``t (P,)`` (``idx (P, ...)``)."""
         if np.ndim(t) == 0:
             return a_t[t].take(idx)
         return a_t.take(np.reshape(t, (-1,) + (1,) * (np.ndim(idx) - 1)) * a_t.shape[1] + idx)
-
-    LM = S_t.shape[1]
 
     def scene(t, l_q, uu, cc, padv, ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e):
         """IDM inputs at state t (or per row, states ``t (P,)``) of vehicles ``uu (P,)`` on lanes ``l_q (P,)``,
