@@ -67,59 +67,64 @@ REACT_RADIUS = 200.0
 """[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
 
 
-def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: Lanes,
-          radius: float = REACT_RADIUS) -> Forecast:
-    """The per-plan futures: ``shared`` (the expert's, one future) with the IDM vehicles re-integrated against
-    the ego of every plan, ``ego_states (R, 41, 4)`` world (x, y, heading, speed). Returns R futures."""
-    if shared.per_plan:
-        raise ValueError("react() starts from the shared expert future; got a per-plan forecast")
-    ego_states = np.asarray(ego_states, dtype=np.float64)
-    T, M = DENSE_STEPS, shared.num_objects
-    if ego_states.ndim != 3 or ego_states.shape[1:] != (T, 4):
-        raise ValueError(f"ego_states must be (R, {T}, 4), got {ego_states.shape}")
-    if np.shape(params.idm) != (M,):
-        raise ValueError(f"params describe {np.shape(params.idm)[0]} road users, the forecast {M}")
-    R = ego_states.shape[0]
-    xy, hd, sp = shared.xy, shared.heading, shared.speed
-    out_xy, out_h, out_v = (np.repeat(a[None], R, axis=0) for a in (xy, hd, sp))
-    result = lambda: Forecast(out_xy, out_h, out_v, shared.length, shared.width, shared.kind,  # noqa: E731
-                              shared.expert_states, shared.pruned)
-    pruned = np.zeros(M, bool) if shared.pruned is None else shared.pruned
-    near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= radius) if M else np.zeros(0, bool)
-    U = np.flatnonzero(params.idm & (shared.kind == 0) & ~pruned & near)
-    if U.size == 0:
-        return result()
-    nU, ts = U.size, np.arange(T)
-    lane, S, Rl, LH = lanes.closest(xy, hd)  # (T, M), (L, T, M) x 3
-    Se, Re = lanes.map.local_all(ego_states[..., :2])  # (L, R, T)
-    Sx, Rx = lanes.map.local_all(shared.expert_states[:, :2])  # (L, T)
-    C = np.cos(hd[None] - LH)  # (L, T, M): how an object's own motion projects on each lane
+class _Scene:
+    """The tables of one :func:`react` call -- the shared future in lane coordinates (``lane``, ``S``, ``Rl``,
+    ``LH``), every plan's ego (``Se``, ``Re``) and the expert's (``Sx``, ``Rx``), the shared future's lane changes
+    and vetoes, the MOBIL drivers a plan may make change lanes and everyone's possible leaders -- and the driver
+    models evaluated on them: the IDM inputs of plan r's scene (:meth:`scene`), the IDM acceleration
+    (:meth:`accel`) and MOBIL's decisions (:meth:`incentive_vetoes`, :meth:`may_change`, :meth:`mobil`,
+    :meth:`choice`, :meth:`decide`). Only ``vetoes`` grows after construction (:meth:`incentive_vetoes`)."""
 
-    tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
-    # MOBIL drivers that keep their lane in the shared future: a plan may make them change (the ego in front of
-    # them is slow, or no longer blocks the lane they want); their lane-change timers fire as in highway-env
-    mob = params.mobil[U].copy()
-    mob[[e[0] for e in events]] = False
-    fire = firing_states(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
-    roles = mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes)  # (R, U)
-    mob &= roles.any(axis=0)
-    cand, pad, used, side = possible_leaders(lane, tgt, S, Rl, U, lanes, mob)
+    def __init__(self, shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: Lanes,
+                 U: np.ndarray):
+        self.shared, self.ego_states, self.params, self.lanes, self.U = shared, ego_states, params, lanes, U
+        T, M, R, nU = DENSE_STEPS, shared.num_objects, ego_states.shape[0], U.size
+        self.T, self.M, self.R, self.nU = T, M, R, nU
+        xy, hd, sp = shared.xy, shared.heading, shared.speed
+        self.sp, self.hd = sp, hd
+        lane, S, Rl, LH = lanes.closest(xy, hd)  # (T, M), (L, T, M) x 3
+        Se, Re = lanes.map.local_all(ego_states[..., :2])  # (L, R, T)
+        Sx, Rx = lanes.map.local_all(shared.expert_states[:, :2])  # (L, T)
+        C = np.cos(hd[None] - LH)  # (L, T, M): how an object's own motion projects on each lane
+        tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, U, params, lanes)
+        # MOBIL drivers that keep their lane in the shared future: a plan may make them change (the ego in front of
+        # them is slow, or no longer blocks the lane they want); their lane-change timers fire as in highway-env
+        mob = params.mobil[U].copy()
+        mob[[e[0] for e in events]] = False
+        fire = firing_states(params.timer[U], params.lc_delay[U], mob, T)  # (T, U)
+        roles = mobil_roles(fire, lane, S, Rl, Se, Re, Sx, Rx, U, lanes)  # (R, U)
+        mob &= roles.any(axis=0)
+        cand, pad, used, side = possible_leaders(lane, tgt, S, Rl, U, lanes, mob)
+        S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
+        Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
+        self.lane, self.S, self.Rl, self.LH, self.Se, self.Re, self.Sx, self.Rx = lane, S, Rl, LH, Se, Re, Sx, Rx
+        self.tgt, self.events, self.vetoes, self.mob, self.fire, self.roles = tgt, events, vetoes, mob, fire, roles
+        self.cand, self.pad_inf, self.used, self.side = cand, np.where(pad, np.inf, 0.0), used, side
+        self.S_t, self.R_t, self.C_t, self.Se_t, self.Re_t, self.LM = S_t, R_t, C_t, Se_t, Re_t, S_t.shape[1]
+        # MOBIL's pick in the shared scene at each firing of a vehicle that may change lanes in a plan (the expert
+        # as the ego, no corrections: the same for every plan)
+        self.shared_pick = np.full((T, nU), -1)
+        t_e, k_e = np.nonzero(fire & mob[None])
+        if t_e.size:
+            z, z1 = np.zeros((t_e.size, cand.shape[1])), np.zeros(t_e.size)
+            expert_ego = lambda l, t_, i: (Sx[l, t_], Rx[l, t_], shared.expert_states[t_, 3],  # noqa: E731
+                                           shared.expert_states[t_, 2])
+            self.shared_pick[t_e, k_e] = self.choice(t_e, k_e, lane[t_e, U[k_e]], (z, z1, z, z, z1, z1), expert_ego)
 
-    S_t, R_t, C_t = (np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(T, -1) for a in (S, Rl, C))  # (T, L * M)
-    Se_t, Re_t = (np.ascontiguousarray(a.transpose(2, 0, 1)).reshape(T, -1) for a in (Se, Re))  # (T, L * R)
-    LM = S_t.shape[1]
-
+    @staticmethod
     def at(a_t: np.ndarray, t, idx: np.ndarray) -> np.ndarray:
         """``a_t[t].take(idx)`` for a state t, or per row for states ``t (P,)`` (``idx (P, ...)``)."""
         if np.ndim(t) == 0:
             return a_t[t].take(idx)
         return a_t.take(np.reshape(t, (-1,) + (1,) * (np.ndim(idx) - 1)) * a_t.shape[1] + idx)
 
-    def scene(t, l_q, uu, cc, padv, ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e):
+    def scene(self, t, l_q, uu, cc, padv, ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e):
         """IDM inputs at state t (or per row, states ``t (P,)``) of vehicles ``uu (P,)`` on lanes ``l_q (P,)``,
         candidates ``cc (P, C)`` and the ego (``s_e, r_e`` on that lane, speed ``v_e``, heading ``h_e``, each (P,)),
         with the plan's corrections ``ds_c, dv_c, dr_c (P, C)``, ``ds_u (P,)`` -> gap [m] (inf: none), front speed
         along the vehicle [m/s], has front, the front is the ego; all (P,)."""
+        S_t, R_t, C_t, sp, hd, M, LM = self.S_t, self.R_t, self.C_t, self.sp, self.hd, self.M, self.LM
+        lanes = self.lanes
         fc = l_q[:, None] * M + cc
         fu = l_q * M + uu
         if np.ndim(t) == 0:  # one state: its rows
@@ -144,38 +149,47 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         has = np.isfinite(gap)
         return gap, np.where(has, v_f * np.cos(h_f - hd_r.take(uu + ob)), 0.0), has, ego & has
 
-    def accel(uu, l_cur, cur, tgt_inputs, v, changing):
+    def accel(self, uu, l_cur, cur, tgt_inputs, v, changing):
+        """IDMVehicle.act's acceleration: the IDM on the current lane, the smaller with the target lane's while
+        changing, clipped to ACC_MAX."""
+        params, lanes = self.params, self.lanes
         v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l_cur])
         a = idm(params, uu, v, v0, *cur[:3])
         if tgt_inputs is not None:
             a = np.where(changing, np.minimum(a, idm(params, uu, v, v0, *tgt_inputs[:3])), a)
         return np.clip(a, -params.acc_max[uu], params.acc_max[uu])
 
-    pad_inf = np.where(pad, np.inf, 0.0)
-    # MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the vehicle's
-    # front on its lane or on the target lane when it decided, the change happens in plan r only if it still gains
-    # LANE_CHANGE_MIN_ACC_GAIN (POLITENESS is 0 in highway-env)
-    for k, l1, l2, td, *_ in events:
-        uu, cc, pv = np.full(R, U[k]), np.tile(cand[k], (R, 1)), np.tile(pad_inf[k], (R, 1))
-        z = np.zeros(cc.shape)
-        ins = [scene(td, np.full(R, l), uu, cc, pv, z, np.zeros(R), z, z, Se_t[td].take(l * R + np.arange(R)),
-                     Re_t[td].take(l * R + np.arange(R)), ego_states[:, td, 3], ego_states[:, td, 2])
-               for l in (l1, l2)]
-        expert_front = any(scene(td, np.array([l]), uu[:1], cc[:1], pv[:1], z[:1], np.zeros(1), z[:1], z[:1],
-                                 Sx[l, td:td + 1], Rx[l, td:td + 1], shared.expert_states[td:td + 1, 3],
-                                 shared.expert_states[td:td + 1, 2])[3][0] for l in (l1, l2))
-        ego_front = ins[0][3] | ins[1][3] | expert_front
-        if not ego_front.any():
-            continue
-        v, v0 = sp[td, U[k]], min(max(params.target_speed[U[k]], 0.0), lanes.limit[l1])
-        gain = idm(params, U[k], v, v0, *ins[1][:3]) - idm(params, U[k], v, v0, *ins[0][:3])
-        refuse = ego_front & (gain < params.min_gain[U[k]])
-        if refuse.any():
-            vetoes.append((k, l1, np.where(refuse, td, -1)))
+    def incentive_vetoes(self) -> None:
+        """MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the
+        vehicle's front on its lane or on the target lane when it decided, the change happens in plan r only if it
+        still gains LANE_CHANGE_MIN_ACC_GAIN (POLITENESS is 0 in highway-env); the refusals join ``vetoes``."""
+        U, R, cand, pad_inf, events, vetoes = self.U, self.R, self.cand, self.pad_inf, self.events, self.vetoes
+        Se_t, Re_t, Sx, Rx, sp = self.Se_t, self.Re_t, self.Sx, self.Rx, self.sp
+        shared, ego_states, params, lanes, scene = self.shared, self.ego_states, self.params, self.lanes, self.scene
+        for k, l1, l2, td, *_ in events:
+            uu, cc, pv = np.full(R, U[k]), np.tile(cand[k], (R, 1)), np.tile(pad_inf[k], (R, 1))
+            z = np.zeros(cc.shape)
+            ins = [scene(td, np.full(R, l), uu, cc, pv, z, np.zeros(R), z, z, Se_t[td].take(l * R + np.arange(R)),
+                         Re_t[td].take(l * R + np.arange(R)), ego_states[:, td, 3], ego_states[:, td, 2])
+                   for l in (l1, l2)]
+            expert_front = any(scene(td, np.array([l]), uu[:1], cc[:1], pv[:1], z[:1], np.zeros(1), z[:1], z[:1],
+                                     Sx[l, td:td + 1], Rx[l, td:td + 1], shared.expert_states[td:td + 1, 3],
+                                     shared.expert_states[td:td + 1, 2])[3][0] for l in (l1, l2))
+            ego_front = ins[0][3] | ins[1][3] | expert_front
+            if not ego_front.any():
+                continue
+            v, v0 = sp[td, U[k]], min(max(params.target_speed[U[k]], 0.0), lanes.limit[l1])
+            gain = idm(params, U[k], v, v0, *ins[1][:3]) - idm(params, U[k], v, v0, *ins[0][:3])
+            refuse = ego_front & (gain < params.min_gain[U[k]])
+            if refuse.any():
+                vetoes.append((k, l1, np.where(refuse, td, -1)))
 
-    def _may_change(r: int, k: int, t: int, l1: int, l2: int) -> bool:
+    def may_change(self, r: int, k: int, t: int, l1: int, l2: int) -> bool:
         """MOBIL for vehicle k at state t in plan r, where only the ego differs from the shared decision: not
         when the ego would be the new follower on l2, nor when the ego in front takes the gain away."""
+        U, S, Rl, Se, Re, sp = self.U, self.S, self.Rl, self.Se, self.Re, self.sp
+        cand, pad_inf, ego_states, params, lanes, scene = (self.cand, self.pad_inf, self.ego_states, self.params,
+                                                           self.lanes, self.scene)
         u, z = U[k], np.zeros((1, cand.shape[1]))
         s_u, se, re = S[l2, t, u], Se[l2, r, t], Re[l2, r, t]
         if abs(re) <= lanes.half[l2] and se < s_u:
@@ -190,6 +204,98 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             return True
         v, v0 = sp[t, u], min(max(params.target_speed[u], 0.0), lanes.limit[l1])
         return bool(idm(params, u, v, v0, *ins[1][:3]) - idm(params, u, v, v0, *ins[0][:3]) >= params.min_gain[u])
+
+    def mobil(self, t, uu, kk, l1, l2, corr, s_e, r_e, v_e, h_e, self_a):
+        """IDMVehicle.mobil (no route, POLITENESS 0) at state t (or per row) for vehicles ``uu`` (``kk`` in U) from
+        lane l1 to its side lane l2, the ego at ``s_e, r_e`` on l2 with speed ``v_e``, heading ``h_e``, the plan's
+        corrections ``corr`` as in ``scene``, ``self_a`` the vehicle's IDM on l1: does it change? The new follower
+        is the ego or the nearest other road user behind on l2 at its shared position."""
+        S_t, R_t, C_t, S, Rl, sp, hd, M = self.S_t, self.R_t, self.C_t, self.S, self.Rl, self.sp, self.hd, self.M
+        lane, cand, pad_inf, shared, params, lanes = (self.lane, self.cand, self.pad_inf, self.shared, self.params,
+                                                      self.lanes)
+        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
+        v = sp[t, uu] + dv_u
+        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        s2 = self.at(S_t, t, l2 * M + uu) + ds_u * self.at(C_t, t, l2 * M + uu)
+        r2 = self.at(R_t, t, l2 * M + uu) + dr_u
+        reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
+                 & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
+        front = self.scene(t, l2, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e)
+        gain = idm(params, uu, v, v0, *front[:3]) - self_a
+        s_o = S[l2, t]  # (n, M)
+        behind = ((np.abs(Rl[l2, t]) <= lanes.half[l2][:, None]) & (s_o < s2[:, None])
+                  & (np.arange(M)[None] != uu[:, None]))
+        s_rear = np.where(behind, s_o, -np.inf).max(axis=1, initial=-np.inf)
+        m = np.where(behind, s_o, -np.inf).argmax(axis=1) if M else np.zeros(uu.size, np.int64)
+        ego_rear = (np.abs(r_e) <= lanes.half[l2]) & (s_e < s2) & (s_e > s_rear)
+        other = np.isfinite(s_rear) & ~ego_rear & (shared.kind[m] == 0)
+        v_m = np.where(ego_rear, v_e, sp[t, m])
+        v0_m = np.where(ego_rear, 0.0, np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[t, m]]))
+        h_m = np.where(ego_rear, h_e, hd[t, m])
+        brake = idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
+                     np.ones(uu.size, bool))
+        unsafe = (ego_rear | other) & (brake < -params.max_braking[uu])
+        return reach & ~unsafe & ~(gain < params.min_gain[uu])
+
+    def choice(self, t, kk, l1, corr, ego) -> np.ndarray:
+        """Per row, the side lane MOBIL picks at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 with
+        the corrections ``corr``: RoadNetwork.side_lanes' order, the last lane accepted; -1 for none. ``ego(l, t,
+        i)`` gives the ego's (s, r, speed, heading) on lanes l for rows i."""
+        U, sp, cand, pad_inf, params, lanes = self.U, self.sp, self.cand, self.pad_inf, self.params, self.lanes
+        uu, n = U[kk], kk.size
+        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
+        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        cur = self.scene(t, l1, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, *ego(l1, t, np.arange(n)))
+        self_a = idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
+        two = lambda x: np.concatenate([x, x])  # noqa: E731 -- both side lanes at once
+        t2 = t if np.ndim(t) == 0 else two(t)
+        l2 = lanes.sides[l1].T.ravel()  # every row's side 0, then its side 1
+        ok = l2 >= 0
+        l2 = np.where(ok, l2, two(l1))
+        yes = ok & self.mobil(t2, two(uu), two(kk), two(l1), l2, tuple(two(x) for x in corr),
+                              *ego(l2, t2, two(np.arange(n))), two(self_a))
+        l2, yes = l2.reshape(2, n), yes.reshape(2, n)
+        return np.where(yes[1], l2[1], np.where(yes[0], l2[0], -1))
+
+    def decide(self, t, kk, rr, l1, corr) -> np.ndarray:
+        """MOBIL's decision at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 in plan ``rr``'s scene
+        (corrections ``corr``), where the shared scene's (the expert as the ego, no corrections) keeps the lane:
+        the side lane it changes to, else -1."""
+        Se_t, Re_t, R, ego_states = self.Se_t, self.Re_t, self.R, self.ego_states
+        plan_ego = lambda l, t_, i: (self.at(Se_t, t_, l * R + rr[i]), self.at(Re_t, t_, l * R + rr[i]),  # noqa: E731
+                                     ego_states[rr[i], t_, 3], ego_states[rr[i], t_, 2])
+        return np.where(self.shared_pick[t, kk] >= 0, -1, self.choice(t, kk, l1, corr, plan_ego))
+
+
+def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes: Lanes,
+          radius: float = REACT_RADIUS) -> Forecast:
+    """The per-plan futures: ``shared`` (the expert's, one future) with the IDM vehicles re-integrated against
+    the ego of every plan, ``ego_states (R, 41, 4)`` world (x, y, heading, speed). Returns R futures."""
+    if shared.per_plan:
+        raise ValueError("react() starts from the shared expert future; got a per-plan forecast")
+    ego_states = np.asarray(ego_states, dtype=np.float64)
+    T, M = DENSE_STEPS, shared.num_objects
+    if ego_states.ndim != 3 or ego_states.shape[1:] != (T, 4):
+        raise ValueError(f"ego_states must be (R, {T}, 4), got {ego_states.shape}")
+    if np.shape(params.idm) != (M,):
+        raise ValueError(f"params describe {np.shape(params.idm)[0]} road users, the forecast {M}")
+    R = ego_states.shape[0]
+    xy, hd, sp = shared.xy, shared.heading, shared.speed
+    out_xy, out_h, out_v = (np.repeat(a[None], R, axis=0) for a in (xy, hd, sp))
+    result = lambda: Forecast(out_xy, out_h, out_v, shared.length, shared.width, shared.kind,  # noqa: E731
+                              shared.expert_states, shared.pruned)
+    pruned = np.zeros(M, bool) if shared.pruned is None else shared.pruned
+    near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= radius) if M else np.zeros(0, bool)
+    U = np.flatnonzero(params.idm & (shared.kind == 0) & ~pruned & near)
+    if U.size == 0:
+        return result()
+    nU, ts = U.size, np.arange(T)
+    sc = _Scene(shared, ego_states, params, lanes, U)
+    sc.incentive_vetoes()
+    lane, S, Rl, LH, Se, Re, Sx, Rx = sc.lane, sc.S, sc.Rl, sc.LH, sc.Se, sc.Re, sc.Sx, sc.Rx
+    tgt, events, vetoes, mob, fire, roles = sc.tgt, sc.events, sc.vetoes, sc.mob, sc.fire, sc.roles
+    cand, pad_inf, used, side, Se_t, Re_t = sc.cand, sc.pad_inf, sc.used, sc.side, sc.Se_t, sc.Re_t
+    scene, accel, decide, may_change = sc.scene, sc.accel, sc.decide, sc.may_change
 
     # -- the (plan, vehicle) pairs that can differ from the shared future: the plan's or the expert's ego is ever
     # a possible leader, a lane change is vetoed, or (chains) a possible leader is such a vehicle
@@ -222,7 +328,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             # plan r's ego neither is the new follower nor takes the gain away (a try that never crossed in the
             # shared future has no crossing to replay: its change is steered as highway-env steers, from then on)
             for t2 in refirings(params.lc_delay[u], first_decision, T):
-                if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not _may_change(r, k, t2, l1, l2):
+                if t2 <= ta[r] or abs(back[t2 - ta[r]]) > 0.3 or not may_change(r, k, t2, l1, l2):
                     continue
                 if not crosses:
                     complete_at[r, k] = t2
@@ -255,71 +361,6 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
             if (grown == pairs).all():
                 return pairs
             pairs = grown
-
-    def mobil(t, uu, kk, l1, l2, corr, s_e, r_e, v_e, h_e, self_a):
-        """IDMVehicle.mobil (no route, POLITENESS 0) at state t (or per row) for vehicles ``uu`` (``kk`` in U) from
-        lane l1 to its side lane l2, the ego at ``s_e, r_e`` on l2 with speed ``v_e``, heading ``h_e``, the plan's
-        corrections ``corr`` as in ``scene``, ``self_a`` the vehicle's IDM on l1: does it change? The new follower
-        is the ego or the nearest other road user behind on l2 at its shared position."""
-        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
-        v = sp[t, uu] + dv_u
-        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
-        s2 = at(S_t, t, l2 * M + uu) + ds_u * at(C_t, t, l2 * M + uu)
-        r2 = at(R_t, t, l2 * M + uu) + dr_u
-        reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
-                 & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
-        front = scene(t, l2, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e)
-        gain = idm(params, uu, v, v0, *front[:3]) - self_a
-        s_o = S[l2, t]  # (n, M)
-        behind = ((np.abs(Rl[l2, t]) <= lanes.half[l2][:, None]) & (s_o < s2[:, None])
-                  & (np.arange(M)[None] != uu[:, None]))
-        s_rear = np.where(behind, s_o, -np.inf).max(axis=1, initial=-np.inf)
-        m = np.where(behind, s_o, -np.inf).argmax(axis=1) if M else np.zeros(uu.size, np.int64)
-        ego_rear = (np.abs(r_e) <= lanes.half[l2]) & (s_e < s2) & (s_e > s_rear)
-        other = np.isfinite(s_rear) & ~ego_rear & (shared.kind[m] == 0)
-        v_m = np.where(ego_rear, v_e, sp[t, m])
-        v0_m = np.where(ego_rear, 0.0, np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[t, m]]))
-        h_m = np.where(ego_rear, h_e, hd[t, m])
-        brake = idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
-                     np.ones(uu.size, bool))
-        unsafe = (ego_rear | other) & (brake < -params.max_braking[uu])
-        return reach & ~unsafe & ~(gain < params.min_gain[uu])
-
-    def choice(t, kk, l1, corr, ego) -> np.ndarray:
-        """Per row, the side lane MOBIL picks at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 with
-        the corrections ``corr``: RoadNetwork.side_lanes' order, the last lane accepted; -1 for none. ``ego(l, t,
-        i)`` gives the ego's (s, r, speed, heading) on lanes l for rows i."""
-        uu, n = U[kk], kk.size
-        ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
-        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
-        cur = scene(t, l1, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, *ego(l1, t, np.arange(n)))
-        self_a = idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
-        two = lambda x: np.concatenate([x, x])  # noqa: E731 -- both side lanes at once
-        t2 = t if np.ndim(t) == 0 else two(t)
-        l2 = lanes.sides[l1].T.ravel()  # every row's side 0, then its side 1
-        ok = l2 >= 0
-        l2 = np.where(ok, l2, two(l1))
-        yes = ok & mobil(t2, two(uu), two(kk), two(l1), l2, tuple(two(x) for x in corr),
-                         *ego(l2, t2, two(np.arange(n))), two(self_a))
-        l2, yes = l2.reshape(2, n), yes.reshape(2, n)
-        return np.where(yes[1], l2[1], np.where(yes[0], l2[0], -1))
-
-    shared_pick = np.full((T, nU), -1)  # MOBIL's pick in the shared scene at each firing of a vehicle that may
-    # change lanes in a plan (the expert as the ego, no corrections: the same for every plan)
-    t_e, k_e = np.nonzero(fire & mob[None])
-    if t_e.size:
-        z, z1 = np.zeros((t_e.size, cand.shape[1])), np.zeros(t_e.size)
-        expert_ego = lambda l, t_, i: (Sx[l, t_], Rx[l, t_], shared.expert_states[t_, 3],  # noqa: E731
-                                       shared.expert_states[t_, 2])
-        shared_pick[t_e, k_e] = choice(t_e, k_e, lane[t_e, U[k_e]], (z, z1, z, z, z1, z1), expert_ego)
-
-    def decide(t, kk, rr, l1, corr) -> np.ndarray:
-        """MOBIL's decision at state t (or per row) for vehicles ``kk`` (in U) on lanes l1 in plan ``rr``'s scene
-        (corrections ``corr``), where the shared scene's (the expert as the ego, no corrections) keeps the lane:
-        the side lane it changes to, else -1."""
-        plan_ego = lambda l, t_, i: (at(Se_t, t_, l * R + rr[i]), at(Re_t, t_, l * R + rr[i]),  # noqa: E731
-                                     ego_states[rr[i], t_, 3], ego_states[rr[i], t_, 2])
-        return np.where(shared_pick[t, kk] >= 0, -1, choice(t, kk, l1, corr, plan_ego))
 
     # -- MOBIL drivers whose decision plan r's ego may change (``roles``): at each firing, the decision with the
     # shared scene and plan r's ego. The pairs that would change are active, and so are the vehicles that follow
