@@ -286,3 +286,26 @@ def test_depth_weighted_training_learns_and_needs_depth_images(data, tmp_path):
     out = tmp_path / "enc"
     assert_weighted_training_learns(deep, out, "--depth-weight", 5.0, 1.0)
     FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder
+
+
+def test_a_collection_without_val_is_refused_for_training_and_cached_with_cache_only(trained, tmp_path):
+    # a test-only collection (e.g. to evaluate the shipped world model on fresh test seeds): training needs the
+    # val split and says so before any work; --cache-only caches its features and reports no val figures
+    import shutil
+
+    from test_data import TINY_ARGS
+
+    from agents.data.collect import main as collect
+
+    args = [a for a in TINY_ARGS]
+    args[args.index("--val-episodes") + 1] = "0"
+    root = tmp_path / "no_val"
+    collect([*args, "--fit-episodes", "1", "--out", str(root)])
+    with pytest.raises(SystemExit, match="has no val frames.*--val-episodes >= 1"):
+        train_encoder(["--data", str(root), "--out", str(tmp_path / "fresh"), *TRAIN])
+    assert not (tmp_path / "fresh" / "encoder.safetensors").exists()
+    enc = tmp_path / "encoder"
+    shutil.copytree(trained, enc)
+    metrics = train_encoder(["--data", str(root), "--out", str(enc), "--cache-only", *TRAIN])
+    assert metrics["val"] is None and metrics["features"]["val"]["frames"] == 0
+    assert any((enc / "features" / "test").glob("*.safetensors"))

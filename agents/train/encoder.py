@@ -456,6 +456,10 @@ def _run(args: Args) -> dict:
     if (cam["height"], cam["width"]) != (preset.image_height, preset.image_width):
         raise SystemExit(f"{base} has {cam['height']} x {cam['width']} images; preset {preset.name} expects "
                          f"{preset.image_height} x {preset.image_width} (collect with --preset {preset.name})")
+    has_val = len(frames_dataset(base, "val")) > 0
+    if not has_val and not args.cache_only:
+        raise SystemExit(f"{base} has no val frames, which training validates on: collect with --val-episodes >= 1 "
+                         f"(or --cache-only to cache the features of an existing encoder.safetensors)")
     t0 = time.perf_counter()
     if not args.cache_only and not train(args, out, data_camera(manifest)):
         if is_main():
@@ -469,9 +473,10 @@ def _run(args: Args) -> dict:
     model.to(args.device)
     val = frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
-    val_metrics = evaluate(model, val, val_idx, bf16=args.bf16)  # every process: its share, all-reduced
-    metrics = {}  # rank 0's; the other ranks return it empty
-    if is_main():
+    # every process: its share, all-reduced; a collection without a val split (--cache-only only) has no figures
+    val_metrics = evaluate(model, val, val_idx, bf16=args.bf16) if has_val else None
+    metrics = {"val": None, "val_frames": 0} if is_main() else {}  # rank 0's; the other ranks return it empty
+    if is_main() and has_val:
         metrics = {"val": val_metrics, "val_frames": len(val_idx),
                    "psnr_mean_image_baseline": baseline_psnr(frames_dataset(base, "fit"), val, val_idx)}
         pick = np.linspace(0, len(val) - 1, 3).astype(int)
@@ -497,6 +502,9 @@ def _finish(args: Args, out: Path, ckpt: Path, state: dict, cfg: dict, frozen: F
     checkpoint.save(ckpt, state, {**cfg, "metrics": metrics})
     write_json(out / "metrics.json", metrics, indent=1, newline=True)
     f = metrics["features"]["val"]
+    if metrics["val"] is None:
+        print(f"no val split: no PSNR figures; {written} feature files -> {out / 'features'}")
+        return
     print(f"val PSNR {metrics['val']['psnr']:.2f} dB (mean-image baseline {metrics['psnr_mean_image_baseline']:.2f}); "
           f"val ||Z(t+4s)-Z(t)||^2 per token {f['delta_sq_per_token']:.4g} vs variance per token "
           f"{f['var_per_token']:.4g} (ratio {f['ratio']:.3f}); features -> {out / 'features'}")
