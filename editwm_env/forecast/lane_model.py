@@ -17,8 +17,8 @@ from editwm_env.core.scene import road_users
 from editwm_env.core.tracker import SIM_DT
 
 __all__ = ["TrafficParams", "Lanes", "idm", "not_zero", "firing_states", "refirings", "steer_to_lane", "motion_start",
-           "try_without_crossing", "lane_changes", "possible_leaders", "ego_ahead", "mobil_roles", "CANDIDATE_REACH",
-           "SETTLED", "TRY_OUT", "ON_LANE_MARGIN"]
+           "try_without_crossing", "lane_changes", "aborted_by_expert", "possible_leaders", "ego_ahead", "mobil_roles",
+           "CANDIDATE_REACH", "SETTLED", "TRY_OUT", "ON_LANE_MARGIN"]
 
 CANDIDATE_REACH = 150.0
 """[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
@@ -115,6 +115,7 @@ class Lanes:
 
 
 def not_zero(x: np.ndarray) -> np.ndarray:
+    """highway_env.utils.not_zero, elementwise: x, or +-eps where |x| <= eps."""
     return np.where(np.abs(x) > NOT_ZERO_EPS, x, np.where(x >= 0, NOT_ZERO_EPS, -NOT_ZERO_EPS))
 
 
