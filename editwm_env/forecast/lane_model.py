@@ -156,7 +156,7 @@ def refirings(delay: float, start: int, T: int) -> list[int]:
 
 
 def steer_to_lane(p: TrafficParams, u: np.ndarray, r: np.ndarray, h: np.ndarray, v: np.ndarray, length: np.ndarray,
-              n: int) -> tuple[np.ndarray, np.ndarray]:
+                  n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A lane change of vehicles ``u (P,)`` on a straight lane: ControlledVehicle.steering_control toward the
     target lane's centreline and the kinematic bicycle of Vehicle.step, from lateral position ``r`` [m] and heading
     ``h`` [rad] relative to the target lane, at constant speed ``v``, for ``n`` sub-steps. Returns ``(P, n + 1)``
@@ -191,7 +191,7 @@ def try_without_crossing(lu: np.ndarray, rl: np.ndarray, lanes: Lanes):
     way at the horizon), from its lane per state ``lu (T,)`` and lateral positions on every lane ``rl (L, T)``: the
     first time it is more than :data:`TRY_OUT` off its lane's centreline, having left it from at most
     :data:`SETTLED`. Returns ``(l1, l2, start, end)`` (the lane, the side lane it steered to, the state the motion
-    started at and the state it stopped moving out) or None."""
+    started at and the first state after it stopped moving out, at most T) or None."""
     T = lu.size
     r = rl[lu, np.arange(T)]  # on its own lane
     out = np.flatnonzero(np.abs(r) > TRY_OUT)
