@@ -157,7 +157,8 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
                            comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
                            time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
                            tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
-                           kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3))
+                           kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3),
+                           scripted=one(False))
     lanes = SimpleNamespace(half=np.array([3.0, 3.0]), segment=np.array([0, 0]))
     tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
     assert [e[:4] for e in events] == [(0, 0, 1, 6)] and events[0][4] == 17  # first decision, the crossing try
@@ -243,7 +244,8 @@ def test_an_abort_is_the_experts_only_where_it_was_the_nearest_follower_and_no_o
                                comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
                                time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
                                tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
-                               kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3))
+                               kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3),
+                           scripted=one(False))
         Sx, Rx = np.full((2, T), 80.0), np.zeros((2, T))
         Rx[0] = 4.0
         return aborted_by_expert(0, 1, w, lane, S, Rl, Sx, Rx, speed, np.zeros((T, M)), params, lanes)
@@ -252,6 +254,29 @@ def test_an_abort_is_the_experts_only_where_it_was_the_nearest_follower_and_no_o
     assert not case([(90.0, 20.0)])  # another car between the expert and V: its follower is not the expert
     assert case([(40.0, 20.0)])  # a slow-enough car 60 m behind: it would not brake hard
     assert not case([(70.0, 35.0)])  # a fast car 30 m behind V: it would brake hard -> V aborts anyway
+
+
+def test_an_events_scripted_vehicle_brakes_for_a_plan_that_cuts_in_ahead_of_it():
+    # V (lane 0, 22 m/s) is an event's ScriptedVehicle whose script holds 22 m/s but never accelerates it beyond
+    # its IDM (as the CutIn and SuddenBrake scripts do: min(own, IDM)); MOBIL is off under a script. Plan 1 moves
+    # the ego (lane 1, 20 m/s, 25 m ahead) into lane 0 ahead of V: highway-env brakes V for it; plan 0 keeps lane 1
+    # and V keeps the shared future. Before, `reactive` kept every scripted vehicle on the shared future.
+    from editwm_env.scenarios.events import Script, script_vehicle
+
+    class Hold(Script):
+        def longitudinal(self, vehicle, dt):
+            return min(2.0 * (22.0 - vehicle.speed), float(vehicle.action["acceleration"]))
+
+    world, ego = scene([(75.0, 0, 22.0, 30.0)], ego_speed=20.0)
+    script_vehicle(world.road.vehicles[1], Hold(restore_target_speed=30.0, restore_lane_change=True))
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, -1.0, dy=-4.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    v = 0
+    np.testing.assert_array_equal(reactive.xy[0, :, v], shared.xy[:, v])
+    assert exact.speed[1, -1, v] < shared.speed[-1, v] - 3.0, "highway-env: V brakes behind the cut-in"
+    assert reactive.speed[1, -1, v] < shared.speed[-1, v] - 3.0
+    np.testing.assert_allclose(reactive.speed[1, :, v], exact.speed[1, :, v], atol=0.5)
+    np.testing.assert_allclose(reactive.xy[1, :, v], exact.xy[1, :, v], atol=0.5)
 
 
 # -- exact --------------------------------------------------------------------------------------------------------

@@ -44,12 +44,15 @@ class TrafficParams:
     a plan triggers (MOBIL firing every ``LANE_CHANGE_DELAY``): ``mobil`` bool (an IDM driver that changes lanes
     by MOBIL's incentive: ``enable_lane_change``, no route lane, ``POLITENESS`` 0), ``timer`` [s] its lane-change
     timer now, ``max_braking`` [m/s^2] ``LANE_CHANGE_MAX_BRAKING_IMPOSED``, and the steering of
-    ``ControlledVehicle``: ``kp_lateral``, ``kp_heading`` [1/s], ``max_steering`` [rad].
+    ``ControlledVehicle``: ``kp_lateral``, ``kp_heading`` [1/s], ``max_steering`` [rad]. ``scripted`` bool: an event's
+    vehicle under its script (not crashed): the scripts of CutIn and SuddenBrake apply the smaller of their own and
+    the IDM's acceleration and switch MOBIL off, so it is re-integrated for braking only and its lane changes are
+    the script's (never vetoed).
     """
 
     FIELDS = ("idm", "abort", "target_speed", "acc_max", "comfort_max", "comfort_min", "distance_wanted",
               "time_wanted", "delta", "min_gain", "lc_delay", "tau_back", "mobil", "timer", "max_braking",
-              "kp_lateral", "kp_heading", "max_steering")
+              "kp_lateral", "kp_heading", "max_steering", "scripted")
 
     def __init__(self, **arrays: np.ndarray):
         if set(arrays) != set(self.FIELDS):
@@ -58,7 +61,7 @@ class TrafficParams:
         if len(shapes) != 1 or len(next(iter(shapes))) != 1:
             raise ValueError(f"TrafficParams fields must all be (M,), got shapes {sorted(shapes)}")
         for k, v in arrays.items():
-            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort", "mobil") else np.float64))
+            setattr(self, k, np.asarray(v, dtype=bool if k in ("idm", "abort", "mobil", "scripted") else np.float64))
 
     @staticmethod
     def from_road(road, ego) -> "TrafficParams":
@@ -72,8 +75,10 @@ class TrafficParams:
                         for u in users], dtype=bool)
         free = np.array([bool(getattr(u, "enable_lane_change", False)) and not (u.route and u.route[0][2] is not None)
                          if isinstance(u, IDMVehicle) else False for u in users], dtype=bool)
+        scripted = np.array([isinstance(u, IDMVehicle) and not u.crashed and getattr(u, "script", None) is not None
+                             for u in users], dtype=bool)
         return TrafficParams(
-            idm=idm, mobil=idm & free & (get("POLITENESS") == 0.0), timer=get("timer"),
+            idm=idm, scripted=scripted, mobil=idm & free & (get("POLITENESS") == 0.0), timer=get("timer"),
             max_braking=get("LANE_CHANGE_MAX_BRAKING_IMPOSED", 2.0), kp_lateral=get("KP_LATERAL"),
             kp_heading=get("KP_HEADING"), max_steering=get("MAX_STEERING_ANGLE"),
             abort=np.array([isinstance(u, TrafficVehicle) for u in users], dtype=bool),
@@ -229,6 +234,12 @@ def lane_changes(lane, S, Rl, Se, Re, U, params: TrafficParams, lanes: Lanes):
     for k, u in enumerate(U):
         lu = lane[:, u]
         change = np.flatnonzero((lu[1:] != lu[:-1]) & (lanes.segment[lu[1:]] == lanes.segment[lu[:-1]])) + 1
+        if params.scripted[u]:  # its script's lane change: the target lane while it moves, no MOBIL, no veto
+            if change.size:
+                tc = int(change[0])
+                toward = np.sign(Rl[lu[tc - 1], tc, u] - Rl[lu[tc - 1], tc - 1, u])
+                tgt[motion_start(Rl[lu[tc - 1], :tc, u] * toward, tc - 1):tc, k] = lu[tc]
+            continue
         if change.size == 0:
             found = try_without_crossing(lu, Rl[:, :, u], lanes)
             if found is None:

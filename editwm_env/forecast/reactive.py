@@ -286,7 +286,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                               shared.expert_states, shared.pruned)
     pruned = np.zeros(M, bool) if shared.pruned is None else shared.pruned
     near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= radius) if M else np.zeros(0, bool)
-    U = np.flatnonzero(params.idm & (shared.kind == 0) & ~pruned & near)
+    U = np.flatnonzero((params.idm | params.scripted) & (shared.kind == 0) & ~pruned & near)
     if U.size == 0:
         return result()
     nU, ts = U.size, np.arange(T)
@@ -394,6 +394,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     triggered = np.zeros(r_q.size, bool)
     ds_step = gained[r_q, :, k_q]  # along the lane [m] per sub-step: a vetoed change's gain, a triggered one's loss
     complete_q = complete_at[r_q, k_q]  # (Q,) the state an aborted try goes on from, -1: none
+    scripted_q = params.scripted[u_q]
     complete_l2 = {k: l2 for k, _, l2, *_ in events}
 
     def change(t, i, l2, dr_u, dv_u) -> None:
@@ -459,7 +460,11 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                 same &= (x[0] == y[0][k_q]) & (x[1] == y[1][k_q]) & (x[2] == y[2][k_q])
         a_s = a_shared_all[t, u_q]
         lim = params.acc_max[u_q]
-        da = np.where(same, 0.0, np.clip(a_s + a_pr - a_sh[k_q], -lim, lim) - a_s)
+        a_r = a_s + a_pr - a_sh[k_q]  # the shared acceleration with plan r's IDM difference
+        # an event's vehicle applies min(its script's, its IDM's): where the script bound it (a_s below the IDM),
+        # plan r's IDM can only lower it; where the IDM did, it follows plan r's IDM down, never above a_s
+        a_r = np.where(scripted_q, np.minimum(a_s, a_pr + np.maximum(0.0, a_s - a_sh[k_q])), a_r)
+        da = np.where(same, 0.0, np.clip(a_r, -lim, lim) - a_s)
         ds[ru] = ds_u + dv_u * SIM_DT + ds_step[:, t]
         dv[ru] = np.maximum(dv_u + da * SIM_DT, -sp[t + 1, u_q])  # never reversing
         out_ds[:, t + 1], out_dv[:, t + 1] = ds[ru], dv[ru]
