@@ -37,8 +37,10 @@ the expert driving the ego, :class:`~editwm_env.forecast.forecasters.ExpertForec
    ``ACC_MAX``, each vehicle's ``target_speed`` under its lane's speed limit). Chains follow: a vehicle whose
    leader slowed in future r slows too.
 
-A vehicle whose IDM inputs never differ from the shared scene's keeps the shared future exactly (bit for bit), so
-vehicles far from the ego, static obstacles, scripted vehicles (their events drive them) and pruned ghosts are the
+An event's scripted vehicle (CutIn, SuddenBrake) applies the smaller of its script's and its IDM's acceleration with
+MOBIL off: it is re-integrated for braking only (plan r's IDM can lower its shared acceleration, never raise it),
+and its script's lane change is never vetoed. A vehicle whose IDM inputs never differ from the shared scene's keeps
+the shared future exactly (bit for bit), so vehicles far from the ego, static obstacles and pruned ghosts are the
 shared future's. What is not modelled: a plan's ego crashing (it keeps its plan; in highway-env both then slow
 down together), the abort of a change a plan triggered, a second lane change of
 the same vehicle, and crashes among the other vehicles that differ from the shared future's.
