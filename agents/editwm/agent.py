@@ -46,7 +46,8 @@ from agents.base import Agent, env_config_for
 from agents.cli import run_cli
 from agents.editwm import checkpoint
 from agents.editwm.encoder import FrozenEncoder, encoder_camera
-from agents.editwm.planner import DTYPES, VARIANTS, Planner, encoder_path, scorer_path, world_model_bf16, world_model_path
+from agents.editwm.planner import (DTYPES, VARIANTS, Planner, encoder_path, scorer_path, world_model_bf16,
+                                   world_model_path)
 from agents.registry import variants
 
 __all__ = ["PlannerAgent", "NoFutureAgent", "NormalOnlyAgent", "EditWMAgent", "AGENT_VARIANTS",
