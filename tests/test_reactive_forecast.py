@@ -279,6 +279,33 @@ def test_an_events_scripted_vehicle_brakes_for_a_plan_that_cuts_in_ahead_of_it()
     np.testing.assert_allclose(reactive.xy[1, :, v], exact.xy[1, :, v], atol=0.5)
 
 
+def test_an_oncoming_vehicle_beyond_the_radius_brakes_for_a_plan_in_its_lane():
+    # a two-way road: the ego (lane a->b, 30 m/s) and, 210 m ahead in the oncoming lane, V (b->a, 25 m/s): farther
+    # than REACT_RADIUS, but they close 220 m in 4 s. Plan 1 moves the ego into V's lane: highway-env's IDM sees the
+    # ego ahead of V on its lane and brakes it; the reactive future must too (before, V kept the shared future).
+    from highway_env.road.lane import LineType, StraightLane
+
+    from editwm_env.forecast.reactive import REACT_RADIUS
+
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [2000, 0], line_types=(LineType.CONTINUOUS, LineType.STRIPED)))
+    net.add_lane("b", "a", StraightLane([2000, 4], [0, 4], line_types=(LineType.NONE, LineType.CONTINUOUS)))
+    road = Road(network=net, np_random=np.random.RandomState(0))
+    ego = EgoVehicle(road, net.get_lane(("a", "b", 0)).position(500.0, 0), heading=0.0, speed=30.0)
+    road.vehicles.append(ego)
+    lane = net.get_lane(("b", "a", 0))
+    v = TrafficVehicle(road, lane.position(2000.0 - 710.0, 0), heading=lane.heading_at(0.0), speed=25.0,
+                       target_lane_index=("b", "a", 0), target_speed=25.0)
+    road.vehicles.append(v)
+    assert np.hypot(*(v.position - ego.position)) > REACT_RADIUS
+    world = _World(road)
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, -2.0, dy=4.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    assert exact.speed[1, -1, 0] < shared.speed[-1, 0] - 3.0, "highway-env: V brakes for the ego in its lane"
+    np.testing.assert_array_equal(reactive.xy[0, :, 0], shared.xy[:, 0])
+    np.testing.assert_allclose(reactive.speed[1, :, 0], exact.speed[1, :, 0], atol=0.5)
+
+
 # -- exact --------------------------------------------------------------------------------------------------------
 def test_the_exact_rollouts_ego_is_the_metrics_simulated_plan():
     world, ego = scene([(300.0, 0, 20.0, 20.0)])

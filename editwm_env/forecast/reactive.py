@@ -66,7 +66,8 @@ __all__ = ["ReactiveForecaster", "TrafficParams", "react", "track_plans", "REACT
            "ON_LANE_MARGIN", "SETTLED", "TRY_OUT"]
 
 REACT_RADIUS = 200.0
-"""[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future)."""
+"""[m] IDM vehicles this close to the ego now are re-integrated (farther ones keep the shared future); an oncoming
+one also where it can meet the ego within the 4 s at both their speeds now (plus 10 m)."""
 
 
 class _Scene:
@@ -287,7 +288,11 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     result = lambda: Forecast(out_xy, out_h, out_v, shared.length, shared.width, shared.kind,  # noqa: E731
                               shared.expert_states, shared.pruned)
     pruned = np.zeros(M, bool) if shared.pruned is None else shared.pruned
-    near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= radius) if M else np.zeros(0, bool)
+    # within `radius` of the ego now, or oncoming and able to meet it within the horizon at both speeds
+    horizon = (T - 1) * SIM_DT
+    oncoming = np.cos(hd[0] - ego_states[0, 0, 2]) < 0
+    reach = np.where(oncoming, np.maximum(radius, (abs(ego_states[0, 0, 3]) + np.abs(sp[0])) * horizon + 10.0), radius)
+    near = (np.hypot(*(xy[0] - ego_states[0, 0, :2]).T) <= reach) if M else np.zeros(0, bool)
     U = np.flatnonzero((params.idm | params.scripted) & (shared.kind == 0) & ~pruned & near)
     if U.size == 0:
         return result()
