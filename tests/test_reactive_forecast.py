@@ -62,6 +62,19 @@ def straight_plan(ego, accel: float, dy: float = 0.0) -> np.ndarray:
     return np.stack([x, y, np.zeros(8)], axis=1)
 
 
+def traffic_params(M: int, target_speed: float):
+    """TrafficParams of M identical TrafficVehicles with highway-env's IDM / MOBIL / steering constants."""
+    from editwm_env.forecast.lane_model import TrafficParams
+
+    one = lambda x: np.full(M, x)  # noqa: E731
+    return TrafficParams(idm=one(True), abort=one(True), target_speed=one(target_speed), acc_max=one(6.0),
+                         comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
+                         time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
+                         tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
+                         kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3),
+                         scripted=one(False))
+
+
 def forecasts(world, ego, plans, *, exact: bool = True):
     expert = ExpertPlanner(target_speed=20.0, enable_lane_change=False).plan(world, ego)
     reactive = ReactiveForecaster().forecast(world, ego, plans, expert)
@@ -139,7 +152,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     # whose ego stays on lane 0 vetoes nothing
     from types import SimpleNamespace
 
-    from editwm_env.forecast.lane_model import TrafficParams, lane_changes
+    from editwm_env.forecast.lane_model import lane_changes
 
     T = DENSE_STEPS
     up = lambda n: np.full(n, 0.2)  # noqa: E731
@@ -152,13 +165,7 @@ def test_a_lane_change_after_an_aborted_try_is_decided_where_the_try_left_the_la
     Se = np.broadcast_to(s_ego, (2, 2, T)).copy()  # (L, R, T)
     Re = np.stack([np.stack([np.full(T, -4.0), np.zeros(T)]),  # plan 0: on lane 1
                    np.stack([np.zeros(T), np.full(T, 4.0)])], axis=1)  # plan 1: on lane 0
-    one = lambda x: np.array([x])  # noqa: E731
-    params = TrafficParams(idm=one(True), abort=one(True), target_speed=one(25.0), acc_max=one(6.0),
-                           comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
-                           time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
-                           tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
-                           kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3),
-                           scripted=one(False))
+    params = traffic_params(1, target_speed=25.0)
     lanes = SimpleNamespace(half=np.array([3.0, 3.0]), segment=np.array([0, 0]))
     tgt, events, vetoes = lane_changes(lane, S, Rl, Se, Re, np.array([0]), params, lanes)
     assert [e[:4] for e in events] == [(0, 0, 1, 6)] and events[0][4] == 17  # first decision, the crossing try
@@ -222,7 +229,7 @@ def test_an_abort_is_the_experts_only_where_it_was_the_nearest_follower_and_no_o
     # the expert that V's cut-in would make brake hard (fast, close) -> not the expert's alone
     from types import SimpleNamespace
 
-    from editwm_env.forecast.lane_model import TrafficParams, aborted_by_expert
+    from editwm_env.forecast.lane_model import aborted_by_expert
 
     T, w = 5, np.arange(5)
     lanes = SimpleNamespace(half=np.array([3.0, 3.0]), limit=np.array([np.inf, np.inf]))
@@ -239,13 +246,7 @@ def test_an_abort_is_the_experts_only_where_it_was_the_nearest_follower_and_no_o
             S[:, :, j], speed[:, j] = s_j, v_j
         lane = np.zeros((T, M), np.int64)
         lane[:, 1:] = 1
-        one = lambda x: np.full(M, x)  # noqa: E731
-        params = TrafficParams(idm=one(True), abort=one(True), target_speed=one(20.0), acc_max=one(6.0),
-                               comfort_max=one(3.0), comfort_min=one(-5.0), distance_wanted=one(10.0),
-                               time_wanted=one(1.5), delta=one(4.0), min_gain=one(0.2), lc_delay=one(1.0),
-                               tau_back=one(0.8), mobil=one(True), timer=one(0.0), max_braking=one(2.0),
-                               kp_lateral=one(1 / 0.6), kp_heading=one(1 / 0.2), max_steering=one(np.pi / 3),
-                           scripted=one(False))
+        params = traffic_params(M, target_speed=20.0)
         Sx, Rx = np.full((2, T), 80.0), np.zeros((2, T))
         Rx[0] = 4.0
         return aborted_by_expert(0, 1, w, lane, S, Rl, Sx, Rx, speed, np.zeros((T, M)), params, lanes)
