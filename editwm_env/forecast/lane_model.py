@@ -16,9 +16,9 @@ from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.scene import road_users
 from editwm_env.core.tracker import SIM_DT
 
-__all__ = ["TrafficParams", "Lanes", "idm", "not_zero", "firing_states", "refirings", "steer_to_lane", "motion_start",
-           "try_without_crossing", "lane_changes", "aborted_by_expert", "possible_leaders", "ego_ahead", "mobil_roles",
-           "CANDIDATE_REACH", "SETTLED", "TRY_OUT", "ON_LANE_MARGIN"]
+__all__ = ["TrafficParams", "Lanes", "idm", "desired_speed", "not_zero", "firing_states", "refirings", "steer_to_lane",
+           "motion_start", "try_without_crossing", "lane_changes", "aborted_by_expert", "possible_leaders", "ego_ahead",
+           "mobil_roles", "CANDIDATE_REACH", "SETTLED", "TRY_OUT", "ON_LANE_MARGIN"]
 
 CANDIDATE_REACH = 150.0
 """[m] a road user is a possible leader of a vehicle if it is ever on one of the vehicle's lanes this far ahead."""
@@ -122,6 +122,12 @@ class Lanes:
 def not_zero(x: np.ndarray) -> np.ndarray:
     """highway_env.utils.not_zero, elementwise: x, or +-eps where |x| <= eps."""
     return np.where(np.abs(x) > NOT_ZERO_EPS, x, np.where(x >= 0, NOT_ZERO_EPS, -NOT_ZERO_EPS))
+
+
+def desired_speed(p: TrafficParams, u, limit):
+    """IDMVehicle.acceleration's desired speed of road users ``u``: their ``target_speed``, at least 0, at most the
+    speed ``limit`` of their lane (inf where it has none)."""
+    return np.minimum(np.maximum(p.target_speed[u], 0.0), limit)
 
 
 def idm(p: TrafficParams, u: np.ndarray, v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_front: np.ndarray,
@@ -288,7 +294,7 @@ def aborted_by_expert(u: int, l2: int, window: np.ndarray, lane, S, Rl, Sx, Rx, 
         return False
     has = np.isfinite(s_rear) & behind.any(axis=1)
     m = np.where(behind, S[l2, window], -np.inf).argmax(axis=1) if S.shape[2] else np.zeros(window.size, np.int64)
-    v0 = np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[window, m]])
+    v0 = desired_speed(params, m, lanes.limit[lane[window, m]])
     brake = idm(params, np.full(window.size, u), speed[window, m], v0, s_u - np.where(has, s_rear, 0.0),
                 speed[window, u] * np.cos(heading[window, u] - heading[window, m]), np.ones(window.size, bool))
     return not (has & params.idm[m] & (brake < -params.max_braking[u])).any()

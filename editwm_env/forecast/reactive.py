@@ -58,7 +58,7 @@ from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, densify_
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.exact import accel_in_force
 from editwm_env.forecast.lane_model import (CANDIDATE_REACH, ON_LANE_MARGIN, SETTLED, TRY_OUT, Lanes,
-                                            TrafficParams, ego_ahead, firing_states, idm, lane_changes,
+                                            TrafficParams, desired_speed, ego_ahead, firing_states, idm, lane_changes,
                                             mobil_roles, possible_leaders, refirings, steer_to_lane,
                                             aborted_by_expert)
 
@@ -156,7 +156,7 @@ class _Scene:
         """IDMVehicle.act's acceleration: the IDM on the current lane, the smaller with the target lane's while
         changing, clipped to ACC_MAX."""
         params, lanes = self.params, self.lanes
-        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l_cur])
+        v0 = desired_speed(params, uu, lanes.limit[l_cur])
         a = idm(params, uu, v, v0, *cur[:3])
         if tgt_inputs is not None:
             a = np.where(changing, np.minimum(a, idm(params, uu, v, v0, *tgt_inputs[:3])), a)
@@ -181,7 +181,7 @@ class _Scene:
             ego_front = ins[0][3] | ins[1][3] | expert_front
             if not ego_front.any():
                 continue
-            v, v0 = sp[td, U[k]], min(max(params.target_speed[U[k]], 0.0), lanes.limit[l1])
+            v, v0 = sp[td, U[k]], desired_speed(params, U[k], lanes.limit[l1])
             gain = idm(params, U[k], v, v0, *ins[1][:3]) - idm(params, U[k], v, v0, *ins[0][:3])
             refuse = ego_front & (gain < params.min_gain[U[k]])
             if refuse.any():
@@ -205,7 +205,7 @@ class _Scene:
                      ego_states[r:r + 1, t, 2]) for l in (l1, l2)]
         if not (ins[0][3][0] or ins[1][3][0]):
             return True
-        v, v0 = sp[t, u], min(max(params.target_speed[u], 0.0), lanes.limit[l1])
+        v, v0 = sp[t, u], desired_speed(params, u, lanes.limit[l1])
         return bool(idm(params, u, v, v0, *ins[1][:3]) - idm(params, u, v, v0, *ins[0][:3]) >= params.min_gain[u])
 
     def mobil(self, t, uu, kk, l1, l2, corr, s_e, r_e, v_e, h_e, self_a):
@@ -218,7 +218,7 @@ class _Scene:
                                                       self.lanes)
         ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
         v = sp[t, uu] + dv_u
-        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        v0 = desired_speed(params, uu, lanes.limit[l1])
         s2 = self.at(S_t, t, l2 * M + uu) + ds_u * self.at(C_t, t, l2 * M + uu)
         r2 = self.at(R_t, t, l2 * M + uu) + dr_u
         reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
@@ -233,7 +233,7 @@ class _Scene:
         ego_rear = (np.abs(r_e) <= lanes.half[l2]) & (s_e < s2) & (s_e > s_rear)
         other = np.isfinite(s_rear) & ~ego_rear & (shared.kind[m] == 0)
         v_m = np.where(ego_rear, v_e, sp[t, m])
-        v0_m = np.where(ego_rear, 0.0, np.minimum(np.maximum(params.target_speed[m], 0.0), lanes.limit[lane[t, m]]))
+        v0_m = np.where(ego_rear, 0.0, desired_speed(params, m, lanes.limit[lane[t, m]]))
         h_m = np.where(ego_rear, h_e, hd[t, m])
         brake = idm(params, uu, v_m, v0_m, s2 - np.where(ego_rear, s_e, s_rear), v * np.cos(hd[t, uu] - h_m),
                      np.ones(uu.size, bool))
@@ -247,7 +247,7 @@ class _Scene:
         U, sp, cand, pad_inf, params, lanes = self.U, self.sp, self.cand, self.pad_inf, self.params, self.lanes
         uu, n = U[kk], kk.size
         ds_c, ds_u, dv_c, dr_c, dv_u, dr_u = corr
-        v0 = np.minimum(np.maximum(params.target_speed[uu], 0.0), lanes.limit[l1])
+        v0 = desired_speed(params, uu, lanes.limit[l1])
         cur = self.scene(t, l1, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, *ego(l1, t, np.arange(n)))
         self_a = idm(params, uu, sp[t, uu] + dv_u, v0, *cur[:3])
         two = lambda x: np.concatenate([x, x])  # noqa: E731 -- both side lanes at once
