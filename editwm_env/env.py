@@ -396,6 +396,7 @@ class EditWMEnv(gym.Env):
             self.config.candidates, self.roadmap, lane_index, side, ego_state_of(ego),
             boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
             accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)), route=self.roadmap.route_path,
+            yaw_rate=float(np.arctan2(np.sin(h[-1, 2] - h[-2, 2]), np.cos(h[-1, 2] - h[-2, 2])) / SIM_DT),
         )
         self._forecast = self._forecast_rows()
         self._scores = self._score_all() if self._score_every_candidate else None

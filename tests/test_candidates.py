@@ -7,12 +7,15 @@ y = +4 and the lane to the right at y = -4. Candidate index = 16 * lateral mode 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from highway_env.road.road import RoadNetwork
 
 from editwm_env.core.candidates import LATERAL_MODES, NUM_CANDIDATES, generate_candidates
 from editwm_env.config import CandidateConfig, SceneConfig
+from editwm_env.core.frames import pose_ego_to_world
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.scenarios import SceneWorld
 from editwm_env.core.scene import Boxes
@@ -267,3 +270,44 @@ def test_standing_plans_do_not_turn_on_the_spot(dy, dh):
         f"{len(bad)} standing poses turn, e.g. candidate {bad[0][0]} ({LATERAL_MODES[bad[0][0] // 16]}) by "
         f"{turn[tuple(bad[0])]:.3f} rad at pose {bad[0][1]}"
     )
+
+
+# -- lateral_replan: how a plan re-made in mid-change starts its lateral move ----------------------------------------
+CONTINUE = dataclasses.replace(CFG, lateral_replan="continue")
+
+
+def _middle_lane(cfg: CandidateConfig, state: np.ndarray, yaw_rate: float = 0.0) -> np.ndarray:
+    net, rm = road(3)
+    idx = ("0", "1", 1)
+    return generate_candidates(cfg, rm, idx, net.side_lanes(idx), state, Boxes.empty(), TARGET_SPEED,
+                               yaw_rate=yaw_rate).astype(np.float64)
+
+
+def test_continue_takes_the_time_the_remaining_offset_needs():
+    # half-way to the left lane (2 of its 4 m), heading along the lane, 20 m/s: the fast change (3 s for a whole
+    # lane) takes 3 s x sqrt(2 / 4) = 2.12 s = 42.4 m, so at 2.5 s (50 m) it is on the left lane's centre (ego y = +2)
+    state = np.array([X0, 2.0, 0.0, 20.0])
+    cont = by_mode(_middle_lane(CONTINUE, state))[MODE["left_fast"], KEEP_SPEED]
+    restart = by_mode(_middle_lane(CFG, state))[MODE["left_fast"], KEEP_SPEED]
+    assert cont[3, 1] < 2.0 - 1e-3 and cont[3, 0] == pytest.approx(40.0, abs=1e-3)  # pose 4, 2 s: not there yet
+    assert cont[4, 1] == pytest.approx(2.0, abs=1e-4)
+    assert restart[4, 1] < 1.95  # restart spreads the 2 m over the whole 3 s (60 m) again
+    # from the lane centre nothing differs: the whole offset remains, and no yaw rate
+    centre = np.array([X0, 4.0, 0.0, 20.0])
+    np.testing.assert_array_equal(_middle_lane(CONTINUE, centre), _middle_lane(CFG, centre))
+
+
+def test_continue_keeps_closer_to_the_plan_it_continues_and_restart_ignores_the_yaw_rate():
+    v = 25.0
+    start = np.array([X0, 4.0, 0.0, v])
+    first = pose_ego_to_world(_middle_lane(CONTINUE, start)[16 * MODE["left_fast"] + KEEP_SPEED], start[:2], 0.0)
+    now = np.array([first[0, 0], first[0, 1], first[0, 2], v])  # 0.5 s along it
+    yaw_rate = (first[1, 2] - start[2]) / 1.0  # central difference over its poses at 0 and 1 s
+    lag = {}
+    for name, cfg in (("restart", CFG), ("continue", CONTINUE)):
+        plans = _middle_lane(cfg, now, yaw_rate)
+        again = pose_ego_to_world(plans[16 * MODE["left_fast"] + KEEP_SPEED], now[:2], now[2])
+        lag[name] = np.abs(again[:-1, 1] - first[1:, 1]).max()  # against the first plan at the same times
+        if name == "restart":
+            np.testing.assert_array_equal(plans, _middle_lane(cfg, now, 0.0))
+    assert lag["continue"] < 0.6 * lag["restart"], lag

@@ -100,3 +100,20 @@ def test_render_rgb_array_does_not_change_the_episode(make_env):
 
 
 # -- the expert ---------------------------------------------------------------------------------------------------
+
+
+def test_continue_lateral_replan_is_reproducible_and_differs_in_mid_change(make_env):
+    """``candidates.lateral_replan = "continue"`` reads the ego's yaw rate from the history: the same seed gives the
+    same episode, and once the ego is half-way through a lane change its candidates differ from ``restart``'s."""
+    left_fast = 16 * 2 + 9  # lateral mode 2 (left, fast) at a constant speed
+    cont = {"candidates": {"lateral_replan": "continue"}}
+    policy = lambda obs, info: left_fast  # noqa: E731
+    first = rollout(make_env("EditWM/Highway-v0", cont), 3, policy, max_steps=2)
+    again = rollout(make_env("EditWM/Highway-v0", cont), 3, policy, max_steps=2)
+    assert_tree_equal(trajectory(first), trajectory(again))
+    restart = rollout(make_env("EditWM/Highway-v0"), 3, policy, max_steps=1)
+    # at this seed the warm-up leaves the ego centred and straight: both lattices are the same, so is the first step
+    np.testing.assert_array_equal(first["reset"][0]["candidates"], restart["reset"][0]["candidates"])
+    after_cont, after_restart = first["steps"][0][0], restart["steps"][0][0]
+    np.testing.assert_array_equal(after_cont["ego"], after_restart["ego"])
+    assert np.abs(after_cont["candidates"] - after_restart["candidates"]).max() > 0.1  # [m] in mid-change

@@ -6,7 +6,9 @@
   slow) and right (fast, slow). Where an adjacent lane does not exist, its two modes become nudges of
   ``CandidateConfig.nudge`` towards that side inside the current lane. The lateral move is a quintic in distance
   driven, from the current offset and heading to the target offset with zero slope, so a stopping plan never moves
-  sideways on the spot.
+  sideways on the spot. ``CandidateConfig.lateral_replan`` says how a move re-made in mid-change starts: ``restart``
+  (zero curvature, the full lane-change time) or ``continue`` (the ego's curvature, the time the offset left needs;
+  docs/DESIGN.md section 2).
 * longitudinal profiles: brake to stop at each of ``stop_decels``; reach ``v0 + delta`` for each of
   ``speed_deltas`` (clipped to [0, max_speed]) within ``accel`` / ``decel``; and follow the leader of the target
   lane (IDM against a constant-speed prediction of that leader). All start from the current acceleration and
@@ -49,6 +51,7 @@ _IDM_A, _IDM_B, _IDM_D0, _IDM_T, _IDM_DELTA = 3.0, 5.0, 10.0, 1.5, 4.0
 YIELD_MARGINS = (1.0, 4.0)  # [m] front bumper before the stop line where the two yield profiles stop
 CREEP_SPEEDS = (2.0, 4.0)  # [m/s] target speeds of the two creep profiles
 YIELD_DECEL = 2.0  # [m/s^2] a yield profile brakes once stopping at its point needs this much (it adapts after)
+MAX_CURVATURE = 0.01  # [1/m] bound of the initial lateral curvature a "continue" move takes over (4 m/s^2 at 20 m/s)
 _HALF_LENGTH = 2.5  # [m] half the ego length (highway-env's 5 m vehicle): stop points are bumper positions
 
 
@@ -205,19 +208,22 @@ def yield_distances(path: RoutePath, s0: float, v0: float) -> np.ndarray:
     return np.full(2, v0**2 / (2.0 * YIELD_DECEL)) + margins - margins[0]
 
 
-def _quintic(x: np.ndarray, length: np.ndarray, r0: np.ndarray, slope0: np.ndarray, r1: np.ndarray):
-    """Lateral offset and slope dr/dx of a quintic from (r0, slope0, 0) at x = 0 to (r1, 0, 0) at x = length;
-    constant r1 beyond. Broadcasts."""
+def _quintic(x: np.ndarray, length: np.ndarray, r0: np.ndarray, slope0: np.ndarray, r1: np.ndarray,
+             curv0: float = 0.0):
+    """Lateral offset and slope dr/dx of a quintic from (r0, slope0, curv0) at x = 0 to (r1, 0, 0) at x = length
+    (value, first and second derivative in x); constant r1 beyond. Broadcasts."""
     u = np.clip(x / length, 0.0, 1.0)
-    # basis for position with p(0)=r0, p'(0)=slope0*L, p''(0)=0, p(1)=r1, p'(1)=0, p''(1)=0 in u
+    # basis for position with p(0)=r0, p'(0)=slope0*L, p''(0)=curv0*L^2, p(1)=r1, p'(1)=0, p''(1)=0 in u
     h0 = 1 - 10 * u**3 + 15 * u**4 - 6 * u**5
     h1 = u - 6 * u**3 + 8 * u**4 - 3 * u**5
     h5 = 10 * u**3 - 15 * u**4 + 6 * u**5
     dh0 = (-30 * u**2 + 60 * u**3 - 30 * u**4) / length
     dh1 = (1 - 18 * u**2 + 32 * u**3 - 15 * u**4) / length
     dh5 = (30 * u**2 - 60 * u**3 + 30 * u**4) / length
-    r = r0 * h0 + slope0 * length * h1 + r1 * h5
-    dr = r0 * dh0 + slope0 * length * dh1 + r1 * dh5
+    h2 = 0.5 * u**2 - 1.5 * u**3 + 1.5 * u**4 - 0.5 * u**5
+    dh2 = (u - 4.5 * u**2 + 6 * u**3 - 2.5 * u**4) / length
+    r = r0 * h0 + slope0 * length * h1 + r1 * h5 + curv0 * length**2 * h2
+    dr = r0 * dh0 + slope0 * length * dh1 + r1 * dh5 + curv0 * length**2 * dh2
     return r, np.where(x < length, dr, 0.0)
 
 
@@ -231,6 +237,7 @@ def generate_candidates(
     target_speed: float,
     accel: float = 0.0,
     route: RoutePath | None = None,
+    yaw_rate: float = 0.0,
 ) -> np.ndarray:
     """The 96 candidate plans of one decision.
 
@@ -243,6 +250,8 @@ def generate_candidates(
         accel: current longitudinal acceleration [m/s^2] (profiles start from it).
         route: the ego's route (``RoadMap.route_path``): the lattice follows it, with the junction profiles (see
             the module docstring); None: the current lane's frame.
+        yaw_rate: the ego's current yaw rate [rad/s]; with ``cfg.lateral_replan == "continue"`` the lateral moves
+            start on the path curvature it implies.
 
     Returns:
         (96, 8, 3) float32 plans in the ego frame.
@@ -267,7 +276,15 @@ def generate_candidates(
     r_right = right[1] if right else cfg.nudge
     targets = np.array([0.0, r0, r_left, r_left, r_right, r_right])  # (6,)
     fast, slow = cfg.lane_change_time
-    lc_length = np.maximum(np.array([fast, fast, fast, slow, fast, slow]) * v0, cfg.min_lane_change_length)
+    times = np.array([fast, fast, fast, slow, fast, slow])
+    curv0 = 0.0
+    if cfg.lateral_replan == "continue":
+        whole = np.array([max(abs(r_left), abs(r_right))] * 2 + [abs(r_left)] * 2 + [abs(r_right)] * 2)
+        times = times * np.sqrt(np.clip(np.abs(targets - r0) / np.maximum(whole, 1e-9), 0.0, 1.0))
+        if v0 > 1.0:  # d(slope)/ds now: the ego's path curvature relative to the lane's, on the slope's sec^2
+            kappa = float(wrap_angle(lane.heading_at(np.array(s0 + 1.0)) - lane.heading_at(np.array(s0 - 1.0)))) / 2.0
+            curv0 = float(np.clip((1.0 + slope0**2) * (yaw_rate / v0 - kappa), -MAX_CURVATURE, MAX_CURVATURE))
+    lc_length = np.maximum(times * v0, cfg.min_lane_change_length)
 
     # leaders per mode: nearest box ahead whose centre lies in the mode's target lane
     target_lanes = [lane_index, lane_index, left[0] if left else lane_index, left[0] if left else lane_index,
@@ -290,7 +307,7 @@ def generate_candidates(
     else:
         dist = junction_speed_profiles(cfg, v0, gaps, speeds, target_speed, accel, yield_distances(route, s0, v0),
                                        route.speed_limit)
-    r, dr = _quintic(dist, lc_length[:, None, None], r0, slope0, targets[:, None, None])
+    r, dr = _quintic(dist, lc_length[:, None, None], r0, slope0, targets[:, None, None], curv0)
     s = s0 + dist
     # the hold mode keeps its offset exactly
     r[1], dr[1] = r0, 0.0
