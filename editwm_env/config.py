@@ -98,9 +98,9 @@ class CandidateConfig:
     ``continue``: the move starts with the ego's current lateral offset, slope *and* curvature (from its yaw rate),
     and its duration is ``lane_change_time`` x sqrt(offset still to cover / offset of the whole move) -- the same
     peak lateral acceleration as a whole change -- so the plan that continues a manoeuvre keeps its pace.
-    ``restart`` (the lattice before candidates v2): zero initial curvature and the full ``lane_change_time`` for
-    whatever offset is left, so every re-plan lags the plan it continues; the greedy oracle then drove into states
-    with no TTC-safe candidate (docs/DESIGN.md, "Candidates")."""
+    ``restart`` (the default, the lattice the shipped planners were trained on): zero initial curvature and the full
+    ``lane_change_time`` for whatever offset is left, so every re-plan lags the plan it continues; the greedy oracle
+    then drove into states with no TTC-safe candidate (docs/DESIGN.md section 2, "Candidates")."""
     min_lane_change_length: float = checked(12.0, gt=0.0, le=200.0)
     """Shortest lateral-move length, so slow plans do not swerve [m]."""
     nudge: float = checked(0.8, ge=0.0, le=2.0, note="half a 4 m lane at most")
