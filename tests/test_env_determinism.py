@@ -99,12 +99,10 @@ def test_render_rgb_array_does_not_change_the_episode(make_env):
     assert plain.render() is None
 
 
-# -- the expert ---------------------------------------------------------------------------------------------------
-
-
+# -- the candidate lattice ----------------------------------------------------------------------------------------
 def test_continue_lateral_replan_is_reproducible_and_differs_in_mid_change(make_env):
     """``candidates.lateral_replan = "continue"`` reads the ego's yaw rate from the history: the same seed gives the
-    same episode, and once the ego is half-way through a lane change its candidates differ from ``restart``'s."""
+    same episode, and once the ego is moving sideways in a lane change its candidates differ from ``restart``'s."""
     left_fast = 16 * 2 + 9  # lateral mode 2 (left, fast) at a constant speed
     cont = {"candidates": {"lateral_replan": "continue"}}
     policy = lambda obs, info: left_fast  # noqa: E731
