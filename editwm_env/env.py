@@ -103,6 +103,11 @@ def validate_plan(plan: Any) -> np.ndarray:
     return arr
 
 
+def _heading_rate(history: np.ndarray) -> float:
+    """The ego's heading rate over the last sub-step [rad/s], world frame (clockwise), from history (R, 4) states."""
+    return wrap_angle(history[-1, 2] - history[-2, 2]) / SIM_DT
+
+
 class EditWMEnv(gym.Env):
     """Closed-loop driving on highway-env with multi-view cameras, 96 candidate plans and proxy-EPDMS rewards.
 
@@ -396,7 +401,7 @@ class EditWMEnv(gym.Env):
             self.config.candidates, self.roadmap, lane_index, side, ego_state_of(ego),
             boxes_from_road(world.road, exclude=ego), sc.expert_target_speed,
             accel=float((h[-1, 3] - h[-3, 3]) / (2 * SIM_DT)), route=self.roadmap.route_path,
-            yaw_rate=float(np.arctan2(np.sin(h[-1, 2] - h[-2, 2]), np.cos(h[-1, 2] - h[-2, 2])) / SIM_DT),
+            yaw_rate=float(_heading_rate(h)),
         )
         self._forecast = self._forecast_rows()
         self._scores = self._score_all() if self._score_every_candidate else None
@@ -475,7 +480,7 @@ class EditWMEnv(gym.Env):
         h = self._history_array()
         v = h[-1, 3]
         accel = (h[-1, 3] - h[-2, 3]) / SIM_DT
-        yaw_rate = -wrap_angle(h[-1, 2] - h[-2, 2]) / SIM_DT  # world heading is clockwise; ego frame is CCW
+        yaw_rate = -_heading_rate(h)  # world heading is clockwise; ego frame is CCW
         cmd = np.zeros(len(COMMANDS))
         cmd[COMMANDS.index(self._command())] = 1.0
         return np.concatenate([[v, accel, v * yaw_rate, yaw_rate], cmd]).astype(np.float32)

@@ -297,7 +297,7 @@ def test_a_collection_without_val_is_refused_for_training_and_cached_with_cache_
 
     from agents.data.collect import main as collect
 
-    args = [a for a in TINY_ARGS]
+    args = list(TINY_ARGS)
     args[args.index("--val-episodes") + 1] = "0"
     root = tmp_path / "no_val"
     collect([*args, "--fit-episodes", "1", "--out", str(root)])
