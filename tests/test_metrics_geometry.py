@@ -20,6 +20,7 @@ from editwm_env.metrics.geometry import (
     ego_areas,
     lane_frames,
     lanes_near,
+    overlap_triples,
     pairwise_overlaps,
 )
 from editwm_env.core.roadmap import RoadMap
@@ -66,6 +67,35 @@ def test_pairwise_overlaps_matches_a_dense_test():
     np.testing.assert_array_equal(
         pairwise_overlaps(ego_xy, ego_h, 5.0, 2.0, obj_xy, obj_h, length, width, active), dense & active[None]
     )
+
+
+@pytest.mark.parametrize("swept", [False, True])
+def test_per_plan_objects_and_slot_maps_give_the_triples_of_one_plan_at_a_time(swept):
+    """Per-plan objects (K futures) with a slot map: exactly the triples of scoring each plan alone against its own
+    future, gathered at the mapped rows, in (k, n, m) order (the per-plan culls are looser, never different)."""
+    rng = np.random.default_rng(3)
+    K, N, T, M = 6, 13, 9, 8
+    ego_xy, ego_h = rng.uniform(0, 25, (K, N, 2)), rng.uniform(-np.pi, np.pi, (K, N))
+    obj_xy, obj_h = rng.uniform(0, 25, (K, T, M, 2)), rng.uniform(-np.pi, np.pi, (K, T, M))
+    length, width = rng.uniform(1, 6, M), rng.uniform(1, 3, M)
+    slot = rng.integers(0, T, N)
+    active = rng.random((N, M)) < 0.8
+    sweeps = {}
+    if swept:
+        sweeps = dict(ego_sweep=rng.normal(0, 2, (K, N, 2)), obj_sweep=rng.normal(0, 2, (K, T, M, 2)))
+    k, n, m = overlap_triples(ego_xy, ego_h, 5.0, 2.0, obj_xy, obj_h, length, width, active, obj_slot=slot,
+                              **sweeps)
+    want = []
+    for r in range(K):
+        one = {} if not swept else dict(ego_sweep=sweeps["ego_sweep"][r:r + 1],
+                                        obj_sweep=sweeps["obj_sweep"][r][slot])
+        _, n_r, m_r = overlap_triples(ego_xy[r:r + 1], ego_h[r:r + 1], 5.0, 2.0, obj_xy[r][slot], obj_h[r][slot],
+                                      length, width, active, **one)
+        want += [(r, a, b) for a, b in zip(n_r.tolist(), m_r.tolist())]
+    assert len(want) > 5
+    assert list(zip(k.tolist(), n.tolist(), m.tolist())) == want
+    with pytest.raises(ValueError, match="one future per plan"):
+        overlap_triples(ego_xy[:2], ego_h[:2], 5.0, 2.0, obj_xy, obj_h, length, width, obj_slot=slot)
 
 
 def test_map_queries_match_roadmap():

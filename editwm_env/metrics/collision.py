@@ -71,38 +71,31 @@ def object_overlaps(
     active: np.ndarray | None = None,
     ego_sweep: np.ndarray | None = None,
     obj_sweep: np.ndarray | None = None,
+    obj_slot: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`~editwm_env.metrics.geometry.overlap_triples` of K ego boxes against the forecast's objects, shared
     or per plan.
 
     Args:
         ego_xy: (K, N, 2) ego centres; ego_heading: (K, N) [rad], at N slots.
-        obj_xy: the objects at the same slots, (N, M, 2) shared or (K, N, M, 2) per plan; obj_heading: (N, M) or
-            (K, N, M). Sizes from ``forecast`` (M,).
+        obj_xy: the objects, (N', M, 2) shared or (K, N', M, 2) per plan; obj_heading: (N', M) or (K, N', M). Sizes
+            from ``forecast`` (M,). N' = N, or with ``obj_slot (N,)`` slot n meets the objects' row obj_slot[n].
         active: optional (N, M) bool; objects outside it are never reported.
         ego_sweep, obj_sweep: optional displacements over highway-env's look-ahead, laid out like ``ego_xy`` and
             ``obj_xy`` (:func:`contact_sweeps`): then a triple is a contact under highway-env's crash rule.
 
     Returns:
-        k, n, m: (Q,) indices of the overlapping (plan, slot, object) triples, in no particular order.
+        k, n, m: (Q,) indices of the overlapping (plan, slot, object) triples.
     """
-    size = (cfg.ego_length, cfg.ego_width)
-    if obj_heading.ndim == 2:
-        return overlap_triples(ego_xy, ego_heading, *size, obj_xy, obj_heading, forecast.length, forecast.width,
-                               active=active, ego_sweep=ego_sweep, obj_sweep=obj_sweep)
-    K, N = ego_heading.shape
-    M = forecast.num_objects
-    if obj_heading.shape != (K, N, M):
-        raise ValueError(f"a per-plan forecast needs one future per scored plan: {K} plans at {N} slots, objects "
-                         f"{obj_heading.shape} (expected ({K}, {N}, {M}))")
-    # every (plan, slot) becomes a slot of its own, holding that plan's objects
-    act = None if active is None else np.broadcast_to(active, (K, N, M)).reshape(K * N, M)
-    sweeps = {} if ego_sweep is None else dict(ego_sweep=ego_sweep.reshape(1, K * N, 2),
-                                               obj_sweep=obj_sweep.reshape(K * N, M, 2))
-    _, n, m = overlap_triples(ego_xy.reshape(1, K * N, 2), ego_heading.reshape(1, K * N), *size,
-                              obj_xy.reshape(K * N, M, 2), obj_heading.reshape(K * N, M), forecast.length,
-                              forecast.width, active=act, **sweeps)
-    return n // N, n % N, m
+    if obj_heading.ndim == 3:
+        K, N = ego_heading.shape
+        M = forecast.num_objects
+        if obj_heading.shape[0] != K or obj_heading.shape[2] != M:
+            raise ValueError(f"a per-plan forecast needs one future per scored plan: {K} plans, objects "
+                             f"{obj_heading.shape} (expected ({K}, {N if obj_slot is None else 'T'}, {M}))")
+    return overlap_triples(ego_xy, ego_heading, cfg.ego_length, cfg.ego_width, obj_xy, obj_heading,
+                           forecast.length, forecast.width, active=active, ego_sweep=ego_sweep, obj_sweep=obj_sweep,
+                           obj_slot=obj_slot)
 
 
 def contact_sweeps(states: np.ndarray, forecast: Forecast, cfg: MetricConfig) -> tuple:

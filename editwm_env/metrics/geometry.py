@@ -113,11 +113,14 @@ def overlap_triples(
     active: np.ndarray | None = None,
     ego_sweep: np.ndarray | None = None,
     obj_sweep: np.ndarray | None = None,
+    obj_slot: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Overlap of every ego box with every object box at the same time slot, vectorised with two culls.
 
     The boxes that can touch are found first per (slot, object) against the bounding box of all K ego positions
-    at that slot, then per (plan, slot, object) by circumscribed circles; the exact test runs on the survivors.
+    at that slot (per plan objects: the bounding box of the object over the K futures), then per (plan, slot,
+    object) by circumscribed circles; the exact test runs on the survivors. The culls only drop pairs the exact
+    test would reject, so the triples do not depend on them.
 
     With sweeps it is highway-env's crash test instead (``RoadObject._is_colliding`` with the ego as ``self``, the
     first vehicle on the road): the circle cull becomes the simulator's own pre-check (half diagonals plus the
@@ -126,19 +129,27 @@ def overlap_triples(
 
     Args:
         ego_xy: (K, N, 2) ego centres; ego_heading: (K, N); ego_length, ego_width: ego box [m].
-        obj_xy: (N, M, 2) object centres at the same N slots; obj_heading: (N, M).
+        obj_xy: (N', M, 2) object centres, shared by the K plans, or (K, N', M, 2), one future per plan (plan k
+            meets future k); obj_heading: (N', M) or (K, N', M). N' = N unless ``obj_slot`` is given.
         obj_length, obj_width: (M,) object boxes [m].
         active: optional (N, M) bool; objects outside it are never reported.
         ego_sweep: optional (K, N, 2) ego displacement over the look-ahead (velocity x 0.1 s) [m].
-        obj_sweep: optional (N, M, 2) object displacement over the same look-ahead [m]; both sweeps or neither.
+        obj_sweep: optional object displacement over the same look-ahead [m], laid out like ``obj_xy``; both
+            sweeps or neither.
+        obj_slot: optional (N,) int: slot n meets the objects at ``obj_xy[..., obj_slot[n], :, :]`` (spares the
+            caller a gather of every plan's objects); None: slot n meets row n.
 
     Returns:
-        k, n, m: (Q,) int indices of the overlapping (plan, slot, object) triples, in no particular order.
+        k, n, m: (Q,) int indices of the overlapping (plan, slot, object) triples, sorted by (k, n, m).
     """
     K, N = ego_heading.shape
     M = obj_length.shape[0]
+    per_plan = obj_heading.ndim == 3
     if (ego_sweep is None) != (obj_sweep is None):
-        raise ValueError("overlap_triples needs both ego_sweep (K, N, 2) and obj_sweep (N, M, 2), or neither")
+        raise ValueError("overlap_triples needs both ego_sweep (K, N, 2) and obj_sweep (laid out like obj_xy), or "
+                         "neither")
+    if per_plan and obj_heading.shape[0] != K:
+        raise ValueError(f"per-plan objects need one future per plan: {K} plans, objects {obj_heading.shape}")
     none = (np.zeros(0, dtype=np.intp),) * 3
     if K == 0 or N == 0 or M == 0:
         return none
@@ -149,28 +160,33 @@ def overlap_triples(
         ego_travel = np.hypot(ego_sweep[..., 0], ego_sweep[..., 1])  # (K, N) [m]
         slot_reach = (reach[None, :] + ego_travel.max(axis=0)[:, None])[..., None]  # (N, M, 1)
     lo, hi = ego_xy.min(axis=0), ego_xy.max(axis=0)  # (N, 2)
+    o_lo, o_hi = (obj_xy.min(axis=0), obj_xy.max(axis=0)) if per_plan else (obj_xy, obj_xy)  # (N', M, 2)
+    if obj_slot is not None:
+        o_lo, o_hi = o_lo[obj_slot], o_hi[obj_slot]
     near = np.all(
-        (obj_xy >= lo[:, None, :] - slot_reach) & (obj_xy <= hi[:, None, :] + slot_reach), axis=-1
+        (o_hi >= lo[:, None, :] - slot_reach) & (o_lo <= hi[:, None, :] + slot_reach), axis=-1
     )  # (N, M)
     if active is not None:
         near &= active
     n_idx, m_idx = np.nonzero(near)  # (P,)
     if n_idx.size == 0:
         return none
-    d = obj_xy[n_idx, m_idx][None] - ego_xy[:, n_idx]  # (K, P, 2)
+    t_idx = n_idx if obj_slot is None else obj_slot[n_idx]  # (P,) the objects' row of each slot
+    d = (obj_xy[:, t_idx, m_idx] if per_plan else obj_xy[t_idx, m_idx][None]) - ego_xy[:, n_idx]  # (K, P, 2)
     radius = reach[m_idx] if ego_sweep is None else reach[m_idx] + ego_travel[:, n_idx]  # (P,) or (K, P)
     close = d[..., 0] ** 2 + d[..., 1] ** 2 <= radius**2  # (K, P)
     kk, pp = np.nonzero(close)  # (Q,)
     if kk.size == 0:
         return none
-    n_q, m_q = n_idx[pp], m_idx[pp]
-    sweep = None if ego_sweep is None else ego_sweep[kk, n_q] - obj_sweep[n_q, m_q]  # (Q, 2) relative displacement
+    n_q, m_q, t_q = n_idx[pp], m_idx[pp], t_idx[pp]
+    obj_at = (kk, t_q, m_q) if per_plan else (t_q, m_q)
+    sweep = None if ego_sweep is None else ego_sweep[kk, n_q] - obj_sweep[obj_at]  # (Q, 2) relative displacement
     hit = boxes_overlap(
         d[kk, pp],
         ego_heading[kk, n_q],
         ego_length / 2,
         ego_width / 2,
-        obj_heading[n_q, m_q],
+        obj_heading[obj_at],
         obj_length[m_q] / 2,
         obj_width[m_q] / 2,
         sweep=sweep,

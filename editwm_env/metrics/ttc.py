@@ -76,10 +76,8 @@ def time_to_collision(
     ego_h = np.repeat(ego[..., 2], H, axis=1)  # (K, S * H)
     t_obj = (np.arange(S)[:, None] + steps[None, :]).reshape(-1)  # (S * H,) object time of each slot
     vehicles = np.broadcast_to(forecast.kind != STATIC, (S * H, M))
-    obj_xy = forecast.xy[..., t_obj, :, :]  # (S * H, M, 2), or (K, S * H, M, 2) per plan
-    obj_h = forecast.heading[..., t_obj, :]  # (S * H, M), or (K, S * H, M)
     k, n, m = object_overlaps(
-        ego_xy, ego_h, obj_xy, obj_h, forecast, cfg, active=vehicles
+        ego_xy, ego_h, forecast.xy, forecast.heading, forecast, cfg, active=vehicles, obj_slot=t_obj
     )  # every projected overlap (plan, slot, vehicle)
     i = n // H
     moving = ego[..., 3] >= cfg.ttc_stopped_speed_threshold  # (K, S)
