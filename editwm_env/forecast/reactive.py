@@ -152,14 +152,15 @@ class _Scene:
         has = np.isfinite(gap)
         return gap, np.where(has, v_f * np.cos(h_f - hd_r.take(uu + ob)), 0.0), has, ego & has
 
-    def accel(self, uu, l_cur, cur, tgt_inputs, v, changing):
-        """IDMVehicle.act's acceleration: the IDM on the current lane, the smaller with the target lane's while
-        changing, clipped to ACC_MAX."""
+    def accel(self, uu, l_cur, cur, v, changing, tgt_inputs=None):
+        """IDMVehicle.act's acceleration: the IDM on the current lane, the smaller with the target lane's for the
+        rows ``changing`` (int indices; ``tgt_inputs`` are theirs alone), clipped to ACC_MAX."""
         params, lanes = self.params, self.lanes
         v0 = desired_speed(params, uu, lanes.limit[l_cur])
         a = idm(params, uu, v, v0, *cur[:3])
-        if tgt_inputs is not None:
-            a = np.where(changing, np.minimum(a, idm(params, uu, v, v0, *tgt_inputs[:3])), a)
+        if changing.size:
+            u_c = uu[changing]
+            a[changing] = np.minimum(a[changing], idm(params, u_c, v[changing], v0[changing], *tgt_inputs[:3]))
         return np.clip(a, -params.acc_max[uu], params.acc_max[uu])
 
     def incentive_vetoes(self) -> None:
@@ -392,7 +393,6 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     rc = r_q[:, None] * M + c_q  # flat (plan, object) of the candidates
     ru = r_q * M + u_q
 
-    zc, zu = np.zeros(cand.shape), np.zeros(nU)
     ds, dv = np.zeros(R * M), np.zeros(R * M)  # flat (plan, object) corrections: along the lane [m], speed [m/s]
     dR_flat = dR.transpose(1, 0, 2).reshape(T, R * M)
     out_ds, out_dv = np.zeros((r_q.size, T)), np.zeros((r_q.size, T))
@@ -423,22 +423,31 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         h_over[i[:, None], later[None]] = LH[l2[:, None], later[None], uu[:, None]] + h_sim[:, 1:]
 
     a_shared_all = (sp[1:] - sp[:-1]) / SIM_DT  # (T - 1, M) what highway-env applied
+    # the shared scene (the expert is the ego) of every vehicle of U at every state, in one batch: (T - 1, U) each
+    t_a, k_a = np.repeat(ts[:-1], nU), np.tile(np.arange(nU), T - 1)
+    u_a, z_a = U[k_a], np.zeros((k_a.size, cand.shape[1]))
+    x_all = lambda l: scene(t_a, l, u_a, cand[k_a], pad_inf[k_a], z_a, z_a[:, 0], z_a, z_a,  # noqa: E731
+                            Sx[l, t_a], Rx[l, t_a], shared.expert_states[t_a, 3], shared.expert_states[t_a, 2])
+    lc_a, lt_a = lane[t_a, u_a], tgt[t_a, k_a]
+    sh_cur_a = x_all(lc_a)
+    ch_a = np.flatnonzero(lt_a != lc_a)
+    sh_tgt_a = x_all(lt_a)
+    a_sh_a = accel(u_a, lc_a, sh_cur_a, sp[t_a, u_a], ch_a, tuple(x[ch_a] for x in sh_tgt_a))
+    sh_cur_a, sh_tgt_a, a_sh_a = ([x.reshape(T - 1, nU) for x in y] for y in (sh_cur_a, sh_tgt_a, [a_sh_a]))
     for t in range(T - 1):
-        # the shared scene (the expert is the ego), for every vehicle of U
         lc, lt = lane[t, U], tgt[t]
-        ve, he = shared.expert_states[t, 3], shared.expert_states[t, 2]
-        x_in = lambda l: scene(t, l, U, cand, pad_inf, zc, zu, zc, zc, Sx[l, t], Rx[l, t],  # noqa: E731
-                               np.full(nU, ve), np.full(nU, he))
         sh_changing = lt != lc
-        sh_cur, sh_tgt = x_in(lc), (x_in(lt) if sh_changing.any() else None)
-        a_sh = accel(U, lc, sh_cur, sh_tgt, sp[t, U], sh_changing)
+        sh_cur = [x[t] for x in sh_cur_a]
+        sh_tgt = [x[t] for x in sh_tgt_a] if sh_changing.any() else None
+        a_sh = a_sh_a[0][t]
         # plan r's scene, for the active pairs
         lcq, ltq = lane_q[:, t], tgt_q[:, t]
         ds_c, dv_c, dr_c = ds.take(rc), dv.take(rc), dR_flat[t].take(rc)
         ds_u, dv_u = ds.take(ru), dv.take(ru)
         ve_q, he_q = ego_states[r_q, t, 3], ego_states[r_q, t, 2]
-        p_in = lambda l: scene(t, l, u_q, c_q, pad_inf[k_q], ds_c, ds_u, dv_c, dr_c,  # noqa: E731
-                               Se_t[t].take(l * R + r_q), Re_t[t].take(l * R + r_q), ve_q, he_q)
+        p_in = lambda l, i=slice(None): scene(  # noqa: E731 -- rows i of the pairs on lanes l (of those rows)
+            t, l, u_q[i], c_q[i], pad_inf[k_q[i]], ds_c[i], ds_u[i], dv_c[i], dr_c[i],
+            Se_t[t].take(l * R + r_q[i]), Re_t[t].take(l * R + r_q[i]), ve_q[i], he_q[i])
         pr_cur = p_in(lcq)
         c = np.flatnonzero(complete_q == t)
         if c.size:  # an aborted try goes on
@@ -456,15 +465,18 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
                 change(t, q[go], start[go], dr_u[go], dv_u[q[go]])
                 ltq = tgt_q[:, t]
         pr_changing = ltq != lcq
-        pr_tgt = p_in(ltq) if pr_changing.any() else None
-        a_pr = accel(u_q, lcq, pr_cur, pr_tgt, sp[t, u_q] + dv_u, pr_changing)
-        # unchanged inputs leave the shared acceleration exactly as it was
+        ch = np.flatnonzero(pr_changing)
+        pr_tgt = p_in(ltq[ch], ch) if ch.size else None  # the target lane's inputs, for the changing pairs only
+        a_pr = accel(u_q, lcq, pr_cur, sp[t, u_q] + dv_u, ch, pr_tgt)
+        # unchanged inputs leave the shared acceleration exactly as it was (where neither the pair nor the shared
+        # vehicle changes lanes the target lane's inputs are the current lane's)
         same = (lcq == lc[k_q]) & (ltq == lt[k_q]) & (ds_u == 0) & (dv_u == 0) & (dR_flat[t].take(ru) == 0)
-        for x, y in ((pr_cur, sh_cur), (pr_tgt, sh_tgt)):
-            if x is None or y is None:
-                same &= ~(pr_changing if x is not None else sh_changing[k_q])
-            else:
-                same &= (x[0] == y[0][k_q]) & (x[1] == y[1][k_q]) & (x[2] == y[2][k_q])
+        same &= (pr_cur[0] == sh_cur[0][k_q]) & (pr_cur[1] == sh_cur[1][k_q]) & (pr_cur[2] == sh_cur[2][k_q])
+        if pr_tgt is None or sh_tgt is None:
+            same &= ~(pr_changing if pr_tgt is not None else sh_changing[k_q])
+        else:
+            k_c = k_q[ch]
+            same[ch] &= (pr_tgt[0] == sh_tgt[0][k_c]) & (pr_tgt[1] == sh_tgt[1][k_c]) & (pr_tgt[2] == sh_tgt[2][k_c])
         a_s = a_shared_all[t, u_q]
         lim = params.acc_max[u_q]
         a_r = a_s + a_pr - a_sh[k_q]  # the shared acceleration with plan r's IDM difference
