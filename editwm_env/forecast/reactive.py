@@ -137,15 +137,16 @@ class _Scene:
             fc, fu = fc + (t * LM)[:, None], fu + t * LM
         c_c = C_r.take(fc)
         s_self = S_r.take(fu) + ds_u * C_r.take(fu)
-        s_all = np.concatenate([S_r.take(fc) + ds_c * c_c, s_e[:, None]], axis=1)
-        r_all = np.concatenate([R_r.take(fc) + dr_c * c_c + padv, r_e[:, None]], axis=1)
-        ok = (np.abs(r_all) <= lanes.half[l_q][:, None]) & (s_all >= s_self[:, None])
-        d = np.where(ok, s_all - s_self[:, None], np.inf)
-        j = d.argmin(axis=1)
-        rows = np.arange(j.size)
-        gap = d[rows, j]
-        ego = j == cc.shape[1]
-        jc = np.minimum(j, cc.shape[1] - 1)
+        half = lanes.half[l_q]
+        s_c = S_r.take(fc) + ds_c * c_c  # the candidates, then the ego (the nearest; the first on a tie)
+        ok = (np.abs(R_r.take(fc) + dr_c * c_c + padv) <= half[:, None]) & (s_c >= s_self[:, None])
+        d = np.where(ok, s_c - s_self[:, None], np.inf)
+        jc = d.argmin(axis=1)
+        rows = np.arange(jc.size)
+        gap_c = d[rows, jc]
+        d_e = np.where((np.abs(r_e) <= half) & (s_e >= s_self), s_e - s_self, np.inf)
+        ego = d_e < gap_c
+        gap = np.where(ego, d_e, gap_c)
         obj = cc[rows, jc]
         v_f = np.where(ego, v_e, sp_r.take(obj + ob) + dv_c[rows, jc])
         h_f = np.where(ego, h_e, hd_r.take(obj + ob))
