@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import importlib.metadata
 import os
 import platform
 import sys
@@ -186,22 +185,11 @@ def bitwise_equal(a, b) -> bool:
 
 
 def machine() -> dict:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
+    from editwm_env.provenance import cpu_info, package_version
 
-    def version(dist: str) -> str | None:
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
-            "numpy": np.__version__, "torch": version("torch"), "highway_env": version("highway-env"),
-            "gymnasium": version("gymnasium")}
+    return {"cpu": cpu_info()["model"], "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "numpy": np.__version__, "torch": package_version("torch"),
+            "highway_env": package_version("highway-env"), "gymnasium": package_version("gymnasium")}
 
 
 def stats(values) -> dict:

@@ -479,7 +479,7 @@ class EditWMEnv(gym.Env):
     def _ego_vector(self) -> np.ndarray:
         h = self._history_array()
         v = h[-1, 3]
-        accel = (h[-1, 3] - h[-2, 3]) / SIM_DT
+        accel = current_accel(h, SIM_DT)
         yaw_rate = -_heading_rate(h)  # world heading is clockwise; ego frame is CCW
         cmd = np.zeros(len(COMMANDS))
         cmd[COMMANDS.index(self._command())] = 1.0

@@ -6,6 +6,7 @@ commits or library versions are never silently put side by side.
 
 from __future__ import annotations
 
+import functools
 import platform
 import subprocess
 import sys
@@ -38,8 +39,14 @@ def cpu_info() -> dict[str, Any]:
 
     Read from ``/proc/cpuinfo`` where it exists (Linux); elsewhere the model is ``platform.processor()`` and
     ``bf16_native`` is None (unknown). Latency figures name this model; the learned planners use bfloat16 only where
-    ``bf16_native`` is True (on CPUs without it, bf16 matmuls run 7-12x slower than fp32).
+    ``bf16_native`` is True (on CPUs without it, bf16 matmuls run 7-12x slower than fp32). Read once per process
+    (the CPU does not change under it); a fresh dict each call.
     """
+    return dict(_cpu_info())
+
+
+@functools.cache
+def _cpu_info() -> dict[str, Any]:
     model, flags = platform.processor() or platform.machine(), None
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -56,7 +63,8 @@ def cpu_info() -> dict[str, Any]:
     return {"model": model, "bf16_native": native}
 
 
-def _version(name: str) -> str | None:
+def package_version(name: str) -> str | None:
+    """The installed version of distribution ``name``, None where it is not installed."""
     try:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
@@ -73,7 +81,7 @@ def provenance(config: Any = None, seeds: Any = None) -> dict[str, Any]:
         "seeds": seeds,
         "git": git_state(),
         "python": sys.version.split()[0],
-        "versions": {name: _version(name) for name in _PACKAGES},
+        "versions": {name: package_version(name) for name in _PACKAGES},
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                     "cpu": cpu_info()},
     }

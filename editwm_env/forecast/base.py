@@ -208,10 +208,10 @@ class Forecaster(ABC):
     """
 
     per_plan: ClassVar[bool] = False
+    """True: :meth:`forecast` needs the plans and returns one future per plan; False: one future for all."""
     simulates_ego: ClassVar[bool] = False
     """True where the forecaster drives the ego along each plan itself: it is built with the env's tracker config
     (``cls(tracker_cfg=...)``) so that its ego moves as the metrics' simulated plan does."""
-    """True: :meth:`forecast` needs the plans and returns one future per plan; False: one future for all."""
 
     def reset(self) -> None:
         """Forget anything carried between decisions (called at every env reset)."""

@@ -15,7 +15,6 @@ checks that whole episodes come out bit for bit as on highway-env's own loop.
 from __future__ import annotations
 
 import copy
-import importlib.metadata
 import math
 import weakref
 
@@ -29,6 +28,7 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
+from editwm_env.provenance import package_version
 from editwm_env.scenarios.regulation import CHECK_TIMES, EntryYieldRoad, can_yield, conflict
 
 __all__ = ["copy_road", "accelerate", "accelerates", "release", "step_road", "plain_step_road"]  # the rest: internals
@@ -188,18 +188,11 @@ def _fast_class(cls: type) -> type | None:
     """A subclass of ``cls`` with :class:`_FastIDM`'s methods, or None where a transcribed method is overridden (or
     highway-env is another version): such vehicles keep their own class."""
     if cls not in _FAST_CLASSES:
-        ok = (issubclass(cls, IDMVehicle) and _version("highway-env") == _HIGHWAY_ENV_VERSION
+        ok = (issubclass(cls, IDMVehicle) and package_version("highway-env") == _HIGHWAY_ENV_VERSION
               and all(getattr(cls, name) is getattr(owner, name) for name, owner in _TRANSCRIBED))
         methods = {k: v for k, v in vars(_FastIDM).items() if callable(v)}
         _FAST_CLASSES[cls] = type(cls.__name__, (cls,), {**methods, "__module__": __name__}) if ok else None
     return _FAST_CLASSES[cls]
-
-
-def _version(dist: str) -> str | None:
-    try:
-        return importlib.metadata.version(dist)
-    except importlib.metadata.PackageNotFoundError:  # pragma: no cover
-        return None
 
 
 class _ForecastNetwork(RoadNetwork):
