@@ -29,6 +29,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from agents.cli import dataclass_cli, parse_list, run_cli
 from editwm_env.io import write_json
+from agents.editwm import world_model as world_model_module
 from agents.editwm.world_model import WorldModel, WorldModelConfig
 
 GOALS_MS = {"debug": 40.0, "default": 40.0, "paper": 100.0}
@@ -110,7 +111,28 @@ def bench_preset(preset: str, args: Args) -> list[dict]:
                              "pct_square": 100 * achieved / rates[f"{dtype}_square"],
                              "pct_mlp": 100 * achieved / rates[f"{dtype}_mlp"], "goal_ms": GOALS_MS[preset],
                              "matmul_gflops": {k: v for k, v in rates.items() if k.startswith(dtype)}})
+            if corrected:
+                with torch.autocast("cpu", torch.bfloat16):
+                    rows[-1]["bf16_attention"] = attention_side_by_side(fn, args.repeats, args.warmup)
     return rows
+
+
+def attention_side_by_side(fn, repeats: int, warmup: int) -> dict[str, float]:
+    """Median ms of ``fn`` with the bf16 self-attention explicit (the default) and by SDPA (the reference), the two
+    alternated call by call so that a machine's drift falls on both alike."""
+    times: dict[bool, list[float]] = {True: [], False: []}
+    try:
+        for k in range(warmup + repeats):
+            for explicit in ((True, False) if k % 2 else (False, True)):
+                world_model_module.EXPLICIT_BF16_ATTENTION = explicit
+                t = time.perf_counter()
+                fn()
+                if k >= warmup:
+                    times[explicit].append(time.perf_counter() - t)
+    finally:
+        world_model_module.EXPLICIT_BF16_ATTENTION = True
+    explicit_ms, sdpa_ms = (1e3 * statistics.median(times[x]) for x in (True, False))
+    return {"explicit_ms": explicit_ms, "sdpa_ms": sdpa_ms, "ratio": explicit_ms / sdpa_ms}
 
 
 def print_table(rows: list[dict]) -> None:
@@ -124,6 +146,11 @@ def print_table(rows: list[dict]) -> None:
               f"{r['gflop']:7.2f} {r['gflops']:8.1f} "
               f"{mm[dt + '_square']:7.0f}/{mm[dt + '_mlp']:<7.0f} {r['pct_square']:5.1f} {r['pct_mlp']:5.1f} "
               f"{r['goal_ms']:6.0f}  {'PASS' if ok else 'MISS':6}  {r['ms'] / r['goal_ms']:.2f}x")
+    for r in rows:
+        if "bf16_attention" in r:
+            a = r["bf16_attention"]
+            print(f"{r['preset']:8} {r['call']} bf16, self-attention explicit vs SDPA (alternated call by call): "
+                  f"{a['explicit_ms']:.1f} vs {a['sdpa_ms']:.1f} ms, {a['ratio']:.2f}x")
 
 
 def parse_args(argv=None) -> Args:

@@ -14,8 +14,8 @@ import torch
 from torch.utils.data import Dataset
 
 from agents.train.world_model import Args, evaluate_normal, main, train_normal
-from agents.editwm.world_model import (WorldModel, WorldModelConfig, calibrate, Calibrator, editwm_loss, feature_loss,
-                                gate_target, load_world_model, save_world_model)
+from agents.editwm.world_model import (WorldModel, WorldModelConfig, attention_bf16, calibrate, Calibrator, editwm_loss,
+                                feature_loss, gate_target, load_world_model, save_world_model)
 
 TINY = WorldModelConfig(d=16, heads=2, wm_layers=1, correction_layers=1, preset="tiny")
 
@@ -141,6 +141,34 @@ def test_batched_candidates_equal_per_candidate_loop():
     assert not torch.allclose(batched, z_hist[:, -1:].expand_as(batched), atol=1e-3)  # the check means something
     torch.testing.assert_close(batched, looped, atol=1e-5, rtol=1e-5)
     assert not torch.allclose(batched[:, 0], batched[:, 1], atol=1e-4)  # candidates differ
+
+
+def test_bf16_attention_is_sdpa_to_bf16_rounding_and_float32_keeps_sdpa():
+    """The explicit-matmul attention of the bf16 path against float32 SDPA on the same (rounded) unit-scale inputs
+    (the scale of layer-normed tokens): a relative squared error within a bf16 rounding or two of the logits and
+    weights, (2^-7)^2 (bf16 keeps 8 mantissa bits), as SDPA's own bf16 kernel; float32 models still call SDPA
+    itself, bit for bit."""
+    g = torch.Generator().manual_seed(5)
+    q, k, v = (torch.randn(12, 4, 65, 16, generator=g) for _ in range(3))
+    qb, kb, vb = (x.to(torch.bfloat16) for x in (q, k, v))
+    want = torch.nn.functional.scaled_dot_product_attention(qb.float(), kb.float(), vb.float())
+    got = attention_bf16(qb, kb, vb)
+    assert got.dtype == torch.bfloat16
+    for out in (got, torch.nn.functional.scaled_dot_product_attention(qb, kb, vb)):
+        rel = (((out.float() - want) ** 2).mean() / (want ** 2).mean()).item()
+        assert 0 < rel < (2 ** -7) ** 2
+    model = WorldModel(TINY).eval()
+    z, ego, traj = torch.randn(1, 4, TINY.tokens, 16), torch.randn(1, 8), torch.randn(1, 3, 8, 3)
+    with torch.no_grad():
+        a = model.predict(z, ego, traj)
+        calls = []
+        orig = torch.nn.functional.scaled_dot_product_attention
+        try:
+            torch.nn.functional.scaled_dot_product_attention = lambda *x, **kw: calls.append(1) or orig(*x, **kw)
+            b = model.predict(z, ego, traj)
+        finally:
+            torch.nn.functional.scaled_dot_product_attention = orig
+    assert calls and torch.equal(a, b)
 
 
 def test_zero_gate_and_zero_alpha_give_exactly_normal():

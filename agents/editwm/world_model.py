@@ -97,6 +97,22 @@ class WorldModelConfig:
 
 
 # ---------------------------------------------------------------------------------------------------- blocks
+EXPLICIT_BF16_ATTENTION = True
+"""Whether bfloat16 self-attention runs :func:`attention_bf16` (True) or SDPA (False: the reference that
+``benchmarks.world_model_speed`` times side by side with it)."""
+
+
+def attention_bf16(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``softmax(q k^T / sqrt(dh)) v`` for bfloat16 ``(b, h, T, dh)`` tensors as two batched matmuls around a
+    softmax. At the world model's sizes (dh = 16, T = 65, b = 4 heads x 96 candidates) this is about 2x faster per
+    call than SDPA's CPU flash kernel, 0.8x for a whole bf16 Normal + correction call (``python -m
+    benchmarks.world_model_speed`` prints the two side by side); its error against float32 is a bf16 rounding of
+    the logits (tests/test_world_model.py), and the test MSE moves by 0.01 % (``agents.train.wm_eval --bf16``).
+    float32 keeps SDPA, bit for bit as before."""
+    logits = torch.matmul(q, k.transpose(-2, -1)) * (q.shape[-1] ** -0.5)
+    return torch.matmul(torch.softmax(logits, dim=-1).to(v.dtype), v)
+
+
 class SelfAttention(nn.Module):
     """Multi-head self-attention over the tokens of x (..., T, d)."""
 
@@ -108,7 +124,9 @@ class SelfAttention(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         *lead, T, d = x.shape
         qkv = self.qkv(x).reshape(-1, T, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)  # (3, b, h, T, dh)
-        y = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (b, h, T, dh)
+        explicit = qkv.dtype == torch.bfloat16 and EXPLICIT_BF16_ATTENTION
+        attend = attention_bf16 if explicit else F.scaled_dot_product_attention
+        y = attend(qkv[0], qkv[1], qkv[2])  # (b, h, T, dh)
         return self.out(y.transpose(1, 2).reshape(*lead, T, d))  # (..., T, d)
 
 
