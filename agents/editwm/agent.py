@@ -318,6 +318,10 @@ def main(argv=None) -> dict:
     if bf16 and cpu["bf16_native"] is not True:
         print(f"warning: --dtype bf16 on a CPU without native bfloat16 ({cpu['model']}): expect it 7-12x slower "
               f"than fp32", file=sys.stderr)
+    if os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE" and args.threads != 1:
+        print("warning: OMP_WAIT_POLICY=PASSIVE puts the torch threads to sleep after each of the world model's "
+              "small parallel ops, and waking them costs: measured +20-34 ms a decision on 2 threads (AMD EPYC); "
+              "unset it for latency figures (it helps throughput on busy cores, not latency)", file=sys.stderr)
     try:
         agent = PlannerAgent(variant, args.checkpoints, bf16, args.threads)
     except (FileNotFoundError, ValueError, checkpoint.CheckpointError) as e:
