@@ -138,7 +138,7 @@ class _Scene:
         c_c = C_r.take(fc)
         s_self = S_r.take(fu) + ds_u * C_r.take(fu)
         half = lanes.half[l_q]
-        s_c = S_r.take(fc) + ds_c * c_c  # the candidates, then the ego (the nearest; the first on a tie)
+        s_c = S_r.take(fc) + ds_c * c_c  # the candidates; the ego beats the nearest of them only when nearer
         ok = (np.abs(R_r.take(fc) + dr_c * c_c + padv) <= half[:, None]) & (s_c >= s_self[:, None])
         d = np.where(ok, s_c - s_self[:, None], np.inf)
         jc = d.argmin(axis=1)
@@ -434,13 +434,14 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
     ch_a = np.flatnonzero(lt_a != lc_a)
     sh_tgt_a = x_all(lt_a)
     a_sh_a = accel(u_a, lc_a, sh_cur_a, sp[t_a, u_a], ch_a, tuple(x[ch_a] for x in sh_tgt_a))
-    sh_cur_a, sh_tgt_a, a_sh_a = ([x.reshape(T - 1, nU) for x in y] for y in (sh_cur_a, sh_tgt_a, [a_sh_a]))
+    sh_cur_a, sh_tgt_a = ([x.reshape(T - 1, nU) for x in y] for y in (sh_cur_a, sh_tgt_a))
+    a_sh_a = a_sh_a.reshape(T - 1, nU)
     for t in range(T - 1):
         lc, lt = lane[t, U], tgt[t]
         sh_changing = lt != lc
         sh_cur = [x[t] for x in sh_cur_a]
         sh_tgt = [x[t] for x in sh_tgt_a] if sh_changing.any() else None
-        a_sh = a_sh_a[0][t]
+        a_sh = a_sh_a[t]
         # plan r's scene, for the active pairs
         lcq, ltq = lane_q[:, t], tgt_q[:, t]
         ds_c, dv_c, dr_c = ds.take(rc), dv.take(rc), dR_flat[t].take(rc)
