@@ -163,6 +163,10 @@ def main(argv=None) -> list[dict]:
         torch.set_num_threads(args.threads)
     if args.matmul_size < 1:
         raise SystemExit(f"--matmul-size must be a positive integer, got {args.matmul_size}")
+    for flag, value, low in (("--repeats", args.repeats, 1), ("--warmup", args.warmup, 0),
+                             ("--candidates", args.candidates, 1), ("--threads", args.threads, 0)):
+        if value < low:
+            raise SystemExit(f"{flag} must be an integer >= {low}, got {value}")
     from editwm_env.provenance import cpu_info
 
     cpu = cpu_info()

@@ -92,6 +92,7 @@ BAD_INPUT = [
     ("agents.editwm.agent", ["--dtype", "fp16"], "--dtype must be one of auto, fp32, bf16; got 'fp16'"),
     ("agents.train.encoder", ["--batch-size", "0"], "--batch-size must be >= 1"),
     ("benchmarks.world_model_speed", ["--presets", "nosuch"], "unknown preset 'nosuch'"),
+    ("benchmarks.world_model_speed", ["--repeats", "0"], "--repeats must be an integer >= 1, got 0"),
     ("benchmarks.speed", ["--forecasts", "nosuch"], "unknown forecast 'nosuch'"),
     ("benchmarks.speed", ["--scenario", "roundabout", "--forecasts", "reactive"],
      "reactive not available on scenario 'roundabout'"),
