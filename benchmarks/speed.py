@@ -454,7 +454,9 @@ def table(r: dict) -> str:
 
 
 def rl_throughput(args: Args) -> dict:
-    """Env steps/s of the RL setting against highway-env's highway-v0 at the same decision rate and traffic."""
+    """Env steps/s of the RL setting against highway-env's highway-v0 at the same decision rate and traffic. The
+    variants are stepped in turn, one step each (the order rotating), so that the machine's drift falls on all of
+    them alike; resets are not timed."""
     env_id = SCENARIO_IDS.get(args.scenario, args.scenario)
     scene = gym.make(env_id).unwrapped.config.scene
     highway = {"simulation_frequency": 10, "policy_frequency": 2, "lanes_count": scene.lanes,
@@ -462,22 +464,26 @@ def rl_throughput(args: Args) -> dict:
     variants = {"editwm_kinematics_fast_reward": (env_id, {"observation": {"type": "kinematics"}}),
                 "editwm_full_scoring_no_cameras": (env_id, {"render_cameras": False}),
                 "highway_env_highway_v0": ("highway-v0", highway)}
-    out = {}
+    envs = {}
     for name, (gid, cfg) in variants.items():
-        env = gym.make(gid, config=cfg)
+        env = envs[name] = gym.make(gid, config=cfg)
         env.action_space.seed(args.seed)
         env.reset(seed=args.seed)
-        spent = 0.0
-        for k in range(args.rl_steps):
+    spent, resets = dict.fromkeys(envs, 0.0), dict.fromkeys(envs, 0)
+    names = list(envs)
+    for k in range(args.rl_steps):
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            env = envs[name]
             a = env.action_space.sample()
             t0 = time.perf_counter()
             _, _, terminated, truncated, _ = env.step(a)
-            spent += time.perf_counter() - t0
+            spent[name] += time.perf_counter() - t0
             if terminated or truncated:
-                env.reset(seed=args.seed + 1 + k)
+                resets[name] += 1
+                env.reset(seed=args.seed + 1 + resets[name])
+    for env in envs.values():
         env.close()
-        out[name] = args.rl_steps / spent
-    return out
+    return {name: args.rl_steps / spent[name] for name in envs}
 
 
 def forecast_modes(args: Args) -> dict:
@@ -525,8 +531,12 @@ def main(argv=None) -> dict:
                   "highway only (--rl-steps 0 silences this)")
         elif args.rl_steps:
             result["rl_steps_per_s"] = rl = rl_throughput(args)
-            print("RL throughput, env steps/s (random actions, same decision rate and traffic): "
+            print("RL throughput, env steps/s (random actions, same decision rate and traffic, stepped in turn): "
                   + ", ".join(f"{k} {v:.1f}" for k, v in rl.items()))
+            ratio = rl["editwm_kinematics_fast_reward"] / rl["highway_env_highway_v0"]
+            result["rl_ratio_vs_highway_v0"] = ratio
+            print(f"{'ratio RL steps/s (kinematics, fast reward) / highway-v0':<50}{ratio:>10.2f}x{'':>10}"
+                  f"{'>= 1x':>11}  {'PASS' if ratio >= 1 else f'MISS (x{1 / ratio:.2f})'}")
     if args.json:
         from editwm_env.provenance import provenance
 
