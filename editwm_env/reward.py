@@ -6,7 +6,8 @@ normaliser is the best progress among the *admissible* pool rows (candidates and
 multiplier product). So :func:`score_executed`:
 
 1. simulates every pool row with the same vectorised tracker call as ``score_plans`` (progress needs them all);
-2. computes all nine components for the expert (the human filter's reference) and the executed plan only;
+2. computes all nine components for the expert (the human filter's reference), the executed plan and the first
+   batch of the search below, in one call;
 3. finds the two EP normalisers (after and before the human filter) by checking the multipliers of the remaining
    candidates in decreasing order of progress, in small batches, stopping as soon as no unchecked row could
    beat the best admissible one found (only rows with progress above the 5 m threshold can matter).
@@ -67,10 +68,14 @@ def score_executed(
     states = simulate_plans(np.concatenate(rows, axis=0), ego_state, tracker_cfg, current_accel(history, cfg.dt))
     progress = raw_progress(states, progress_lane(roadmap, ego_state))  # (R,) [m]
     x = row if row is not None else K + 1  # the executed row
-    pair = [K, x]  # expert, executed
-    sub, _ = raw_components(states[pair], forecast, roadmap, history, prev_states, ego_state, cfg)  # (2, 9)
+    # the expert (the human filter's reference), the executed plan and the first batch the normaliser search looks
+    # at, in one call (a row's components do not depend on the rows beside it)
+    first = [int(r) for r in np.argsort(-progress[: K + 1], kind="stable")[:_BATCH] if r not in (K, x)]
+    rows_now = [K, x] + first
+    sub_now, _ = raw_components(states[rows_now], forecast, roadmap, history, prev_states, ego_state, cfg)
+    known = dict(zip(rows_now, sub_now))
+    sub = sub_now[:2]  # (2, 9): expert, executed
     expert_raw = sub[0]
-    known = {K: sub[0], x: sub[1]}
     best_flt, best_raw = _normalisers(states, progress, K, known, expert_raw, forecast, roadmap, history,
                                       prev_states, ego_state, cfg)
     raw = _with_ep(sub[1], progress[x], best_raw, cfg)
