@@ -341,3 +341,8 @@ def test_speed_benchmark_smoke(capsys):
     assert rows[2]["gflop"] > rows[0]["gflop"] > 0 and all(r["ms"] > 0 for r in rows)
     out = capsys.readouterr().out  # the verdicts depend on the machine; the table must carry one per row
     assert "status" in out and out.count("PASS") + out.count("MISS") == 4
+    # the bf16 attention against SDPA, timed alternately on the editwm call, and the flag restored afterwards
+    side = rows[3]["bf16_attention"]
+    assert side["explicit_ms"] > 0 and side["sdpa_ms"] > 0 and "self-attention explicit vs SDPA" in out
+    from agents.editwm import world_model as wm_module
+    assert wm_module.EXPLICIT_BF16_ATTENTION is True
