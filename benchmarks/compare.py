@@ -340,10 +340,21 @@ def _two_directories(args, metrics: list[str]) -> list[dict]:
                          "rerun one side with the same code")
 
     def only(rows, given, side):
+        """The agent of one side: ``given`` (its name, or a part of it that names one agent, e.g. ``sb3`` for
+        ``agents.adapters.sb3:SB3Agent?model=/abs/runs/rl/ppo``), or the directory's only agent."""
         agents = sorted({r["agent"] for r in rows})
-        if given is None and len(agents) != 1:
-            raise SystemExit(f"{side} has agents {agents}: choose one with --agent-{side.lower()}")
-        return given or agents[0]
+        flag = f"--agent-{side.lower()}"
+        if given is None:
+            if len(agents) != 1:
+                raise SystemExit(f"{side} has agents {agents}: choose one with {flag}")
+            return agents[0]
+        if given in agents:
+            return given
+        hits = [a for a in agents if given in a]
+        if len(hits) == 1:
+            return hits[0]
+        raise SystemExit(f"{flag} {given!r} " + (f"is part of several agents of {side}, {hits}: give more of the name"
+                                                  if hits else f"names no agent of {side}; it has {agents}"))
 
     agent_a, agent_b = only(rows_a, args.agent_a, "A"), only(rows_b, args.agent_b, "B")
     _same_setting(args.dirs, rows_a, rows_b, agent_a, agent_b)
@@ -412,8 +423,10 @@ def main(argv=None):
                    help="one directory: comma-separated A-B pairs, difference A - B (default: editwm-normal_only,"
                         "editwm-nofuture where present, else the first agent against each other planner)")
     p.add_argument("--out", default=None, help="write compare.json (and, one directory, the plots) here")
-    p.add_argument("--agent-a", default=None, help="two directories: agent of A (default: the only one)")
-    p.add_argument("--agent-b", default=None, help="two directories: agent of B (default: the only one)")
+    p.add_argument("--agent-a", default=None, help="two directories: agent of A, its name or a part of it that "
+                   "names one agent (e.g. sb3 for an SB3Agent?model=... row; default: the only one)")
+    p.add_argument("--agent-b", default=None, help="two directories: agent of B, as --agent-a (default: the only "
+                   "one)")
     p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated row fields")
     p.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap resamples (percentile CI, seed 0)")
     args = p.parse_args(argv)

@@ -26,6 +26,21 @@ def test_paired_difference_and_interval(tmp_path):
     assert s["ci_low"] == pytest.approx(0.1) and s["ci_high"] == pytest.approx(0.1)  # a constant difference
 
 
+def test_two_directories_pick_an_agent_by_a_part_of_its_name(tmp_path):
+    a = _write(tmp_path / "a", "editwm", "v1", [0.5, 0.6, 0.7, 0.8])
+    rows = [{"agent": agent, "scenario": "highway", "seed": s, "metric_version": "v1", "EPDMS": v}
+            for agent, off in (("agents.adapters.sb3:SB3Agent?model=/x/runs/rl/ppo", 0.1), ("expert", 0.2),
+                               ("keep_lane", 0.0)) for s, v in enumerate(np.array([0.5, 0.6, 0.7, 0.8]) + off)]
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "episodes.json").write_text(json.dumps(rows))
+    (s,) = compare.main([str(a), str(tmp_path / "b"), "--agent-b", "sb3", "--metrics", "EPDMS"])
+    assert s["diff"] == pytest.approx(0.1)
+    with pytest.raises(SystemExit, match="is part of several agents of B"):
+        compare.main([str(a), str(tmp_path / "b"), "--agent-b", "e", "--metrics", "EPDMS"])
+    with pytest.raises(SystemExit, match="names no agent of B; it has"):
+        compare.main([str(a), str(tmp_path / "b"), "--agent-b", "oracle", "--metrics", "EPDMS"])
+
+
 def test_interval_covers_the_mean():
     rng = np.random.default_rng(0)
     diff = rng.normal(0.05, 0.1, 200)
