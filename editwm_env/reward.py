@@ -70,13 +70,14 @@ def score_executed(
     x = row if row is not None else K + 1  # the executed row
     # the expert (the human filter's reference), the executed plan and the first batch the normaliser search looks
     # at, in one call (a row's components do not depend on the rows beside it)
-    first = [int(r) for r in np.argsort(-progress[: K + 1], kind="stable")[:_BATCH] if r not in (K, x)]
+    order = np.argsort(-progress[: K + 1], kind="stable")  # the pool (candidates, expert), most progress first
+    first = [int(r) for r in order[:_BATCH] if r not in (K, x)]
     rows_now = [K, x] + first
     sub_now, _ = raw_components(states[rows_now], forecast, roadmap, history, prev_states, ego_state, cfg)
     known = dict(zip(rows_now, sub_now))
     sub = sub_now[:2]  # (2, 9): expert, executed
     expert_raw = sub[0]
-    best_flt, best_raw = _normalisers(states, progress, K, known, expert_raw, forecast, roadmap, history,
+    best_flt, best_raw = _normalisers(states, progress, order, known, expert_raw, forecast, roadmap, history,
                                       prev_states, ego_state, cfg)
     raw = _with_ep(sub[1], progress[x], best_raw, cfg)
     if not apply_human_filter:  # not the expert's own state: the official row is the raw one
@@ -92,12 +93,11 @@ def _with_ep(sub: np.ndarray, progress: float, best: float, cfg: MetricConfig) -
     return out
 
 
-def _normalisers(states, progress, K, known, expert_raw, forecast, roadmap, history, prev_states, ego_state,
+def _normalisers(states, progress, order, known, expert_raw, forecast, roadmap, history, prev_states, ego_state,
                  cfg) -> tuple[float, float]:
     """Best admissible pool progress after and before the human filter [m] (0 where no row is admissible; any
-    value <= the 5 m threshold means EP = 1 for every row, so the search stops there)."""
-    pool = np.arange(K + 1)  # candidates and the expert set the normaliser
-    order = pool[np.argsort(-progress[: K + 1], kind="stable")]  # most progress first
+    value <= the 5 m threshold means EP = 1 for every row, so the search stops there). ``order``: the pool rows
+    (candidates and the expert, which set the normaliser), most progress first."""
     best = {"flt": None, "raw": None}
     i = 0
     while i < len(order) and (best["flt"] is None or best["raw"] is None):

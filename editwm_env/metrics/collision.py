@@ -87,12 +87,6 @@ def object_overlaps(
     Returns:
         k, n, m: (Q,) indices of the overlapping (plan, slot, object) triples.
     """
-    if obj_heading.ndim == 3:
-        K, N = ego_heading.shape
-        M = forecast.num_objects
-        if obj_heading.shape[0] != K or obj_heading.shape[2] != M:
-            raise ValueError(f"a per-plan forecast needs one future per scored plan: {K} plans, objects "
-                             f"{obj_heading.shape} (expected ({K}, {N if obj_slot is None else 'T'}, {M}))")
     return overlap_triples(ego_xy, ego_heading, cfg.ego_length, cfg.ego_width, obj_xy, obj_heading,
                            forecast.length, forecast.width, active=active, ego_sweep=ego_sweep, obj_sweep=obj_sweep,
                            obj_slot=obj_slot)

@@ -148,8 +148,9 @@ def overlap_triples(
     if (ego_sweep is None) != (obj_sweep is None):
         raise ValueError("overlap_triples needs both ego_sweep (K, N, 2) and obj_sweep (laid out like obj_xy), or "
                          "neither")
-    if per_plan and obj_heading.shape[0] != K:
-        raise ValueError(f"per-plan objects need one future per plan: {K} plans, objects {obj_heading.shape}")
+    if per_plan and (obj_heading.shape[0] != K or obj_heading.shape[2] != M):
+        raise ValueError(f"per-plan objects need one future per plan: {K} plans, objects {obj_heading.shape} "
+                         f"(expected ({K}, {N if obj_slot is None else 'T'}, {M}))")
     none = (np.zeros(0, dtype=np.intp),) * 3
     if K == 0 or N == 0 or M == 0:
         return none
