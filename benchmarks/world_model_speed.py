@@ -29,7 +29,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from agents.cli import dataclass_cli, parse_list, run_cli
 from editwm_env.io import write_json
-from agents.editwm import world_model as world_model_module
+from agents.editwm import blocks
 from agents.editwm.world_model import WorldModel, WorldModelConfig
 
 GOALS_MS = {"debug": 40.0, "default": 40.0, "paper": 100.0}
@@ -124,13 +124,13 @@ def attention_side_by_side(fn, repeats: int, warmup: int) -> dict[str, float]:
     try:
         for k in range(warmup + repeats):
             for explicit in ((True, False) if k % 2 else (False, True)):
-                world_model_module.EXPLICIT_BF16_ATTENTION = explicit
+                blocks.EXPLICIT_BF16_ATTENTION = explicit
                 t = time.perf_counter()
                 fn()
                 if k >= warmup:
                     times[explicit].append(time.perf_counter() - t)
     finally:
-        world_model_module.EXPLICIT_BF16_ATTENTION = True
+        blocks.EXPLICIT_BF16_ATTENTION = True
     explicit_ms, sdpa_ms = (1e3 * statistics.median(times[x]) for x in (True, False))
     return {"explicit_ms": explicit_ms, "sdpa_ms": sdpa_ms, "ratio": explicit_ms / sdpa_ms}
 

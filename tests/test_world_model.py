@@ -14,8 +14,9 @@ import torch
 from torch.utils.data import Dataset
 
 from agents.train.world_model import Args, evaluate_normal, main, train_normal
-from agents.editwm.world_model import (WorldModel, WorldModelConfig, attention_bf16, calibrate, Calibrator, editwm_loss,
-                                feature_loss, gate_target, load_world_model, save_world_model)
+from agents.editwm.blocks import attention_bf16
+from agents.editwm.world_model import (WorldModel, WorldModelConfig, calibrate, Calibrator, editwm_loss, feature_loss,
+                                gate_target, load_world_model, save_world_model)
 
 TINY = WorldModelConfig(d=16, heads=2, wm_layers=1, correction_layers=1, preset="tiny")
 
@@ -344,5 +345,5 @@ def test_speed_benchmark_smoke(capsys):
     # the bf16 attention against SDPA, timed alternately on the editwm call, and the flag restored afterwards
     side = rows[3]["bf16_attention"]
     assert side["explicit_ms"] > 0 and side["sdpa_ms"] > 0 and "self-attention explicit vs SDPA" in out
-    from agents.editwm import world_model as wm_module
-    assert wm_module.EXPLICIT_BF16_ATTENTION is True
+    from agents.editwm import blocks
+    assert blocks.EXPLICIT_BF16_ATTENTION is True
