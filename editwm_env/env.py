@@ -24,7 +24,7 @@ from editwm_env.render.cameras import VIEW_NAMES, CameraRig
 from editwm_env.core.candidates import NUM_CANDIDATES, generate_candidates
 from editwm_env.config import ConfigError, EnvConfig, from_dict
 from editwm_env.forecast import ExpertPlan, ExpertPlanner, Forecast, make_forecaster
-from editwm_env.forecast.fast_road import step_road
+from editwm_env.forecast.vector_world import open_substeps
 from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import ScoringInputs, current_accel
@@ -409,31 +409,35 @@ class EditWMEnv(gym.Env):
     def _simulate(self, plan_ego: np.ndarray) -> dict | None:
         """Track ``plan_ego`` for 5 sub-steps in the real world. Returns a collision record or None; the realised
         sub-step states and outcomes go to ``self._realised``."""
-        ego, road = self._ego, self.world.road
+        ego = self._ego
         state = ego_state_of(ego)
         plan_world = pose_ego_to_world(plan_ego, state[:2], state[2])
         ref = densify_plan(plan_world[None], state[:3], state[3])
         states, outcomes = [], []
-        collision = None
+        crashed_at = None
         # the command in force, exactly as the metrics' rollout sees it (jerk limiting continues from it)
         accel = np.array([current_accel(self._history_array(), SIM_DT)])
-        boxes = boxes_from_road(road, exclude=ego)  # highway-env's crash rule looks one sub-step back
+        # highway-env's road.act() and road.step(), bit for bit: on arrays where they apply, else on its objects
+        world = open_substeps(self.world, ego)
+        boxes = world.boxes()  # highway-env's crash rule looks one sub-step back
         for k in range(SUBSTEPS):
-            prev, prev_boxes = ego_state_of(ego), boxes
+            prev, prev_boxes = state, boxes
             accel, d = control(self.config.tracker, prev[None], ref, k, prev_accel=accel)
-            ego.act({"acceleration": float(accel[0]), "steering": float(d[0])})
-            step_road(road, SIM_DT)  # highway-env's road.act() and road.step(), bit for bit, on faster classes
+            world.drive(accel[0], d[0])
+            world.step(SIM_DT)
             self.world.steps += 1
             self.world.time += SIM_DT
             self.world.after_substep()  # the scenario's step hooks (event scenarios start their events there)
-            self._record_state()
-            now = ego_state_of(ego)
-            states.append(now)
-            boxes = boxes_from_road(road, exclude=ego)
-            outcomes.append(substep_outcome(prev, now, boxes, self.roadmap))
-            if ego.crashed:
-                collision = self._collision_record(k, prev, prev_boxes)
+            state = world.ego_state()
+            self._history.append(state)
+            states.append(state)
+            boxes = world.boxes()
+            outcomes.append(substep_outcome(prev, state, boxes, self.roadmap))
+            if world.ego_crashed():
+                crashed_at = (k, prev, prev_boxes)
                 break
+        world.close()  # the objects hold the new state from here on
+        collision = None if crashed_at is None else self._collision_record(*crashed_at)
         self._realised = {
             "states": np.array(states),
             "offroad_time": SIM_DT * sum(o.offroad for o in outcomes),  # [s]

@@ -1,6 +1,7 @@
-"""The real world's sub-steps on the accelerated classes (editwm_env.forecast.fast_road.step_road) give highway-env's
-own loop's episodes bit for bit: every observation, reward, info and every vehicle's state after every decision,
-on every registered scenario, with random candidates (lane changes, events, collisions)."""
+"""The real world's sub-steps -- on arrays (editwm_env.forecast.vector_world) where they apply, else on the
+accelerated classes (editwm_env.forecast.fast_road.step_road) -- give highway-env's own loop's episodes bit for bit:
+every observation, reward, info and every vehicle's state after every decision, on every registered scenario, with
+random candidates (lane changes, events, collisions)."""
 
 from __future__ import annotations
 
@@ -8,22 +9,25 @@ import numpy as np
 import pytest
 
 import editwm_env
-from editwm_env import env as env_module
-from editwm_env.forecast import fast_road
+from editwm_env.forecast import fast_road, vector_world
 from editwm_env.forecast.fast_road import plain_step_road  # bound here: the test patches fast_road.step_road
+from editwm_env.forecast.vector_road import array_math_is_scalar_math
 
 from envtools import assert_tree_equal, nearest_to_expert
 
 # the default traffic (events need it), kinematics observations (no cameras to render), 12 decisions
 CONFIG = {"observation": {"type": "kinematics"}, "scene": {"duration": 6.0, "warmup": 1.5}}
 STEPS = 12
+CONFIG_CRASH, STEPS_CRASH = {**CONFIG, "scene": {"duration": 10.0, "warmup": 1.5}}, 20
 
 
 def world_state(env) -> list:
     """Every road user's state, in the road's order."""
     road = env.unwrapped.world.road
     return [(type(v).__name__, v.position.tolist(), float(v.heading), float(v.speed), v.lane_index,
-             getattr(v, "target_lane_index", None), getattr(v, "target_speed", None), bool(v.crashed))
+             getattr(v, "target_lane_index", None), getattr(v, "target_speed", None), bool(v.crashed),
+             getattr(v, "timer", None), None if v.impact is None else v.impact.tolist(),
+             dict(getattr(v, "action", {}) or {}), v.lane is v.road.network.get_lane(v.lane_index))
             for v in road.vehicles + road.objects]
 
 
@@ -44,13 +48,25 @@ EPISODES = {"EditWM/CutIn-v0": (2, lambda seed: nearest_to_expert, {"events"}),
             "EditWM/SuddenBrake-v0": (1, lambda seed: fastest, {"events", "collision"})}
 
 
-def episode(make_env, env_id: str) -> tuple[list, set]:
-    seed, policy, _ = EPISODES.get(env_id, (3, random_candidates, set()))
+def swerving(seed: int):
+    """Mostly the candidate furthest ahead with the most lateral motion (else a random one): side-swipes and
+    rear-ends within about 15 decisions on the plain roads."""
+    rng = np.random.default_rng(seed)
+
+    def policy(obs, info) -> int:
+        c = obs["candidates"]
+        return int(np.argmax(c[:, -1, 0] + 3 * np.abs(c[:, -1, 1]))) if rng.random() < 0.7 else int(
+            rng.integers(len(c)))
+    return policy
+
+
+def episode(make_env, env_id: str, crash: bool = False) -> tuple[list, set]:
+    seed, policy, _ = EPISODES.get(env_id, (3, random_candidates, set())) if not crash else (1, swerving, set())
     policy = policy(seed)
-    env = make_env(env_id, CONFIG, small=False)
+    env = make_env(env_id, CONFIG_CRASH if crash else CONFIG, small=False)
     obs, info = env.reset(seed=seed)
     out, seen = [(obs, info, world_state(env))], set()
-    for _ in range(STEPS):
+    for _ in range(STEPS_CRASH if crash else STEPS):
         step = env.step(policy(obs, info))
         obs, info = step[0], step[4]
         seen |= {k for k in ("events", "collision") if info.get(k)}
@@ -60,17 +76,45 @@ def episode(make_env, env_id: str) -> tuple[list, set]:
     return out, seen
 
 
-@pytest.mark.parametrize("env_id", editwm_env.ENV_IDS)
-def test_episodes_on_the_accelerated_classes_are_highway_envs_bit_for_bit(make_env, env_id, monkeypatch):
-    fast, seen = episode(make_env, env_id)
+# the roads whose decisions run on arrays (VectorWorld): no junction, no step hooks
+VECTORISED = {"EditWM/Highway-v0", "EditWM/Merge-v0", "EditWM/TwoWay-v0"}
+
+
+def fast_and_plain(make_env, env_id: str, monkeypatch, crash: bool = False) -> tuple[list, list, set]:
+    """The episode on the env's own sub-steps and on highway-env's loop, and what happened in it; checks which
+    decisions ran on arrays: all of them on the plain roads where numpy's array math is its scalar math, else none."""
+    opened = []
+    real_open = vector_world.VectorWorld.open
     with monkeypatch.context() as m:
-        m.setattr(env_module, "step_road", plain_step_road)  # the env's sub-steps
-        m.setattr(fast_road, "step_road", plain_step_road)  # the junction builder's warm-up traffic
-        plain, _ = episode(make_env, env_id)
+        m.setattr(vector_world.VectorWorld, "open",
+                  classmethod(lambda cls, w, e: opened.append(real_open(w, e)) or opened[-1]))
+        fast, seen = episode(make_env, env_id, crash)
+    with monkeypatch.context() as m:
+        m.setattr(vector_world, "VECTORISED", False)  # the env's sub-steps on highway-env's objects ...
+        m.setattr(fast_road, "step_road", plain_step_road)  # ... and classes (also the junctions' warm-up traffic)
+        plain, _ = episode(make_env, env_id, crash)
+    vectorised = [v for v in opened if v is not None]
+    want = env_id in VECTORISED and array_math_is_scalar_math()
+    assert opened and len(vectorised) == (len(opened) if want else 0), (len(vectorised), len(opened))
+    return fast, plain, seen
+
+
+@pytest.mark.parametrize("env_id", editwm_env.ENV_IDS)
+def test_episodes_on_the_fast_substeps_are_highway_envs_bit_for_bit(make_env, env_id, monkeypatch):
+    fast, plain, seen = fast_and_plain(make_env, env_id, monkeypatch)
     assert_tree_equal(fast, plain)
     assert EPISODES.get(env_id, (0, 0, set()))[2] <= seen, seen  # the event (and crash) this episode is for
     classes = {name for *_, world in fast for name, *_ in world}
     assert classes and not any(c.startswith("_") for c in classes), classes  # highway-env's classes between steps
+
+
+@pytest.mark.parametrize("env_id", sorted(VECTORISED))
+def test_a_collision_on_the_vectorised_substeps_is_highway_envs_bit_for_bit(make_env, env_id, monkeypatch):
+    """The ego's crash (impacts, crash flags, the stopped sub-steps) written back from the arrays as highway-env
+    leaves it."""
+    fast, plain, seen = fast_and_plain(make_env, env_id, monkeypatch, crash=True)
+    assert "collision" in seen
+    assert_tree_equal(fast, plain)
 
 
 def test_step_road_restores_the_classes_and_runs_other_roads_as_they_are():

@@ -227,7 +227,7 @@ class _Traffic:
         self.crashed = np.array([bool(v.crashed) for v in vehicles])
         self.impact = np.zeros((n, 2))
         self.has_impact = np.zeros(n, dtype=bool)
-        for k, v in enumerate(vehicles):
+        for k, v in enumerate(vehicles[:self.nv]):  # an obstacle never steps: an impact it holds never applies
             if v.impact is not None:
                 self.impact[k], self.has_impact[k] = v.impact, True
         self.lane = np.array([lanes.id_of[tuple(v.lane_index)] for v in vehicles])
@@ -238,6 +238,8 @@ class _Traffic:
         self.p = {name: np.array([f(getattr(v, name, 0.0)) for v in vehicles]) for name in _PARAMS}
         self.rows = np.arange(n)
         self.steer, self.acc = np.zeros(n), np.zeros(n)  # the last action (a crashed vehicle's is overridden)
+        self.applied = (self.steer, self.acc)  # the last step's action after Vehicle.clip_actions
+        self.driven = np.zeros(n, dtype=bool)  # rows whose action is set from outside (the real ego): they never act
         self._fresh = None  # (S, R) of the current positions, where _closest_lanes computed them
         self.contacts = {"intersecting": 0, "will_intersect": 0, "obstacle": 0}  # counts of the exact tests' outcomes
         self._directions()
@@ -365,7 +367,7 @@ class _Traffic:
         aborts; then steering and the IDM toward the target lanes of the vehicles changing lanes."""
         self._coordinates()
         L, p, lane, target = self.lanes, self.p, self.lane, self.target
-        rows = self.rows[self.is_vehicle & ~self.crashed]
+        rows = self.rows[self.is_vehicle & ~self.crashed & ~self.driven]
         # ControlledVehicle.follow_road: past the end of its target lane (after_end) a vehicle targets the next one
         ends = np.zeros(self.n, dtype=bool)
         ends[rows] = self.S[target[rows], rows] > L.length[target[rows]] - _LANE_VEHICLE_LENGTH / 2
@@ -446,6 +448,7 @@ class _Traffic:
         over, under = self.v > p["MAX_SPEED"], self.v < p["MIN_SPEED"]
         acc = np.where(over, np.minimum(acc, 1.0 * (p["MAX_SPEED"] - self.v)), acc)
         acc = np.where(~over & under, np.maximum(acc, 1.0 * (p["MIN_SPEED"] - self.v)), acc)
+        self.applied = (steer, acc)
         self.timer = self.timer + dt  # IDMVehicle.step
         beta = np.arctan(1 / 2 * np.tan(steer))
         self.x = self.x + self.v * np.cos(self.h + beta) * dt
@@ -460,7 +463,8 @@ class _Traffic:
         self.v = self.v + acc * dt
         self._directions()
         self._closest_lanes()
-        self.v = np.where(self.v < 0.0, 0.0, self.v)  # the no-reversing floor of TrafficVehicle / ExpertVehicle
+        self.floored = self.v < 0.0
+        self.v = np.where(self.floored, 0.0, self.v)  # the no-reversing floor of TrafficVehicle / ExpertVehicle
         self._collisions(dt)
 
     def _closest_lanes(self) -> None:
