@@ -29,7 +29,7 @@ from editwm_env.core.frames import pose_ego_to_world, wrap_angle
 from editwm_env.metrics import COMPONENTS, MetricConfig, score_plans
 from editwm_env.metrics.score import ScoringInputs, current_accel
 from editwm_env.observation import has_cameras, kinematics_table, observation_space
-from editwm_env.outcomes import classify_collision, substep_outcome
+from editwm_env.outcomes import classify_collision, substep_outcomes
 from editwm_env.reward import score_executed
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.route import COMMANDS, route_command
@@ -413,7 +413,7 @@ class EditWMEnv(gym.Env):
         state = ego_state_of(ego)
         plan_world = pose_ego_to_world(plan_ego, state[:2], state[2])
         ref = densify_plan(plan_world[None], state[:3], state[3])
-        states, outcomes = [], []
+        prevs, states, after = [], [], []  # per sub-step: the ego before and after, the others after
         crashed_at = None
         # the command in force, exactly as the metrics' rollout sees it (jerk limiting continues from it)
         accel = np.array([current_accel(self._history_array(), SIM_DT)])
@@ -430,14 +430,16 @@ class EditWMEnv(gym.Env):
             self.world.after_substep()  # the scenario's step hooks (event scenarios start their events there)
             state = world.ego_state()
             self._history.append(state)
-            states.append(state)
             boxes = world.boxes()
-            outcomes.append(substep_outcome(prev, state, boxes, self.roadmap))
+            prevs.append(prev)
+            states.append(state)
+            after.append(boxes)
             if world.ego_crashed():
                 crashed_at = (k, prev, prev_boxes)
                 break
         world.close()  # the objects hold the new state from here on
         collision = None if crashed_at is None else self._collision_record(*crashed_at)
+        outcomes = substep_outcomes(np.array(prevs), np.array(states), after, self.roadmap)
         self._realised = {
             "states": np.array(states),
             "offroad_time": SIM_DT * sum(o.offroad for o in outcomes),  # [s]

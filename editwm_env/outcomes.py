@@ -1,6 +1,6 @@
 """What actually happened in closed loop, sub-step by sub-step (as opposed to what a plan was *scored* to do).
 
-The environment calls :func:`substep_outcome` after every 0.1 s sub-step; :mod:`editwm_env.wrappers` adds the
+The environment calls :func:`substep_outcomes` on the 0.1 s sub-steps of every decision; :mod:`editwm_env.wrappers` adds the
 results up over an episode. World frame throughout.
 """
 
@@ -17,7 +17,7 @@ from editwm_env.metrics.geometry import box_corners, ego_areas
 from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.scene import Boxes
 
-__all__ = ["SubstepOutcome", "substep_outcome", "time_to_collision_ahead", "classify_collision"]
+__all__ = ["SubstepOutcome", "substep_outcome", "substep_outcomes", "time_to_collision_ahead", "classify_collision"]
 
 
 @dataclass(frozen=True)
@@ -62,19 +62,32 @@ def time_to_collision_ahead(ego: np.ndarray, boxes: Boxes, ego_length: float = 5
 def substep_outcome(prev: np.ndarray, ego: np.ndarray, boxes: Boxes, roadmap: RoadMap,
                     ego_length: float = 5.0, ego_width: float = 2.0) -> SubstepOutcome:
     """Outcome of the sub-step that took the ego from state ``prev`` to ``ego`` (both (4,) world)."""
-    corners = box_corners(ego[:2], ego[2], ego_length, ego_width)  # (4, 2)
-    offroad = not bool(roadmap.drivable(corners).all())
-    step = ego[:2] - prev[:2]
-    dist = float(np.hypot(*step))
-    oncoming = bool(roadmap.opposite_direction_cover(ego[:2], np.asarray(ego[2])))
+    return substep_outcomes(np.asarray(prev)[None], np.asarray(ego)[None], [boxes], roadmap, ego_length,
+                            ego_width)[0]
+
+
+def substep_outcomes(prev: np.ndarray, ego: np.ndarray, boxes: list[Boxes], roadmap: RoadMap,
+                     ego_length: float = 5.0, ego_width: float = 2.0) -> list[SubstepOutcome]:
+    """:func:`substep_outcome` of S sub-steps at once (the road map queried once for all): ``prev`` and ``ego``
+    (S, 4) world, ``boxes`` the other road users after each sub-step."""
+    prev, ego = np.asarray(prev, dtype=np.float64), np.asarray(ego, dtype=np.float64)
+    corners = box_corners(ego[:, :2], ego[:, 2], ego_length, ego_width)  # (S, 4, 2)
+    offroad = ~roadmap.drivable(corners).all(axis=-1)  # (S,)
+    step = ego[:, :2] - prev[:, :2]
+    oncoming = roadmap.opposite_direction_cover(ego[:, :2], ego[:, 2])  # (S,)
     # local lane direction: a same-direction lane under the ego, else the ego's own heading
-    inside = roadmap.inside_mask(ego[:2])
-    headings = roadmap.lane_headings(ego[:2])
-    same = inside & (np.cos(headings - ego[2]) > 0)
-    h = float(headings[np.flatnonzero(same)[0]]) if same.any() else float(ego[2])
-    progress = float(step[0] * np.cos(h) + step[1] * np.sin(h))
-    return SubstepOutcome(offroad, dist if oncoming else 0.0, progress,
-                          time_to_collision_ahead(ego, boxes, ego_length, ego_width))
+    inside = roadmap.inside_mask(ego[:, :2])  # (lanes, S)
+    headings = roadmap.lane_headings(ego[:, :2])
+    same = inside & (np.cos(headings - ego[None, :, 2]) > 0)
+    out = []
+    for k in range(len(ego)):
+        lanes = np.flatnonzero(same[:, k])
+        h = float(headings[lanes[0], k]) if lanes.size else float(ego[k, 2])
+        dist = float(np.hypot(step[k, 0], step[k, 1]))
+        progress = float(step[k, 0] * np.cos(h) + step[k, 1] * np.sin(h))
+        out.append(SubstepOutcome(bool(offroad[k]), dist if oncoming[k] else 0.0, progress,
+                                  time_to_collision_ahead(ego[k], boxes[k], ego_length, ego_width)))
+    return out
 
 
 def classify_collision(ego: np.ndarray, boxes: Boxes, roadmap: RoadMap, cfg: MetricConfig = MetricConfig(),

@@ -67,3 +67,25 @@ def test_substep_outcome_off_road_wrong_way_and_progress():
     assert wrong.oncoming_distance == pytest.approx(2.0)
     off = substep_outcome(np.array([100.0, 6.5, 0.0, 20.0]), np.array([102.0, 6.5, 0.0, 20.0]), empty, rm)
     assert off.offroad
+
+
+def test_substep_outcomes_of_several_sub_steps_are_those_one_by_one():
+    """The batched road-map queries give each sub-step what it gives alone: off-road, on the oncoming side, along
+    the lane, and against its own boxes (exactly where numpy's array math is its scalar math)."""
+    from editwm_env.forecast.vector_road import array_math_is_scalar_math
+    from editwm_env.outcomes import substep_outcomes
+
+    rng = np.random.default_rng(0)
+    ego = np.column_stack([rng.uniform(0, 900, 12), rng.uniform(-3, 14, 12), rng.uniform(-0.5, 3.5, 12),
+                           rng.uniform(0, 30, 12)])  # some off the road, some facing backwards
+    prev = ego - np.column_stack([rng.uniform(0, 3, 12), rng.uniform(-0.3, 0.3, 12), np.zeros(12), np.zeros(12)])
+    others = [boxes((x + 20.0, 4.0, 0.0, 10.0), (x - 15.0, 0.0, 0.0, 30.0)) for x in ego[:, 0]]
+    batched = substep_outcomes(prev, ego, others, ROADMAP)
+    alone = [substep_outcome(p, e, b, ROADMAP) for p, e, b in zip(prev, ego, others)]
+    assert {o.offroad for o in batched} == {True, False} and any(o.progress < 0 for o in batched)
+    if array_math_is_scalar_math():
+        assert batched == alone
+    else:
+        for a, b in zip(batched, alone):
+            assert a.offroad == b.offroad and a.ttc == pytest.approx(b.ttc, rel=1e-12)
+            assert a.progress == pytest.approx(b.progress, rel=1e-12, abs=1e-12)

@@ -15,6 +15,7 @@ checks that whole episodes come out bit for bit as on highway-env's own loop.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import weakref
 
@@ -179,6 +180,13 @@ class _FastIDM:
         return lane.local_coordinates(other.position)[0] - lane.local_coordinates(self.position)[0]
 
 
+@functools.cache
+def transcribed_version_installed() -> bool:
+    """Whether the installed highway-env is the version the methods here were transcribed from (read once: the
+    metadata lookup costs about 0.2 ms, and forecasts ask every decision)."""
+    return package_version("highway-env") == _HIGHWAY_ENV_VERSION
+
+
 _FAST_CLASSES: dict[type, type | None] = {}
 _TRANSCRIBED = (("act", IDMVehicle), ("follow_road", ControlledVehicle), ("steering_control", ControlledVehicle),
                 ("acceleration", IDMVehicle), ("lane_distance_to", RoadObject))
@@ -188,7 +196,7 @@ def _fast_class(cls: type) -> type | None:
     """A subclass of ``cls`` with :class:`_FastIDM`'s methods, or None where a transcribed method is overridden (or
     highway-env is another version): such vehicles keep their own class."""
     if cls not in _FAST_CLASSES:
-        ok = (issubclass(cls, IDMVehicle) and package_version("highway-env") == _HIGHWAY_ENV_VERSION
+        ok = (issubclass(cls, IDMVehicle) and transcribed_version_installed()
               and all(getattr(cls, name) is getattr(owner, name) for name, owner in _TRANSCRIBED))
         methods = {k: v for k, v in vars(_FastIDM).items() if callable(v)}
         _FAST_CLASSES[cls] = type(cls.__name__, (cls,), {**methods, "__module__": __name__}) if ok else None

@@ -96,15 +96,14 @@ def _vehicle_classes():
 def supports(world, ego) -> bool:
     """Whether :func:`vector_forecast` can roll ``world`` with the expert in ``ego``'s place (see the module
     docstring for the conditions)."""
-    from editwm_env.forecast.fast_road import _HIGHWAY_ENV_VERSION
-    from editwm_env.provenance import package_version
+    from editwm_env.forecast.fast_road import transcribed_version_installed
 
     road = world.road
     if type(road) is not Road or getattr(world, "ego_route", None) or road.record_history:
         return False
     if not all(type(o) is Obstacle and o.solid and o.collidable and o.check_collisions for o in road.objects):
         return False
-    if package_version("highway-env") != _HIGHWAY_ENV_VERSION or StraightLane.VEHICLE_LENGTH != _LANE_VEHICLE_LENGTH:
+    if not transcribed_version_installed() or StraightLane.VEHICLE_LENGTH != _LANE_VEHICLE_LENGTH:
         return False
     for lane in road.network.lanes_list():
         if type(lane) not in (StraightLane, SineLane) or not all(float(c) in (-1.0, 0.0, 1.0) for c in lane.direction):
