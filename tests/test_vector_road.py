@@ -235,3 +235,24 @@ def test_a_lane_change_decided_at_a_dead_end_hands_back():
     f_def, i_def = run_forecast(*args, prune_margin=None)
     f_acc, i_acc = run_forecast(*args, prune_margin=None, vectorised=False)
     assert bitwise_equal(f_def, f_acc) and i_def == i_acc
+
+
+def test_the_few_pairs_bound_answers_as_the_array_bound():
+    """The separating-axis pre-check on Python floats (a sub-step's usual one to eight pairs) and on arrays give the
+    same answer for every pair: apart, touching, overlapping and about to touch, at every heading."""
+    from editwm_env.forecast.vector_road import _Lanes, _Traffic
+
+    world = world_of("highway", 0, vehicles=24)
+    sim = _Traffic(list(world.road.vehicles), list(world.road.objects), _Lanes(world.road))
+    rng = np.random.default_rng(0)
+    n = sim.n
+    for trial in range(30):  # packed so that every distance from overlap to clear occurs
+        sim.x = rng.uniform(0.0, 12.0, n)
+        sim.y = rng.uniform(0.0, 6.0, n)
+        sim.h = rng.uniform(-np.pi, np.pi, n) if trial % 2 else rng.normal(0.0, 0.05, n)
+        sim.v = rng.uniform(0.0, 35.0, n)
+        sim._directions()
+        ii, jj = np.nonzero(np.triu(np.ones((n, n), dtype=bool), 1))
+        few = sim._separated_few(ii, jj, 0.1)
+        assert few == sim._separated(ii, jj, 0.1).tolist()
+        assert 0 < sum(few) < len(few)  # both answers occur

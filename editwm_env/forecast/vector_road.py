@@ -46,6 +46,7 @@ __all__ = ["vector_forecast", "array_math_is_scalar_math", "supports"]
 
 _EPS = 1e-2  # highway_env.utils.not_zero's eps
 _SLACK = 1e-6  # [m] margin on the vectorised collision bounds (their rounding error is ~1e-12 m)
+_FEW_PAIRS = 8  # up to this many candidate pairs a sub-step, the separating-axis bound runs on Python floats
 _LANE_VEHICLE_LENGTH = 5.0  # highway-env's AbstractLane.VEHICLE_LENGTH (checked in supports())
 _TWO_PI = 2 * np.pi
 
@@ -155,6 +156,11 @@ class _Lanes:
             self.side.append([self.id_of[(_from, _to, j)] for j in (_id - 1, _id + 1) if 0 <= j < len(group)])
         self.search = [self._search(road, ix) for ix in self.index]
         self.unconnected = all(len(search) == 1 for search in self.search)
+        # per-lane columns the sub-steps broadcast against the (lanes, n) coordinates, computed once
+        self.length_col = self.length[:, None]
+        self.on_half_width = self.width[:, None] / 2 + 1  # Road.neighbour_vehicles' lane.on_lane margin
+        self.on_length = (self.length + _LANE_VEHICLE_LENGTH)[:, None]
+        self.heading_col = self.heading[:, None] if not self.sine else None  # heading_at of every lane, any s
 
     def heading_at(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
         """lane.heading_at(s) for lane ids ``q`` and arc lengths ``s`` (same shape): the chord's heading, plus
@@ -240,6 +246,11 @@ class _Traffic:
         self.applied = (self.steer, self.acc)  # the last step's action after Vehicle.clip_actions
         self.driven = np.zeros(n, dtype=bool)  # rows whose action is set from outside (the real ego): they never act
         self._fresh = None  # (S, R) of the current positions, where _closest_lanes computed them
+        # the collision pre-check's constants: half the summed diagonals, and the pairs handle_collisions visits --
+        # vehicle i against the vehicles after it, then the obstacles (Road.step), never an obstacle against another
+        self._half_diagonals = (self.p["diagonal"][:, None] + self.p["diagonal"][None, :]) / 2
+        self._pairs = (self.rows[None, :] > self.rows[:, None]) & self.is_vehicle[:, None]
+        self._half_extents = ((self.p["LENGTH"] / 2).tolist(), (self.p["WIDTH"] / 2).tolist())
         self.contacts = {"intersecting": 0, "will_intersect": 0, "obstacle": 0}  # counts of the exact tests' outcomes
         self._directions()
 
@@ -263,8 +274,7 @@ class _Traffic:
         L = self.lanes
         self.S, self.R = self._fresh if self._fresh is not None else self._local()
         self._fresh = None
-        self.on = ((np.abs(self.R) <= L.width[:, None] / 2 + 1)
-                   & (-_LANE_VEHICLE_LENGTH <= self.S) & (self.S < (L.length + _LANE_VEHICLE_LENGTH)[:, None]))
+        self.on = ((np.abs(self.R) <= L.on_half_width) & (-_LANE_VEHICLE_LENGTH <= self.S) & (self.S < L.on_length))
         self._entries()
         self.vx, self.vy = self.v * self.cos_h, self.v * self.sin_h  # Vehicle.velocity
 
@@ -470,9 +480,12 @@ class _Traffic:
         """Vehicle.on_state_update: RoadNetwork.get_closest_lane_index (distance_with_heading, first argmin)."""
         L = self.lanes
         s, r = self._fresh = self._local()
-        q = np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape)
-        angle = np.abs(_wrap(self.h[None, :] - L.heading_at(q, s)))
-        d = np.abs(r) + np.maximum(s - L.length[:, None], 0) + np.maximum(0 - s, 0) + 1.0 * angle
+        if L.heading_col is not None:  # straight lanes: the heading does not depend on s
+            heading = L.heading_col
+        else:
+            heading = L.heading_at(np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape), s)
+        angle = np.abs(_wrap(self.h[None, :] - heading))
+        d = np.abs(r) + np.maximum(s - L.length_col, 0) + np.maximum(0 - s, 0) + 1.0 * angle
         self.lane = np.argmin(d, axis=0)
 
     def _collisions(self, dt: float) -> None:
@@ -485,14 +498,17 @@ class _Traffic:
         dx = self.x[None, :] - self.x[:, None]
         dy = self.y[None, :] - self.y[:, None]
         dist = np.sqrt(dx * dx + dy * dy)
-        reach = (p["diagonal"][:, None] + p["diagonal"][None, :]) / 2 + self.v[:, None] * dt
-        # vehicle i against the vehicles after it, then the obstacles (Road.step), never an obstacle against another
-        maybe = ~(dist > reach + _SLACK) & (self.rows[None, :] > self.rows[:, None]) & self.is_vehicle[:, None]
+        reach = self._half_diagonals + self.v[:, None] * dt
+        maybe = ~(dist > reach + _SLACK) & self._pairs
         if not maybe.any():
             return
         ii, jj = np.nonzero(maybe)  # row-major: highway-env's order
-        keep = ~self._separated(ii, jj, dt)
-        pairs = zip(ii[keep].tolist(), jj[keep].tolist())
+        if len(ii) <= _FEW_PAIRS:
+            pairs = [(i, j) for i, j, apart in zip(ii.tolist(), jj.tolist(), self._separated_few(ii, jj, dt))
+                     if not apart]
+        else:
+            keep = ~self._separated(ii, jj, dt)
+            pairs = zip(ii[keep].tolist(), jj[keep].tolist())
         for i, j in pairs:  # row-major: highway-env's order
             a = _Body(self.x[i], self.y[i], self.h[i], self.v[i], p["LENGTH"][i], p["WIDTH"][i], p["diagonal"][i])
             b = _Body(self.x[j], self.y[j], self.h[j], self.v[j], p["LENGTH"][j], p["WIDTH"][j], p["diagonal"][j])
@@ -508,6 +524,29 @@ class _Traffic:
                     self.impact[i], self.has_impact[i] = transition, True
             if intersecting:
                 self.crashed[i] = self.crashed[j] = True
+
+    def _separated_few(self, ii: np.ndarray, jj: np.ndarray, dt: float) -> list[bool]:
+        """:meth:`_separated` pair by pair on Python floats (the same operations in the same order, so the same
+        answers), cheaper than array calls for the one to a few pairs a sub-step usually has."""
+        x, y, c, s, v = (a.tolist() for a in (self.x, self.y, self.cos_h, self.sin_h, self.v))
+        half_l, half_w = self._half_extents
+        out = []
+        for i, j in zip(ii.tolist(), jj.tolist()):
+            ci, si, cj, sj = c[i], s[i], c[j], s[j]
+            li, wi, lj, wj = half_l[i], half_w[i], half_l[j], half_w[j]
+            cd, sd = abs(ci * cj + si * sj), abs(ci * sj - si * cj)
+            dx, dy = x[j] - x[i], y[j] - y[i]
+            vx, vy = (v[i] * ci - v[j] * cj) * dt, (v[i] * si - v[j] * sj) * dt
+            apart = False
+            for ax, ay, ra, rb in ((ci, si, li, lj * cd + wj * sd), (-si, ci, wi, lj * sd + wj * cd),
+                                   (cj, sj, li * cd + wi * sd, lj), (-sj, cj, li * sd + wi * cd, wj)):
+                cb, vp = dx * ax + dy * ay, vx * ax + vy * ay
+                min_a, max_a, min_b, max_b = -ra + min(vp, 0.0), ra + max(vp, 0.0), cb - rb, cb + rb
+                if (min_b - max_a if min_a < min_b else min_a - max_b) > _SLACK:
+                    apart = True
+                    break
+            out.append(apart)
+        return out
 
     def _separated(self, i: np.ndarray, j: np.ndarray, dt: float) -> np.ndarray:
         """Whether highway-env's are_polygons_intersecting surely returns (False, False) for each pair (i, j): on some
