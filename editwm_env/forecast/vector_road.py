@@ -251,6 +251,10 @@ class _Traffic:
         self._half_diagonals = (self.p["diagonal"][:, None] + self.p["diagonal"][None, :]) / 2
         self._pairs = (self.rows[None, :] > self.rows[:, None]) & self.is_vehicle[:, None]
         self._half_extents = ((self.p["LENGTH"] / 2).tolist(), (self.p["WIDTH"] / 2).tolist())
+        # IDM's |not_zero(target speed)| for every (lane, vehicle): the desired speed clipped to the lane's limit
+        tts, limit = self.p["target_speed"][None, :], lanes.speed_limit[:, None]
+        self._target_speed_abs = np.abs(_not_zero(np.where(np.isnan(limit), tts,
+                                                           np.minimum(np.maximum(tts, 0), limit))))
         self.contacts = {"intersecting": 0, "will_intersect": 0, "obstacle": 0}  # counts of the exact tests' outcomes
         self._directions()
 
@@ -310,22 +314,20 @@ class _Traffic:
         front vehicle; e = -1: no ego, 0 as highway-env returns): c's parameters, e's speed, desired speed and
         lane."""
         has_ego = (e >= 0) & self.is_vehicle[np.maximum(e, 0)]  # an obstacle is no Vehicle: 0 as well
-        if not has_ego.all():
-            return np.where(has_ego, self._accelerations(c, np.where(has_ego, e, c), f), 0.0)
-        p, L = self.p, self.lanes
+        everyone = bool(has_ego.all())
+        if not everyone:
+            e = np.where(has_ego, e, c)  # computed for c itself, then set to 0
+        p = self.p
         lane_e = self.lane[e]
-        tts = p["target_speed"][e]
-        limit = L.speed_limit[lane_e]
-        tts = np.where(np.isnan(limit), tts, np.minimum(np.maximum(tts, 0), limit))
         cam = p["COMFORT_ACC_MAX"][c]
-        acc = cam * (1 - np.power(np.maximum(self.v[e], 0) / np.abs(_not_zero(tts)), p["DELTA"][c]))
+        acc = cam * (1 - np.power(np.maximum(self.v[e], 0) / self._target_speed_abs[lane_e, e], p["DELTA"][c]))
         has = f >= 0
         if has.any():
             fe = np.where(has, f, 0)
             d = self.S[lane_e, fe] - self.S[lane_e, e]  # RoadObject.lane_distance_to on e's lane
             gap = self._desired_gaps(c, e, fe)
             acc = np.where(has, acc - cam * np.power(gap / _not_zero(d), 2), acc)
-        return acc
+        return acc if everyone else np.where(has_ego, acc, 0.0)
 
     def _desired_gaps(self, c, e, f):
         """IDMVehicle.desired_gap(e, f) with c's parameters (projected relative speed)."""
@@ -390,7 +392,7 @@ class _Traffic:
             at = np.searchsorted(rows, me)
             new_preceding, new_following = self._front_rear(me, q)
             old_preceding, old_following = own_front[at], own_rear[at]
-            c = np.concatenate([rows, np.tile(me, 6)])
+            c = np.concatenate([rows, me, me, me, me, me, me])
             e = np.concatenate([rows, new_following, new_following, me, me, old_following, old_following])
             f = np.concatenate([own_front, new_preceding, me, new_preceding, old_preceding, me, old_preceding])
         accelerations = self._accelerations(c, e, f)
@@ -437,13 +439,14 @@ class _Traffic:
         q = self.target[rows]
         r = self.R[q, rows]
         speed = self.v[rows]
+        speed_nz = _not_zero(speed)
         lateral_speed_command = -p["KP_LATERAL"][rows] * r
-        heading_command = np.arcsin(np.minimum(np.maximum(lateral_speed_command / _not_zero(speed), -1), 1))
+        heading_command = np.arcsin(np.minimum(np.maximum(lateral_speed_command / speed_nz, -1), 1))
         lane_future_heading = L.heading_at(q, self.S[q, rows] + speed * p["TAU_PURSUIT"][rows])
         heading_ref = lane_future_heading + np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4)
         heading_rate_command = p["KP_HEADING"][rows] * _wrap(heading_ref - self.h[rows])
         slip_angle = np.arcsin(np.minimum(np.maximum(
-            p["LENGTH"][rows] / 2 / _not_zero(speed) * heading_rate_command, -1), 1))
+            p["LENGTH"][rows] / 2 / speed_nz * heading_rate_command, -1), 1))
         steering_angle = np.arctan(2 * np.tan(slip_angle))
         limit = p["MAX_STEERING_ANGLE"][rows]
         return np.minimum(np.maximum(steering_angle, -limit), limit)
