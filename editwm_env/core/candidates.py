@@ -85,19 +85,22 @@ def speed_profiles(cfg: CandidateConfig, v0: float, leader_gap: np.ndarray, lead
     lv = np.asarray(leader_speed, dtype=np.float64)
     v_des = max(min(target_speed, cfg.max_speed), 0.1)
     out = np.empty((6, NUM_PROFILES, n))
+    # np.clip(x, lo, hi) as minimum(maximum(x, lo), hi) below: the same values (lo <= hi), less dispatch
+    follow = np.arange(NUM_PROFILES) == NUM_PROFILES - 1
+    want = np.empty((6, NUM_PROFILES))
+    want[:, :n_stop] = -stop_d
     for k in range(n):
-        want = np.empty((6, NUM_PROFILES))
-        want[:, :n_stop] = -stop_d
-        want[:, n_stop:n_stop + n_speed] = np.clip(cfg.speed_gain * (v_goal - v[:, n_stop:n_stop + n_speed]),
-                                                   -cfg.decel, cfg.accel)
+        want[:, n_stop:n_stop + n_speed] = np.minimum(np.maximum(
+            cfg.speed_gain * (v_goal - v[:, n_stop:n_stop + n_speed]), -cfg.decel), cfg.accel)
         vf = v[:, -1]  # follow: IDM against a constant-speed leader
         d_star = _IDM_D0 + vf * _IDM_T + vf * (vf - lv) / (2 * np.sqrt(_IDM_A * _IDM_B))
         inter = np.where(np.isfinite(gap), (np.maximum(d_star, 0.0) / np.maximum(gap, 0.5)) ** 2, 0.0)
-        want[:, -1] = np.clip(_IDM_A * (1.0 - (vf / v_des) ** _IDM_DELTA - inter), -8.0, _IDM_A)
+        want[:, -1] = np.minimum(np.maximum(_IDM_A * (1.0 - (vf / v_des) ** _IDM_DELTA - inter), -8.0), _IDM_A)
         # IDM braking hard behind a slow leader is an emergency too
-        j = np.where((np.arange(NUM_PROFILES) == NUM_PROFILES - 1) & (want < -5.0), cfg.emergency_jerk, jerk)
-        a = a + np.clip(want - a, -j * dt, j * dt)
-        v_new = np.clip(v + a * dt, 0.0, cfg.max_speed)
+        j = np.where(follow & (want < -5.0), cfg.emergency_jerk, jerk)
+        step = j * dt
+        a = a + np.minimum(np.maximum(want - a, -step), step)
+        v_new = np.minimum(np.maximum(v + a * dt, 0.0), cfg.max_speed)
         a = np.where(v_new <= 0.0, np.maximum(a, 0.0), a)  # stopped: no braking into reverse
         s = s + 0.5 * (v + v_new) * dt
         gap = gap + (lv - 0.5 * (vf + v_new[:, -1])) * dt
