@@ -214,12 +214,12 @@ def _control(
     np.subtract(ref.ry, y[:, None], out=b)
     np.multiply(b, b, out=b)
     np.add(a, b, out=a)  # (K, 41) squared distances to the reference points
-    i = np.argmin(a, axis=1)
+    i = a.argmin(axis=1)
     lookahead = np.maximum(cfg.min_lookahead, cfg.lookahead_time * np.maximum(v, 0.0))
     s_target = ref.s_flat.take(ref.rows41 + i) + lookahead  # (K,)
     # target point: interpolate the dense path at s_target (extend straight beyond its end)
     gt = np.greater(ref.S, s_target[:, None], out=ref.buf_gt)  # (K, 41)
-    j = np.argmax(gt, axis=1)  # first knot beyond s_target (0 if none)
+    j = gt.argmax(axis=1)  # first knot beyond s_target (0 if none)
     count = np.where(ref.gt_flat.take(ref.rows41 + j), j, DENSE_STEPS)  # knots at or before s_target
     fi = ref.rows41 + np.minimum(np.maximum(count - 1, 0), DENSE_STEPS - 2)  # (K,) flat index of the segment
     fi1 = fi + 1

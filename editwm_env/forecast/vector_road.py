@@ -250,6 +250,7 @@ class _Traffic:
         # vehicle i against the vehicles after it, then the obstacles (Road.step), never an obstacle against another
         self._half_diagonals = (self.p["diagonal"][:, None] + self.p["diagonal"][None, :]) / 2
         self._pairs = (self.rows[None, :] > self.rows[:, None]) & self.is_vehicle[:, None]
+        self._not_self = self.rows[None, :] != self.rows[:, None]  # the neighbour search skips the vehicle itself
         self._half_extents = ((self.p["LENGTH"] / 2).tolist(), (self.p["WIDTH"] / 2).tolist())
         # IDM's |not_zero(target speed)| for every (lane, vehicle): the desired speed clipped to the lane's limit
         tts, limit = self.p["target_speed"][None, :], lanes.speed_limit[:, None]
@@ -301,11 +302,11 @@ class _Traffic:
         is the nearest s_v >= s (the last in the road's order on a tie), the rear the nearest s_v < s (the first)."""
         sv = self.SV[lanes]  # (Q, n)
         s = self.S[lanes, rows][:, None]
-        other = self.VALID[lanes] & (self.rows[None, :] != rows[:, None])
+        other = self.VALID[lanes] & self._not_self[rows]
         ahead = other & (s <= sv)
         behind = other & (sv < s)
-        front = self.n - 1 - np.argmin(np.where(ahead, sv, np.inf)[:, ::-1], axis=1)
-        rear = np.argmax(np.where(behind, sv, -np.inf), axis=1)
+        front = self.n - 1 - np.where(ahead, sv, np.inf)[:, ::-1].argmin(axis=1)
+        rear = np.where(behind, sv, -np.inf).argmax(axis=1)
         return np.where(ahead.any(axis=1), front, -1), np.where(behind.any(axis=1), rear, -1)
 
     # -- IDM ------------------------------------------------------------------------------------------------------
@@ -489,7 +490,7 @@ class _Traffic:
             heading = L.heading_at(np.broadcast_to(np.arange(len(L.lanes))[:, None], s.shape), s)
         angle = np.abs(_wrap(self.h[None, :] - heading))
         d = np.abs(r) + np.maximum(s - L.length_col, 0) + np.maximum(0 - s, 0) + 1.0 * angle
-        self.lane = np.argmin(d, axis=0)
+        self.lane = d.argmin(axis=0)
 
     def _collisions(self, dt: float) -> None:
         """RoadObject.handle_collisions for every pair i < j in highway-env's order, the exact test only on pairs a
@@ -505,7 +506,7 @@ class _Traffic:
         maybe = ~(dist > reach + _SLACK) & self._pairs
         if not maybe.any():
             return
-        ii, jj = np.nonzero(maybe)  # row-major: highway-env's order
+        ii, jj = maybe.nonzero()  # row-major: highway-env's order
         if len(ii) <= _FEW_PAIRS:
             pairs = [(i, j) for i, j, apart in zip(ii.tolist(), jj.tolist(), self._separated_few(ii, jj, dt))
                      if not apart]
