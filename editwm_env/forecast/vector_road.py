@@ -380,10 +380,11 @@ class _Traffic:
         self._coordinates()
         L, p, lane, target = self.lanes, self.p, self.lane, self.target
         rows = self.rows[self.is_vehicle & ~self.crashed & ~self.driven]
+        lane_r, target_r = lane[rows], target[rows]
         # ControlledVehicle.follow_road: past the end of its target lane (after_end) a vehicle targets the next one
         ends = np.zeros(self.n, dtype=bool)
-        ends[rows] = self.S[target[rows], rows] > L.length[target[rows]] - _LANE_VEHICLE_LENGTH / 2
-        own_front, own_rear = self._front_rear(rows, lane[rows])
+        ends[rows] = self.S[target_r, rows] > L.length[target_r] - _LANE_VEHICLE_LENGTH / 2
+        own_front, own_rear = self._front_rear(rows, lane_r)
         policy = rows[self.lane_change[rows]]
         firing = policy[(lane[policy] == target[policy]) & (p["LANE_CHANGE_DELAY"][policy] < self.timer[policy])
                         & ~ends[policy]]
@@ -409,7 +410,7 @@ class _Traffic:
             decided = {i: lane_id for i, lane_id, yes in zip(me.tolist(), q.tolist(), ok.tolist()) if yes}  # last wins
         fires = np.zeros(self.n, dtype=bool)
         fires[firing] = True
-        special = ends[rows] | (self.lane_change[rows] & ((lane[rows] != target[rows]) | fires[rows]))
+        special = ends[rows] | (self.lane_change[rows] & ((lane_r != target_r) | fires[rows]))
         for i in rows[special].tolist():  # the road's order
             if ends[i]:  # its follow_road, then (its target now on the next road) its policy
                 target[i] = L.id_of[L.network.next_lane(L.index[target[i]], route=None,
@@ -456,12 +457,15 @@ class _Traffic:
         """Road.step: every vehicle's TrafficVehicle / ExpertVehicle step (Vehicle.step, the timer, the no-reversing
         floor, the closest-lane update), then the collisions of every pair in highway-env's order."""
         p = self.p
-        steer = np.where(self.crashed, 0.0, self.steer)  # Vehicle.clip_actions
-        acc = np.where(self.crashed, -1.0 * self.v, self.acc)
+        steer, acc = self.steer, self.acc  # Vehicle.clip_actions (each rule only where some vehicle needs it)
+        if self.crashed.any():
+            steer, acc = np.where(self.crashed, 0.0, steer), np.where(self.crashed, -1.0 * self.v, acc)
         over, under = self.v > p["MAX_SPEED"], self.v < p["MIN_SPEED"]
-        acc = np.where(over, np.minimum(acc, 1.0 * (p["MAX_SPEED"] - self.v)), acc)
-        acc = np.where(~over & under, np.maximum(acc, 1.0 * (p["MIN_SPEED"] - self.v)), acc)
-        self.applied = (steer, acc)
+        if over.any():
+            acc = np.where(over, np.minimum(acc, 1.0 * (p["MAX_SPEED"] - self.v)), acc)
+        if under.any():
+            acc = np.where(~over & under, np.maximum(acc, 1.0 * (p["MIN_SPEED"] - self.v)), acc)
+        self.applied = (steer.copy(), acc.copy())  # not views of the commands the next act overwrites
         self.timer = self.timer + dt  # IDMVehicle.step
         beta = np.arctan(1 / 2 * np.tan(steer))
         self.x = self.x + self.v * np.cos(self.h + beta) * dt
