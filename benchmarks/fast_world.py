@@ -1,14 +1,16 @@
-"""The real world's sub-steps on the accelerated classes (``editwm_env.forecast.fast_road.step_road``) against
-highway-env's own ``road.act(); road.step()``, side by side in one process.
+"""The real world's sub-steps three ways, side by side in one process: highway-env's own ``road.act();
+road.step()``, the same on the accelerated classes (``editwm_env.forecast.fast_road.step_road``), and on arrays
+written back into highway-env's objects (``editwm_env.forecast.vector_world``, the env's default where it applies).
 
     python -m benchmarks.fast_world --scenarios highway,merge --steps 40 --repeats 3
 
 For each scenario and setting (``kinematics``: kinematics observations, no privileged info -- the RL setting;
 ``privileged``: cameras and every candidate scored), the same episodes (seed 0, reset with the next seed where one
-ends) are driven by the candidate nearest the expert plan, alternating the two loops ``--repeats`` times; printed
-are the best env steps/s of each and the mean time of the 5 tracked sub-steps per step. The episodes are the same
-bit for bit (tests/test_env_fast_world.py), so only the time differs. Timings are wall clock: compare within one
-run.
+ends) are driven by the candidate nearest the expert plan, the loops alternating ``--repeats`` times; printed are
+the best env steps/s of each and the mean time of the 5 tracked sub-steps per step. The episodes are the same bit
+for bit (tests/test_env_fast_world.py), so only the time differs. Where the arrays do not apply (the junctions, the
+event scenarios' step hooks, a CPU whose numpy array math rounds differently from its scalar math) the third loop
+is the second. Timings are wall clock: compare within one run.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ SETTINGS = {"kinematics": {"observation": {"type": "kinematics"}}, "privileged":
 
 @dataclass
 class Args:
-    """Time the env with the real world's sub-steps on the accelerated classes against highway-env's own loop."""
+    """Time the env with the real world's sub-steps on arrays, on the accelerated classes and on highway-env's own
+    loop."""
 
     scenarios: str = "highway,merge"
     """Comma-separated registered scenarios."""
@@ -73,31 +76,33 @@ def main(argv=None) -> dict:
     if args.steps < 1 or args.repeats < 1:
         p.error(f"--steps and --repeats must be >= 1, got {args.steps} and {args.repeats}")
     settings = parse_list(args.settings, "--settings", str, choices=sorted(SETTINGS), item="setting")
-    from editwm_env import env as env_module  # importing the package registers the ids
+    from editwm_env.forecast import fast_road, vector_world  # importing the package registers the ids
     from editwm_env.scenarios import ENV_ID_BY_NAME
-    from editwm_env.forecast import fast_road
 
     ids = [ENV_ID_BY_NAME[name] for name in parse_scenarios(args.scenarios)]
-    loops = {"highway-env loop": fast_road.plain_step_road, "step_road": fast_road.step_road}
+    # (vectorised where it applies, the objects' sub-step)
+    loops = {"highway-env loop": (False, fast_road.plain_step_road), "accelerated classes": (False, fast_road.step_road),
+             "arrays": (True, fast_road.step_road)}
     out = {}
+    step_road, vectorised = fast_road.step_road, vector_world.VECTORISED
     try:
         for env_id in ids:
             for setting in settings:
                 runs = {name: [] for name in loops}
                 for _ in range(args.repeats):
-                    for name, fn in loops.items():
-                        env_module.step_road = fn
+                    for name, (arrays, substep) in loops.items():
+                        vector_world.VECTORISED, fast_road.step_road = arrays, substep
                         runs[name].append(timed_run(env_id, SETTINGS[setting], args.steps))
                 best = {name: (max(r[0] for r in rs), min(r[1] for r in rs)) for name, rs in runs.items()}
-                (p_sps, p_ms), (f_sps, f_ms) = best["highway-env loop"], best["step_road"]
-                out[f"{env_id}/{setting}"] = {"plain_steps_per_s": p_sps, "fast_steps_per_s": f_sps,
-                                              "plain_substeps_ms": p_ms, "fast_substeps_ms": f_ms}
-                print(f"{env_id} {setting}: steps/s highway-env loop {p_sps:.1f}, step_road {f_sps:.1f} "
-                      f"({f_sps / p_sps:.2f}x); the 5 sub-steps {p_ms:.1f} -> {f_ms:.1f} ms per step", flush=True)
+                plain = best["highway-env loop"]
+                out[f"{env_id}/{setting}"] = {name: {"steps_per_s": sps, "substeps_ms": ms}
+                                              for name, (sps, ms) in best.items()}
+                print(f"{env_id} {setting}: " + "; ".join(
+                    f"{name} {sps:.1f} steps/s ({sps / plain[0]:.2f}x), sub-steps {ms:.1f} ms"
+                    for name, (sps, ms) in best.items()), flush=True)
     finally:
-        env_module.step_road = fast_road.step_road
+        fast_road.step_road, vector_world.VECTORISED = step_road, vectorised
     return out
-
 
 if __name__ == "__main__":
     run_cli(main)
