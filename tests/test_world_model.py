@@ -318,9 +318,17 @@ def test_stages_end_to_end(tmp_path, monkeypatch):
     # normal weights untouched by the editwm stage
     for k, v in calibrated.normal.state_dict().items():
         assert torch.equal(v, model.normal.state_dict()[k]), k
-    eargs = wm_eval.Args(out=str(tmp_path / "eval"), batch_size=40, bf16=True)
+    saved = model.alpha.item()
+    sweep = sorted({0.0, 0.25, saved})
+    eargs = wm_eval.Args(out=str(tmp_path / "eval"), batch_size=40, bf16=True, alphas=",".join(map(str, sweep)))
     results = wm_eval.evaluate(model, {"val": val}, eargs)
     s = results["val"]
+    # the alpha sweep: at the saved alpha exactly the EditWM row, at 0 exactly Normal (no scene strictly better)
+    rows = {r["alpha"]: r for r in s["alpha_sweep"]}
+    assert sorted(rows) == sweep
+    assert rows[saved]["mse_ratio"] == s["mse_ratio"] and rows[saved]["improved_share"] == s["improved_share"]
+    assert rows[0.0]["mse_ratio"] == 1.0 and rows[0.0]["improved_share"] == 0.0
+    assert (tmp_path / "eval" / "alpha_tradeoff_val.png").stat().st_size > 0
     assert s["scenes"] == 40 and len(s["quintiles"]) == 5 and sum(q["scenes"] for q in s["quintiles"]) == 40
     assert s["normal"]["mse"] < s["copy"]["mse"]
     assert 0 <= s["improved_share"] <= 1 and abs(s["normal_bf16"]["relative_change"]) < 0.05
@@ -347,3 +355,15 @@ def test_speed_benchmark_smoke(capsys):
     assert side["explicit_ms"] > 0 and side["sdpa_ms"] > 0 and "self-attention explicit vs SDPA" in out
     from agents.editwm import blocks
     assert blocks.EXPLICIT_BF16_ATTENTION is True
+
+
+def test_the_alpha_rule_takes_the_most_improved_scenes_within_the_mse_target():
+    from agents.train.wm_eval import TARGETS, choose_alpha
+
+    goal = TARGETS["mse_ratio"]
+    rows = [{"alpha": 0.2, "mse_ratio": goal + 0.01, "improved_share": 0.9},  # most improved, but misses the MSE
+            {"alpha": 0.5, "mse_ratio": goal - 0.001, "improved_share": 0.8},
+            {"alpha": 0.7, "mse_ratio": goal - 0.02, "improved_share": 0.8},  # a tie on the share: lower MSE wins
+            {"alpha": 1.0, "mse_ratio": goal - 0.03, "improved_share": 0.7}]
+    assert choose_alpha(rows)["alpha"] == 0.7
+    assert choose_alpha(rows[:1]) is None

@@ -11,6 +11,9 @@ group's mean MSE and relative reduction; per-camera MSE and reduction (tokens 16
 split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes improved, Normal below copy.
 ``--bf16`` also measures how much bfloat16 autocast changes the MSE (allowed where < 1 %). ``--counterfactuals C``
 reports every split a second time on the futures of plans that did not execute (``<split>_counterfactual``).
+``--alphas 0.1,0.2,...`` evaluates EditWM at other correction strengths too (Z^N + alpha g dZ from the same gate and
+jump): per split the MSE ratio and the share of improved scenes at each alpha, the trade-off between the two targets
+(a small alpha improves scenes more consistently but by less), printed and plotted as ``alpha_tradeoff_<split>.png``.
 """
 
 from __future__ import annotations
@@ -57,6 +60,9 @@ class Args:
     """Cap on batches per split (0: all)."""
     num_workers: int = 0
     seed: int = 0
+    alphas: str = ""
+    """Comma-separated correction strengths to evaluate EditWM at besides the saved one (e.g. 0.1,0.2,...,1.5): each
+    alpha's MSE ratio and share of improved scenes per split, and their plot (empty: none)."""
     counterfactuals: int = 0
     """Also evaluate on up to this many counterfactual futures per scene (agents.data.collect --counterfactuals):
     every split is reported twice, on its realised futures ('<split>') and on its counterfactual ones
@@ -77,6 +83,7 @@ def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True,
     '<model>.cos' (S,), '<model>.cam' (S, 4); with ``rows='counterfactual'`` one per counterfactual future."""
     out: dict[str, list] = {}
     alpha = model.alpha.item()
+    sweep = sweep_alphas(args) if corrected else []
     for z_hist, ego, expert, z_plus in tqdm(batches(ds, args, shuffle=False, rows=rows), total=n_batches(ds, args),
                                             desc="wm_eval", leave=False):
         if not len(z_hist):  # no counterfactual future in this batch
@@ -87,11 +94,70 @@ def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True,
                 z_N, s_M = model.normal.rollout(z_hist, ego, expert)
                 preds["normal" + tag] = z_N[:, 0]
                 if corrected:
-                    preds["editwm" + tag] = model.correction.correct(z_hist, ego, expert, z_N, s_M, alpha)[0][:, 0]
+                    z_E, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, alpha)
+                    preds["editwm" + tag] = z_E[:, 0]
+                    for a in sweep if not bf16 else ():  # Z^N + alpha g dZ, as the correction adds it
+                        preds[f"alpha={a:g}"] = (z_N + a * g[..., None] * dZ)[:, 0]
         for name, pred in preds.items():
             for k, v in _errors(pred.cpu(), z_plus.cpu()).items():
                 out.setdefault(f"{name}.{k}", []).append(v)
     return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def sweep_alphas(args: Args) -> list[float]:
+    """The alphas of ``--alphas``, checked (finite, >= 0)."""
+    alphas = parse_list(args.alphas, "--alphas", float, distinct=True) if args.alphas else []
+    bad = [a for a in alphas if not np.isfinite(a) or a < 0]
+    if bad:
+        raise SystemExit(f"--alphas wants finite correction strengths >= 0, got {', '.join(map(str, bad))}")
+    return alphas
+
+
+def alpha_rows(err: dict[str, np.ndarray]) -> list[dict]:
+    """Per swept alpha (``alpha=<a>.mse`` in ``err``): MSE ratio to Normal, share of scenes improved, and whether
+    both targets are met."""
+    mse_N = err["normal.mse"]
+    rows = []
+    for key in (k for k in err if k.startswith("alpha=") and k.endswith(".mse")):
+        mse = err[key]  # the ratio of the means as summarise takes it (float32 means, divided in float64)
+        ratio, share = float(mse.mean()) / float(mse_N.mean()), float((mse < mse_N).mean())
+        rows.append({"alpha": float(key[len("alpha="):-len(".mse")]), "mse_ratio": ratio, "improved_share": share,
+                     "meets_both": ratio <= TARGETS["mse_ratio"] and share >= TARGETS["improved_share"]})
+    return sorted(rows, key=lambda r: r["alpha"])
+
+
+def choose_alpha(rows: list[dict]) -> dict | None:
+    """The swept alpha with the most improved scenes among those meeting the MSE target (ties: the lower MSE ratio),
+    None where none meets it: the rule ``--alphas`` applies on the first split (validation) to report the choice on
+    the last (test)."""
+    ok = [r for r in rows if r["mse_ratio"] <= TARGETS["mse_ratio"]]
+    return max(ok, key=lambda r: (r["improved_share"], -r["mse_ratio"])) if ok else None
+
+
+def plot_alphas(rows: list[dict], saved: tuple[float, float, float], split: str, path: Path) -> None:
+    """The alpha sweep of one split: share of scenes improved against the MSE ratio, with the targets' corner."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    x, y = [r["mse_ratio"] for r in rows], [100 * r["improved_share"] for r in rows]
+    ax.plot(x, y, "o-", color="tab:blue", label="EditWM at alpha")
+    for r, xi, yi in zip(rows, x, y):
+        ax.annotate(f"{r['alpha']:g}", (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.plot(saved[1], 100 * saved[2], "*", ms=14, color="tab:red", label=f"saved alpha = {saved[0]:g}")
+    ax.axvline(TARGETS["mse_ratio"], color="k", ls="--", lw=1)
+    ax.axhline(100 * TARGETS["improved_share"], color="k", ls="--", lw=1)
+    ax.fill_between([min(x + [saved[1]]) - 0.005, TARGETS["mse_ratio"]], 100 * TARGETS["improved_share"],
+                    max(y + [100 * saved[2], 100 * TARGETS["improved_share"]]) + 1, color="tab:green", alpha=0.12,
+                    label="both targets")
+    ax.set(xlabel="EditWM MSE / Normal MSE", ylabel="scenes improved [%]",
+           title=f"{split}: correction strength trade-off")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def summarise(err: dict[str, np.ndarray]) -> dict:
@@ -124,6 +190,8 @@ def summarise(err: dict[str, np.ndarray]) -> dict:
     cam_N, cam_E = s["normal"]["camera_mse"], s["editwm"]["camera_mse"]
     s["cameras"] = [{"camera": c, "normal_mse": cam_N[c], "editwm_mse": cam_E[c], "reduction": 1 - cam_E[c] / cam_N[c]}
                     for c in CAMERAS]
+    if any(k.startswith("alpha=") for k in err):
+        s["alpha_sweep"] = alpha_rows(err)
     return s
 
 
@@ -191,6 +259,14 @@ def print_tables(results: dict[str, dict], target_splits: list[str]) -> None:
         for q in s.get("quintiles", []):
             print(f"{split:{w}} Q{q['group']}  Normal {q['normal_mse']:.5f}  EditWM {q['editwm_mse']:.5f}  "
                   f"reduction {100 * q['reduction']:+.2f} %")
+    for split, s in results.items():
+        if s.get("alpha_sweep"):
+            print(f"\n{split}: EditWM at other correction strengths (saved alpha: MSE ratio {s['mse_ratio']:.4f}, "
+                  f"{100 * s['improved_share']:.1f} % improved)")
+            print(f"{'alpha':>7} {'MSE ratio':>10} {'improved':>9}  both targets")
+            for r in s["alpha_sweep"]:
+                print(f"{r['alpha']:7g} {r['mse_ratio']:10.4f} {100 * r['improved_share']:8.1f}%  "
+                      f"{'yes' if r['meets_both'] else 'no'}")
     for target_split in target_splits:
         s = results[target_split]
         print(f"\ntargets on {target_split} ({s['scenes']} scenes)")
@@ -213,7 +289,26 @@ def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = Tr
             if args.out and corrected:
                 Path(args.out).mkdir(parents=True, exist_ok=True)
                 plot_split(results[name], err, name, Path(args.out) / f"figure3_{name}.png")
+                if "alpha_sweep" in results[name]:
+                    s = results[name]
+                    plot_alphas(s["alpha_sweep"], (model.alpha.item(), s["mse_ratio"], s["improved_share"]), name,
+                                Path(args.out) / f"alpha_tradeoff_{name}.png")
     return results
+
+
+def alpha_choice(results: dict[str, dict], chosen_on: str, evaluated_on: str) -> dict:
+    """:func:`choose_alpha` on split ``chosen_on``, and that alpha's figures on ``evaluated_on`` (printed)."""
+    pick = choose_alpha(results[chosen_on]["alpha_sweep"])
+    if pick is None:
+        print(f"\nno swept alpha meets the MSE target on {chosen_on}: none chosen")
+        return {"chosen_on": chosen_on, "alpha": None}
+    there = next(r for r in results[evaluated_on]["alpha_sweep"] if r["alpha"] == pick["alpha"])
+    print(f"\nalpha chosen on {chosen_on} (the most improved scenes among the alphas meeting MSE ratio <= "
+          f"{TARGETS['mse_ratio']}): {pick['alpha']:g} ({pick['mse_ratio']:.4f}, {100 * pick['improved_share']:.1f} %)"
+          f"; on {evaluated_on}: MSE ratio {there['mse_ratio']:.4f}, {100 * there['improved_share']:.1f} % improved, "
+          f"both targets {'met' if there['meets_both'] else 'not met'}")
+    return {"chosen_on": chosen_on, "alpha": pick["alpha"], "evaluated_on": evaluated_on, **{
+        k: there[k] for k in ("mse_ratio", "improved_share", "meets_both")}}
 
 
 def parse_args(argv=None) -> Args:
@@ -222,6 +317,7 @@ def parse_args(argv=None) -> Args:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    sweep_alphas(args)  # a bad --alphas fails before any work
     torch.manual_seed(args.seed)
     path = Path(args.checkpoint)
     if path.is_dir():
@@ -249,6 +345,8 @@ def main(argv=None) -> dict:
               "target_check": {"split": splits[-1], "rows": _target_check(results[splits[-1]])}}
     if len(targets) > 1:
         report["target_check_counterfactual"] = {"split": targets[1], "rows": _target_check(results[targets[1]])}
+    if args.alphas and len(splits) > 1 and "alpha_sweep" in results[splits[0]]:
+        report["alpha_choice"] = alpha_choice(results, splits[0], splits[-1])
     from editwm_env.io import write_json
     from editwm_env.provenance import provenance
 
