@@ -81,8 +81,8 @@ def main(argv=None) -> dict:
 
     ids = [ENV_ID_BY_NAME[name] for name in parse_scenarios(args.scenarios)]
     # (vectorised where it applies, the objects' sub-step)
-    loops = {"highway-env loop": (False, fast_road.plain_step_road), "accelerated classes": (False, fast_road.step_road),
-             "arrays": (True, fast_road.step_road)}
+    loops = {"highway-env loop": (False, fast_road.plain_step_road),
+             "accelerated classes": (False, fast_road.step_road), "arrays": (True, fast_road.step_road)}
     out = {}
     step_road, vectorised = fast_road.step_road, vector_world.VECTORISED
     try:

@@ -1,7 +1,7 @@
 """What actually happened in closed loop, sub-step by sub-step (as opposed to what a plan was *scored* to do).
 
-The environment calls :func:`substep_outcomes` on the 0.1 s sub-steps of every decision; :mod:`editwm_env.wrappers` adds the
-results up over an episode. World frame throughout.
+The environment calls :func:`substep_outcomes` on the 0.1 s sub-steps of every decision; :mod:`editwm_env.wrappers`
+adds the results up over an episode. World frame throughout.
 """
 
 from __future__ import annotations

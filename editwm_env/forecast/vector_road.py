@@ -8,7 +8,9 @@ vehicles at once, with **the same arithmetic in the same order** as highway-env'
 is transcribed from the method named beside it). Only what is sequential in highway-env stays a Python loop over
 the few vehicles it concerns: the lane-change policy (MOBIL fires about once a second per vehicle; an abort reads
 the targets of the vehicles decided before it) and the exact polygon test of pairs the vectorised bounds cannot
-separate.
+separate (the separating-axis bound itself runs on Python floats when a sub-step has only a few candidate pairs,
+as it usually has: cheaper than the array calls, the same answers). The real world's sub-steps run on the same
+arrays (:mod:`editwm_env.forecast.vector_world`: the ego's row ``driven`` by the tracker instead of acting).
 
 Where it applies (:func:`vector_forecast` returns None otherwise, and the caller rolls the accelerated road): a plain
 highway-env ``Road`` without an ego route; every lane a ``StraightLane`` or ``SineLane`` whose chord runs along an
@@ -245,6 +247,7 @@ class _Traffic:
         self.steer, self.acc = np.zeros(n), np.zeros(n)  # the last action (a crashed vehicle's is overridden)
         self.applied = (self.steer, self.acc)  # the last step's action after Vehicle.clip_actions
         self.driven = np.zeros(n, dtype=bool)  # rows whose action is set from outside (the real ego): they never act
+        self.floored = np.zeros(n, dtype=bool)  # the rows the last step's no-reversing floor stopped
         self._fresh = None  # (S, R) of the current positions, where _closest_lanes computed them
         # the collision pre-check's constants: half the summed diagonals, and the pairs handle_collisions visits --
         # vehicle i against the vehicles after it, then the obstacles (Road.step), never an obstacle against another
@@ -498,8 +501,8 @@ class _Traffic:
 
     def _collisions(self, dt: float) -> None:
         """RoadObject.handle_collisions for every pair i < j in highway-env's order, the exact test only on pairs a
-        vectorised copy of its spherical pre-check and of its separating-axis test (both loosened by _SLACK) cannot
-        rule out."""
+        vectorised copy of its spherical pre-check and a copy of its separating-axis test (both loosened by _SLACK;
+        the latter on Python floats for the few pairs a sub-step usually has) cannot rule out."""
         n, p = self.n, self.p
         if n < 2:
             return
