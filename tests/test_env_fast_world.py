@@ -143,3 +143,36 @@ def test_step_road_restores_the_classes_and_runs_other_roads_as_they_are():
     own = OwnRoad(network=network, np_random=np.random.default_rng(0), record_history=False)
     fast_road.step_road(own, 0.1)
     assert OwnRoad.calls == 1 and type(own) is OwnRoad
+
+
+def test_a_dead_end_lane_change_mid_decision_hands_the_rest_to_the_objects():
+    """A vehicle past the end of Highway's road whose MOBIL timer fires at the third sub-step: the arrays write the
+    state of the first two back and the objects (accelerated classes) take the rest; every road user ends as on the
+    objects throughout, bit for bit."""
+    import copy
+
+    from test_vector_road import world_of
+
+    world = world_of("highway", seed=0, vehicles=6)
+    v = next(x for x in world.road.vehicles if x is not world.ego)
+    lane = world.road.network.get_lane(v.lane_index)
+    v.position = lane.position(lane.length - 1.0, 0.0)
+    v.on_state_update()
+    v.target_lane_index, v.timer = v.lane_index, v.LANE_CHANGE_DELAY - 0.15
+    reference = copy.deepcopy(world)
+    arrays = vector_world.VectorWorld.open(world, world.ego)
+    objects = vector_world.ObjectWorld(reference, reference.ego)
+    assert arrays is not None or not array_math_is_scalar_math()
+    if arrays is None:
+        return
+    for k in range(5):
+        for w in (arrays, objects):
+            w.drive(0.4, 0.01)
+            w.step(0.1)
+        assert np.array_equal(arrays.ego_state(), objects.ego_state()), k
+        assert (arrays._objects is not None) == (k >= 2), k  # handed over at the third sub-step
+    arrays.close()
+    state = lambda w: [(type(u).__name__, u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
+                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed)
+                       for u in w.road.vehicles + w.road.objects]
+    assert_tree_equal(state(world), state(reference))

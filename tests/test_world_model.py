@@ -367,3 +367,13 @@ def test_the_alpha_rule_takes_the_most_improved_scenes_within_the_mse_target():
             {"alpha": 1.0, "mse_ratio": goal - 0.03, "improved_share": 0.7}]
     assert choose_alpha(rows)["alpha"] == 0.7
     assert choose_alpha(rows[:1]) is None
+    # chosen on one split, reported on the others (the counterfactual futures too)
+    from agents.train.wm_eval import alpha_choice
+
+    later = [dict(r, mse_ratio=r["mse_ratio"] - 0.01, meets_both=True) for r in rows]
+    got = alpha_choice({"val": {"alpha_sweep": rows}, "test": {"alpha_sweep": later},
+                        "test_counterfactual": {"alpha_sweep": [dict(r, meets_both=False) for r in rows]}}, "val",
+                       ["test", "test_counterfactual"])
+    assert got["alpha"] == 0.7 and got["evaluated"]["test"]["mse_ratio"] == rows[2]["mse_ratio"] - 0.01
+    assert set(got["evaluated"]) == {"test", "test_counterfactual"}
+    assert alpha_choice({"val": {"alpha_sweep": rows[:1]}}, "val", ["test"])["alpha"] is None

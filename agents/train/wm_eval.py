@@ -296,19 +296,22 @@ def evaluate(model: WorldModel, datasets: dict, args: Args, corrected: bool = Tr
     return results
 
 
-def alpha_choice(results: dict[str, dict], chosen_on: str, evaluated_on: str) -> dict:
-    """:func:`choose_alpha` on split ``chosen_on``, and that alpha's figures on ``evaluated_on`` (printed)."""
+def alpha_choice(results: dict[str, dict], chosen_on: str, evaluated_on: list[str]) -> dict:
+    """:func:`choose_alpha` on split ``chosen_on``, and that alpha's figures on each of ``evaluated_on`` (the last
+    split, and its counterfactual futures where evaluated; printed)."""
     pick = choose_alpha(results[chosen_on]["alpha_sweep"])
     if pick is None:
         print(f"\nno swept alpha meets the MSE target on {chosen_on}: none chosen")
         return {"chosen_on": chosen_on, "alpha": None}
-    there = next(r for r in results[evaluated_on]["alpha_sweep"] if r["alpha"] == pick["alpha"])
     print(f"\nalpha chosen on {chosen_on} (the most improved scenes among the alphas meeting MSE ratio <= "
-          f"{TARGETS['mse_ratio']}): {pick['alpha']:g} ({pick['mse_ratio']:.4f}, {100 * pick['improved_share']:.1f} %)"
-          f"; on {evaluated_on}: MSE ratio {there['mse_ratio']:.4f}, {100 * there['improved_share']:.1f} % improved, "
-          f"both targets {'met' if there['meets_both'] else 'not met'}")
-    return {"chosen_on": chosen_on, "alpha": pick["alpha"], "evaluated_on": evaluated_on, **{
-        k: there[k] for k in ("mse_ratio", "improved_share", "meets_both")}}
+          f"{TARGETS['mse_ratio']}): {pick['alpha']:g} ({pick['mse_ratio']:.4f}, {100 * pick['improved_share']:.1f} %)")
+    out = {"chosen_on": chosen_on, "alpha": pick["alpha"], "evaluated": {}}
+    for name in evaluated_on:
+        there = next(r for r in results[name]["alpha_sweep"] if r["alpha"] == pick["alpha"])
+        print(f"  on {name}: MSE ratio {there['mse_ratio']:.4f}, {100 * there['improved_share']:.1f} % improved, "
+              f"both targets {'met' if there['meets_both'] else 'not met'}")
+        out["evaluated"][name] = {k: there[k] for k in ("mse_ratio", "improved_share", "meets_both")}
+    return out
 
 
 def parse_args(argv=None) -> Args:
@@ -346,7 +349,7 @@ def main(argv=None) -> dict:
     if len(targets) > 1:
         report["target_check_counterfactual"] = {"split": targets[1], "rows": _target_check(results[targets[1]])}
     if args.alphas and len(splits) > 1 and "alpha_sweep" in results[splits[0]]:
-        report["alpha_choice"] = alpha_choice(results, splits[0], splits[-1])
+        report["alpha_choice"] = alpha_choice(results, splits[0], targets)
     from editwm_env.io import write_json
     from editwm_env.provenance import provenance
 
