@@ -28,8 +28,7 @@ SETTINGS = {"kinematics": {"observation": {"type": "kinematics"}}, "privileged":
 
 @dataclass
 class Args:
-    """Time the env with the real world's sub-steps on arrays, on the accelerated classes and on highway-env's own
-    loop."""
+    """Time the env's real sub-steps three ways: on arrays, on the accelerated classes, on highway-env's loop."""
 
     scenarios: str = "highway,merge"
     """Comma-separated registered scenarios."""

@@ -13,7 +13,9 @@ split, normally test): EditWM MSE <= 0.9465 x Normal's, >= 83.5 % of scenes impr
 reports every split a second time on the futures of plans that did not execute (``<split>_counterfactual``).
 ``--alphas 0.1,0.2,...`` evaluates EditWM at other correction strengths too (Z^N + alpha g dZ from the same gate and
 jump): per split the MSE ratio and the share of improved scenes at each alpha, the trade-off between the two targets
-(a small alpha improves scenes more consistently but by less), printed and plotted as ``alpha_tradeoff_<split>.png``.
+(a small alpha improves scenes more consistently but by less), printed and plotted as ``alpha_tradeoff_<split>.png``;
+with two or more splits, the alpha with the most improved scenes among those meeting the MSE target on the first
+split (validation) is reported on the last (test) and on its counterfactual futures.
 """
 
 from __future__ import annotations
