@@ -92,6 +92,19 @@ def test_a_training_seed_replicate_seeds_every_training_stage_and_nothing_else(t
         pipeline.main(["--dry-run", "--train-seed", "-1"])
 
 
+def test_the_alpha_rule_reaches_every_editwm_stage_and_only_those(tmp_path, capsys):
+    pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run",
+                   "--alpha-rule", "share", "--dagger-world-model"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
+    editwm = [line for line in lines if "agents.train.world_model editwm" in line]
+    assert len(editwm) >= 2 and all(line.count("--alpha-rule share") == 1 for line in editwm)  # base and rounds
+    assert not any("--alpha-rule" in line for line in lines if line not in editwm)
+    pipeline.main(["--preset", "default", "--root", str(tmp_path), "--data", str(tmp_path / "d"), "--dry-run"])
+    assert "--alpha-rule" not in capsys.readouterr().out  # the shipped recipe's command lines as they were
+    with pytest.raises(SystemExit, match="--alpha-rule must be one of"):
+        pipeline.main(["--dry-run", "--alpha-rule", "median"])
+
+
 def test_all_scenarios_reach_collection_and_closed_loop(tmp_path, capsys):
     from editwm_env.scenarios import scenario_names
 

@@ -334,6 +334,17 @@ def test_stages_end_to_end(tmp_path, monkeypatch):
     assert 0 <= s["improved_share"] <= 1 and abs(s["normal_bf16"]["relative_change"]) < 0.05
     assert (tmp_path / "eval" / "figure3_val.png").stat().st_size > 0
     wm_eval.print_tables(results, ["val"])
+    # the share rule: the alpha with the most improved validation scenes within the MSE target, from the same sweep
+    from agents.train.wm_eval import choose_alpha
+
+    assert config["alpha_rule"] == "mse" and set(config["alpha_improved"]) == set(config["alpha_sweep"])
+    share_path = main(["editwm", "--epochs", "2", "--alpha-rule", "share", *common])
+    _, share_cfg, _ = load_world_model(share_path)
+    rows = [{"alpha": float(a), "mse_ratio": v / share_cfg["alpha_mse_normal"],
+             "improved_share": share_cfg["alpha_improved"][a]} for a, v in share_cfg["alpha_sweep"].items()]
+    want = choose_alpha(rows)
+    assert share_cfg["alpha_rule"] == "share"
+    assert share_cfg["alpha"] == (want["alpha"] if want else config["alpha"])
     # a retrained Normal makes the calibration stale: the editwm stage refuses it
     main(["normal", "--epochs", "3", *common])
     with pytest.raises(ValueError, match="rerun the calibrate stage"):
@@ -377,3 +388,12 @@ def test_the_alpha_rule_takes_the_most_improved_scenes_within_the_mse_target():
     assert got["alpha"] == 0.7 and got["evaluated"]["test"]["mse_ratio"] == rows[2]["mse_ratio"] - 0.01
     assert set(got["evaluated"]) == {"test", "test_counterfactual"}
     assert alpha_choice({"val": {"alpha_sweep": rows[:1]}}, "val", ["test"])["alpha"] is None
+    # the editwm stage's rule picks from its sweep the same way
+    from agents.train.world_model import pick_alpha
+
+    stats = {"mse": {0.0: 1.0, 0.5: 0.94, 1.0: 0.90}, "improved": {0.0: 0.0, 0.5: 0.85, 1.0: 0.80}, "mse_normal": 1.0}
+    assert pick_alpha(stats, "mse") == 1.0 and pick_alpha(stats, "share") == 0.5
+    far = {**stats, "mse": {0.0: 1.0, 0.5: 0.99, 1.0: 0.98}}  # none meets the MSE target: the lowest MSE
+    assert pick_alpha(far, "share") == 1.0
+    with pytest.raises(ValueError, match="alpha-rule"):
+        pick_alpha(stats, "median")

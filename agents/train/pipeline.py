@@ -145,6 +145,11 @@ class Args:
     counterfactuals: int = 0
     """Counterfactual futures per scene (agents.data.collect --counterfactuals): collected with the data (and the
     rounds), trained on by the world-model stages and reported by wm_eval. 0: none, as in the shipped recipe."""
+    alpha_rule: str = "mse"
+    """How the editwm stage picks alpha on validation (agents.train.world_model --alpha-rule): mse (the shipped
+    recipe) or share (the most improved scenes within the MSE target). Another rule is another recipe: give it its
+    own --root and --runs (a finished stage is skipped by its own command line only, so the scorers of a root
+    whose world model was redone would stand on the old one)."""
 
 
 def _paths(args: Args) -> tuple[Path, Path, Path]:
@@ -190,6 +195,11 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     if args.counterfactuals < 0:
         raise SystemExit(f"--counterfactuals must be >= 0, got {args.counterfactuals}")
     cf = ["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []
+    from agents.train.world_model import ALPHA_RULES
+
+    if args.alpha_rule not in ALPHA_RULES:
+        raise SystemExit(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {args.alpha_rule!r}")
+    rule = ["--alpha-rule", args.alpha_rule] if args.alpha_rule != "mse" else []  # the shipped command lines as they were
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
                                             "--scenarios", scenarios, "--config", args.collect_config, *cf],
@@ -201,7 +211,7 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
         "calibrate": ("agents.train.world_model", ["calibrate", *common, "--out", str(wm), *threads, *cf],
                       wm / "calibrated.safetensors"),
         "editwm": ("agents.train.world_model", ["editwm", *common, "--out", str(wm),
-                                                "--epochs", str(s["editwm_epochs"]), *threads, *cf],
+                                                "--epochs", str(s["editwm_epochs"]), *threads, *cf, *rule],
                    wm / "editwm.safetensors"),
         "wm_eval": ("agents.train.wm_eval", ["--data", str(data), "--features", str(feats), "--checkpoint", str(wm),
                                        "--out", str(runs / "wm_eval"), *cf], runs / "wm_eval" / "wm_eval.json"),

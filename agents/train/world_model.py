@@ -11,7 +11,8 @@ Files in ``--out`` (each .safetensors carries its JSON config, agents.editwm.che
 * ``normal.safetensors``      best-validation Normal (expert trajectories, MSE + 0.1 cosine distance, AdamW);
 * ``calibrated.safetensors``  the same + kappa (N,) and B_Delta (N, d) from the fitting split's residuals;
 * ``editwm.safetensors``      + the best-validation correction (Normal frozen, alpha = 1) and the alpha chosen on
-  validation over 0, 0.1, ..., 1: the world model the planner uses;
+  validation over 0, 0.1, ..., 1 (``--alpha-rule``: the lowest MSE, or the most improved scenes within the MSE
+  target): the world model the planner uses;
 * ``<stage>_last.safetensors`` weights + AdamW state + epoch + curves: rerunning a stage continues from it;
 * ``<stage>_loss.png``, ``editwm_alpha.png``.
 
@@ -70,6 +71,10 @@ class Args(StageArgs):
     """Training epochs (normal, editwm); a rerun with more epochs continues."""
     batch_size: int = 32
     """Scenes per step: the GLOBAL batch, split among torchrun's processes (each takes batch_size / N)."""
+    alpha_rule: str = "mse"
+    """How the editwm stage picks alpha on validation: mse (the lowest MSE) or share (the most scenes improved over
+    Normal among the alphas whose MSE ratio to Normal meets agents.train.wm_eval's 0.9465 target; the lowest MSE
+    where none does). A small alpha improves scenes more consistently but by less: the two paper targets pull apart."""
     counterfactuals: int = 0
     """Also train (and validate) on up to this many counterfactual futures per scene (a collection made with
     agents.data.collect --counterfactuals): each is one more row (the scene's inputs, that plan, its rendered
@@ -309,16 +314,47 @@ def correction_outputs(model: WorldModel, ds: Dataset, args: Args):
         yield z_N[:, 0].float(), g[:, 0].float(), dZ[:, 0].float(), z_plus
 
 
+ALPHA_RULES = ("mse", "share")
+
+
 def alpha_sweep(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> dict[float, float]:
     """Validation MSE of Z^N + alpha g dZ for every alpha in the grid (one pass)."""
-    se, n = torch.zeros(len(grid), dtype=torch.float64), 0
+    return alpha_sweep_stats(model, ds, args, grid)["mse"]
+
+
+def alpha_sweep_stats(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> dict:
+    """One validation pass for every alpha in the grid: {"mse": {alpha: MSE}, "improved": {alpha: share of scenes
+    whose MSE is below Normal's}, "mse_normal": Normal's MSE}."""
+    se, better = torch.zeros(len(grid), dtype=torch.float64), torch.zeros(len(grid), dtype=torch.float64)
+    se_N, n = torch.zeros(1, dtype=torch.float64), 0
     a = torch.tensor(grid, device=args.device)[:, None, None, None]  # (A, 1, 1, 1)
     for z_N, g, dZ, z_plus in correction_outputs(model, ds, args):
         z_E = z_N + a * (g[..., None] * dZ)  # (A, B, N, d)
-        se += (z_E - z_plus).pow(2).mean((2, 3)).sum(1).double().cpu()
+        scene = (z_E - z_plus).pow(2).mean((2, 3))  # (A, B)
+        scene_N = (z_N - z_plus).pow(2).mean((1, 2))  # (B,)
+        se += scene.sum(1).double().cpu()
+        better += (scene < scene_N).sum(1).double().cpu()
+        se_N += scene_N.sum().double().cpu()
         n += z_N.shape[0]
-    se, n = distributed.all_reduce_sum(se), distributed.all_reduce_sum(n)
-    return {alpha: (s / n).item() for alpha, s in zip(grid, se)}
+    se, better, se_N, n = (distributed.all_reduce_sum(x) for x in (se, better, se_N, n))
+    return {"mse": {alpha: (s / n).item() for alpha, s in zip(grid, se)},
+            "improved": {alpha: (b / n).item() for alpha, b in zip(grid, better)}, "mse_normal": (se_N / n).item()}
+
+
+def pick_alpha(stats: dict, rule: str) -> float:
+    """The alpha of :func:`alpha_sweep_stats` that ``rule`` picks (``ALPHA_RULES``; module docstring)."""
+    if rule not in ALPHA_RULES:
+        raise ValueError(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {rule!r}")
+    mse = stats["mse"]
+    lowest = min(mse, key=mse.get)
+    if rule == "mse":
+        return lowest
+    from agents.train.wm_eval import choose_alpha  # the rule wm_eval reports with (a module-level import is a cycle)
+
+    rows = [{"alpha": a, "mse_ratio": mse[a] / stats["mse_normal"], "improved_share": stats["improved"][a]}
+            for a in mse]
+    pick = choose_alpha(rows)
+    return pick["alpha"] if pick is not None else lowest
 
 
 def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
@@ -363,16 +399,20 @@ def train_editwm(args: Args, fit: Dataset, val: Dataset) -> Path:
 
     model, best_config, _ = load_world_model(best, args.device)
     model.eval()
-    sweep = alpha_sweep(model, val, args)
-    alpha = min(sweep, key=sweep.get)
+    stats = alpha_sweep_stats(model, val, args)
+    sweep = stats["mse"]
+    alpha = pick_alpha(stats, args.alpha_rule)
     model.alpha.fill_(alpha)
     path = out / STAGE_FILES["editwm"]
     if is_main():
-        print("alpha sweep (validation MSE): " + ", ".join(f"{a:.1f}: {v:.5f}" for a, v in sweep.items())
-              + f" -> alpha = {alpha:.1f}")
+        print("alpha sweep (validation MSE / scenes improved): " + ", ".join(
+            f"{a:.1f}: {v:.5f} / {100 * stats['improved'][a]:.1f} %" for a, v in sweep.items())
+              + f" -> alpha = {alpha:.1f} ({args.alpha_rule} rule)")
         _plot_alpha(sweep, alpha, out / "editwm_alpha.png")
-        save_world_model(path, model, {**best_config, "stage": "editwm", "alpha": alpha,
-                                       "alpha_sweep": {f"{a:.1f}": v for a, v in sweep.items()}})
+        save_world_model(path, model, {**best_config, "stage": "editwm", "alpha": alpha, "alpha_rule": args.alpha_rule,
+                                       "alpha_sweep": {f"{a:.1f}": v for a, v in sweep.items()},
+                                       "alpha_improved": {f"{a:.1f}": v for a, v in stats["improved"].items()},
+                                       "alpha_mse_normal": stats["mse_normal"]})
     return path
 
 
@@ -399,7 +439,10 @@ STAGES = {
 
 
 def parse_args(argv=None) -> Args:
-    return stage_cli(Args, STAGES, argv, __doc__)
+    args = stage_cli(Args, STAGES, argv, __doc__)
+    if args.alpha_rule not in ALPHA_RULES:  # before any data is read
+        raise SystemExit(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {args.alpha_rule!r}")
+    return args
 
 
 def main(argv=None) -> Path:
