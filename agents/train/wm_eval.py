@@ -99,7 +99,7 @@ def scene_errors(model: WorldModel, ds, args: Args, corrected: bool = True,
                     z_E, g, dZ = model.correction.correct(z_hist, ego, expert, z_N, s_M, alpha)
                     preds["editwm" + tag] = z_E[:, 0]
                     for a in sweep if not bf16 else ():  # Z^N + alpha g dZ, as the correction adds it
-                        preds[f"alpha={a:g}"] = (z_N + a * g[..., None] * dZ)[:, 0]
+                        preds[f"alpha={a!r}"] = (z_N + a * g[..., None] * dZ)[:, 0]
         for name, pred in preds.items():
             for k, v in _errors(pred.cpu(), z_plus.cpu()).items():
                 out.setdefault(f"{name}.{k}", []).append(v)
