@@ -188,7 +188,7 @@ class SlotAutoencoder(nn.Module):
 
         ``weight`` (B, V, H, W): per-pixel weights of the squared error (the loss is then the mean of weight x
         error over pixels and channels, so every image still adds its own share); None: the plain MSE.
-        ``depth`` uint8 (B, V, H, W) depth codes (agents.data.collect.depth_code): with ``depth_weight`` the loss
+        ``depth`` uint8 (B, V, H, W) depth codes (agents.data.episode.depth_code): with ``depth_weight`` the loss
         adds ``depth_weight`` x the MSE of the fourth channel against code / 255; None: the RGB loss alone."""
         self.encoder.check(images)
         B, V = images.shape[:2]
