@@ -176,3 +176,40 @@ def test_a_dead_end_lane_change_mid_decision_hands_the_rest_to_the_objects():
                         getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed)
                        for u in w.road.vehicles + w.road.objects]
     assert_tree_equal(state(world), state(reference))
+
+
+def test_the_ego_is_no_lane_changer_to_another_drivers_abort():
+    """highway-env's IDM aborts its lane change for a ControlledVehicle changing into the same lane close ahead;
+    the real ego is a plain Vehicle and never counts, even when its lane changes under a driven command (the
+    arrays' ego row keeps the target lane it started the decision with). The other driver keeps changing lanes."""
+    import copy
+
+    from test_vector_road import world_of
+
+    world = world_of("highway", seed=0, vehicles=3)
+    ego, road = world.ego, world.road
+    other = next(v for v in road.vehicles if v is not ego)
+    road.vehicles = [ego, other]
+    _from, _to, _ = ego.lane_index
+    lane1, lane2 = (road.network.get_lane((_from, _to, i)) for i in (1, 2))
+    ego.position, ego.heading, ego.speed = lane1.position(300.0, -1.8), -0.1, 25.0  # crossing from lane 1 to 0
+    other.position, other.heading, other.speed = lane2.position(285.0, 0.0), 0.0, 25.0  # heading for lane 1
+    for v in (ego, other):
+        v.on_state_update()
+    other.target_lane_index, other.timer = (_from, _to, 1), 0.0
+    reference = copy.deepcopy(world)
+    arrays = vector_world.VectorWorld.open(world, ego)
+    if arrays is None:  # this CPU's array math rounds differently: the objects step, nothing to compare
+        assert not array_math_is_scalar_math()
+        return
+    for _ in range(5):
+        arrays.drive(0.0, 0.0)
+        arrays.step(0.1)
+        reference.ego.act({"acceleration": 0.0, "steering": 0.0})
+        plain_step_road(reference.road, 0.1)
+    arrays.close()
+    assert ego.lane_index[2] != 1 and other.target_lane_index == (_from, _to, 1)  # the scene this is about
+    state = lambda w: [(u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
+                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
+                       for u in w.road.vehicles]
+    assert_tree_equal(state(world), state(reference))

@@ -36,6 +36,7 @@ import functools
 import numpy as np
 from highway_env.road.lane import SineLane, StraightLane
 from highway_env.road.road import Road
+from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle, RoadObject
 
@@ -242,10 +243,11 @@ class _Traffic:
         self.lane_change = np.array([bool(getattr(v, "enable_lane_change", False)) for v in vehicles])
         traffic_cls, _ = _vehicle_classes()
         self.traffic = np.array([isinstance(v, traffic_cls) for v in vehicles])  # TrafficVehicle rows (their abort)
+        self.controlled = np.array([isinstance(v, ControlledVehicle) for v in vehicles])  # what IDM's abort counts
         self.p = {name: np.array([f(getattr(v, name, 0.0)) for v in vehicles]) for name in _PARAMS}
         self.rows = np.arange(n)
         self.steer, self.acc = np.zeros(n), np.zeros(n)  # the last action (a crashed vehicle's is overridden)
-        self.applied = (self.steer, self.acc)  # the last step's action after Vehicle.clip_actions
+        self.applied = None  # (steer, acc): the last step's action after Vehicle.clip_actions (None before one)
         self.driven = np.zeros(n, dtype=bool)  # rows whose action is set from outside (the real ego): they never act
         self.floored = np.zeros(n, dtype=bool)  # the rows the last step's no-reversing floor stopped
         self._fresh = None  # (S, R) of the current positions, where _closest_lanes computed them
@@ -354,8 +356,8 @@ class _Traffic:
                                           < -self.p["LANE_CHANGE_MAX_BRAKING_IMPOSED"][i]):
                 target[i] = lane[i]
                 return
-        for k in range(self.nv):  # road.vehicles
-            if k != i and lane[k] != target[i] and target[k] == target[i]:
+        for k in range(self.nv):  # road.vehicles, ControlledVehicles only (the real ego is not one)
+            if k != i and self.controlled[k] and lane[k] != target[i] and target[k] == target[i]:
                 d = self.S[lane[i], k] - self.S[lane[i], i]
                 d_star = self._desired_gaps(one, one, np.array([k]))[0]
                 if 0 < d < d_star:

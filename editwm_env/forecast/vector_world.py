@@ -160,13 +160,17 @@ class VectorWorld:
             return
         self._live = False
         s, index, network = self.sim, self.lanes.index, self.road.network
+        if s.applied is None:  # closed before any sub-step (a dead end at the first): nothing moved
+            return
         steer, acc = s.applied
         for k, v in enumerate(self.vehicles):
             v.position[0], v.position[1] = s.x[k], s.y[k]  # in place, as Vehicle.step's +=
             v.heading, v.speed = s.h[k], (np.float64 if self._np_speed[k] else float)(s.v[k])
             v.lane_index = index[s.lane[k]]
             v.lane = network.get_lane(v.lane_index)
-            v.action = {"steering": float(steer[k]), "acceleration": float(acc[k])}
+            # the action dict as its act wrote it (IDM: steering first; the env's command: acceleration first)
+            v.action = ({"acceleration": float(acc[k]), "steering": float(steer[k])} if k == self.e else
+                        {"steering": float(steer[k]), "acceleration": float(acc[k])})
             v.crashed = bool(s.crashed[k])
             v.impact = s.impact[k].copy() if s.has_impact[k] else None
             if k != self.e:  # IDM drivers: their lane-change state
