@@ -175,11 +175,14 @@ def steer_to_lane(p: TrafficParams, u: np.ndarray, r: np.ndarray, h: np.ndarray,
     sub-step moves along the lane [m]."""
     rs, hs, short = [r], [h], []
     half = length / 2
+    # what does not change along the way, once; np.clip as minimum(maximum()) (the same values: lo <= hi)
+    neg_kp, kp_heading, v_nz = -p.kp_lateral[u], p.kp_heading[u], not_zero(v)
+    max_steering = p.max_steering[u]
     for _ in range(n):
-        heading_command = np.arcsin(np.clip(-p.kp_lateral[u] * r / not_zero(v), -1, 1))
-        heading_rate = p.kp_heading[u] * wrap_angle(np.clip(heading_command, -np.pi / 4, np.pi / 4) - h)
-        slip = np.arcsin(np.clip(half / not_zero(v) * heading_rate, -1, 1))
-        steering = np.clip(np.arctan(2 * np.tan(slip)), -p.max_steering[u], p.max_steering[u])
+        heading_command = np.arcsin(np.minimum(np.maximum(neg_kp * r / v_nz, -1), 1))
+        heading_rate = kp_heading * wrap_angle(np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4) - h)
+        slip = np.arcsin(np.minimum(np.maximum(half / v_nz * heading_rate, -1), 1))
+        steering = np.minimum(np.maximum(np.arctan(2 * np.tan(slip)), -max_steering), max_steering)
         beta = np.arctan(0.5 * np.tan(steering))
         short.append(v * (np.cos(h + beta) - 1) * SIM_DT)
         r = r + v * np.sin(h + beta) * SIM_DT

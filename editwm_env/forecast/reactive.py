@@ -162,7 +162,7 @@ class _Scene:
         if changing.size:
             u_c = uu[changing]
             a[changing] = np.minimum(a[changing], idm(params, u_c, v[changing], v0[changing], *tgt_inputs[:3]))
-        return np.clip(a, -params.acc_max[uu], params.acc_max[uu])
+        return np.minimum(np.maximum(a, -params.acc_max[uu]), params.acc_max[uu])  # np.clip's values
 
     def incentive_vetoes(self) -> None:
         """MOBIL's incentive with the ego: where the plan's ego (or, in the shared future, the expert) is the
@@ -485,7 +485,7 @@ def react(shared: Forecast, ego_states: np.ndarray, params: TrafficParams, lanes
         # an event's vehicle applies min(its script's, its IDM's): where the script bound it (a_s below the IDM),
         # plan r's IDM can only lower it; where the IDM did, it follows plan r's IDM down, never above a_s
         a_r = np.where(scripted_q, np.minimum(a_s, a_pr + np.maximum(0.0, a_s - a_sh[k_q])), a_r)
-        da = np.where(same, 0.0, np.clip(a_r, -lim, lim) - a_s)
+        da = np.where(same, 0.0, np.minimum(np.maximum(a_r, -lim), lim) - a_s)
         ds[ru] = ds_u + dv_u * SIM_DT + ds_step[:, t]
         dv[ru] = np.maximum(dv_u + da * SIM_DT, -sp[t + 1, u_q])  # never reversing
         out_ds[:, t + 1], out_dv[:, t + 1] = ds[ru], dv[ru]
