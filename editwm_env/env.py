@@ -35,7 +35,7 @@ from editwm_env.core.roadmap import RoadMap
 from editwm_env.core.route import COMMANDS, route_command
 from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScenarioError, get_scenario
 from editwm_env.core.scene import boxes_from_road, ego_state_of
-from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan
+from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan, prepare
 
 __all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "SCENARIO_DEFAULTS", "validate_plan"]
 
@@ -412,7 +412,7 @@ class EditWMEnv(gym.Env):
         ego = self._ego
         state = ego_state_of(ego)
         plan_world = pose_ego_to_world(plan_ego, state[:2], state[2])
-        ref = densify_plan(plan_world[None], state[:3], state[3])
+        ref = prepare(densify_plan(plan_world[None], state[:3], state[3]))  # laid out once for the 5 commands
         prevs, states, after = [], [], []  # per sub-step: the ego before and after, the others after
         crashed_at = None
         # the command in force, exactly as the metrics' rollout sees it (jerk limiting continues from it)

@@ -28,6 +28,7 @@ __all__ = [
     "DensePlan",
     "densify_plan",
     "control",
+    "prepare",
     "bicycle_step",
     "rollout",
     "limit_jerk",
@@ -248,12 +249,19 @@ def limit_jerk(cfg: TrackerConfig, accel: np.ndarray, prev_accel: np.ndarray | N
     return prev_accel + np.minimum(np.maximum(accel - prev_accel, -rate), rate)  # np.clip's value, less dispatch
 
 
-def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan, step: int,
+def prepare(ref: DensePlan) -> _Reference:
+    """``ref`` laid out for :func:`control` once, for a loop that calls it every sub-step on the same reference."""
+    return _Reference(ref)
+
+
+def control(cfg: TrackerConfig, state: np.ndarray, ref: DensePlan | _Reference, step: int,
             prev_accel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Acceleration [m/s^2] and steering [rad] commands, each (K,), for states (K, 4) at reference index ``step``
-    (t = 0.1 step s). The command is held for one sub-step; with ``prev_accel`` (K,) it is jerk-limited."""
+    (t = 0.1 step s) of ``ref`` (a :class:`DensePlan`, or :func:`prepare`'s layout of one). The command is held for
+    one sub-step; with ``prev_accel`` (K,) it is jerk-limited."""
     state = np.asarray(state, dtype=np.float64)
-    a, d = _control(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], _Reference(ref), step)
+    prep = ref if isinstance(ref, _Reference) else _Reference(ref)
+    a, d = _control(cfg, state[:, 0], state[:, 1], state[:, 2], state[:, 3], prep, step)
     return limit_jerk(cfg, a, prev_accel), d
 
 

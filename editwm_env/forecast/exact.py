@@ -19,7 +19,7 @@ import copy
 import numpy as np
 
 from editwm_env.core.scene import boxes_from_road, ego_state_of, road_users
-from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, control, densify_plan
+from editwm_env.core.tracker import DENSE_STEPS, SIM_DT, TrackerConfig, control, densify_plan, prepare
 from editwm_env.forecast.base import ExpertPlan, Forecast, Forecaster
 from editwm_env.forecast.fast_road import accelerate, accelerates, copy_road, release
 from editwm_env.forecast.rollout import FutureRecorder
@@ -68,7 +68,7 @@ def rollout_plan(world, ego, plan_world: np.ndarray, tracker_cfg: TrackerConfig 
     idx = next(i for i, v in enumerate(world.road.vehicles) if v is ego)
     me = road.vehicles[idx]
     state = ego_state_of(me)
-    ref = densify_plan(plan_world[None], state[:3], state[3])
+    ref = prepare(densify_plan(plan_world[None], state[:3], state[3]))  # laid out once for the 40 commands
     a0 = accel_in_force(ego) if accel0 is None else float(accel0)
     accel = None if a0 is None else np.array([a0])
     others = road_users(road, exclude=me)
