@@ -195,10 +195,9 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     if args.counterfactuals < 0:
         raise SystemExit(f"--counterfactuals must be >= 0, got {args.counterfactuals}")
     cf = ["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []
-    from agents.train.world_model import ALPHA_RULES
+    from agents.train.world_model import check_alpha_rule
 
-    if args.alpha_rule not in ALPHA_RULES:
-        raise SystemExit(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {args.alpha_rule!r}")
+    check_alpha_rule(args.alpha_rule)
     rule = ["--alpha-rule", args.alpha_rule] if args.alpha_rule != "mse" else []  # the shipped command lines as they were
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),

@@ -317,6 +317,13 @@ def correction_outputs(model: WorldModel, ds: Dataset, args: Args):
 ALPHA_RULES = ("mse", "share")
 
 
+def check_alpha_rule(rule: str, error: type[Exception] = SystemExit) -> None:
+    """``error`` naming the rules where ``rule`` is not one of :data:`ALPHA_RULES` (the CLIs' check and
+    :func:`pick_alpha`'s)."""
+    if rule not in ALPHA_RULES:
+        raise error(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {rule!r}")
+
+
 def alpha_sweep(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRID) -> dict[float, float]:
     """Validation MSE of Z^N + alpha g dZ for every alpha in the grid (one pass)."""
     return alpha_sweep_stats(model, ds, args, grid)["mse"]
@@ -343,8 +350,7 @@ def alpha_sweep_stats(model: WorldModel, ds: Dataset, args: Args, grid=ALPHA_GRI
 
 def pick_alpha(stats: dict, rule: str) -> float:
     """The alpha of :func:`alpha_sweep_stats` that ``rule`` picks (``ALPHA_RULES``; module docstring)."""
-    if rule not in ALPHA_RULES:
-        raise ValueError(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {rule!r}")
+    check_alpha_rule(rule, ValueError)
     mse = stats["mse"]
     lowest = min(mse, key=mse.get)
     if rule == "mse":
@@ -440,8 +446,7 @@ STAGES = {
 
 def parse_args(argv=None) -> Args:
     args = stage_cli(Args, STAGES, argv, __doc__)
-    if args.alpha_rule not in ALPHA_RULES:  # before any data is read
-        raise SystemExit(f"--alpha-rule must be one of {', '.join(ALPHA_RULES)}; got {args.alpha_rule!r}")
+    check_alpha_rule(args.alpha_rule)  # before any data is read
     return args
 
 
