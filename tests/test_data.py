@@ -313,3 +313,34 @@ def test_depth_images_are_stored_beside_the_frames(tiny_data, tmp_path):
     assert 0 < (a["depth"] > 0).mean() < 0.2
     with pytest.raises(SystemExit, match="different env config"):
         collect([*TINY_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0", "--fit-episodes", "1"])
+
+
+def test_traffic_facts_are_stored_beside_the_frames(tiny_data, tmp_path):
+    """--facts: one row of traffic facts per frame (the same frames as without it), NaN for the 3 warm-up frames
+    before the first decision, and row t + 3 is the world of decision t: replaying the episode with the stored
+    expert plans gives the same facts at every decision. Another collection by its config hash."""
+    from agents.data.facts import FACT_NAMES, fact_vector, world_facts
+    from editwm_env.render.cameras import view_fov_deg
+
+    out = tmp_path / "facts"
+    m = collect([*TINY_ARGS, "--out", str(out), "--facts", "--val-episodes", "0", "--test-episodes", "0",
+                 "--fit-episodes", "1"])
+    assert m["args"]["facts"] is True and "facts" not in read_manifest(tiny_data)["args"]
+    a = _shard_arrays(out / "fit" / "highway-00000.safetensors")
+    assert np.array_equal(a["frames"], _shard_arrays(tiny_data / "fit" / "highway-00000.safetensors")["frames"])
+    facts = a["facts"]
+    assert facts.shape == (len(a["frames"]), len(FACT_NAMES)) and facts.dtype == np.float32
+    assert np.isnan(facts[:3]).all() and np.isfinite(facts[3:, FACT_NAMES.index("front_present")]).all()
+    env = gym.make("EditWM/Highway-v0", config=env_config("debug", TINY_CONFIG))
+    fov = view_fov_deg(env.unwrapped.config.camera)
+    _, info = env.reset(seed=0)
+    for t in range(len(facts) - 3):
+        np.testing.assert_array_equal(facts[t + 3], fact_vector(world_facts(env.unwrapped.world, fov)))
+        if t < len(a["expert_plan"]):  # the stored plans drive (one scene per decision while it has a future)
+            np.testing.assert_array_equal(a["expert_plan"][t], info["expert_plan"])
+        _, _, term, trunc, info = env.step(info["expert_plan"])
+        if term or trunc:
+            break
+    env.close()
+    with pytest.raises(SystemExit, match="different env config"):
+        collect([*TINY_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0", "--fit-episodes", "1"])

@@ -309,3 +309,50 @@ def test_a_collection_without_val_is_refused_for_training_and_cached_with_cache_
     metrics = train_encoder(["--data", str(root), "--out", str(enc), "--cache-only", *TRAIN])
     assert metrics["val"] is None and metrics["features"]["val"]["frames"] == 0
     assert any((enc / "features" / "test").glob("*.safetensors"))
+
+
+def test_fact_objective_known_answer():
+    """FactHead's loss with a head that outputs 0 everywhere: the mean over the existing facts of the standardised
+    value's square ((y - mean) / std, statistics of the fit facts given) and of log 2 for each yes/no fact; NaN
+    facts (no vehicle there) count nowhere; the closing speeds (not in one frame) are not targets."""
+    import math
+
+    import numpy as np
+
+    from agents.data.facts import FACT_NAMES, SINGLE_FRAME_FACTS
+    from agents.editwm.encoder import FactHead
+
+    head = FactHead(d=8, slots=2, hidden=4)
+    for h in head.heads:
+        torch.nn.init.zeros_(h[-1].weight)
+        torch.nn.init.zeros_(h[-1].bias)
+    col = {f: i for i, f in enumerate(FACT_NAMES)}
+    fit = np.full((4, len(FACT_NAMES)), np.nan)
+    fit[:, col["ahead_gap"]] = [10.0, 20.0, 30.0, 40.0]  # mean 25, std sqrt(125)
+    head.set_statistics(fit)
+    facts = torch.full((2, len(FACT_NAMES)), float("nan"))
+    facts[0, col["ahead_gap"]] = 50.0          # (50 - 25)^2 / 125 = 5
+    facts[1, col["occupied_ego"]] = 1.0        # log 2
+    facts[1, col["front_present"]] = 0.0       # log 2
+    facts[:, col["ahead_closing"]] = 99.0      # not a target
+    loss = head.loss(torch.randn(2, 4, 2, 8), facts)
+    torch.testing.assert_close(loss, torch.tensor((5.0 + 2 * math.log(2.0)) / 3), rtol=1e-6, atol=0)
+    assert "ahead_closing" not in SINGLE_FRAME_FACTS and len(head.columns) == len(SINGLE_FRAME_FACTS)
+    assert torch.isfinite(head.loss(torch.randn(2, 4, 2, 8), torch.full_like(facts, float("nan"))))  # none: 0
+
+
+def test_fact_weighted_training_learns_and_needs_traffic_facts(data, tmp_path):
+    from test_data import TINY_ARGS
+
+    from agents.data.collect import main as collect
+
+    with pytest.raises(SystemExit, match="traffic facts, and .* has none: collect it with .* --facts"):
+        train_encoder(["--data", str(data), "--out", str(tmp_path / "x"), "--steps", "2", "--fact-weight", "1",
+                       *TRAIN])
+    known = tmp_path / "known"
+    collect([*TINY_ARGS, "--out", str(known), "--facts", "--fit-episodes", "1", "--test-episodes", "0"])
+    out = tmp_path / "enc"
+    assert_weighted_training_learns(known, out, "--fact-weight", 1.0, 0.5)
+    state, _ = checkpoint.load(out / "encoder.safetensors")
+    assert any(k.startswith("facts.") for k in state) and float(state["facts.std"].max()) > 1.0  # metres
+    FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder

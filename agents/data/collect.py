@@ -39,6 +39,8 @@ V = 4 views, K = 96 candidates)::
     expert_acted   int64   (S,)          1 where the expert's plan executed at this decision
     scenario, seed, step  int64 (S,)     scenario's data label (Scenario.label), episode seed, decision index
     depth          uint8   (T, V, H, W)  with --depth only: every frame's road-user depth, :func:`depth_code`
+    facts          float32 (T, F)        with --facts only: every frame's traffic facts (agents.data.facts,
+                                         FACT_NAMES order; NaN where absent and for the 3 oldest warm-up frames)
     cf_index       int64   (S, C)        with --counterfactuals C only: the candidates with a counterfactual future
     cf_frames      uint8   (S, C, V, H, W, 3)  their views 4 s ahead (EditWMEnv.future_views, reactive forecast)
     cf_per_plan    int64   (S,)          1 where those views' other vehicles are each plan's own (reactive) future,
@@ -147,6 +149,10 @@ class Args:
     """Also store every frame's road-user depth image (shard array 'depth', uint8 (T, V, H, W): 255 x 4 m /
     distance, 0 where no road user): the target of agents.train.encoder --depth-weight. Part of the collection's
     identity (config hash)."""
+    facts: bool = False
+    """Also store every frame's traffic facts read from the simulator (shard array 'facts', float32 (T, F):
+    agents/data/facts.py, e.g. the gap to the vehicle ahead, lane occupancy): the targets of agents.train.encoder
+    --fact-weight. Part of the collection's identity."""
     counterfactuals: int = 0
     """Also store, per scene, the camera views 4 s ahead of this many candidates that did not execute (the
     driver's choice, the best, the near miss, diverse modes: agents/data/counterfactuals.py), rendered with the
@@ -211,7 +217,7 @@ def _episode(job: tuple[str, str, int], cfg: dict, config_hash: str, source: str
              driver: tuple[str, str, float] = ("expert", "", 0.0),
              extras: dict | None = None) -> tuple[dict, dict, float]:
     """Collect one episode: (its shard arrays, the shard's metadata, CPU seconds). ``extras``: collect_episode's
-    optional arrays (``depth``, ``counterfactuals``). Envs and drivers are cached per process."""
+    optional arrays (``depth``, ``counterfactuals``, ``facts``). Envs and drivers are cached per process."""
     import gymnasium as gym
 
     import editwm_env  # noqa: F401  (registers the ids)
@@ -315,6 +321,7 @@ def main(argv=None) -> dict | None:
     # the expert's data hashes as it always has; on-policy data also by who drove (and with which weights)
     identity = ([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else [])
                 + (["depth"] if args.depth else [])  # and a collection with depth images by that
+                + (["facts"] if args.facts else [])
                 + ([{"counterfactuals": args.counterfactuals, "forecast": CF_FORECAST}] if args.counterfactuals
                    else []))
     config_hash = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
@@ -359,7 +366,7 @@ def main(argv=None) -> dict | None:
         bar.update(1)
 
     driver = (args.driver, str(Path(args.checkpoints).resolve()), args.expert_mix)  # workers may run elsewhere
-    extras = {"depth": args.depth, "counterfactuals": args.counterfactuals}
+    extras = {"depth": args.depth, "counterfactuals": args.counterfactuals, "facts": args.facts}
     failed = []
     if args.backend == "ray":
         for job, result in backends.run_ray(_ray_episode, todo, args.workers, args.address or None,

@@ -294,10 +294,11 @@ class SceneDataset(Dataset):
 
 class FrameDataset(Dataset):
     """Every frame of one split once: ``images`` uint8 (V, H, W, 3), ``shard`` and ``frame`` indices; with
-    ``depth``, also ``depth`` uint8 (V, H, W) (a collection made with agents.data.collect --depth)."""
+    ``depth``, also ``depth`` uint8 (V, H, W) (a collection made with agents.data.collect --depth); with ``facts``,
+    also ``facts`` float32 (F,) (agents.data.collect --facts; agents.data.facts.FACT_NAMES order)."""
 
-    def __init__(self, root: str | os.PathLike, split: str, depth: bool = False):
-        self.root, self.split, self.depth = Path(root), split, depth
+    def __init__(self, root: str | os.PathLike, split: str, depth: bool = False, facts: bool = False):
+        self.root, self.split, self.depth, self.facts = Path(root), split, depth, facts
         self.entries = split_shards(root, split)
         self.shards = _Shards([self.root / e["path"] for e in self.entries])
         self._offsets = np.concatenate([[0], np.cumsum([e["frames"] for e in self.entries])]).astype(np.int64)
@@ -313,12 +314,20 @@ class FrameDataset(Dataset):
         item = {"images": self.shards.read(s, "frames", slice(f, f + 1))[0], "shard": s, "frame": f}
         if self.depth:
             item["depth"] = self.shards.read(s, "depth", slice(f, f + 1))[0]
+        if self.facts:
+            item["facts"] = self.shards.read(s, "facts", slice(f, f + 1))[0]
         return item
 
+    def all_facts(self) -> np.ndarray:
+        """float32 (frames, F): every frame's facts, in index order (a collection made with --facts)."""
+        return np.concatenate([self.shards.read(s, "facts", slice(0, e["frames"])).numpy()
+                               for s, e in enumerate(self.entries)]) if self.entries else np.zeros((0, 0), np.float32)
 
-def frames_dataset(root: str | os.PathLike, split: str, depth: bool = False) -> FrameDataset:
-    """Every camera frame of ``split`` (V views each), for encoder pretraining (``depth``: with its depth image)."""
-    return FrameDataset(root, split, depth)
+
+def frames_dataset(root: str | os.PathLike, split: str, depth: bool = False, facts: bool = False) -> FrameDataset:
+    """Every camera frame of ``split`` (V views each), for encoder pretraining (``depth``: with its depth image;
+    ``facts``: with its traffic facts)."""
+    return FrameDataset(root, split, depth, facts)
 
 
 def data_roots(text: str | os.PathLike) -> list[Path]:

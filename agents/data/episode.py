@@ -9,7 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from agents.data.counterfactuals import choose_counterfactuals
+from agents.data.facts import FACT_NAMES, fact_vector, world_facts
 from agents.editwm.presets import HISTORY_FRAMES
+from editwm_env.render.cameras import view_fov_deg
 from editwm_env.scenarios import get_scenario
 
 __all__ = ["collect_episode", "depth_code", "make_driver", "FUTURE_STEPS", "SUBSTEPS", "CF_FORECAST", "DEPTH_NEAR"]
@@ -32,12 +34,14 @@ def depth_code(depth: np.ndarray) -> np.ndarray:
 
 
 def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0,
-                    depth: bool = False, counterfactuals: int = 0) -> dict[str, np.ndarray]:
+                    depth: bool = False, counterfactuals: int = 0, facts: bool = False) -> dict[str, np.ndarray]:
     """Drive one episode and return the shard arrays (see the module docstring for names and shapes).
 
     ``driver``: None for the expert, else an :class:`agents.Agent` whose action executes at each decision unless
     the seeded draw (probability ``expert_mix``) hands that decision to the expert. ``counterfactuals``: the views
-    4 s ahead of this many other candidates per scene (:mod:`agents.data.counterfactuals`)."""
+    4 s ahead of this many other candidates per scene (:mod:`agents.data.counterfactuals`). ``facts``: every
+    frame's traffic facts (:mod:`agents.data.facts`; NaN rows for the warm-up frames before the first decision,
+    whose world states are gone)."""
     from editwm_env.core.frames import pose_world_to_ego
 
     env.unwrapped.record_depth = depth
@@ -48,6 +52,10 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
     if obs["cameras"].shape[0] != HISTORY_FRAMES:
         raise RuntimeError(f"expected {HISTORY_FRAMES} history frames after reset, got {obs['cameras'].shape[0]}")
     frames = list(obs["cameras"])
+    fov = view_fov_deg(env.unwrapped.config.camera)
+    frame_facts = [np.full(len(FACT_NAMES), np.nan, np.float32)] * (HISTORY_FRAMES - 1)  # warm-up: states gone
+    if facts:
+        frame_facts.append(fact_vector(world_facts(env.unwrapped.world, fov)))
     depth_start = len(env.unwrapped.depth_frames) - HISTORY_FRAMES  # the warm-up's renders before the history
     decisions, realised = [], []  # per decision: its obs/info; per step: the final realised world state or None
     while True:
@@ -76,6 +84,8 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
             decisions[-1].update(cf_index=idx, cf_frames=views.frames, cf_per_plan=np.int64(views.per_plan))
         obs, _, terminated, truncated, info = env.step(plan)
         frames.append(obs["cameras"][-1])
+        if facts:
+            frame_facts.append(fact_vector(world_facts(env.unwrapped.world, fov)))
         states = info["realised"]["states"]
         realised.append(states[-1] if len(states) == SUBSTEPS else None)
         if terminated or truncated:
@@ -88,6 +98,8 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
         if depth_start < 0 or len(images) != len(frames):
             raise RuntimeError(f"{len(images)} depth images for {len(frames)} frames (seed {seed})")
         out["depth"] = depth_code(np.stack(images))
+    if facts:
+        out["facts"] = np.stack(frame_facts)
     per_scene = (("ego", np.float32), ("candidates", np.float32), ("labels", np.float32),
                  ("labels_raw", np.float32), ("epdms", np.float32), ("expert_scores", np.float32),
                  ("expert_epdms", np.float32), ("expert_plan", np.float32), ("ego_state_world", np.float64),

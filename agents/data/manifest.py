@@ -97,6 +97,7 @@ def build_manifest(root: Path, jobs, args, configs: dict, config_hash: str, sour
     skip = ("workers", "max_shards", "out", "backend", "address") + (("driver", "checkpoints", "expert_mix", "round")
                                                 if args.driver == "expert" else ()) + (() if args.depth else ("depth",))
     skip += () if args.counterfactuals else ("counterfactuals",)
+    skip += () if args.facts else ("facts",)
     data_args = {k: v for k, v in dataclasses.asdict(args).items() if k not in skip}
     data_args["config"] = parse_config(args.config)
     return {"format": FORMAT, "metric_version": METRIC_VERSION, "config_hash": config_hash,

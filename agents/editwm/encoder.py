@@ -32,7 +32,7 @@ from agents.editwm import checkpoint
 from agents.editwm.presets import NUM_VIEWS, SLOTS_PER_VIEW, Preset
 
 __all__ = ["encoder_config", "build_encoder", "SlotEncoder", "SlotPool", "PatchEncoder", "DinoV2Backbone",
-           "DinoV2Encoder", "SlotDecoder", "SlotAutoencoder", "FrozenEncoder", "to_pixels", "from_pixels"]
+           "DinoV2Encoder", "SlotDecoder", "FactHead", "SlotAutoencoder", "FrozenEncoder", "to_pixels", "from_pixels"]
 
 _MEAN, _STD = 0.5, 0.25  # pixel normalisation of the patch encoder and of the reconstruction target
 
@@ -169,27 +169,81 @@ class SlotDecoder(nn.Module):
         return x.reshape(B, C, gh * p, gw * p)
 
 
+class FactHead(nn.Module):
+    """The auxiliary fact objective of stage 0 (:class:`SlotAutoencoder`'s ``fact_weight``): each view's slots,
+    flattened, through a one-hidden-layer MLP to that view's single-frame traffic facts (agents.data.facts:
+    distances and gaps regressed standardised by the fit frames' mean and deviation, yes/no facts classified on
+    logits). A frame's missing facts (NaN: no vehicle there) are left out of the loss."""
+
+    def __init__(self, d: int, slots: int, hidden: int = 256):
+        super().__init__()
+        from agents.data.facts import FACT_NAMES, FACTS, SINGLE_FRAME_FACTS, VIEWS
+
+        self.columns = [FACT_NAMES.index(f) for f in SINGLE_FRAME_FACTS]  # of the collection's facts array
+        view = [VIEWS.index(FACTS[f][0]) for f in SINGLE_FRAME_FACTS]
+        self.register_buffer("binary", torch.tensor([FACTS[f][1] == "binary" for f in SINGLE_FRAME_FACTS]))
+        self.register_buffer("mean", torch.zeros(len(self.columns)))
+        self.register_buffer("std", torch.ones(len(self.columns)))
+        self.by_view = [[i for i, v in enumerate(view) if v == c] for c in range(len(VIEWS))]
+        self.heads = nn.ModuleList(nn.Sequential(nn.Linear(slots * d, hidden), nn.GELU(), nn.Linear(hidden, len(k)))
+                                   for k in self.by_view)
+
+    def set_statistics(self, facts) -> None:
+        """Standardise the value facts by their mean and deviation over ``facts`` (frames, F) (NaN ignored)."""
+        import numpy as np
+
+        x = np.asarray(facts, np.float64)[:, self.columns]
+        ok = np.isfinite(x)
+        n = np.maximum(ok.sum(0), 1)
+        mean = np.where(ok, x, 0.0).sum(0) / n
+        std = np.sqrt(np.where(ok, (x - mean) ** 2, 0.0).sum(0) / n)
+        value = ~self.binary.numpy()
+        self.mean.copy_(torch.as_tensor(np.where(value, mean, 0.0)))
+        self.std.copy_(torch.as_tensor(np.where(value & (std > 1e-6), std, 1.0)))
+
+    def predict(self, slots: torch.Tensor) -> torch.Tensor:
+        """slots (B, V, S, d) -> (B, F') predictions (standardised values, logits), SINGLE_FRAME_FACTS order."""
+        out = slots.new_zeros(slots.shape[0], len(self.columns))
+        for c, (head, k) in enumerate(zip(self.heads, self.by_view)):
+            out[:, k] = head(slots[:, c].flatten(1)).to(out.dtype)
+        return out
+
+    def loss(self, slots: torch.Tensor, facts: torch.Tensor) -> torch.Tensor:
+        """Mean over the frames' existing facts of the squared error (values) or the cross-entropy (yes/no)."""
+        y = facts[:, self.columns].to(slots.device).float()
+        ok = torch.isfinite(y)
+        pred = self.predict(slots).float()
+        target = torch.where(ok, (y - self.mean) / self.std, torch.zeros_like(y))
+        each = torch.where(self.binary, F.binary_cross_entropy_with_logits(pred, target, reduction="none"),
+                           (pred - target) ** 2)
+        return (each * ok).sum() / ok.sum().clamp(min=1)
+
+
 class SlotAutoencoder(nn.Module):
     """Stage 0: encoder + decoder, trained to reconstruct every view from its own 16 slots; with ``depth_weight``
     > 0 the decoder also paints each view's road-user inverse depth (a fourth channel, the collection's ``--depth``
-    images), an auxiliary objective that asks the slots where the vehicles are and how near."""
+    images), an auxiliary objective that asks the slots where the vehicles are and how near; with ``fact_weight``
+    > 0 a :class:`FactHead` reads the traffic facts from each view's slots (the collection's ``--facts``)."""
 
-    def __init__(self, encoder: SlotEncoder, depth_weight: float = 0.0):
+    def __init__(self, encoder: SlotEncoder, depth_weight: float = 0.0, fact_weight: float = 0.0):
         super().__init__()
         c = encoder.config
         self.encoder = encoder
-        self.depth_weight = float(depth_weight)
+        self.depth_weight, self.fact_weight = float(depth_weight), float(fact_weight)
         self.decoder = SlotDecoder(c["d"], max(1, c["layers"]), c["heads"], c["height"], c["width"], c["patch"],
                                    channels=4 if self.depth_weight > 0 else 3)
+        self.facts = FactHead(c["d"], c["slots"]) if self.fact_weight > 0 else None
 
-    def forward(self, images: torch.Tensor, weight: torch.Tensor | None = None,
-                depth: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, images: torch.Tensor, weight: torch.Tensor | None = None, depth: torch.Tensor | None = None,
+                facts: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 (B, V, H, W, 3) -> (MSE on normalised pixels (scalar), reconstruction (B, V, 3, H, W)).
 
         ``weight`` (B, V, H, W): per-pixel weights of the squared error (the loss is then the mean of weight x
         error over pixels and channels, so every image still adds its own share); None: the plain MSE.
         ``depth`` uint8 (B, V, H, W) depth codes (agents.data.episode.depth_code): with ``depth_weight`` the loss
-        adds ``depth_weight`` x the MSE of the fourth channel against code / 255; None: the RGB loss alone."""
+        adds ``depth_weight`` x the MSE of the fourth channel against code / 255; None: the RGB loss alone.
+        ``facts`` float (B, F) the frames' traffic facts (agents.data.facts.FACT_NAMES columns): with
+        ``fact_weight`` the loss adds ``fact_weight`` x :meth:`FactHead.loss`."""
         self.encoder.check(images)
         B, V = images.shape[:2]
         slots = self.encoder.slots(images)  # (B, V, S, d)
@@ -205,6 +259,8 @@ class SlotAutoencoder(nn.Module):
         if depth is not None and self.depth_weight > 0:
             code = depth.reshape(B * V, 1, *depth.shape[2:]).to(out.device).float() / 255.0
             loss = loss + self.depth_weight * F.mse_loss(out[:, 3:].float(), code)
+        if facts is not None and self.facts is not None:
+            loss = loss + self.fact_weight * self.facts.loss(slots, facts)
         return loss, recon.reshape(B, V, *recon.shape[1:])
 
 

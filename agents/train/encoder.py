@@ -5,9 +5,13 @@
 
 Self-supervised on the fit split's frames: each view is reconstructed from its own 16 slots (MSE on normalised
 pixels, AdamW, cosine schedule). The batch of step k depends only on (seed, k), and the model and optimizer state
-are saved together, so an interrupted run resumes to the same weights. Writes to ``--out``::
+are saved together, so an interrupted run resumes to the same weights. Auxiliary objectives, each off by default:
+``--foreground-weight`` (the pixels that differ from the background weigh more), ``--depth-weight`` (the decoder
+also paints the road users' inverse depth: a collection made with ``--depth``), ``--fact-weight`` (a head reads
+the traffic facts from each view's slots: ``--facts``). Writes to ``--out``::
 
-    encoder.safetensors      weights (encoder.* and decoder.*) + config {encoder, preset, args, step, metrics}
+    encoder.safetensors      weights (encoder.*, decoder.*, facts.* with --fact-weight) + config {encoder, preset,
+                             args, step, metrics}
     train_state.safetensors  weights + AdamW state + step, for resuming
     metrics.json             validation MSE / PSNR, and the feature-change scale the world model must predict
     loss.png, recon.png      loss curve; originals vs reconstructions of validation frames
@@ -119,12 +123,19 @@ class Args(TrainArgs):
     """Weight of the auxiliary depth objective: the decoder also paints each view's road-user inverse depth (the
     collection's depth images: agents.data.collect --depth) and the loss adds this x its MSE (codes / 255). The
     tokens are asked where the vehicles are and how near, which the RGB loss barely asks. 0: off."""
+    fact_weight: float = 0.0
+    """Weight of the auxiliary fact objective: an MLP per view reads that view's single-frame traffic facts from
+    its slots (the collection's facts: agents.data.collect --facts; the gap to the vehicle ahead, lane occupancy,
+    the nearest vehicle's distance: agents/data/facts.py) and the loss adds this x its mean error (standardised
+    squared error, cross-entropy for yes/no facts). Privileged supervision, as driving models train detection
+    heads in simulation: the slots are asked for what a planner reads. 0: off."""
 
 
 def _batch(frames, idx, key: str = "images") -> torch.Tensor:
     return torch.stack([frames[int(i)][key] for i in idx])  # (B, V, H, W, 3) images, (B, V, H, W) depth
 
 
+WEIGHT_FLAGS = ("foreground_weight", "depth_weight", "fact_weight")  # the auxiliary weights a resume must keep
 FOREGROUND_LEVELS = 24  # [of 255] a pixel this far from the background in some channel is foreground
 BACKGROUND_FRAMES = 512  # fit frames (spread evenly) whose per-pixel median is the background
 
@@ -258,14 +269,18 @@ def train(args: Args, out: Path, camera: dict) -> bool:
     steps = args.steps or DEFAULT_STEPS.get(preset.name, 1000)
     seed_everything(args.seed)
     enc = DinoV2Encoder(args.dinov2_dir, preset) if args.dinov2_dir else SlotEncoder(encoder_config(preset))
-    model = SlotAutoencoder(enc, args.depth_weight).to(args.device)
+    model = SlotAutoencoder(enc, args.depth_weight, args.fact_weight).to(args.device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = make_optimizer(model, args, split_decay=False)  # every parameter decayed
     base = data_roots(args.data)[0]  # the encoder trains on the base collection's frames
-    if args.depth_weight > 0 and not read_manifest(base)["args"].get("depth"):
-        raise SystemExit(f"--depth-weight needs the collection's depth images, and {base} has none: collect it with "
-                         "`python -m agents.data.collect ... --depth`")
-    fit = frames_dataset(base, "fit", depth=args.depth_weight > 0)
+    needs = ((args.depth_weight, "depth", "depth images"), (args.fact_weight, "facts", "traffic facts"))
+    for weight, flag, what in needs:
+        if weight > 0 and not read_manifest(base)["args"].get(flag):
+            raise SystemExit(f"--{flag.removesuffix('s')}-weight needs the collection's {what}, and {base} has none: "
+                             f"collect it with `python -m agents.data.collect ... --{flag}`")
+    fit = frames_dataset(base, "fit", depth=args.depth_weight > 0, facts=args.fact_weight > 0)
+    if model.facts is not None:  # deterministic from the data: a resumed run overwrites it with the saved one
+        model.facts.set_statistics(fit.all_facts())
     val = frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
@@ -277,7 +292,7 @@ def train(args: Args, out: Path, camera: dict) -> bool:
         if cfg.get("camera", {}) != camera:
             raise SystemExit(f"{state_path} was trained on frames of another camera rig ({cfg.get('camera', {})} vs "
                              f"{camera} off the defaults); use --fresh or another --out")
-        for flag in ("foreground_weight", "depth_weight"):
+        for flag in WEIGHT_FLAGS:
             was, now = float(cfg.get("args", {}).get(flag, 0.0)), float(getattr(args, flag))
             if was != now:
                 raise SystemExit(f"{state_path} was trained with --{flag.replace('_', '-')} {was}, not {now}; rerun "
@@ -317,9 +332,10 @@ def train(args: Args, out: Path, camera: dict) -> bool:
             mine, n = part or idx[:1].tolist(), len(part)
         images = _batch(fit, mine)
         depth = _batch(fit, mine, "depth") if args.depth_weight > 0 else None
+        facts = _batch(fit, mine, "facts") if args.fact_weight > 0 else None
         weight = pixel_weights(images, bg, args.foreground_weight).to(args.device) if bg is not None else None
         with autocast(args.device, args.bf16):
-            loss, _ = net(images.to(args.device), weight, depth)
+            loss, _ = net(images.to(args.device), weight, depth, facts)
         loss = loss.float()  # (already float32: mse_loss autocasts to it)
         scale = distributed.loss_scale(n, len(idx))  # world x n / B: 1.0 in one process
         opt.zero_grad(set_to_none=True)
@@ -357,6 +373,10 @@ def main(argv=None) -> dict:
 
 
 def _run(args: Args) -> dict:
+    for flag in WEIGHT_FLAGS:
+        if not (math.isfinite(getattr(args, flag)) and getattr(args, flag) >= 0):
+            raise SystemExit(f"--{flag.replace('_', '-')} must be a finite number >= 0 (0: off), got "
+                             f"{getattr(args, flag)}")
     preset = get_preset(args.preset)
     out = Path(args.out or f"checkpoints/{preset.name}/encoder")
     out.mkdir(parents=True, exist_ok=True)
@@ -382,7 +402,9 @@ def _run(args: Args) -> dict:
     ckpt = out / "encoder.safetensors"
     state, cfg = checkpoint.load(ckpt)
     frozen = FrozenEncoder.load(ckpt).to(args.device)
-    model = SlotAutoencoder(build_encoder(cfg["encoder"]), float(cfg.get("args", {}).get("depth_weight", 0.0)))
+    weights = cfg.get("args", {})
+    model = SlotAutoencoder(build_encoder(cfg["encoder"]), float(weights.get("depth_weight", 0.0)),
+                            float(weights.get("fact_weight", 0.0)))
     model.load_state_dict(state)
     model.to(args.device)
     val = frames_dataset(base, "val")

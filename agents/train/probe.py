@@ -3,17 +3,10 @@
     python -m agents.train.probe --checkpoint checkpoints/default/encoder --frames runs/probe/frames.npz
 
 The expert drives ``--episodes`` episodes per scenario on held-out seeds (the collection's test split, 9000 ..; the
-encoder trains on the fit split). At every decision the newest camera frame is kept with **traffic facts** read
-from the simulator at that instant (ego frame, vehicles only, obstacles excluded):
-
-* per view (front / left / right / rear): whether a vehicle's centre lies within the view's horizontal field of view
-  and ``--range`` metres of the ego (``<view>_present``), the distance to the nearest such vehicle
-  (``<view>_distance``, centre to centre) and its closing speed (``<view>_closing``, > 0 when approaching);
-* front view, the ego's own lane (``|y| <`` half a lane width): the bumper gap to the nearest vehicle ahead within
-  ``--range`` (``ahead_gap``, the issue's goal quantity) and its closing speed (``ahead_closing``); rear view the same
-  behind (``behind_gap``, ``behind_closing``);
-* front view, **lane occupancy**: a vehicle ahead within 40 m in the left / ego / right lane band
-  (``occupied_left``, ``occupied_ego``, ``occupied_right``).
+encoder trains on the fit split). At every decision the newest camera frame is kept with the **traffic facts** read
+from the simulator at that instant (:mod:`agents.data.facts`: per view, whether a vehicle is in view, the nearest
+one's distance and closing speed; front and rear, the bumper gap to the vehicle ahead / behind in the ego lane
+(``ahead_gap``, the issue's goal quantity); front, lane occupancy).
 
 A fact's probe reads the tokens of its own view (the 16 slot tokens of camera c are tokens 16c .. 16c+15:
 flattened, "tokens"; and their mean and max over slots, "pooled", which does not depend on which slot holds what;
@@ -43,25 +36,12 @@ import torch
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli, parse_scenarios, run_cli
+from agents.data.facts import FACT_RANGE, FACTS, VIEWS, traffic_facts, world_facts
 
 __all__ = ["Args", "FACTS", "GOAL", "traffic_facts", "ridge_probe", "collect_frames", "probe_all", "main"]
 
-VIEWS = ("front", "left", "right", "rear")
 SLOTS_PER_VIEW = 16
-LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH: the lane bands of the ego-lane facts
-OCCUPANCY_RANGE = 40.0  # [m] ahead, for the lane-occupancy facts
-DEFAULT_FOV_DEG = (90.0, 90.0, 90.0, 90.0)  # each view's horizontal field of view at the default camera config
-VIEW_AXES = np.radians([0.0, 90.0, -90.0, 180.0])  # ego-frame yaw of each view, as editwm_env.render.cameras
 GOAL = {"fact": "ahead_gap", "metric": "r2", "at_least": 0.8}
-
-# fact -> (view whose tokens it is probed from, kind: "value" (R^2) or "binary" (ROC AUC))
-FACTS: dict[str, tuple[str, str]] = {
-    "ahead_gap": ("front", "value"), "ahead_closing": ("front", "value"),
-    "occupied_left": ("front", "binary"), "occupied_ego": ("front", "binary"), "occupied_right": ("front", "binary"),
-    "behind_gap": ("rear", "value"), "behind_closing": ("rear", "value"),
-    **{f"{v}_{what}": (v, kind) for v in VIEWS
-       for what, kind in (("present", "binary"), ("distance", "value"), ("closing", "value"))},
-}
 
 
 @dataclass
@@ -78,7 +58,7 @@ class Args:
     """First episode seed (default: the collection's held-out test split)."""
     duration: float = 0.0
     """Episode length [s] (0: the encoder preset's episode duration)."""
-    range: float = 60.0
+    range: float = FACT_RANGE
     """[m] a vehicle farther than this counts as absent for the distance, gap and presence facts."""
     out: str = "runs/probe"
     """Output directory (probe.json, probe.png)."""
@@ -99,57 +79,6 @@ class Args:
     flattened): does the encoder see the fact and the pooling drop it, or does it never see it?"""
 
 
-# -- facts -----------------------------------------------------------------------------------------------------------
-def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 60.0,
-                  fov_deg: tuple[float, ...] = DEFAULT_FOV_DEG) -> dict[str, float]:
-    """The traffic facts of one instant (see the module docstring; NaN where a value fact does not exist).
-
-    Args:
-        ego: (4,) ego world state (x, y, heading, speed).
-        ego_length: the ego's length [m] (for bumper gaps).
-        boxes: the other road users (:class:`editwm_env.core.scene.Boxes`, world frame); only ``kind == 0``
-            (vehicles) count.
-        max_range: [m] beyond this a vehicle is absent.
-        fov_deg: each view's horizontal field of view [deg] (editwm_env.render.cameras.view_fov_deg): a view's
-            facts count the vehicles whose centre lies within it.
-    """
-    from editwm_env.core.frames import world_to_ego
-
-    keep = np.asarray(boxes.kind) == 0
-    xy, rel_heading = world_to_ego(boxes.xy[keep], boxes.heading[keep], ego[:2], float(ego[2]))
-    length = boxes.length[keep]
-    # velocities in the ego frame (x forward, y left); the ego moves at (speed, 0)
-    vel = boxes.speed[keep, None] * np.stack([np.cos(rel_heading), np.sin(rel_heading)], -1)
-    rel_vel = vel - np.array([ego[3], 0.0])
-    dist = np.hypot(xy[:, 0], xy[:, 1])
-    closing = -(xy * rel_vel).sum(-1) / np.maximum(dist, 1e-9)  # > 0: approaching
-    nan = float("nan")
-    facts: dict[str, float] = {}
-    bearing = np.arctan2(xy[:, 1], xy[:, 0])
-    for view, axis, fov in zip(VIEWS, VIEW_AXES, fov_deg):
-        off = np.abs((bearing - axis + np.pi) % (2 * np.pi) - np.pi)
-        seen = (off <= np.radians(fov) / 2) & (dist <= max_range)
-        facts[f"{view}_present"] = float(seen.any())
-        k = np.flatnonzero(seen)
-        j = k[np.argmin(dist[k])] if len(k) else None
-        facts[f"{view}_distance"] = float(dist[j]) if j is not None else nan
-        facts[f"{view}_closing"] = float(closing[j]) if j is not None else nan
-    half = LANE_WIDTH / 2
-    in_lane = np.abs(xy[:, 1]) < half
-    gap = np.abs(xy[:, 0]) - (length + ego_length) / 2  # bumper to bumper along the ego's heading
-    for name, side in (("ahead", 1.0), ("behind", -1.0)):
-        k = np.flatnonzero(in_lane & (side * xy[:, 0] > 0) & (gap <= max_range))
-        j = k[np.argmin(gap[k])] if len(k) else None
-        facts[f"{name}_gap"] = float(gap[j]) if j is not None else nan
-        # ahead: ego speed minus the leader's; behind: the follower's minus the ego's (> 0: the gap shrinks)
-        facts[f"{name}_closing"] = float(-side * rel_vel[j, 0]) if j is not None else nan
-    ahead = (xy[:, 0] > 0) & (gap <= OCCUPANCY_RANGE)
-    facts["occupied_ego"] = float((ahead & in_lane).any())
-    facts["occupied_left"] = float((ahead & (xy[:, 1] >= half) & (xy[:, 1] < 3 * half)).any())
-    facts["occupied_right"] = float((ahead & (xy[:, 1] <= -half) & (xy[:, 1] > -3 * half)).any())
-    return facts
-
-
 def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: dict, max_range: float,
                    progress: bool = True) -> dict[str, np.ndarray]:
     """Drive the expert and keep, per decision, the newest frame (V, H, W, 3), the facts, and the episode index.
@@ -162,7 +91,6 @@ def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: di
     import editwm_env  # noqa: F401  (registers the ids)
     from agents.baselines import ExpertAgent
     from editwm_env.config import EnvConfig, from_dict
-    from editwm_env.core.scene import boxes_from_road, ego_state_of
     from editwm_env.render.cameras import view_fov_deg
     from editwm_env.scenarios import get_scenario
 
@@ -177,11 +105,8 @@ def collect_frames(scenarios: list[str], episodes: int, seed_start: int, cfg: di
                 obs, info = env.reset(seed=seed_start + e)
                 agent.reset(seed_start + e)
                 while True:
-                    world = env.unwrapped.world
-                    ego = world.vehicle
                     frames.append(obs["cameras"][-1])
-                    facts.append(traffic_facts(ego_state_of(ego), float(ego.LENGTH),
-                                               boxes_from_road(world.road, exclude=ego), max_range, fov))
+                    facts.append(world_facts(env.unwrapped.world, fov, max_range))
                     episode.append(si * episodes + e)
                     names.append(name)
                     obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
