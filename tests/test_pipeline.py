@@ -178,3 +178,16 @@ def test_counterfactuals_reach_collection_world_model_and_its_evaluation(tmp_pat
                        "round1_calibrate", "round1_editwm"}, with_cf
     with pytest.raises(SystemExit, match="--counterfactuals must be >= 0"):
         pipeline.main(["--dry-run", "--counterfactuals", "-2"])
+
+
+def test_the_fact_objective_reaches_the_base_collection_and_the_encoder_only(tmp_path, capsys):
+    pipeline.main(["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
+                   "--fact-weight", "0.1", "--dagger-rounds", "1"])
+    lines = {line.split("]")[0][1:]: line for line in capsys.readouterr().out.splitlines() if line.startswith("[")}
+    assert {name for name, line in lines.items() if line.endswith(" --facts")} == {"collect"}  # the encoder's data
+    # training and the rounds' caching (--cache-only: the flag only keeps the command line the encoder's own)
+    assert {name for name, line in lines.items() if "--fact-weight 0.1" in line} == {"encoder", "round1_features"}
+    pipeline.main(["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run"])
+    assert "--fact" not in capsys.readouterr().out  # the shipped recipe's command lines as they were
+    with pytest.raises(SystemExit, match="--fact-weight must be a finite number >= 0"):
+        pipeline.main(["--dry-run", "--fact-weight", "-1"])

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import shlex
 import time
 from dataclasses import dataclass
@@ -145,6 +146,12 @@ class Args:
     counterfactuals: int = 0
     """Counterfactual futures per scene (agents.data.collect --counterfactuals): collected with the data (and the
     rounds), trained on by the world-model stages and reported by wm_eval. 0: none, as in the shipped recipe."""
+    fact_weight: float = 0.0
+    """The encoder's auxiliary fact objective (agents.train.encoder --fact-weight): the base collection stores every
+    frame's traffic facts (agents.data.collect --facts) and the encoder learns to read them from its slots. 0: off,
+    as in the shipped recipe (README, "What the tokens know about traffic": 0.1 with a 40 deg front camera,
+    ``--collect-config '{"camera": {"front_fov_deg": 40}}'``). Another encoder is another recipe: its own --data,
+    --root and --runs."""
     alpha_rule: str = "mse"
     """How the editwm stage picks alpha on validation (agents.train.world_model --alpha-rule): mse (the shipped
     recipe) or share (the most improved scenes within the MSE target). Another rule is another recipe: give it its
@@ -190,8 +197,11 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
     closed_cfg = _closed_loop_config(args)
     scenarios = _scenarios(args)
+    if not (math.isfinite(args.fact_weight) and args.fact_weight >= 0):
+        raise SystemExit(f"--fact-weight must be a finite number >= 0 (0: off), got {args.fact_weight}")
+    facts = ["--fact-weight", str(args.fact_weight)] if args.fact_weight else []
     enc = ["--data", str(data), "--preset", args.preset, "--out", str(root / "encoder"),
-           "--steps", str(s["encoder_steps"]), *threads]
+           "--steps", str(s["encoder_steps"]), *threads, *facts]
     if args.counterfactuals < 0:
         raise SystemExit(f"--counterfactuals must be >= 0, got {args.counterfactuals}")
     cf = ["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []
@@ -201,7 +211,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     rule = ["--alpha-rule", args.alpha_rule] if args.alpha_rule != "mse" else []  # the shipped command lines as they were
     cmds = {
         "collect": ("agents.data.collect", ["--preset", args.preset, "--out", str(data), "--workers", str(args.workers),
-                                            "--scenarios", scenarios, "--config", args.collect_config, *cf],
+                                            "--scenarios", scenarios, "--config", args.collect_config, *cf]
+                    + (["--facts"] if facts else []),
                     data / "manifest.json"),
         "encoder": ("agents.train.encoder", enc, root / "encoder" / "metrics.json"),
         "normal": ("agents.train.world_model", ["normal", *common, "--out", str(wm),
