@@ -273,21 +273,6 @@ def test_depth_objective_adds_the_weighted_depth_mse():
     torch.testing.assert_close(loss - rgb_only, torch.tensor(2.5 * expected_depth), rtol=1e-5, atol=1e-7)
 
 
-def test_depth_weighted_training_learns_and_needs_depth_images(data, tmp_path):
-    from test_data import TINY_ARGS
-
-    from agents.data.collect import main as collect
-
-    with pytest.raises(SystemExit, match="has none: collect it with"):
-        train_encoder(["--data", str(data), "--out", str(tmp_path / "x"), "--steps", "2", "--depth-weight", "5",
-                       *TRAIN])
-    deep = tmp_path / "deep"
-    collect([*TINY_ARGS, "--out", str(deep), "--depth", "--fit-episodes", "1", "--test-episodes", "0"])
-    out = tmp_path / "enc"
-    assert_weighted_training_learns(deep, out, "--depth-weight", 5.0, 1.0)
-    FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder
-
-
 def test_a_collection_without_val_is_refused_for_training_and_cached_with_cache_only(trained, tmp_path):
     # a test-only collection (e.g. to evaluate the shipped world model on fresh test seeds): training needs the
     # val split and says so before any work; --cache-only caches its features and reports no val figures
@@ -341,18 +326,25 @@ def test_fact_objective_known_answer():
     assert torch.isfinite(head.loss(torch.randn(2, 4, 2, 8), torch.full_like(facts, float("nan"))))  # none: 0
 
 
-def test_fact_weighted_training_learns_and_needs_traffic_facts(data, tmp_path):
+@pytest.mark.parametrize("collect_flag, flag, weight, other, what", [
+    ("--depth", "--depth-weight", 5.0, 1.0, "depth images"),
+    ("--facts", "--fact-weight", 1.0, 0.5, "traffic facts"),
+])
+def test_auxiliary_objectives_learn_and_need_their_targets(data, tmp_path, collect_flag, flag, weight, other, what):
+    """--depth-weight / --fact-weight: refused on a collection without the targets (naming the flag that stores
+    them); on one with them, training learns and resumes (assert_weighted_training_learns), and the later stages
+    read the encoder as any other."""
     from test_data import TINY_ARGS
 
     from agents.data.collect import main as collect
 
-    with pytest.raises(SystemExit, match="traffic facts, and .* has none: collect it with .* --facts"):
-        train_encoder(["--data", str(data), "--out", str(tmp_path / "x"), "--steps", "2", "--fact-weight", "1",
-                       *TRAIN])
-    known = tmp_path / "known"
-    collect([*TINY_ARGS, "--out", str(known), "--facts", "--fit-episodes", "1", "--test-episodes", "0"])
+    with pytest.raises(SystemExit, match=f"{what}, and .* has none: collect it with .* {collect_flag}"):
+        train_encoder(["--data", str(data), "--out", str(tmp_path / "x"), "--steps", "2", flag, "1", *TRAIN])
+    targets = tmp_path / "targets"
+    collect([*TINY_ARGS, "--out", str(targets), collect_flag, "--fit-episodes", "1", "--test-episodes", "0"])
     out = tmp_path / "enc"
-    assert_weighted_training_learns(known, out, "--fact-weight", 1.0, 0.5)
+    assert_weighted_training_learns(targets, out, flag, weight, other)
     state, _ = checkpoint.load(out / "encoder.safetensors")
-    assert any(k.startswith("facts.") for k in state) and float(state["facts.std"].max()) > 1.0  # metres
-    FrozenEncoder.load(out / "encoder.safetensors")  # the later stages read it as any encoder
+    if flag == "--fact-weight":  # the head and the fit frames' statistics (metres) travel with the checkpoint
+        assert any(k.startswith("facts.") for k in state) and float(state["facts.std"].max()) > 1.0
+    FrozenEncoder.load(out / "encoder.safetensors")
