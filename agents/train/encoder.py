@@ -373,10 +373,6 @@ def main(argv=None) -> dict:
 
 
 def _run(args: Args) -> dict:
-    for flag in WEIGHT_FLAGS:
-        if not (math.isfinite(getattr(args, flag)) and getattr(args, flag) >= 0):
-            raise SystemExit(f"--{flag.replace('_', '-')} must be a finite number >= 0 (0: off), got "
-                             f"{getattr(args, flag)}")
     preset = get_preset(args.preset)
     out = Path(args.out or f"checkpoints/{preset.name}/encoder")
     out.mkdir(parents=True, exist_ok=True)
