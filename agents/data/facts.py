@@ -36,9 +36,11 @@ FACTS: dict[str, tuple[str, str]] = {
     **{f"{v}_{what}": (v, kind) for v in VIEWS
        for what, kind in (("present", "binary"), ("distance", "value"), ("closing", "value"))},
 }
+FACT_NAMES = tuple(FACTS)  # the column order of a collection's ``facts`` array
+SINGLE_FRAME_FACTS = tuple(f for f in FACTS if not f.endswith("_closing"))  # one frame shows no closing speed
 
 
-def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 60.0,
+def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = FACT_RANGE,
                   fov_deg: tuple[float, ...] = DEFAULT_FOV_DEG) -> dict[str, float]:
     """The traffic facts of one instant (see the module docstring; NaN where a value fact does not exist).
 
@@ -86,9 +88,6 @@ def traffic_facts(ego: np.ndarray, ego_length: float, boxes, max_range: float = 
     facts["occupied_left"] = float((ahead & (xy[:, 1] >= half) & (xy[:, 1] < 3 * half)).any())
     facts["occupied_right"] = float((ahead & (xy[:, 1] <= -half) & (xy[:, 1] > -3 * half)).any())
     return facts
-
-FACT_NAMES = tuple(FACTS)  # the column order of a collection's ``facts`` array
-SINGLE_FRAME_FACTS = tuple(f for f in FACTS if not f.endswith("_closing"))  # one frame shows no closing speed
 
 
 def world_facts(world, fov_deg: tuple[float, ...], max_range: float = FACT_RANGE) -> dict[str, float]:
