@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from agents.data.facts import traffic_facts
 from agents.train import probe
 from editwm_env.core.scene import Boxes
 
@@ -32,7 +33,7 @@ def test_facts_of_a_hand_built_scene():
         (10.0, 0.0, 0.0, 0.0, 2.0, 1),     # an obstacle: not a vehicle, ignored
         (100.0, 0.0, 0.0, 10.0, 5.0, 0),   # beyond 60 m: absent
     ])
-    f = probe.traffic_facts(EGO, 5.0, boxes, max_range=60.0)
+    f = traffic_facts(EGO, 5.0, boxes, max_range=60.0)
     assert f["ahead_gap"] == pytest.approx(30.0 - 5.0)  # bumper to bumper: 30 - 2.5 - 2.5
     assert f["ahead_closing"] == pytest.approx(5.0)
     assert f["front_present"] == 1.0
@@ -53,19 +54,19 @@ def test_facts_of_a_hand_built_scene():
 
 
 def test_a_follower_closing_in_and_an_empty_road():
-    f = probe.traffic_facts(EGO, 5.0, _scene([(-12.0, 0.5, 0.0, 26.0, 5.0, 0)]))
+    f = traffic_facts(EGO, 5.0, _scene([(-12.0, 0.5, 0.0, 26.0, 5.0, 0)]))
     assert f["behind_gap"] == pytest.approx(7.0) and f["behind_closing"] == pytest.approx(6.0)
     assert math.isnan(f["ahead_gap"]) and f["occupied_ego"] == 0.0
-    empty = probe.traffic_facts(EGO, 5.0, Boxes.empty())
+    empty = traffic_facts(EGO, 5.0, Boxes.empty())
     assert all(math.isnan(empty[k]) for k, (_, kind) in probe.FACTS.items() if kind == "value")
     assert all(empty[k] == 0.0 for k, (_, kind) in probe.FACTS.items() if kind == "binary")
 
 
 def test_a_view_counts_what_its_field_of_view_holds():
     boxes = _scene([(17.3205, 10.0, 0.0, 20.0, 5.0, 0)])  # 20 m away at a bearing of 30 deg (left of ahead)
-    wide = probe.traffic_facts(EGO, 5.0, boxes)  # the default rig: 90 deg everywhere (front: +-45 deg)
+    wide = traffic_facts(EGO, 5.0, boxes)  # the default rig: 90 deg everywhere (front: +-45 deg)
     assert wide["front_present"] == 1.0 and wide["front_distance"] == pytest.approx(20.0, abs=0.01)
-    narrow = probe.traffic_facts(EGO, 5.0, boxes, fov_deg=(40.0, 90.0, 90.0, 90.0))  # front +-20 deg
+    narrow = traffic_facts(EGO, 5.0, boxes, fov_deg=(40.0, 90.0, 90.0, 90.0))  # front +-20 deg
     assert narrow["front_present"] == 0.0 and math.isnan(narrow["front_distance"])
     assert narrow["left_present"] == 0.0  # the left view starts at 45 deg: a blind wedge, reported as such
 

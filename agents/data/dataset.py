@@ -320,8 +320,8 @@ class FrameDataset(Dataset):
 
     def all_facts(self) -> np.ndarray:
         """float32 (frames, F): every frame's facts, in index order (a collection made with --facts)."""
-        return np.concatenate([self.shards.read(s, "facts", slice(0, e["frames"])).numpy()
-                               for s, e in enumerate(self.entries)]) if self.entries else np.zeros((0, 0), np.float32)
+        return np.concatenate([self.shards.read(s, "facts").numpy() for s in range(len(self.entries))]) \
+            if self.entries else np.zeros((0, 0), np.float32)
 
 
 def frames_dataset(root: str | os.PathLike, split: str, depth: bool = False, facts: bool = False) -> FrameDataset:

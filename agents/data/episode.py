@@ -52,9 +52,9 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
     if obs["cameras"].shape[0] != HISTORY_FRAMES:
         raise RuntimeError(f"expected {HISTORY_FRAMES} history frames after reset, got {obs['cameras'].shape[0]}")
     frames = list(obs["cameras"])
-    fov = view_fov_deg(env.unwrapped.config.camera)
-    frame_facts = [np.full(len(FACT_NAMES), np.nan, np.float32)] * (HISTORY_FRAMES - 1)  # warm-up: states gone
-    if facts:
+    if facts:  # the warm-up frames' worlds are gone: NaN rows, then the facts of every decision's world
+        fov = view_fov_deg(env.unwrapped.config.camera)
+        frame_facts = [np.full(len(FACT_NAMES), np.nan, np.float32)] * (HISTORY_FRAMES - 1)
         frame_facts.append(fact_vector(world_facts(env.unwrapped.world, fov)))
     depth_start = len(env.unwrapped.depth_frames) - HISTORY_FRAMES  # the warm-up's renders before the history
     decisions, realised = [], []  # per decision: its obs/info; per step: the final realised world state or None

@@ -279,8 +279,6 @@ def train(args: Args, out: Path, camera: dict) -> bool:
             raise SystemExit(f"--{flag.removesuffix('s')}-weight needs the collection's {what}, and {base} has none: "
                              f"collect it with `python -m agents.data.collect ... --{flag}`")
     fit = frames_dataset(base, "fit", depth=args.depth_weight > 0, facts=args.fact_weight > 0)
-    if model.facts is not None:  # deterministic from the data: a resumed run overwrites it with the saved one
-        model.facts.set_statistics(fit.all_facts())
     val = frames_dataset(base, "val")
     val_idx = np.linspace(0, len(val) - 1, min(len(val), args.val_frames)).astype(int)
     start, history, evals = 0, [], []
@@ -303,6 +301,8 @@ def train(args: Args, out: Path, camera: dict) -> bool:
         start, history, evals = cfg["step"], [tuple(h) for h in cfg["history"]], cfg["evals"]
         if is_main():
             print(f"resuming from step {start} ({state_path})")
+    elif model.facts is not None:  # a fresh start: the fit frames' statistics (a resume has them in its state)
+        model.facts.set_statistics(fit.all_facts())
     # DDP under torchrun, after every rank has read the resume state (the model itself in one process)
     net = distributed.wrap(model, args.device)
 

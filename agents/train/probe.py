@@ -36,9 +36,9 @@ import torch
 from tqdm import tqdm
 
 from agents.cli import dataclass_cli, parse_scenarios, run_cli
-from agents.data.facts import FACT_RANGE, FACTS, VIEWS, traffic_facts, world_facts
+from agents.data.facts import FACT_RANGE, FACTS, VIEWS, world_facts
 
-__all__ = ["Args", "FACTS", "GOAL", "traffic_facts", "ridge_probe", "collect_frames", "probe_all", "main"]
+__all__ = ["Args", "FACTS", "GOAL", "ridge_probe", "collect_frames", "probe_all", "main"]
 
 SLOTS_PER_VIEW = 16
 GOAL = {"fact": "ahead_gap", "metric": "r2", "at_least": 0.8}
