@@ -33,10 +33,15 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     assert list(timings) == every  # every stage ran, in order: the on-policy round before the evaluations
     # the base data trains only the round-1 driver's scorer (NoFuture); the last round trains all three
     assert every[every.index("scorer_nofuture"):every.index("wm_eval")] == [
-        "scorer_nofuture", "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal",
+        "scorer_nofuture", "round1_driver", "round1_collect", "round1_features", "round1_scorer_nofuture", "round1_scorer_normal",
         "round1_scorer_editwm"]
     round1 = json.loads((tmp_path / "data_round1" / "manifest.json").read_text())
     assert round1["args"]["driver"] == "nofuture" and {sh["seed"] for sh in round1["shards"]} == {1000}
+    # round 1 collected with a copy of its driver (the base NoFuture), which its own training then replaced
+    driver = tmp_path / "ckpt" / "rounds" / "round1_driver"
+    assert round1["args"]["checkpoints"] == str(driver)
+    assert (driver / "scorer" / "nofuture.safetensors").read_bytes() != \
+        (tmp_path / "ckpt" / "scorer" / "nofuture.safetensors").read_bytes()
     assert (tmp_path / "ckpt" / "encoder" / "features" / "fit" / "highway-01000.safetensors").is_file()
     from agents.editwm import checkpoint
 
@@ -63,6 +68,35 @@ def test_debug_pipeline_end_to_end(tmp_path, one_thread, capsys):
     capsys.readouterr()
     assert pipeline.main(argv) == {}  # a rerun finds every stage done
     assert capsys.readouterr().out.count("] done (") == len(every)
+    _resume_on_a_fresh_machine(tmp_path, argv)
+
+
+def _resume_on_a_fresh_machine(tmp_path, argv):
+    """Only the checkpoints and the pipeline's marks survive (a new machine): the collections are collected again
+    to the same bytes (round 1 by its driver's snapshot), the features regenerated where a stage needs them, and
+    no training stage reruns."""
+    import shutil
+
+    root = tmp_path / "ckpt"
+    digests = {d: pipeline.data_digest(tmp_path / d) for d in ("data", "data_round1")}
+    weights = {p: p.read_bytes() for p in root.rglob("*.safetensors") if "features" not in p.parts}
+    before = json.loads((tmp_path / "runs" / "open_loop" / "open_loop.json").read_text())["summary"]
+    shutil.move(root / "rounds", tmp_path / "rounds")
+    for d in ("data", "data_round1", "ckpt/encoder/features", "runs/open_loop"):
+        shutil.rmtree(tmp_path / d)
+    # without its snapshot, round 1's driver would be copied from the round's own retrained scorer: refused
+    with pytest.raises(SystemExit, match="overwritten by stage round1_scorer_nofuture"):
+        pipeline.main(argv)
+    shutil.move(tmp_path / "rounds", root / "rounds")
+    timings = pipeline.main(argv)
+    assert set(timings) == {"round1_collect", "open_loop"}  # the base was collected again by the refused try
+    assert {d: pipeline.data_digest(tmp_path / d) for d in digests} == digests
+    fit = root / "encoder" / "features" / "fit"  # the features of what open loop reads (the base), and only those
+    assert (fit / "highway-00000.safetensors").is_file() and not (fit / "highway-01000.safetensors").exists()
+    assert {p: p.read_bytes() for p in weights if p.name != "encoder.safetensors"} == \
+        {p: b for p, b in weights.items() if p.name != "encoder.safetensors"}
+    after = json.loads((tmp_path / "runs" / "open_loop" / "open_loop.json").read_text())["summary"]
+    assert after == before
 
 
 def test_unknown_stage_is_a_clear_error():
@@ -130,14 +164,17 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     every = ("normal", "calibrate", "editwm", "scorer_nofuture", "scorer_normal", "scorer_editwm")
     # before the last round only the next driver's scorer; the last round retrains every stage
     assert [line.split("]")[0][1:] for line in lines] == [
-        "round1_collect", "round1_features", "round1_scorer_nofuture", "round2_collect", "round2_features",
-        "round2_scorer_nofuture", "round3_collect", "round3_features", *(f"round3_{s}" for s in every)]
-    d = str(tmp_path / "d")
-    assert "--driver nofuture" in lines[0] and "--driver nofuture" in lines[3]
-    assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[3]  # beta = 0.5 ** r, a quarter of 100
-    assert "--round 3 --expert-mix 0.125 --fit-episodes 25" in lines[6]
-    assert f"--data {d},{d}_round1,{d}_round2" in lines[4] and "--cache-only" in lines[4]
-    assert "--stop-after" not in lines[4]  # the features of the trained encoder, no training
+        "round1_driver", "round1_collect", "round1_features", "round1_scorer_nofuture", "round2_driver",
+        "round2_collect", "round2_features", "round2_scorer_nofuture", "round3_driver", "round3_collect",
+        "round3_features", *(f"round3_{s}" for s in every)]
+    d, c = str(tmp_path / "d"), str(tmp_path / "c")
+    # each round collects with a copy of its driver (the next round's training replaces the one in the root)
+    assert f"snapshot --checkpoints {c} --agent nofuture --out {c}/rounds/round2_driver" in lines[4]
+    assert "--driver nofuture" in lines[1] and f"--driver nofuture --checkpoints {c}/rounds/round2_driver" in lines[5]
+    assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[5]  # beta = 0.5 ** r, a quarter of 100
+    assert "--round 3 --expert-mix 0.125 --fit-episodes 25" in lines[9]
+    assert f"--data {d},{d}_round1,{d}_round2" in lines[6] and lines[6].count("--cache-only") == 1
+    assert "--stop-after" not in lines[6]  # the features of the trained encoder, no training
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
     # the shipped recipe: every scorer stage keeps its epoch by the command's default (--select loss), and stage 4
     # adapts only the future branch
@@ -159,9 +196,10 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     names = [line.split("]")[0][1:] for line in _round_lines(capsys)]
     for r in (1, 2):
         assert [n for n in names if n.startswith(f"round{r}_")] == [
-            f"round{r}_{s}" for s in ("collect", "features", "normal", "calibrate", "editwm", "scorer_nofuture",
-                                      "scorer_editwm")]
-    assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("collect", "features", *every)]
+            f"round{r}_{s}" for s in ("driver", "collect", "features", "normal", "calibrate", "editwm",
+                                      "scorer_nofuture", "scorer_editwm")]
+    assert [n for n in names if n.startswith("round3_")] == [f"round3_{s}" for s in ("driver", "collect", "features",
+                                                                                     *every)]
     pipeline.main(["--preset", "debug", "--dry-run", "--stages", "dagger"])  # the debug preset has no rounds
     assert _round_lines(capsys) == []
     with pytest.raises(SystemExit, match="'round3_scorer_normal' trains it"):  # the rounds train it, not the base
@@ -191,3 +229,17 @@ def test_the_fact_objective_reaches_the_base_collection_and_the_encoder_only(tmp
     assert "--fact" not in capsys.readouterr().out  # the shipped recipe's command lines as they were
     with pytest.raises(SystemExit, match="--fact-weight must be a finite number >= 0"):
         pipeline.main(["--dry-run", "--fact-weight", "-1"])
+
+
+def test_a_shared_encoder_is_copied_then_only_cached(tmp_path, capsys):
+    c = str(tmp_path / "c")
+    argv = ["--preset", "default", "--root", c, "--data", str(tmp_path / "d"), "--dry-run", "--train-seed", "1",
+            "--encoder-from", "checkpoints/default", "--dagger-rounds", "1"]
+    pipeline.main(argv)
+    lines = {line.split("]")[0][1:]: line for line in capsys.readouterr().out.splitlines() if line.startswith("[")}
+    assert list(lines)[:3] == ["collect", "encoder_copy", "encoder"]
+    assert f"snapshot --checkpoints checkpoints/default --encoder-only --out {c}" in lines["encoder_copy"]
+    for stage in ("encoder", "round1_features"):  # no training: the copied encoder's features only
+        assert lines[stage].count("--cache-only") == 1 and "--stop-after" not in lines[stage]
+    pipeline.main([*argv, "--stages", "encoder"])
+    assert [line.split("]")[0][1:] for line in capsys.readouterr().out.splitlines()] == ["encoder_copy", "encoder"]

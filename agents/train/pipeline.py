@@ -48,6 +48,7 @@ The settings that made the shipped ``checkpoints/default`` are this module's def
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import math
@@ -152,6 +153,11 @@ class Args:
     as in the shipped recipe (README, "What the tokens know about traffic": 0.1 with a 40 deg front camera,
     ``--collect-config '{"camera": {"front_fov_deg": 40}}'``). Another encoder is another recipe: its own --data,
     --root and --runs."""
+    encoder_from: str = ""
+    """A trained checkpoint root (e.g. checkpoints/default) whose frozen encoder this run shares instead of
+    training its own: copied by agents.train.snapshot --encoder-only (stage encoder_copy), then the encoder stage
+    only caches its features. For a training-seed replicate that varies the world model, the scorers and the rounds
+    they drive over one frozen encoder, as over a pretrained backbone."""
     alpha_rule: str = "mse"
     """How the editwm stage picks alpha on validation (agents.train.world_model --alpha-rule): mse (the shipped
     recipe) or share (the most improved scenes within the MSE target). Another rule is another recipe: give it its
@@ -253,7 +259,11 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
         if kind == "adapt" and s.get("adapt_weights"):  # the shipped recipe adapts only the future branch
             argv += ["--adapt", s["adapt_weights"]]
         cmds[f"scorer_{variant}"] = ("agents.train.scorer", argv, sc / f"{variant}.safetensors")
-    if s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
+    if args.encoder_from:  # a shared encoder: copied, then only its features cached
+        cmds["encoder_copy"] = ("agents.train.snapshot", ["--checkpoints", args.encoder_from, "--encoder-only",
+                                                          "--out", str(root)], root / "encoder" / "encoder.safetensors")
+        cmds["encoder"] = ("agents.train.encoder", enc + ["--cache-only"], root / "encoder" / "metrics.json")
+    elif s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
         cmds["encoder"] = ("agents.train.encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
                            root / "encoder" / "metrics.json")
     cmds.update(_round_commands(args, cmds, data, root, scenarios))
@@ -284,14 +294,22 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
     for r in range(1, dagger_rounds(args) + 1):
         rdata = Path(f"{data}_round{r}")
         aggregate = ",".join([str(data)] + [f"{data}_round{i}" for i in range(1, r + 1)])
+        driver = root
+        if _snapshots_driver(args):  # the round's driver copied first: training in place overwrites it later
+            from agents.train.snapshot import planner_files
+
+            driver = root / "rounds" / f"round{r}_driver"
+            out[f"round{r}_driver"] = ("agents.train.snapshot", ["--checkpoints", str(root), "--agent",
+                                                                 args.dagger_driver, "--out", str(driver)],
+                                       driver / planner_files(args.dagger_driver)[1])
         out[f"round{r}_collect"] = (
             "agents.data.collect", ["--preset", args.preset, "--out", str(rdata), "--workers", str(args.workers),
                                     "--scenarios", scenarios, "--config", args.collect_config,
-                                    "--driver", args.dagger_driver, "--checkpoints", str(root), "--round", str(r),
+                                    "--driver", args.dagger_driver, "--checkpoints", str(driver), "--round", str(r),
                                     "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)]
             + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []),
             rdata / "manifest.json")
-        enc = _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after")
+        enc = [a for a in _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after") if a != "--cache-only"]
         out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
         for stage in _retrained(args, r):
             module, argv, output = cmds[stage]
@@ -320,6 +338,12 @@ DRIVER_STAGES = {"nofuture": ("scorer_nofuture",), "normal_only": ("world_model"
                  "editwm": ("world_model", "scorer_nofuture", "scorer_editwm")}
 
 
+def _snapshots_driver(args: Args) -> bool:
+    """True where the rounds' driver is a learned planner the pipeline trains (:data:`DRIVER_STAGES`): each round
+    then collects with a snapshot of it (stage round<r>_driver, ``<root>/rounds/round<r>_driver``)."""
+    return args.dagger_driver in DRIVER_STAGES
+
+
 def _driver_needs(args: Args) -> set[str]:
     """The stages the rounds' driver loads, groups expanded (:data:`DRIVER_STAGES`)."""
     return {s for name in DRIVER_STAGES.get(args.dagger_driver, ()) for s in GROUPS.get(name, [name])}
@@ -346,23 +370,31 @@ def _retrained(args: Args, r: int) -> list[str]:
 
 def round_stages(args: Args) -> list[str]:
     """The stages of the on-policy rounds, in order (none without ``--dagger-rounds``)."""
+    first = ["driver"] if _snapshots_driver(args) else []
     return [f"round{r}_{name}" for r in range(1, dagger_rounds(args) + 1)
-            for name in ["collect", "features", *_retrained(args, r)]]
+            for name in [*first, "collect", "features", *_retrained(args, r)]]
 
 
 def order(args: Args) -> list[str]:
     """Every stage of this run's recipe, in order: :data:`ORDER` with the rounds before the evaluations. With
     rounds, the base data trains only the scorers round 1's driver loads (the last round trains all three)."""
-    first_eval = ORDER.index(GROUPS["eval"][0])
-    base = ORDER[:first_eval]
+    evals = GROUPS["eval"]
+    base = [s for g in _groups(args).values() for s in g if s not in evals]
     if dagger_rounds(args):
         base = [s for s in base if s not in GROUPS["scorer"] or s in _driver_needs(args)]
-    return base + round_stages(args) + ORDER[first_eval:]
+    return base + round_stages(args) + evals
+
+
+def _groups(args: Args | None) -> dict[str, list[str]]:
+    """:data:`GROUPS` of this run: with ``--encoder-from`` the encoder group copies the encoder first."""
+    if args is None or not args.encoder_from:
+        return dict(GROUPS)
+    return {**GROUPS, "encoder": ["encoder_copy", "encoder"]}
 
 
 def selected(stages: str, args: Args | None = None) -> list[str]:
     every = order(args) if args is not None else list(ORDER)
-    groups = {**GROUPS, "dagger": round_stages(args) if args is not None else []}
+    groups = {**_groups(args), "dagger": round_stages(args) if args is not None else []}
     if stages == "all":
         return every
     out = []
@@ -382,11 +414,85 @@ def selected(stages: str, args: Args | None = None) -> list[str]:
 
 
 def _finished(mark: Path) -> dict | None:
-    """What a stage's mark records as finished (module, argv); None without a readable mark."""
+    """What a stage's mark records as finished (module, argv, inputs); None without a readable mark."""
     try:
         return read_json(mark)
     except JSONFileError:
         return None
+
+
+def data_digest(root: str | Path) -> str | None:
+    """SHA-256 of a collection's shard list (every shard's path and checksum, from its manifest): equal exactly
+    when a collection was collected again to the same bytes. None without a readable manifest."""
+    from agents.data.dataset import ShardError, read_manifest
+
+    try:
+        shards = read_manifest(root)["shards"]
+    except (FileNotFoundError, ShardError, KeyError, TypeError):
+        return None
+    listing = json.dumps(sorted([str(e["path"]), str(e["sha256"])] for e in shards))
+    return hashlib.sha256(listing.encode()).hexdigest()
+
+
+def _inputs(module: str, argv: list[str]) -> dict[str, str | None]:
+    """The collections a stage reads (its ``--data``) -> :func:`data_digest`; a collection stage writes its
+    ``--out`` and reads none."""
+    if module == "agents.data.collect" or "--data" not in argv:
+        return {}
+    return {r: data_digest(r) for r in argv[argv.index("--data") + 1].split(",")}
+
+
+def _status(record: dict, mark: Path, output: Path) -> str:
+    """'done', 'changed' (it ran with this command line on other data: the collections it read were collected
+    again to other bytes) or 'todo'. A mark from before the inputs were recorded counts by its command line."""
+    old = _finished(mark)
+    if not output.exists() or old is None or (old.get("module"), old.get("argv")) != (record["module"], record["argv"]):
+        return "todo"
+    return "done" if old.get("inputs", record["inputs"]) == record["inputs"] else "changed"
+
+
+TRAINING = ("agents.train.world_model", "agents.train.scorer")  # modules whose reruns on other data start --fresh
+
+
+def _features_missing(argv: list[str]) -> bool:
+    """True where a stage reads ``--features`` and a shard of its ``--data`` has no feature file there (a fresh
+    machine: collections and features are regenerated, only checkpoints are kept)."""
+    from agents.data.dataset import SPLITS, ShardError, split_shards
+
+    if "--features" not in argv or "--data" not in argv:
+        return False
+    feats = Path(argv[argv.index("--features") + 1])
+    for root in argv[argv.index("--data") + 1].split(","):
+        for split in SPLITS:
+            try:
+                shards = split_shards(root, split)
+            except (FileNotFoundError, ShardError):
+                return False  # no collection to cache: the stage's own error names it
+            if any(not (feats / split / Path(e["path"]).name).is_file() for e in shards):
+                return True
+    return False
+
+
+def _superseded(stage: str, cmds: dict, stages: list[str], marks: Path, ran: dict) -> str | None:
+    """For a snapshot stage about to run: a later stage that has run since and overwritten one of the files it
+    copies (the snapshot would copy that stage's result, not the one the snapshot stands for), unless the stage
+    that wrote the file before it ran in this invocation. None where the copy is safe."""
+    module, argv, _ = cmds[stage]
+    if module != "agents.train.snapshot":
+        return None
+    from agents.train.snapshot import planner_files
+
+    src = Path(argv[argv.index("--checkpoints") + 1])
+    agent = argv[argv.index("--agent") + 1] if "--agent" in argv else "nofuture"
+    sources = {src / f for f in planner_files(agent, "--encoder-only" in argv)}
+    i = stages.index(stage)
+    if any(cmds[t][2] in sources and t in ran for t in stages[:i]):
+        return None
+    for later in stages[i + 1:]:
+        m, a, out = cmds[later]
+        if out in sources and _status({"module": m, "argv": a, "inputs": {}}, marks / f"{later}.json", out) != "todo":
+            return later  # it ran (on whichever data) after the file's writer
+    return None
 
 
 def _run(module: str, argv: list[str]) -> None:
@@ -399,23 +505,41 @@ def main(argv=None) -> dict[str, float]:
     cmds = stage_commands(args)
     timings: dict[str, float] = {}
     marks = _paths(args)[1] / "pipeline"
+    every = order(args)
     for stage in selected(args.stages, args):
         module, stage_argv, output = cmds[stage]
         mark = marks / f"{stage}.json"
-        record = {"module": module, "argv": stage_argv}
-        if not args.force and output.exists() and _finished(mark) == record:
+        record = {"module": module, "argv": stage_argv, "inputs": _inputs(module, stage_argv)}
+        status = "todo" if args.force else _status(record, mark, output)
+        if status == "done":
             print(f"[{stage}] done ({output}; --force reruns it)")
             continue
         if args.dry_run:
             print(f"[{stage}] python -m {module} {shlex.join(stage_argv)}")
             continue
+        later = _superseded(stage, cmds, every, marks, timings)
+        if later:
+            raise SystemExit(f"[{stage}] {output} is missing, and the file it copies has since been overwritten by "
+                             f"stage {later}: restore {output.parent.parent} (it is part of the checkpoints), or "
+                             f"rerun the stages from the one that wrote it with --force")
         t0 = time.perf_counter()
-        _run(module, stage_argv)
+        if _features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
+            cache = _with_data(cmds["encoder"][1], stage_argv[stage_argv.index("--data") + 1])
+            _run("agents.train.encoder", [a for a in _without(cache, "--stop-after") if a != "--cache-only"]
+                 + ["--cache-only"])
+        run_argv = stage_argv
+        if status == "changed":
+            print(f"[{stage}] the collections it read were collected again to other bytes since it ran: rerunning"
+                  + (" from scratch" if module in TRAINING else ""))
+            if module in TRAINING and "--fresh" not in stage_argv:
+                run_argv = stage_argv + ["--fresh"]
+        _run(module, run_argv)
         if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
             _run(module, stage_argv + ["--cache-only"])
         if not output.exists():
             raise SystemExit(f"[{stage}] finished without writing {output}")
         timings[stage] = time.perf_counter() - t0
+        record["inputs"] = _inputs(module, stage_argv)  # as it read them
         write_json(mark, record, indent=1)  # the stage counts as done only once it returned and wrote its output
         print(f"[{stage}] {timings[stage]:.0f} s")
     if timings:
