@@ -243,3 +243,17 @@ def test_a_shared_encoder_is_copied_then_only_cached(tmp_path, capsys):
         assert lines[stage].count("--cache-only") == 1 and "--stop-after" not in lines[stage]
     pipeline.main([*argv, "--stages", "encoder"])
     assert [line.split("]")[0][1:] for line in capsys.readouterr().out.splitlines()] == ["encoder_copy", "encoder"]
+
+
+def test_closed_loop_agents_reach_the_closed_loop_and_its_comparison(tmp_path, capsys):
+    argv = ["--preset", "default", "--root", str(tmp_path / "c"), "--data", str(tmp_path / "d"), "--dry-run",
+            "--stages", "closed_loop,compare"]
+    pipeline.main([*argv, "--closed-loop-agents", "nofuture,normal_only,editwm"])
+    closed, compare = capsys.readouterr().out.splitlines()
+    assert "--agents nofuture,normal_only,editwm " in closed
+    assert "--agents editwm,normal_only,nofuture --pairs editwm-normal_only,editwm-nofuture,normal_only-nofuture" \
+        in compare
+    pipeline.main([*argv, "--closed-loop-agents", "editwm,random"])  # no recipe pair: the agents alone
+    assert "--agents editwm,random --out" in capsys.readouterr().out.splitlines()[1]
+    with pytest.raises(SystemExit, match="--closed-loop-agents: unknown agent 'nofutre'"):
+        pipeline.main([*argv, "--closed-loop-agents", "nofutre"])

@@ -95,6 +95,8 @@ GROUPS = {
 }
 ORDER = [s for g in GROUPS.values() for s in g]
 CLOSED_LOOP_AGENTS = "expert,nofuture,normal_only,editwm,constant_velocity,oracle"
+COMPARE_AGENTS = ("editwm", "normal_only", "nofuture", "constant_velocity", "oracle", "expert")
+COMPARE_PAIRS = ("editwm-normal_only", "editwm-nofuture", "normal_only-nofuture")
 
 
 @dataclass
@@ -126,6 +128,10 @@ class Args:
     """JSON environment overrides for the collection (e.g. a shorter scene for smoke runs)."""
     closed_loop_config: str = "{}"
     """JSON environment overrides for the closed-loop evaluation."""
+    closed_loop_agents: str = CLOSED_LOOP_AGENTS
+    """Comma-separated agents of the closed-loop evaluation (a training-seed replicate needs only the learned
+    three, nofuture,normal_only,editwm: the others do not depend on the training seed); the comparison takes the
+    agents and pairs of the recipe's that are among them."""
     dry_run: bool = False
     """Print the commands without running them."""
     dagger_rounds: int = -1
@@ -181,6 +187,19 @@ def _closed_loop_config(args: Args) -> str:
     return json.dumps(cfg, sort_keys=True)
 
 
+def _closed_loop_agents(args: Args) -> list[str]:
+    """``--closed-loop-agents`` as a list; an unknown agent is a SystemExit before any stage runs."""
+    from agents.registry import AgentError, agent_spec
+
+    agents = parse_list(args.closed_loop_agents, "--closed-loop-agents")
+    for name in agents:
+        try:
+            agent_spec(name)
+        except AgentError as e:
+            raise SystemExit(f"--closed-loop-agents: {e}") from e
+    return agents
+
+
 def _scenarios(args: Args) -> str:
     """``--scenarios`` as the stages get it: 'all' becomes every registered scenario, comma-separated; an unknown
     name is a SystemExit before any stage runs."""
@@ -203,6 +222,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     seeds = args.closed_loop_seeds or s["closed_loop_seeds"]
     closed_cfg = _closed_loop_config(args)
     scenarios = _scenarios(args)
+    agents = _closed_loop_agents(args)
+    pairs = [p for p in COMPARE_PAIRS if set(p.split("-")) <= set(agents)]
     if not (math.isfinite(args.fact_weight) and args.fact_weight >= 0):
         raise SystemExit(f"--fact-weight must be a finite number >= 0 (0: off), got {args.fact_weight}")
     facts = ["--fact-weight", str(args.fact_weight)] if args.fact_weight else []
@@ -235,14 +256,15 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
                                                "--checkpoints", str(root), "--out", str(runs / "open_loop")]
                       + (["--max-scenes", str(s["eval_max_scenes"])] if s["eval_max_scenes"] else []),
                       runs / "open_loop" / "open_loop.json"),
-        "closed_loop": ("benchmarks.closed_loop", ["--agents", CLOSED_LOOP_AGENTS, "--scenarios", scenarios,
+        "closed_loop": ("benchmarks.closed_loop", ["--agents", ",".join(agents), "--scenarios", scenarios,
                                                    "--num-seeds", str(seeds),
                                                    "--checkpoints", str(root), "--workers", str(args.workers),
                                                    "--config", closed_cfg, "--out", str(runs / "closed_loop")],
                         runs / "closed_loop" / "summary.json"),
         "compare": ("benchmarks.compare", [str(runs / "closed_loop"), "--agents",
-                                           "editwm,normal_only,nofuture,constant_velocity,oracle,expert",
-                                           "--pairs", "editwm-normal_only,editwm-nofuture,normal_only-nofuture",
+                                           ",".join([a for a in COMPARE_AGENTS if a in agents]
+                                                    + [a for a in agents if a not in COMPARE_AGENTS]),
+                                           *(["--pairs", ",".join(pairs)] if pairs else []),
                                            "--out", str(runs / "closed_loop" / "compare")],
                     runs / "closed_loop" / "compare" / "compare.json"),
     }
