@@ -257,3 +257,32 @@ def test_closed_loop_agents_reach_the_closed_loop_and_its_comparison(tmp_path, c
     assert "--agents editwm,random --out" in capsys.readouterr().out.splitlines()[1]
     with pytest.raises(SystemExit, match="--closed-loop-agents: unknown agent 'nofutre'"):
         pipeline.main([*argv, "--closed-loop-agents", "nofutre"])
+
+
+def test_a_stage_on_recollected_data_reruns_unless_accepted(tmp_path, capsys):
+    """The mark's digest of the collection a stage read decides: equal -> done; other bytes -> rerun (or, with
+    --accept-recollected, kept and the new digest recorded); a mark without digests counts by its command line."""
+    data = tmp_path / "d"
+    data.mkdir()
+    (data / "manifest.json").write_text(json.dumps({"shards": [{"path": "fit/a.safetensors", "sha256": "11"}]}))
+    argv = ["--preset", "debug", "--root", str(tmp_path / "c"), "--data", str(data), "--stages", "encoder"]
+    module, stage_argv, output = pipeline.stage_commands(pipeline.dataclass_cli(pipeline.Args, argv))["encoder"]
+    output.parent.mkdir(parents=True)
+    output.write_text("{}")
+    mark = tmp_path / "c" / "pipeline" / "encoder.json"
+    mark.parent.mkdir(parents=True)
+    digest = pipeline.data_digest(data)
+    for inputs, status in (({str(data): digest}, "done"), ({str(data): "0" * 64}, "changed"), (None, "done")):
+        record = {"module": module, "argv": stage_argv, **({"inputs": inputs} if inputs is not None else {})}
+        mark.write_text(json.dumps(record))
+        assert pipeline._status({**record, "inputs": {str(data): digest}}, mark, output) == status
+    (data / "manifest.json").write_text(json.dumps({"shards": [{"path": "fit/a.safetensors", "sha256": "12"}]}))
+    assert pipeline.data_digest(data) != digest  # another checksum: another digest
+    mark.write_text(json.dumps({"module": module, "argv": stage_argv, "inputs": {str(data): digest}}))
+    pipeline.main([*argv, "--dry-run"])
+    assert capsys.readouterr().out.startswith("[encoder] python -m agents.train.encoder")  # it would rerun
+    assert pipeline.main([*argv, "--accept-recollected"]) == {}
+    assert "kept (--accept-recollected)" in capsys.readouterr().out
+    assert json.loads(mark.read_text())["inputs"] == {str(data): pipeline.data_digest(data)}
+    pipeline.main(argv)
+    assert "[encoder] done" in capsys.readouterr().out

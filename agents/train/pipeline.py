@@ -134,6 +134,10 @@ class Args:
     agents and pairs of the recipe's that are among them."""
     dry_run: bool = False
     """Print the commands without running them."""
+    accept_recollected: bool = False
+    """Keep the results of stages whose collections were collected again to other bytes (on another machine, whose
+    floating point may differ in the last bit) and record the new digests, instead of rerunning them: a deliberate
+    choice, printed per stage, for resuming a long run on a different CPU."""
     dagger_rounds: int = -1
     """On-policy (DAgger) rounds after the scorer stages (-1: the preset's, 3 in the shipped default recipe; 0:
     none)."""
@@ -533,6 +537,11 @@ def main(argv=None) -> dict[str, float]:
         mark = marks / f"{stage}.json"
         record = {"module": module, "argv": stage_argv, "inputs": _inputs(module, stage_argv)}
         status = "todo" if args.force else _status(record, mark, output)
+        if status == "changed" and args.accept_recollected and not args.dry_run:
+            print(f"[{stage}] its collections were collected again to other bytes; kept (--accept-recollected), "
+                  f"the new digests recorded")
+            write_json(mark, record, indent=1)
+            continue
         if status == "done":
             print(f"[{stage}] done ({output}; --force reruns it)")
             continue
