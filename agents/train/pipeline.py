@@ -335,13 +335,18 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
                                     "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)]
             + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []),
             rdata / "manifest.json")
-        enc = [a for a in _without(_with_data(cmds["encoder"][1], aggregate), "--stop-after") if a != "--cache-only"]
-        out[f"round{r}_features"] = ("agents.train.encoder", enc + ["--cache-only"], cmds["encoder"][2])
+        out[f"round{r}_features"] = ("agents.train.encoder", _cache_argv(cmds, aggregate), cmds["encoder"][2])
         for stage in _retrained(args, r):
             module, argv, output = cmds[stage]
             fresh = [] if stage == "calibrate" else ["--fresh"]
             out[f"round{r}_{stage}"] = (module, _with_data(argv, aggregate) + fresh, output)
     return out
+
+
+def _cache_argv(cmds: dict, data: str) -> list[str]:
+    """The encoder stage's command line caching the features of ``data`` with the trained encoder (no training)."""
+    enc = _without(_with_data(cmds["encoder"][1], data), "--stop-after")
+    return [a for a in enc if a != "--cache-only"] + ["--cache-only"]
 
 
 def _without(argv: list[str], flag: str) -> list[str]:
@@ -480,6 +485,16 @@ def _status(record: dict, mark: Path, output: Path) -> str:
 TRAINING = ("agents.train.world_model", "agents.train.scorer")  # modules whose reruns on other data start --fresh
 
 
+def _rerun_argv(stage: str, module: str, argv: list[str], status: str) -> list[str]:
+    """The command line a stage runs with: its own, and ``--fresh`` for a training stage rerun because the
+    collections it read changed (its ``<stage>_last`` checkpoint continued other data)."""
+    if status != "changed":
+        return argv
+    print(f"[{stage}] the collections it read were collected again to other bytes since it ran: rerunning"
+          + (" from scratch" if module in TRAINING else ""))
+    return argv + ["--fresh"] if module in TRAINING and "--fresh" not in argv else argv
+
+
 def _features_missing(argv: list[str]) -> bool:
     """True where a stage reads ``--features`` and a shard of its ``--data`` has no feature file there (a fresh
     machine: collections and features are regenerated, only checkpoints are kept)."""
@@ -555,16 +570,8 @@ def main(argv=None) -> dict[str, float]:
                              f"rerun the stages from the one that wrote it with --force")
         t0 = time.perf_counter()
         if _features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
-            cache = _with_data(cmds["encoder"][1], stage_argv[stage_argv.index("--data") + 1])
-            _run("agents.train.encoder", [a for a in _without(cache, "--stop-after") if a != "--cache-only"]
-                 + ["--cache-only"])
-        run_argv = stage_argv
-        if status == "changed":
-            print(f"[{stage}] the collections it read were collected again to other bytes since it ran: rerunning"
-                  + (" from scratch" if module in TRAINING else ""))
-            if module in TRAINING and "--fresh" not in stage_argv:
-                run_argv = stage_argv + ["--fresh"]
-        _run(module, run_argv)
+            _run("agents.train.encoder", _cache_argv(cmds, stage_argv[stage_argv.index("--data") + 1]))
+        _run(module, _rerun_argv(stage, module, stage_argv, status))
         if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
             _run(module, stage_argv + ["--cache-only"])
         if not output.exists():
