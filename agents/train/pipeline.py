@@ -28,6 +28,8 @@ On-policy (DAgger) rounds, ``--dagger-rounds R`` (the preset's ``dagger_rounds``
 debug), run after the scorer stages and before the evaluations (the base data then trains only the scorers round
 1's driver loads: NoFuture's, by default); round r = 1 .. R:
 
+    round<r>_driver           python -m agents.train.snapshot --agent nofuture
+                                                              -> <root>/rounds/round<r>_driver/ (what collects it)
     round<r>_collect          python -m agents.data.collect --driver nofuture --round r --expert-mix 0.5^r
                                                               -> <data>_round<r>/manifest.json
     round<r>_features         python -m agents.train.encoder --data <data>,<data>_round1..r --cache-only
@@ -40,6 +42,11 @@ labelled under the closed-loop rule, and the next stages retrain on the base dat
 the base's expert episodes). Round r's driver is the planner of round r - 1, so a round before the last retrains
 only what the next driver needs (NoFuture: its scorer; Normal-only / EditWM: the NoFuture scorer they adapt from,
 their own, and with --dagger-world-model the world model); the last round retrains every stage.
+
+A run resumes on another machine from its checkpoint root alone (final weights, round drivers, stage marks): the
+collections are collected again (a stage whose mark recorded other bytes of them reruns, ``--accept-recollected``
+keeps it), and a stage that reads features it lacks caches them first (docs/DESIGN.md, "Resuming on another
+machine").
 
 The settings that made the shipped ``checkpoints/default`` are this module's defaults for ``--preset default``
 (``SETTINGS``); seeds are the commands' defaults (0); ``--train-seed N`` seeds every training stage with N instead
