@@ -260,11 +260,25 @@ def test_closed_loop_agents_reach_the_closed_loop_and_its_comparison(tmp_path, c
 
 
 def test_a_stage_on_recollected_data_reruns_unless_accepted(tmp_path, capsys):
-    """The mark's digest of the collection a stage read decides: equal -> done; other bytes -> rerun (or, with
-    --accept-recollected, kept and the new digest recorded); a mark without digests counts by its command line."""
+    """The mark's digest of the collection a stage read decides: equal -> done (the same arrays, whatever code
+    wrote them); other arrays -> rerun (or, with --accept-recollected, kept and the new digest recorded); a mark
+    without digests counts by its command line."""
+    import numpy as np
+    from safetensors.numpy import save_file
+
+    from agents.data.integrity import file_sha256
+
     data = tmp_path / "d"
-    data.mkdir()
-    (data / "manifest.json").write_text(json.dumps({"shards": [{"path": "fit/a.safetensors", "sha256": "11"}]}))
+    (data / "fit").mkdir(parents=True)
+
+    def collect(value: float, source: str) -> None:  # one shard and its manifest, as agents.data.collect writes
+        shard = data / "fit" / "a.safetensors"
+        save_file({"labels": np.full((3, 2), value, np.float32)}, str(shard),
+                  metadata={"editwm": json.dumps({"env_source_sha256": source})})
+        (data / "manifest.json").write_text(json.dumps({"shards": [{"path": "fit/a.safetensors",
+                                                                    "sha256": file_sha256(shard)}]}))
+
+    collect(1.0, "code-1")
     argv = ["--preset", "debug", "--root", str(tmp_path / "c"), "--data", str(data), "--stages", "encoder"]
     module, stage_argv, output = pipeline.stage_commands(pipeline.dataclass_cli(pipeline.Args, argv))["encoder"]
     output.parent.mkdir(parents=True)
@@ -276,8 +290,10 @@ def test_a_stage_on_recollected_data_reruns_unless_accepted(tmp_path, capsys):
         record = {"module": module, "argv": stage_argv, **({"inputs": inputs} if inputs is not None else {})}
         mark.write_text(json.dumps(record))
         assert pipeline._status({**record, "inputs": {str(data): digest}}, mark, output) == status
-    (data / "manifest.json").write_text(json.dumps({"shards": [{"path": "fit/a.safetensors", "sha256": "12"}]}))
-    assert pipeline.data_digest(data) != digest  # another checksum: another digest
+    collect(1.0, "code-2")  # collected again by other code to the same arrays: the same data
+    assert pipeline.data_digest(data) == digest
+    collect(2.0, "code-2")  # other arrays: another digest
+    assert pipeline.data_digest(data) != digest
     mark.write_text(json.dumps({"module": module, "argv": stage_argv, "inputs": {str(data): digest}}))
     pipeline.main([*argv, "--dry-run"])
     assert capsys.readouterr().out.startswith("[encoder] python -m agents.train.encoder")  # it would rerun

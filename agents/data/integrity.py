@@ -122,6 +122,23 @@ def file_sha256(path: str | os.PathLike) -> str:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
+def content_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a safetensors file's tensors -- every name, dtype, shape and byte -- without its metadata
+    (a shard's metadata names the simulator source it was collected with): equal for the same arrays however they
+    were written. Reads the whole file."""
+    import json
+    import struct
+
+    with open(path, "rb") as fh:
+        (n,) = struct.unpack("<Q", fh.read(8))
+        header = json.loads(fh.read(n))
+        header.pop("__metadata__", None)
+        h = hashlib.sha256(json.dumps(header, sort_keys=True).encode())
+        while chunk := fh.read(1 << 24):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def unverified(path: Path, record: dict | None) -> str:
     """Why the shard at ``path`` cannot be trusted against ``record`` ({"sha256", "bytes"} from the run that wrote
     it; agents.data.integrity), or "" when it matches (reads every byte)."""

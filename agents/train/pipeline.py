@@ -459,17 +459,28 @@ def _finished(mark: Path) -> dict | None:
         return None
 
 
+_DIGESTS: dict[tuple[str, str], str] = {}  # (root, its manifest's shard checksums) -> data_digest, per process
+
+
 def data_digest(root: str | Path) -> str | None:
-    """SHA-256 of a collection's shard list (every shard's path and checksum, from its manifest): equal exactly
-    when a collection was collected again to the same bytes. None without a readable manifest."""
+    """SHA-256 over a collection's arrays (every shard's path and :func:`~agents.data.integrity.content_sha256`,
+    which leaves out the shard's metadata, the simulator source among it): equal exactly when a collection was
+    collected again to the same arrays, even by other code. None without a readable manifest. Computed once per
+    process for one manifest (it reads every shard)."""
     from agents.data.dataset import ShardError, read_manifest
+    from agents.data.integrity import content_sha256
 
     try:
-        shards = read_manifest(root)["shards"]
-    except (FileNotFoundError, ShardError, KeyError, TypeError):
+        shards = sorted(read_manifest(root)["shards"], key=lambda e: str(e["path"]))
+        key = (str(root), json.dumps([[str(e["path"]), str(e["sha256"])] for e in shards]))
+        if key not in _DIGESTS:
+            h = hashlib.sha256()
+            for e in shards:
+                h.update(f"{e['path']}:{content_sha256(Path(root) / e['path'])}\n".encode())
+            _DIGESTS[key] = h.hexdigest()
+    except (FileNotFoundError, ShardError, KeyError, TypeError, OSError, ValueError):
         return None
-    listing = json.dumps(sorted([str(e["path"]), str(e["sha256"])] for e in shards))
-    return hashlib.sha256(listing.encode()).hexdigest()
+    return _DIGESTS[key]
 
 
 def _inputs(module: str, argv: list[str]) -> dict[str, str | None]:
