@@ -213,3 +213,31 @@ def test_the_ego_is_no_lane_changer_to_another_drivers_abort():
                         getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
                        for u in w.road.vehicles]
     assert_tree_equal(state(world), state(reference))
+
+
+def test_no_driver_changes_onto_a_forbidden_lane():
+    """Merge seed 10008, decision 1, as it was: a driver boxed in beside the ramp changed onto it on the arrays
+    (MOBIL's reachability missed highway-env's forbidden-lane rule), where highway-env's loop keeps it on the road.
+    The same scene in five real sub-steps: the arrays' states are highway-env's."""
+    import copy
+
+    from test_vector_road import beside_the_ramp
+
+    world, mover = beside_the_ramp()
+    lane = mover.lane_index
+    reference = copy.deepcopy(world)
+    arrays = vector_world.VectorWorld.open(world, world.ego)
+    if arrays is None:  # this CPU's array math rounds differently: the objects step, nothing to compare
+        assert not array_math_is_scalar_math()
+        return
+    for _ in range(5):
+        arrays.drive(0.0, 0.0)
+        arrays.step(0.1)
+        reference.ego.act({"acceleration": 0.0, "steering": 0.0})
+        plain_step_road(reference.road, 0.1)
+    arrays.close()
+    assert mover.target_lane_index == lane  # highway-env kept it in its lane
+    state = lambda w: [(u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
+                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
+                       for u in w.road.vehicles]
+    assert_tree_equal(state(world), state(reference))

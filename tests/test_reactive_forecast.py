@@ -382,3 +382,19 @@ def test_the_env_gives_its_tracker_config_to_forecasters_that_drive_the_ego(mode
     env = EditWMEnv("highway", config={"forecast": mode, "tracker": {"min_lookahead": 4.0}})
     assert env._forecaster.tracker_cfg == env.config.tracker and env._forecaster.tracker_cfg.min_lookahead == 4.0
     env.close()
+
+
+def test_no_lane_change_onto_a_forbidden_lane():
+    # V (lane 1, 20 m/s, wants 30) is boxed in behind a slow car, lane 0 blocked close ahead; lane 2 is forbidden
+    # (as Merge's ramp beside the main road), with the ego well ahead in it: highway-env's is_reachable_from never
+    # reaches a forbidden lane, so V stays in lane 1 (y = 4) under every plan, as in the exact rollouts
+    world, ego = scene([(170.0, 1, 20.0, 30.0), (200.0, 1, 12.0, 12.0), (176.0, 0, 12.0, 12.0)], ego_x=215.0,
+                       ego_lane=2, ego_speed=25.0)
+    world.road.network.get_lane(("0", "1", 2)).forbidden = True
+    plans = np.stack([straight_plan(ego, 0.0), straight_plan(ego, 1.0), straight_plan(ego, -2.0)])
+    shared, reactive, exact = forecasts(world, ego, plans)
+    v = 0
+    assert shared.xy[-1, v, 1] == pytest.approx(4.0, abs=0.1)
+    for r in range(len(plans)):
+        assert exact.xy[r, -1, v, 1] == pytest.approx(4.0, abs=0.1), "highway-env: no change onto the lane"
+        assert reactive.xy[r, -1, v, 1] == pytest.approx(4.0, abs=0.1), r

@@ -147,6 +147,37 @@ def test_the_ramp_and_its_obstacle_match():
     assert crashes >= 2, f"only {crashes} of 6 trials hit the obstacle: the placements miss"
 
 
+def beside_the_ramp(seed: int = 0):
+    """Merge: a driver on the main lane beside the ramp (a forbidden lane), boxed in by slower cars ahead in its own
+    lane and close ahead in the one to its left, the ramp clear: MOBIL would move it onto the ramp, but highway-env's
+    is_reachable_from never reaches a forbidden lane. Returns the world and the driver."""
+    world = world_of("merge", seed=seed, vehicles=4)
+    road, ego = world.road, world.ego
+    ramp = next(ix for ix in road.network.lanes_dict() if road.network.get_lane(ix).forbidden and ix[:2] == ("b", "c"))
+    beside = (ramp[0], ramp[1], ramp[2] - 1)
+    mover, *slow = [v for v in road.vehicles if v is not ego][:3]
+    road.vehicles = [ego, mover, *slow]
+    placements = ((mover, beside, 5.0, 25.0), (slow[0], beside, 30.0, 12.0),
+                  (slow[1], (beside[0], beside[1], beside[2] - 1), 10.0, 12.0))
+    for v, lane, s, speed in placements:
+        v.position, v.heading, v.speed = road.network.get_lane(lane).position(s, 0.0), 0.0, speed
+        v.on_state_update()
+        v.target_lane_index = v.lane_index
+    assert mover.lane_index == beside and not road.network.get_lane(ramp).is_reachable_from(mover.position)
+    mover.timer = mover.LANE_CHANGE_DELAY + 0.05  # its lane-change policy fires on the first sub-step
+    ego.position = road.network.get_lane(("a", "b", 0)).position(100.0, 0.0)
+    ego.on_state_update()
+    return world, mover
+
+
+def test_a_forbidden_lane_is_never_changed_into():
+    """The ramp beside Merge's main road: the vectorised forecast keeps the boxed-in driver off it, as the
+    accelerated road (highway-env's loop) does, and the driver does change lanes where a lane is allowed."""
+    world, mover = beside_the_ramp()
+    rolls_as_accelerated(world, "merge: a driver beside the ramp")
+    world.close()
+
+
 def test_ties_in_the_neighbour_search_match():
     """A vehicle exactly level with another in the next lane, and one exactly on another: highway-env's tie rules
     (the last equal front, the first equal rear) hold."""

@@ -102,6 +102,7 @@ class Lanes:
         ids = {seg: i for i, seg in enumerate(segments)}
         self.segment = np.array([ids[g.index[:2]] for g in roadmap.lanes])  # (L,) road segment (from, to) id
         self.width = np.array([g.width for g in roadmap.lanes])
+        self.forbidden = np.array([g.forbidden for g in roadmap.lanes], bool)  # (L,) never reachable
         # (L, 2) RoadNetwork.side_lanes in its order: the lane id - 1, then id + 1 of the same segment (-1: none)
         at = {tuple(g.index): i for i, g in enumerate(roadmap.lanes)}
         self.sides = np.array([[at.get((a, b, j + d), -1) for d in (-1, 1)] for a, b, j in at], dtype=np.int64)

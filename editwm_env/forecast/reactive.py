@@ -223,8 +223,8 @@ class _Scene:
         v0 = desired_speed(params, uu, lanes.limit[l1])
         s2 = self.at(S_t, t, l2 * M + uu) + ds_u * self.at(C_t, t, l2 * M + uu)
         r2 = self.at(R_t, t, l2 * M + uu) + dr_u
-        reach = ((np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0) & (s2 < lanes.length[l2] + 5.0)
-                 & (np.abs(v) >= 1))  # RoadNetwork.is_reachable_from, and only while moving
+        reach = (~lanes.forbidden[l2] & (np.abs(r2) <= 2 * lanes.width[l2]) & (s2 >= 0)
+                 & (s2 < lanes.length[l2] + 5.0) & (np.abs(v) >= 1))  # is_reachable_from, and only while moving
         front = self.scene(t, l2, uu, cand[kk], pad_inf[kk], ds_c, ds_u, dv_c, dr_c, s_e, r_e, v_e, h_e)
         gain = idm(params, uu, v, v0, *front[:3]) - self_a
         s_o = S[l2, t]  # (n, M)

@@ -151,6 +151,7 @@ class _Lanes:
         self.width = np.array([f(l.width) for l in lanes])
         self.heading = np.array([f(l.heading) for l in lanes])
         self.speed_limit = np.array([np.nan if l.speed_limit is None else f(l.speed_limit) for l in lanes])
+        self.forbidden = [bool(l.forbidden) for l in lanes]  # is_reachable_from is False for a forbidden lane
         self.sine = [k for k, l in enumerate(lanes) if type(l) is SineLane]  # SineLane: r and heading_at vary with s
         self.wave = {k: (lanes[k].amplitude, lanes[k].pulsation, lanes[k].phase) for k in self.sine}
         self.side = []  # network.side_lanes, as lane ids
@@ -366,11 +367,12 @@ class _Traffic:
 
     def _side_lanes(self, firing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(vehicle, side lane) pairs that IDMVehicle.change_lane_policy hands to mobil for the vehicles whose timer
-        fires: each side lane (RoadNetwork.side_lanes' order) reachable from it (is_reachable_from), while moving."""
+        fires: each side lane (RoadNetwork.side_lanes' order) reachable from it (is_reachable_from: never a
+        forbidden lane, such as Merge's ramp beside the main road), while moving."""
         L = self.lanes
         pairs = [(i, q) for i in firing.tolist() for q in L.side[self.lane[i]]
-                 if np.abs(self.R[q, i]) <= 2 * L.width[q] and 0 <= self.S[q, i] < L.length[q] + _LANE_VEHICLE_LENGTH
-                 and not np.abs(self.v[i]) < 1]
+                 if not L.forbidden[q] and np.abs(self.R[q, i]) <= 2 * L.width[q]
+                 and 0 <= self.S[q, i] < L.length[q] + _LANE_VEHICLE_LENGTH and not np.abs(self.v[i]) < 1]
         return np.array([i for i, _ in pairs], dtype=np.int64), np.array([q for _, q in pairs], dtype=np.int64)
 
     # -- one sub-step ---------------------------------------------------------------------------------------------
