@@ -178,12 +178,34 @@ def test_a_dead_end_lane_change_mid_decision_hands_the_rest_to_the_objects():
     assert_tree_equal(state(world), state(reference))
 
 
+def _substeps_as_highway_env(world, substeps: int = 5):
+    """Step ``world`` on the arrays (the ego coasting) and a deep copy of it on highway-env's own loop; returns the
+    states of both roads' vehicles (positions, headings, speeds, lanes, targets, timers, crash flags, actions) after
+    the arrays wrote theirs back, or None where this CPU's array math rounds differently (the objects step: nothing
+    to compare)."""
+    import copy
+
+    reference = copy.deepcopy(world)
+    arrays = vector_world.VectorWorld.open(world, world.ego)
+    if arrays is None:
+        assert not array_math_is_scalar_math()
+        return None
+    for _ in range(substeps):
+        arrays.drive(0.0, 0.0)
+        arrays.step(0.1)
+        reference.ego.act({"acceleration": 0.0, "steering": 0.0})
+        plain_step_road(reference.road, 0.1)
+    arrays.close()
+    state = lambda w: [(u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
+                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
+                       for u in w.road.vehicles]
+    return state(world), state(reference)
+
+
 def test_the_ego_is_no_lane_changer_to_another_drivers_abort():
     """highway-env's IDM aborts its lane change for a ControlledVehicle changing into the same lane close ahead;
     the real ego is a plain Vehicle and never counts, even when its lane changes under a driven command (the
     arrays' ego row keeps the target lane it started the decision with). The other driver keeps changing lanes."""
-    import copy
-
     from test_vector_road import world_of
 
     world = world_of("highway", seed=0, vehicles=3)
@@ -197,47 +219,23 @@ def test_the_ego_is_no_lane_changer_to_another_drivers_abort():
     for v in (ego, other):
         v.on_state_update()
     other.target_lane_index, other.timer = (_from, _to, 1), 0.0
-    reference = copy.deepcopy(world)
-    arrays = vector_world.VectorWorld.open(world, ego)
-    if arrays is None:  # this CPU's array math rounds differently: the objects step, nothing to compare
-        assert not array_math_is_scalar_math()
+    states = _substeps_as_highway_env(world)
+    if states is None:
         return
-    for _ in range(5):
-        arrays.drive(0.0, 0.0)
-        arrays.step(0.1)
-        reference.ego.act({"acceleration": 0.0, "steering": 0.0})
-        plain_step_road(reference.road, 0.1)
-    arrays.close()
     assert ego.lane_index[2] != 1 and other.target_lane_index == (_from, _to, 1)  # the scene this is about
-    state = lambda w: [(u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
-                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
-                       for u in w.road.vehicles]
-    assert_tree_equal(state(world), state(reference))
+    assert_tree_equal(*states)
 
 
 def test_no_driver_changes_onto_a_forbidden_lane():
     """Merge seed 10008, decision 1, as it was: a driver boxed in beside the ramp changed onto it on the arrays
     (MOBIL's reachability missed highway-env's forbidden-lane rule), where highway-env's loop keeps it on the road.
     The same scene in five real sub-steps: the arrays' states are highway-env's."""
-    import copy
-
     from test_vector_road import beside_the_ramp
 
     world, mover = beside_the_ramp()
     lane = mover.lane_index
-    reference = copy.deepcopy(world)
-    arrays = vector_world.VectorWorld.open(world, world.ego)
-    if arrays is None:  # this CPU's array math rounds differently: the objects step, nothing to compare
-        assert not array_math_is_scalar_math()
+    states = _substeps_as_highway_env(world)
+    if states is None:
         return
-    for _ in range(5):
-        arrays.drive(0.0, 0.0)
-        arrays.step(0.1)
-        reference.ego.act({"acceleration": 0.0, "steering": 0.0})
-        plain_step_road(reference.road, 0.1)
-    arrays.close()
     assert mover.target_lane_index == lane  # highway-env kept it in its lane
-    state = lambda w: [(u.position.tolist(), u.heading, u.speed, u.lane_index,  # noqa: E731
-                        getattr(u, "target_lane_index", None), getattr(u, "timer", None), u.crashed, u.action)
-                       for u in w.road.vehicles]
-    assert_tree_equal(state(world), state(reference))
+    assert_tree_equal(*states)
