@@ -1,4 +1,5 @@
-"""Copy what a learned planner loads into a checkpoint directory of its own (docs/DESIGN.md, "Pipeline").
+"""Copy what a learned planner loads into a checkpoint directory of its own (docs/DESIGN.md, "Resuming on another
+machine").
 
 The on-policy rounds of ``agents.train.pipeline`` retrain their driver in place, so the planner that collected
 round r is overwritten by round r's own training. The pipeline snapshots each round's driver first and lets the
