@@ -243,6 +243,8 @@ def test_a_shared_encoder_is_copied_then_only_cached(tmp_path, capsys):
         assert lines[stage].count("--cache-only") == 1 and "--stop-after" not in lines[stage]
     pipeline.main([*argv, "--stages", "encoder"])
     assert [line.split("]")[0][1:] for line in capsys.readouterr().out.splitlines()] == ["encoder_copy", "encoder"]
+    with pytest.raises(SystemExit, match="--encoder-from checkpoints/nope: .*encoder.safetensors not found"):
+        pipeline.main([*argv, "--encoder-from", "checkpoints/nope"])
 
 
 def test_closed_loop_agents_reach_the_closed_loop_and_its_comparison(tmp_path, capsys):

@@ -293,6 +293,11 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
             argv += ["--adapt", s["adapt_weights"]]
         cmds[f"scorer_{variant}"] = ("agents.train.scorer", argv, sc / f"{variant}.safetensors")
     if args.encoder_from:  # a shared encoder: copied, then only its features cached
+        from agents.editwm.planner import encoder_path
+
+        if not encoder_path(args.encoder_from).is_file():  # an error now, not after the collection
+            raise SystemExit(f"--encoder-from {args.encoder_from}: {encoder_path(args.encoder_from)} not found "
+                             "(a checkpoint root with a trained encoder, e.g. checkpoints/default)")
         cmds["encoder_copy"] = ("agents.train.snapshot", ["--checkpoints", args.encoder_from, "--encoder-only",
                                                           "--out", str(root)], root / "encoder" / "encoder.safetensors")
         cmds["encoder"] = ("agents.train.encoder", enc + ["--cache-only"], root / "encoder" / "metrics.json")
