@@ -11,10 +11,10 @@ from pathlib import Path
 from safetensors import safe_open
 
 from agents.cli import parse_config
-from agents.data.integrity import JOURNAL, file_sha256
+from agents.data.integrity import JOURNAL, content_sha256, file_sha256
 
-__all__ = ["FORMAT", "META_KEY", "shard_name", "shard_meta", "env_source_hash", "weights_hash", "full_configs",
-           "build_manifest"]
+__all__ = ["FORMAT", "META_KEY", "shard_name", "shard_meta", "env_source_hash", "weights_hash", "data_digest",
+           "full_configs", "build_manifest"]
 
 FORMAT = "editwm-scenes-1"
 META_KEY = "editwm"  # the safetensors metadata key of a shard's JSON metadata
@@ -38,6 +38,29 @@ def weights_hash(checkpoints: str) -> str:
     for p in sorted(root.rglob("*.safetensors")):
         h.update(f"{p.relative_to(root)}:{file_sha256(p)}\n".encode())
     return h.hexdigest()
+
+
+_DIGESTS: dict[tuple[str, str], str] = {}  # (root, its manifest's shard checksums) -> data_digest, per process
+
+
+def data_digest(root: str | Path) -> str | None:
+    """SHA-256 over a collection's arrays (every shard's path and :func:`~agents.data.integrity.content_sha256`,
+    which leaves out the shard's metadata, the simulator source among it): equal exactly when a collection was
+    collected again to the same arrays, even by other code. None without a readable manifest. Computed once per
+    process for one manifest (it reads every shard)."""
+    from agents.data.dataset import ShardError, read_manifest
+
+    try:
+        shards = sorted(read_manifest(root)["shards"], key=lambda e: str(e["path"]))
+        key = (str(root), json.dumps([[str(e["path"]), str(e["sha256"])] for e in shards]))
+        if key not in _DIGESTS:
+            h = hashlib.sha256()
+            for e in shards:
+                h.update(f"{e['path']}:{content_sha256(Path(root) / e['path'])}\n".encode())
+            _DIGESTS[key] = h.hexdigest()
+    except (FileNotFoundError, ShardError, KeyError, TypeError, OSError, ValueError):
+        return None
+    return _DIGESTS[key]
 
 
 def env_source_hash() -> str:

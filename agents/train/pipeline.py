@@ -55,7 +55,6 @@ The settings that made the shipped ``checkpoints/default`` are this module's def
 
 from __future__ import annotations
 
-import hashlib
 import importlib
 import json
 import math
@@ -65,6 +64,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, parse_scenarios, run_cli
+from agents.data.manifest import data_digest
 from editwm_env.io import JSONFileError, read_json, write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
@@ -462,30 +462,6 @@ def _finished(mark: Path) -> dict | None:
         return read_json(mark)
     except JSONFileError:
         return None
-
-
-_DIGESTS: dict[tuple[str, str], str] = {}  # (root, its manifest's shard checksums) -> data_digest, per process
-
-
-def data_digest(root: str | Path) -> str | None:
-    """SHA-256 over a collection's arrays (every shard's path and :func:`~agents.data.integrity.content_sha256`,
-    which leaves out the shard's metadata, the simulator source among it): equal exactly when a collection was
-    collected again to the same arrays, even by other code. None without a readable manifest. Computed once per
-    process for one manifest (it reads every shard)."""
-    from agents.data.dataset import ShardError, read_manifest
-    from agents.data.integrity import content_sha256
-
-    try:
-        shards = sorted(read_manifest(root)["shards"], key=lambda e: str(e["path"]))
-        key = (str(root), json.dumps([[str(e["path"]), str(e["sha256"])] for e in shards]))
-        if key not in _DIGESTS:
-            h = hashlib.sha256()
-            for e in shards:
-                h.update(f"{e['path']}:{content_sha256(Path(root) / e['path'])}\n".encode())
-            _DIGESTS[key] = h.hexdigest()
-    except (FileNotFoundError, ShardError, KeyError, TypeError, OSError, ValueError):
-        return None
-    return _DIGESTS[key]
 
 
 def _inputs(module: str, argv: list[str]) -> dict[str, str | None]:
