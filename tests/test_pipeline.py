@@ -9,6 +9,8 @@ import json
 import pytest
 import torch
 
+from agents.data.manifest import data_digest
+from agents.train import marks as stage_marks
 from agents.train import pipeline
 
 
@@ -78,7 +80,7 @@ def _resume_on_a_fresh_machine(tmp_path, argv):
     import shutil
 
     root = tmp_path / "ckpt"
-    digests = {d: pipeline.data_digest(tmp_path / d) for d in ("data", "data_round1")}
+    digests = {d: data_digest(tmp_path / d) for d in ("data", "data_round1")}
     weights = {p: p.read_bytes() for p in root.rglob("*.safetensors") if "features" not in p.parts}
     before = json.loads((tmp_path / "runs" / "open_loop" / "open_loop.json").read_text())["summary"]
     shutil.move(root / "rounds", tmp_path / "rounds")
@@ -90,7 +92,7 @@ def _resume_on_a_fresh_machine(tmp_path, argv):
     shutil.move(tmp_path / "rounds", root / "rounds")
     timings = pipeline.main(argv)
     assert set(timings) == {"round1_collect", "open_loop"}  # the base was collected again by the refused try
-    assert {d: pipeline.data_digest(tmp_path / d) for d in digests} == digests
+    assert {d: data_digest(tmp_path / d) for d in digests} == digests
     fit = root / "encoder" / "features" / "fit"  # the features of what open loop reads (the base), and only those
     assert (fit / "highway-00000.safetensors").is_file() and not (fit / "highway-01000.safetensors").exists()
     assert {p: p.read_bytes() for p in weights if p.name != "encoder.safetensors"} == \
@@ -287,20 +289,20 @@ def test_a_stage_on_recollected_data_reruns_unless_accepted(tmp_path, capsys):
     output.write_text("{}")
     mark = tmp_path / "c" / "pipeline" / "encoder.json"
     mark.parent.mkdir(parents=True)
-    digest = pipeline.data_digest(data)
+    digest = data_digest(data)
     for inputs, status in (({str(data): digest}, "done"), ({str(data): "0" * 64}, "changed"), (None, "done")):
         record = {"module": module, "argv": stage_argv, **({"inputs": inputs} if inputs is not None else {})}
         mark.write_text(json.dumps(record))
-        assert pipeline._status({**record, "inputs": {str(data): digest}}, mark, output) == status
+        assert stage_marks.status({**record, "inputs": {str(data): digest}}, mark, output) == status
     collect(1.0, "code-2")  # collected again by other code to the same arrays: the same data
-    assert pipeline.data_digest(data) == digest
+    assert data_digest(data) == digest
     collect(2.0, "code-2")  # other arrays: another digest
-    assert pipeline.data_digest(data) != digest
+    assert data_digest(data) != digest
     mark.write_text(json.dumps({"module": module, "argv": stage_argv, "inputs": {str(data): digest}}))
     pipeline.main([*argv, "--dry-run"])
     assert capsys.readouterr().out.startswith("[encoder] python -m agents.train.encoder")  # it would rerun
     assert pipeline.main([*argv, "--accept-recollected"]) == {}
     assert "kept (--accept-recollected)" in capsys.readouterr().out
-    assert json.loads(mark.read_text())["inputs"] == {str(data): pipeline.data_digest(data)}
+    assert json.loads(mark.read_text())["inputs"] == {str(data): data_digest(data)}
     pipeline.main(argv)
     assert "[encoder] done" in capsys.readouterr().out

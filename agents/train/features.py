@@ -22,12 +22,12 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from tqdm import tqdm
 
-from agents.data.dataset import split_shards
+from agents.data.dataset import SPLITS, split_shards
 from agents.editwm.encoder import FrozenEncoder, SlotEncoder
 from agents.train import common, distributed
 from agents.train.distributed import is_main
 
-__all__ = ["cache_features", "feature_stats", "encoder_hash"]
+__all__ = ["cache_features", "feature_files", "feature_stats", "encoder_hash"]
 
 
 def encoder_hash(encoder: SlotEncoder) -> str:
@@ -42,6 +42,14 @@ def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
     os.replace(tmp, path)
 
 
+def feature_files(data: str | Path, out: Path):
+    """(shard entry, its feature file ``out/<split>/<shard name>``) for every shard of collection ``data``, split by
+    split (FileNotFoundError / agents.data.dataset.ShardError from the collection's manifest)."""
+    for split in SPLITS:
+        for e in split_shards(data, split):
+            yield e, Path(out) / split / Path(e["path"]).name
+
+
 def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: int = 32) -> int:
     """Encode every frame of every shard to ``out/<split>/<shard name>`` (``z`` float16 (T, N, d); a shard with
     counterfactual views, agents.data.collect --counterfactuals C, also ``cf_z`` float16 (S, C, N, d)); shards
@@ -52,19 +60,18 @@ def cache_features(encoder: FrozenEncoder, data: str | Path, out: Path, chunk: i
     the same shards to do, process r writes every N-th of them, and all return once every file is written."""
     data, tag = Path(data), encoder_hash(encoder.encoder)
     todo = []
-    for split in ("fit", "val", "test"):
+    for split in SPLITS:
         (out / split).mkdir(parents=True, exist_ok=True)
-        for e in split_shards(data, split):
-            dst = out / split / Path(e["path"]).name
-            if dst.exists():
-                try:
-                    with safe_open(str(dst), framework="pt") as f:
-                        meta = json.loads((f.metadata() or {}).get("editwm", "{}"))
-                    if meta.get("encoder_hash") == tag and meta.get("sha256") == e["sha256"]:
-                        continue
-                except Exception:
-                    pass  # unreadable: rewrite it
-            todo.append((e, dst))
+    for e, dst in feature_files(data, out):
+        if dst.exists():
+            try:
+                with safe_open(str(dst), framework="pt") as f:
+                    meta = json.loads((f.metadata() or {}).get("editwm", "{}"))
+                if meta.get("encoder_hash") == tag and meta.get("sha256") == e["sha256"]:
+                    continue
+            except Exception:
+                pass  # unreadable: rewrite it
+        todo.append((e, dst))
     distributed.barrier()  # every process has listed the same shards before any of them writes one
     dev = next(encoder.parameters()).device
     mine = todo[distributed.rank()::distributed.world()]  # all of them in one process

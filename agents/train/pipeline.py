@@ -1,7 +1,7 @@
 """Regenerate everything from scratch with the project's own commands: data, encoder, world model, scorers,
 evaluations. Every stage is one of the documented commands (printed before it runs, so any stage can be rerun by
 hand), every stage resumes, and a stage that finished with the same command line is skipped (``--force`` reruns it;
-``<root>/pipeline/<stage>.json`` records what finished).
+``<root>/pipeline/<stage>.json`` records what finished: agents.train.marks).
 
     python -m agents.train.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
     python -m agents.train.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
@@ -64,8 +64,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, parse_scenarios, run_cli
-from agents.data.manifest import data_digest
-from editwm_env.io import JSONFileError, read_json, write_json
+from agents.train import marks as stage_marks
+from editwm_env.io import write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
 
@@ -456,85 +456,6 @@ def selected(stages: str, args: Args | None = None) -> list[str]:
     return [s for s in every if s in out]
 
 
-def _finished(mark: Path) -> dict | None:
-    """What a stage's mark records as finished (module, argv, inputs); None without a readable mark."""
-    try:
-        return read_json(mark)
-    except JSONFileError:
-        return None
-
-
-def _inputs(module: str, argv: list[str]) -> dict[str, str | None]:
-    """The collections a stage reads (its ``--data``) -> :func:`data_digest`; a collection stage writes its
-    ``--out`` and reads none."""
-    if module == "agents.data.collect" or "--data" not in argv:
-        return {}
-    return {r: data_digest(r) for r in argv[argv.index("--data") + 1].split(",")}
-
-
-def _status(record: dict, mark: Path, output: Path) -> str:
-    """'done', 'changed' (it ran with this command line on other data: the collections it read were collected
-    again to other bytes) or 'todo'. A mark from before the inputs were recorded counts by its command line."""
-    old = _finished(mark)
-    if not output.exists() or old is None or (old.get("module"), old.get("argv")) != (record["module"], record["argv"]):
-        return "todo"
-    return "done" if old.get("inputs", record["inputs"]) == record["inputs"] else "changed"
-
-
-TRAINING = ("agents.train.world_model", "agents.train.scorer")  # modules whose reruns on other data start --fresh
-
-
-def _rerun_argv(stage: str, module: str, argv: list[str], status: str) -> list[str]:
-    """The command line a stage runs with: its own, and ``--fresh`` for a training stage rerun because the
-    collections it read changed (its ``<stage>_last`` checkpoint continued other data)."""
-    if status != "changed":
-        return argv
-    print(f"[{stage}] the collections it read were collected again to other bytes since it ran: rerunning"
-          + (" from scratch" if module in TRAINING else ""))
-    return argv + ["--fresh"] if module in TRAINING and "--fresh" not in argv else argv
-
-
-def _features_missing(argv: list[str]) -> bool:
-    """True where a stage reads ``--features`` and a shard of its ``--data`` has no feature file there (a fresh
-    machine: collections and features are regenerated, only checkpoints are kept)."""
-    from agents.data.dataset import SPLITS, ShardError, split_shards
-
-    if "--features" not in argv or "--data" not in argv:
-        return False
-    feats = Path(argv[argv.index("--features") + 1])
-    for root in argv[argv.index("--data") + 1].split(","):
-        for split in SPLITS:
-            try:
-                shards = split_shards(root, split)
-            except (FileNotFoundError, ShardError):
-                return False  # no collection to cache: the stage's own error names it
-            if any(not (feats / split / Path(e["path"]).name).is_file() for e in shards):
-                return True
-    return False
-
-
-def _superseded(stage: str, cmds: dict, stages: list[str], marks: Path, ran: dict) -> str | None:
-    """For a snapshot stage about to run: a later stage that has run since and overwritten one of the files it
-    copies (the snapshot would copy that stage's result, not the one the snapshot stands for), unless the stage
-    that wrote the file before it ran in this invocation. None where the copy is safe."""
-    module, argv, _ = cmds[stage]
-    if module != "agents.train.snapshot":
-        return None
-    from agents.train.snapshot import planner_files
-
-    src = Path(argv[argv.index("--checkpoints") + 1])
-    agent = argv[argv.index("--agent") + 1] if "--agent" in argv else "nofuture"
-    sources = {src / f for f in planner_files(agent, "--encoder-only" in argv)}
-    i = stages.index(stage)
-    if any(cmds[t][2] in sources and t in ran for t in stages[:i]):
-        return None
-    for later in stages[i + 1:]:
-        m, a, out = cmds[later]
-        if out in sources and _status({"module": m, "argv": a, "inputs": {}}, marks / f"{later}.json", out) != "todo":
-            return later  # it ran (on whichever data) after the file's writer
-    return None
-
-
 def _run(module: str, argv: list[str]) -> None:
     print(f"\n$ python -m {module} {shlex.join(argv)}", flush=True)
     importlib.import_module(module).main(argv)
@@ -549,8 +470,8 @@ def main(argv=None) -> dict[str, float]:
     for stage in selected(args.stages, args):
         module, stage_argv, output = cmds[stage]
         mark = marks / f"{stage}.json"
-        record = {"module": module, "argv": stage_argv, "inputs": _inputs(module, stage_argv)}
-        status = "todo" if args.force else _status(record, mark, output)
+        record = {"module": module, "argv": stage_argv, "inputs": stage_marks.inputs(module, stage_argv)}
+        status = "todo" if args.force else stage_marks.status(record, mark, output)
         if status == "changed" and args.accept_recollected and not args.dry_run:
             print(f"[{stage}] its collections were collected again to other bytes; kept (--accept-recollected), "
                   f"the new digests recorded")
@@ -562,21 +483,21 @@ def main(argv=None) -> dict[str, float]:
         if args.dry_run:
             print(f"[{stage}] python -m {module} {shlex.join(stage_argv)}")
             continue
-        later = _superseded(stage, cmds, every, marks, timings)
+        later = stage_marks.superseded(stage, cmds, every, marks, timings)
         if later:
             raise SystemExit(f"[{stage}] {output} is missing, and the file it copies has since been overwritten by "
                              f"stage {later}: restore {output.parent.parent} (it is part of the checkpoints), or "
                              f"rerun the stages from the one that wrote it with --force")
         t0 = time.perf_counter()
-        if _features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
+        if stage_marks.features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
             _run("agents.train.encoder", _cache_argv(cmds, stage_argv[stage_argv.index("--data") + 1]))
-        _run(module, _rerun_argv(stage, module, stage_argv, status))
+        _run(module, stage_marks.rerun_argv(stage, module, stage_argv, status))
         if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
             _run(module, stage_argv + ["--cache-only"])
         if not output.exists():
             raise SystemExit(f"[{stage}] finished without writing {output}")
         timings[stage] = time.perf_counter() - t0
-        record["inputs"] = _inputs(module, stage_argv)  # as it read them
+        record["inputs"] = stage_marks.inputs(module, stage_argv)  # as it read them
         write_json(mark, record, indent=1)  # the stage counts as done only once it returned and wrote its output
         print(f"[{stage}] {timings[stage]:.0f} s")
     if timings:

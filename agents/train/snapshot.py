@@ -26,7 +26,7 @@ from pathlib import Path
 
 from agents.cli import dataclass_cli, run_cli
 
-__all__ = ["Args", "planner_files", "snapshot", "main"]
+__all__ = ["Args", "planner_files", "copied_files", "snapshot", "main"]
 
 
 @dataclass
@@ -60,6 +60,12 @@ def planner_files(agent: str, encoder_only: bool = False) -> list[Path]:
         raise SystemExit(f"--agent {agent!r} is not a learned planner: it loads no checkpoint to copy")
     files = [encoder_path(root), scorer_path(root, variant)]
     return files + ([world_model_path(root)] if variant != "nofuture" else [])
+
+
+def copied_files(argv: list[str]) -> set[Path]:
+    """The source files (paths under ``--checkpoints``) that this command line would copy."""
+    args = dataclass_cli(Args, argv)
+    return {Path(args.checkpoints) / f for f in planner_files(args.agent, args.encoder_only)}
 
 
 def _copy_atomic(src: Path, dst: Path) -> None:
