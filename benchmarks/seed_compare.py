@@ -78,8 +78,10 @@ def _print(name: str, stats: list[dict], half_width: float) -> None:
         need_text = "more seeds" if not np.isfinite(need) else f"{need:.0f}"
         if np.isnan(c["seed"]):
             need_text += " (seed variance unknown: a lower bound)"
-        print(f"{s['scenario']:9s} {s['seeds']:>5d} {s['episodes']:>5d} {s['diff']:>+8.4f} [{hl:+.4f}, {hh:+.4f}] "
-              f"[{el:+.4f}, {eh:+.4f}] {np.sqrt(c['seed']):8.4f} {np.sqrt(c['episode']):7.4f} "
+        hier = f"[{hl:+.4f}, {hh:+.4f}]" if np.isfinite(hl) else f"{'n/a (one seed)':>19s}"
+        sd_seed = f"{np.sqrt(c['seed']):8.4f}" if np.isfinite(c["seed"]) else f"{'n/a':>8s}"
+        print(f"{s['scenario']:9s} {s['seeds']:>5d} {s['episodes']:>5d} {s['diff']:>+8.4f} {hier} "
+              f"[{el:+.4f}, {eh:+.4f}] {sd_seed} {np.sqrt(c['episode']):7.4f} "
               f"{np.sqrt(c['residual']):7.4f}  {need_text}")
 
 
