@@ -37,7 +37,8 @@ from editwm_env.scenarios import SCENE_DEFAULTS_BY_NAME, SceneWorld, UnknownScen
 from editwm_env.core.scene import boxes_from_road, ego_state_of
 from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan, prepare
 
-__all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "SCENARIO_DEFAULTS", "validate_plan"]
+__all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "PRIVILEGED_INFO", "SCENARIO_DEFAULTS",
+           "validate_plan"]
 
 HISTORY_FRAMES = 4  # camera frames in the observation: t - 1.5 s ... t at 2 Hz
 HISTORY_STATES = 16  # ego states kept for comfort: t - 1.5 s ... t at 10 Hz
@@ -63,6 +64,10 @@ _MAX_PLAN_SPEED = 50.0  # [m/s] between successive poses
 _MAX_BACKWARD = 0.5  # [m] backwards per 0.5 s (numerical slack; the tracker never reverses)
 _MAX_LATERAL = 30.0  # [m]
 _MAX_HEADING = np.pi / 2  # [rad] relative to the current heading
+
+
+PRIVILEGED_INFO = ("candidate_scores", "candidate_scores_raw", "candidate_epdms", "expert_scores", "expert_epdms")
+"""The keys ``info`` holds only with ``privileged_info=True``: every candidate's and the expert plan's true scores."""
 
 
 class InvalidActionError(ValueError):
