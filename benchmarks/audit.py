@@ -5,8 +5,7 @@
 The agent drives as in ``benchmarks.closed_loop`` (the same episode, bit for bit: scoring every candidate changes no
 state), while the env also scores all 96 candidates with the privileged per-step EPDMS. An agent that is not
 privileged never sees those scores: their keys (``editwm_env.env.PRIVILEGED_INFO``) are removed from ``info`` before
-it acts. Per
-decision it records the chosen candidate's true EPDMS, NC and TTC, the best candidate's EPDMS (regret = best -
+it acts. Per decision it records the chosen candidate's true EPDMS, NC and TTC, the best candidate's EPDMS (regret = best -
 chosen), whether a candidate without a collision (NC = 1) was on offer, and, for an agent that exposes its own scores
 (``last_scores``: the learned planners), its score for the chosen plan and for the best one.
 
