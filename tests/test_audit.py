@@ -90,10 +90,7 @@ def test_main_writes_its_files_and_refuses_plan_agents(tmp_path, capsys):
         audit.main(["--agent", "keep_lane", "--num-seeds", "0", "--out", str(tmp_path / "c")])
 
 
-def test_help_and_an_unknown_agent(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        audit.main(["--help"])
-    assert e.value.code == 0 and "unsafe_picks" in capsys.readouterr().out
+def test_an_unknown_agent_is_refused_before_any_work(tmp_path):
     with pytest.raises(SystemExit, match="agent no_such_agent"):
         audit.main(["--agent", "no_such_agent", "--out", str(tmp_path / "x")])
     assert not (tmp_path / "x").exists()  # refused before any work

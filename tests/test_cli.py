@@ -13,6 +13,8 @@ from agents.cli import dataclass_cli
 
 COMMANDS = [
     ("benchmarks.closed_loop", "--num-seeds"),
+    ("benchmarks.audit", "--num-seeds"),
+    ("benchmarks.seed_compare", "--half-width"),
     ("benchmarks.compare", "--metrics"),
     ("benchmarks.speed", "--scenario"),
     ("benchmarks.world_model_speed", "--presets"),
@@ -102,6 +104,7 @@ BAD_INPUT = [
     ("benchmarks.fast_world", ["--settings", "nosuch"], "unknown setting 'nosuch'"),
     ("benchmarks.rl", ["--scenario", "nosuch"], "--scenario must be one of highway"),
     ("benchmarks.closed_loop", ["--agents", "nosuch"], "unknown agent 'nosuch'"),
+    ("benchmarks.audit", ["--agent", "constant_velocity"], "drives its own plans"),
     ("benchmarks.record", ["--agent", "expert", "--config", '{"scene": {"duration": -1}}'], "scene.duration"),
 ]
 
