@@ -144,14 +144,14 @@ def test_truncated_or_corrupt_shard_names_the_file(tiny_data, tmp_path):
     shard.write_bytes(data[: len(data) // 2])  # truncated
     with pytest.raises(ShardError, match="highway-00001.safetensors.*truncated"):
         SceneDataset(root, "fit")
-    shard.write_bytes(b"\xff" * len(data))  # same size, garbage header
-    ds = SceneDataset(root, "fit")
+    last = len(SceneDataset(tiny_data, "fit")) - 1
+    shard.write_bytes(b"\xff" * len(data))  # same size, garbage header: named when the dataset opens its shards
     with pytest.raises(ShardError, match="highway-00001.safetensors.*corrupt"):
-        ds[len(ds) - 1]
+        SceneDataset(root, "fit")[last]
     flipped = bytearray(data)
     flipped[-1000] ^= 0xFF  # one byte of frame data: only the checksum sees it
     shard.write_bytes(bytes(flipped))
-    SceneDataset(root, "fit")[len(ds) - 1]
+    SceneDataset(root, "fit")[last]
     with pytest.raises(ShardError, match="highway-00001.safetensors.*checksum"):
         verify_shards(root, "fit")
     (root / "manifest.json").unlink()
@@ -344,3 +344,37 @@ def test_traffic_facts_are_stored_beside_the_frames(tiny_data, tmp_path):
     env.close()
     with pytest.raises(SystemExit, match="different env config"):
         collect([*TINY_ARGS, "--out", str(out), "--val-episodes", "0", "--test-episodes", "0", "--fit-episodes", "1"])
+
+
+def test_keep_unfinished_keeps_every_decision_and_flags_those_without_a_future(tmp_path):
+    """12 decisions of 6 s: the shipped rule keeps the 5 with a complete 4 s future; --keep-unfinished keeps all
+    12, the 5 byte-identical and flagged has_future 1, the last 7 flagged 0 with no future (NaN, index -1); the
+    datasets leave them out unless asked; the flag is part of the collection's identity."""
+    plain, kept = tmp_path / "plain", tmp_path / "kept"
+    args = ["--preset", "debug", "--scenarios", "highway", "--fit-episodes", "1", "--val-episodes", "1",
+            "--test-episodes", "0", "--config", json.dumps(TINY_CONFIG)]
+    collect([*args, "--out", str(plain)])
+    m = collect([*args, "--out", str(kept), "--keep-unfinished"])
+    for sh in m["shards"]:
+        a, b = _shard_arrays(plain / sh["path"]), _shard_arrays(kept / sh["path"])
+        has = b["has_future"].astype(bool)
+        assert "has_future" not in a and len(has) == 12 and has.tolist() == [True] * 5 + [False] * 7
+        for k, v in a.items():
+            np.testing.assert_array_equal(b[k] if k == "frames" else b[k][has], v, err_msg=k)
+        assert np.isnan(b["expert_future"][~has]).all() and (b["future_index"][~has] == -1).all()
+    default, every = SceneDataset(kept, "fit"), SceneDataset(kept, "fit", unfinished=True)
+    assert len(default) == len(SceneDataset(plain, "fit")) == 5 and len(every) == 12
+    assert "has_future" not in default[0] and every[4]["has_future"] and not every[5]["has_future"]
+    for i in range(5):  # the default dataset's scenes are the plain collection's, item by item
+        x, y = default[i], SceneDataset(plain, "fit")[i]
+        assert all(torch.equal(torch.as_tensor(x[k]), torch.as_tensor(y[k])) for k in y), i
+    assert torch.equal(every[11]["images"], _shard_images(kept, m, 11)) and not every[11]["future_images"].any()
+    with pytest.raises(SystemExit, match="different env config"):
+        collect([*args, "--out", str(plain), "--keep-unfinished"])
+
+
+def _shard_images(root: Path, manifest: dict, t: int) -> torch.Tensor:
+    """The four history frames of decision ``t`` of the fit shard, read straight from the file."""
+    sh = next(s for s in manifest["shards"] if s["path"].startswith("fit/"))
+    frames = torch.from_numpy(_shard_arrays(root / sh["path"])["frames"])
+    return frames[t:t + 4]

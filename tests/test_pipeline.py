@@ -175,6 +175,7 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     assert "--driver nofuture" in lines[1] and f"--driver nofuture --checkpoints {c}/rounds/round2_driver" in lines[5]
     assert "--round 2 --expert-mix 0.25 --fit-episodes 25" in lines[5]  # beta = 0.5 ** r, a quarter of 100
     assert "--round 3 --expert-mix 0.125 --fit-episodes 25" in lines[9]
+    assert not any("--keep-unfinished" in line for line in lines)  # the shipped recipe drops them
     assert f"--data {d},{d}_round1,{d}_round2" in lines[6] and lines[6].count("--cache-only") == 1
     assert "--stop-after" not in lines[6]  # the features of the trained encoder, no training
     assert all(line.endswith("--fresh") for line in lines if "scorer" in line or "_normal]" in line)
@@ -184,6 +185,10 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
     adapt = [line for line in lines if "scorer_normal]" in line or "scorer_editwm]" in line]
     assert len(adapt) == 2 and all("--adapt future" in line for line in adapt)
     assert not any("--adapt" in line for line in lines if "scorer_nofuture]" in line)
+    pipeline.main([*argv, "--dagger-keep-unfinished"])
+    kept = _round_lines(capsys)
+    assert [line for line in kept if "_collect]" in line] == [f"{line} --keep-unfinished" for line in lines
+                                                              if "_collect]" in line]
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
     with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):

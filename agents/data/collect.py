@@ -45,6 +45,9 @@ V = 4 views, K = 96 candidates)::
     cf_frames      uint8   (S, C, V, H, W, 3)  their views 4 s ahead (EditWMEnv.future_views, reactive forecast)
     cf_per_plan    int64   (S,)          1 where those views' other vehicles are each plan's own (reactive) future,
                                          0 where the forecast does not model the road (the expert's shared future)
+    has_future     int64   (S,)          with --keep-unfinished only: 0 for a decision without a complete 4 s future
+                                         (an episode's last ones, those before a collision; expert_future NaN,
+                                         future_index -1): scorer labels only, never a world-model target
 
 On-policy (DAgger) data: ``--driver AGENT --round R [--expert-mix BETA]`` lets an agent drive (the expert takes
 a decision with probability BETA), fit episodes only, seeds R x 1000 ..; a separate ``--out`` per round.
@@ -153,6 +156,12 @@ class Args:
     """Also store every frame's traffic facts read from the simulator (shard array 'facts', float32 (T, F):
     agents/data/facts.py, e.g. the gap to the vehicle ahead, lane occupancy): the targets of agents.train.encoder
     --fact-weight. Part of the collection's identity."""
+    keep_unfinished: bool = False
+    """Also keep the decisions without a complete 4 s future as scenes (flag has_future 0): the last 7 of every
+    episode and, in on-policy data, the ones before a collision -- the states where a driver's mistakes show. Their
+    labels train the scorers (agents.train.scorer); the world model and its evaluations never see them
+    (SceneDataset's default). Without it they are dropped, as in the shipped recipe. Part of the collection's
+    identity."""
     counterfactuals: int = 0
     """Also store, per scene, the camera views 4 s ahead of this many candidates that did not execute (the
     driver's choice, the best, the near miss, diverse modes: agents/data/counterfactuals.py), rendered with the
@@ -217,7 +226,7 @@ def _episode(job: tuple[str, str, int], cfg: dict, config_hash: str, source: str
              driver: tuple[str, str, float] = ("expert", "", 0.0),
              extras: dict | None = None) -> tuple[dict, dict, float]:
     """Collect one episode: (its shard arrays, the shard's metadata, CPU seconds). ``extras``: collect_episode's
-    optional arrays (``depth``, ``counterfactuals``, ``facts``). Envs and drivers are cached per process."""
+    optional arrays (``depth``, ``counterfactuals``, ``facts``, ``keep_unfinished``). Envs and drivers are cached per process."""
     import gymnasium as gym
 
     import editwm_env  # noqa: F401  (registers the ids)
@@ -322,6 +331,7 @@ def main(argv=None) -> dict | None:
     identity = ([FORMAT, METRIC_VERSION, configs] + ([driver_id] if driver_id else [])
                 + (["depth"] if args.depth else [])  # and a collection with depth images by that
                 + (["facts"] if args.facts else [])
+                + (["keep_unfinished"] if args.keep_unfinished else [])
                 + ([{"counterfactuals": args.counterfactuals, "forecast": CF_FORECAST}] if args.counterfactuals
                    else []))
     config_hash = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
@@ -366,7 +376,8 @@ def main(argv=None) -> dict | None:
         bar.update(1)
 
     driver = (args.driver, str(Path(args.checkpoints).resolve()), args.expert_mix)  # workers may run elsewhere
-    extras = {"depth": args.depth, "counterfactuals": args.counterfactuals, "facts": args.facts}
+    extras = {"depth": args.depth, "counterfactuals": args.counterfactuals, "facts": args.facts,
+              "keep_unfinished": args.keep_unfinished}
     failed = []
     if args.backend == "ray":
         for job, result in backends.run_ray(_ray_episode, todo, args.workers, args.address or None,

@@ -192,10 +192,14 @@ class SceneDataset(Dataset):
             --counterfactuals): ``cf_actions`` (C, 8, 3) their plans, ``cf_valid`` (C,) bool, and ``cf_z`` (C, N, d)
             (with features) / ``cf_images`` (C, V, H, W, 3) (with images); zeros and False where a shard has fewer
             (e.g. an aggregate whose base was collected without them).
+        unfinished: also the scenes without a complete 4 s future (agents.data.collect --keep-unfinished,
+            ``has_future`` 0), for a scorer: every item then has ``has_future`` (bool), and such a scene's
+            ``z_future`` / ``future_images`` are zeros and ``expert_future`` NaN. By default they are left out, so a
+            world model and its evaluations only ever see scenes with a target.
     """
 
     def __init__(self, root: str | os.PathLike, split: str, features: str | os.PathLike | None = None,
-                 load_images: bool = True, verify: bool = False, counterfactuals: int = 0):
+                 load_images: bool = True, verify: bool = False, counterfactuals: int = 0, unfinished: bool = False):
         if counterfactuals < 0:
             raise ValueError(f"counterfactuals must be >= 0, got {counterfactuals}")
         self.root, self.split, self.load_images = Path(root), split, load_images
@@ -212,7 +216,14 @@ class SceneDataset(Dataset):
                 raise FileNotFoundError(f"feature directory {fdir} not found (run `python -m agents.train.encoder "
                                         f"--data {root} --cache-only` to cache features)")
             self.features = _Shards([fdir / Path(e["path"]).name for e in self.entries])
-        counts = [e["scenes"] for e in self.entries]
+        self.unfinished = bool(unfinished)
+        self._rows: dict[int, np.ndarray] = {}  # shard -> its rows with a future, where it has rows without
+        for i in range(len(self.entries)):
+            if not self.unfinished and "has_future" in self.shards.handle(i).keys():
+                has = self.shards.read(i, "has_future", slice(None)).numpy().astype(bool)
+                if not has.all():
+                    self._rows[i] = np.flatnonzero(has)
+        counts = [len(self._rows[i]) if i in self._rows else e["scenes"] for i, e in enumerate(self.entries)]
         self._offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._checked: set[int] = set()
 
@@ -229,7 +240,8 @@ class SceneDataset(Dataset):
             raise IndexError(f"scene index {index} out of range for {len(self)} scenes")
         index %= len(self)
         s = bisect.bisect_right(self._offsets, index) - 1
-        return s, index - int(self._offsets[s])
+        r = index - int(self._offsets[s])
+        return s, int(self._rows[s][r]) if s in self._rows else r
 
     def _check(self, s: int) -> None:
         """Once per shard: the file holds what the manifest says, and the features cover its frames."""
@@ -256,12 +268,18 @@ class SceneDataset(Dataset):
         for k in ("scenario", "seed", "step"):
             item[k] = int(read(s, k, slice(r, r + 1))[0])
         lo = hist - HISTORY_FRAMES + 1
+        has = fut >= 0  # False only for an unfinished scene (unfinished=True): no frame 4 s later
+        if self.unfinished:
+            item["has_future"] = has
         if self.load_images:
             item["images"] = read(s, "frames", slice(lo, hist + 1))  # (L, V, H, W, 3)
-            item["future_images"] = read(s, "frames", slice(fut, fut + 1))[0]  # (V, H, W, 3)
+            item["future_images"] = read(s, "frames", slice(fut, fut + 1) if has else slice(hist, hist + 1))[0]
+            if not has:
+                item["future_images"] = torch.zeros_like(item["future_images"])  # (V, H, W, 3)
         if self.features is not None:
             item["z_hist"] = self.features.read(s, "z", slice(lo, hist + 1)).float()  # (L, N, d)
-            item["z_future"] = self.features.read(s, "z", slice(fut, fut + 1))[0].float()  # (N, d)
+            item["z_future"] = (self.features.read(s, "z", slice(fut, fut + 1))[0].float() if has
+                                else torch.zeros_like(item["z_hist"][-1]))  # (N, d)
         if self.counterfactuals:
             self._add_counterfactuals(item, s, r)
         return item

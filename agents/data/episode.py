@@ -34,14 +34,17 @@ def depth_code(depth: np.ndarray) -> np.ndarray:
 
 
 def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: float = 0.0,
-                    depth: bool = False, counterfactuals: int = 0, facts: bool = False) -> dict[str, np.ndarray]:
+                    depth: bool = False, counterfactuals: int = 0, facts: bool = False,
+                    keep_unfinished: bool = False) -> dict[str, np.ndarray]:
     """Drive one episode and return the shard arrays (see the module docstring for names and shapes).
 
     ``driver``: None for the expert, else an :class:`agents.Agent` whose action executes at each decision unless
     the seeded draw (probability ``expert_mix``) hands that decision to the expert. ``counterfactuals``: the views
     4 s ahead of this many other candidates per scene (:mod:`agents.data.counterfactuals`). ``facts``: every
     frame's traffic facts (:mod:`agents.data.facts`; NaN rows for the warm-up frames before the first decision,
-    whose world states are gone)."""
+    whose world states are gone). ``keep_unfinished``: also the decisions without a complete 4 s future (the last
+    ones of an episode, those before a collision), flagged ``has_future`` 0 (their ``expert_future`` NaN,
+    ``future_index`` -1): labels for a scorer, no target for a world model."""
     from editwm_env.core.frames import pose_world_to_ego
 
     env.unwrapped.record_depth = depth
@@ -91,7 +94,8 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
         if terminated or truncated:
             break
     complete = [r is not None for r in realised]
-    scenes = [t for t in range(len(decisions) - FUTURE_STEPS + 1) if all(complete[t:t + FUTURE_STEPS])]
+    finished = [t + FUTURE_STEPS <= len(decisions) and all(complete[t:t + FUTURE_STEPS]) for t in range(len(decisions))]
+    scenes = [t for t in range(len(decisions)) if keep_unfinished or finished[t]]
     out: dict[str, np.ndarray] = {"frames": np.ascontiguousarray(np.stack(frames))}
     if depth:
         images = env.unwrapped.depth_frames[depth_start:]
@@ -112,13 +116,19 @@ def collect_episode(env, scenario: str, seed: int, driver=None, expert_mix: floa
         out[key] = np.stack(vals).astype(dtype) if vals else np.zeros((0, *shape), dtype)
     futures = []
     for t in scenes:
+        if not finished[t]:
+            futures.append(np.full((FUTURE_STEPS, 3), np.nan))
+            continue
         e = decisions[t]["ego_state_world"]
         world = np.stack([realised[t + k][:3] for k in range(FUTURE_STEPS)])  # (8, 3) poses at t + 0.5 .. 4 s
         futures.append(pose_world_to_ego(world, e[:2], e[2]))
     out["expert_future"] = np.array(futures, np.float32).reshape(len(scenes), FUTURE_STEPS, 3)
     idx = np.array(scenes, np.int64)
+    has = np.array([finished[t] for t in scenes], bool)
     out["hist_index"] = idx + HISTORY_FRAMES - 1
-    out["future_index"] = out["hist_index"] + FUTURE_STEPS
+    out["future_index"] = np.where(has, out["hist_index"] + FUTURE_STEPS, -1)
+    if keep_unfinished:  # only then: an expert collection's arrays stay what they were
+        out["has_future"] = has.astype(np.int64)
     out["scenario"] = np.full(len(scenes), get_scenario(scenario).label, np.int64)
     out["seed"] = np.full(len(scenes), seed, np.int64)
     out["step"] = idx

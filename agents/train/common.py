@@ -162,8 +162,9 @@ def check_args(args: TrainArgs) -> TrainArgs:
     return args
 
 
-def open_feature_datasets(args: StageArgs, splits: list[str]) -> dict[str, Dataset]:
-    """SceneDatasets (encoder features, no images) of ``splits``; a clear error when the features are missing."""
+def open_feature_datasets(args: StageArgs, splits: list[str], unfinished: bool = False) -> dict[str, Dataset]:
+    """SceneDatasets (encoder features, no images) of ``splits``; a clear error when the features are missing.
+    ``unfinished``: also the scenes without a 4 s future (SceneDataset's ``unfinished``; a scorer's labels)."""
     from agents.data.dataset import SceneDataset, aggregate, data_roots
 
     if not Path(args.features).is_dir():
@@ -175,7 +176,8 @@ def open_feature_datasets(args: StageArgs, splits: list[str]) -> dict[str, Datas
     if cf < 0:
         raise SystemExit(f"--counterfactuals must be >= 0, got {cf}")
     return {s: aggregate(roots, s, lambda r, s=s: SceneDataset(r, s, features=args.features, load_images=False,
-                                                               verify=args.verify, counterfactuals=cf))
+                                                               verify=args.verify, counterfactuals=cf,
+                                                               unfinished=unfinished))
             for s in splits}
 
 

@@ -107,6 +107,7 @@ def feature_stats(data: str | Path, features: Path, split: str) -> dict:
             z = f.get_tensor("z").double()  # (T, N, d)
         with safe_open(str(data / e["path"]), framework="pt") as f:
             hist, fut = f.get_tensor("hist_index"), f.get_tensor("future_index")
+        hist, fut = hist[fut >= 0], fut[fut >= 0]  # scenes without a future (--keep-unfinished) have no target
         acc, acc_sq, frames = acc + z.sum(0), acc_sq + (z ** 2).sum(0), frames + len(z)
         if len(hist):
             delta += float(((z[fut] - z[hist]) ** 2).sum(-1).mean(-1).sum())  # sum over scenes of per-token mean

@@ -157,6 +157,10 @@ class Args:
     """DAgger's beta: round r hands each decision to the expert with probability dagger_mix ** r."""
     dagger_world_model: bool = False
     """Also retrain the world model (Normal, calibration, EditWM) on each round's aggregate, not only the scorers."""
+    dagger_keep_unfinished: bool = False
+    """Round collections keep the decisions without a complete 4 s future (agents.data.collect --keep-unfinished):
+    the ones before a collision, where the driver's mistakes are, become scorer labels. Off in the shipped recipe,
+    which drops them (README, "The seed-1 replicate")."""
     train_seed: int = 0
     """Seeds every training stage (``--seed`` of the encoder, world-model and scorer commands; 0: their default, the
     shipped recipe). A training-seed replicate for ``benchmarks.seed_compare``: give it its own --data, --root and
@@ -345,7 +349,8 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
                                     "--scenarios", scenarios, "--config", args.collect_config,
                                     "--driver", args.dagger_driver, "--checkpoints", str(driver), "--round", str(r),
                                     "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)]
-            + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else []),
+            + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else [])
+            + (["--keep-unfinished"] if args.dagger_keep_unfinished else []),
             rdata / "manifest.json")
         out[f"round{r}_features"] = ("agents.train.encoder", _cache_argv(cmds, aggregate), cmds["encoder"][2])
         for stage in _retrained(args, r):

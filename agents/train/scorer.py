@@ -136,7 +136,12 @@ def check_adapt(args: Args) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ data
-open_datasets = common.open_feature_datasets  # tests replace this name to inject datasets
+def open_datasets(args: Args, splits: list[str]) -> dict:  # tests replace this name to inject datasets
+    """Every labelled scene of ``splits``, those without a 4 s future included (agents.data.collect
+    --keep-unfinished: the decisions before an on-policy collision are the scorer's most telling labels)."""
+    return common.open_feature_datasets(args, splits, unfinished=True)
+
+
 n_batches = common.n_batches
 
 
