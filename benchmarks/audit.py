@@ -5,7 +5,7 @@
 The agent drives as in ``benchmarks.closed_loop`` (the same episode, bit for bit: scoring every candidate changes no
 state), while the env also scores all 96 candidates with the privileged per-step EPDMS. An agent that is not
 privileged never sees those scores: their keys (``editwm_env.env.PRIVILEGED_INFO``) are removed from ``info`` before
-it acts. Per decision it records the chosen candidate's true EPDMS, NC and TTC, the best candidate's EPDMS (regret = best -
+it acts (benchmarks.closed_loop.episode, which runs the episode). Per decision it records the chosen candidate's true EPDMS, NC and TTC, the best candidate's EPDMS (regret = best -
 chosen), whether a candidate without a collision (NC = 1) was on offer, and, for an agent that exposes its own scores
 (``last_scores``: the learned planners), its score for the chosen plan and for the best one.
 
@@ -36,7 +36,7 @@ from tqdm import tqdm
 import editwm_env  # noqa: F401  (registers the environments)
 from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli, parse_config, parse_scenarios, run_cli
-from editwm_env.env import PRIVILEGED_INFO
+from benchmarks.closed_loop import episode
 from editwm_env.io import write_json
 from editwm_env.metrics import INDEX
 from editwm_env.provenance import provenance
@@ -74,19 +74,13 @@ def make_env(scenario: str, agent: Agent, overrides: dict) -> gym.Env:
     return RecordEpisodeMetrics(gym.make(ENV_ID_BY_NAME[scenario], config=cfg))
 
 
-def _visible(info: dict) -> dict:
-    """``info`` as the agent would get it without privileged_info."""
-    return {k: v for k, v in info.items() if k not in PRIVILEGED_INFO}
-
-
 def audit_episode(env: gym.Env, agent: Agent, seed: int) -> dict:
-    """One episode: the wrapper's episode metrics, its verdicts and ``trace``, one dict per decision (see the
-    module)."""
-    agent.reset(seed)
-    obs, info = env.reset(seed=seed)
+    """One episode, run by :func:`benchmarks.closed_loop.episode` (which hides the privileged keys from an agent
+    that is not privileged): the wrapper's episode metrics, its verdicts and ``trace``, one dict per decision (see
+    the module)."""
     decisions = []
-    while True:
-        a = agent.act(obs, info if agent.privileged else _visible(info))
+
+    def watch(a, info: dict) -> None:
         if not isinstance(a, (int, np.integer)):
             raise SystemExit(f"agent {getattr(agent, 'name', agent)!r} returned a plan, not a candidate index: the "
                              "audit scores candidates only (action_mode='candidate')")
@@ -100,10 +94,8 @@ def audit_episode(env: gym.Env, agent: Agent, seed: int) -> dict:
         if own is not None:
             d["own_chosen"], d["own_best"] = float(own[a]), float(own[best])
         decisions.append(d)
-        obs, _, terminated, truncated, info = env.step(a)
-        if terminated or truncated:
-            break
-    row = dict(info["episode_metrics"])
+
+    row = episode(env, agent, seed, watch)
     return {**row, **episode_verdict(decisions, bool(row["collision_at_fault"])), "trace": decisions}
 
 

@@ -63,6 +63,7 @@ from agents import Agent, AgentError, agent_spec, env_config_for, make_agent
 from agents.cli import dataclass_cli, parse_config, parse_list, parse_scenarios, run_cli
 from agents import backends
 from benchmarks.results import ROWS, check_run_args, move_aside, read_rows, row_setups
+from editwm_env.env import without_privileged
 from editwm_env.io import dumps, write_json
 from editwm_env.metrics import COMPONENTS, METRIC_VERSION
 from editwm_env.provenance import provenance
@@ -113,13 +114,18 @@ def parse_args(argv=None) -> Args:
     return dataclass_cli(Args, argv)
 
 
-def episode(env: gym.Env, agent: Agent, seed: int) -> dict:
-    """Run one episode; returns the wrapper's episode metrics plus wall time."""
+def episode(env: gym.Env, agent: Agent, seed: int, watch=None) -> dict:
+    """Run one episode; returns the wrapper's episode metrics plus wall time. An agent that is not privileged gets
+    ``info`` without the privileged keys (editwm_env.env.without_privileged). ``watch(action, info)``, if given, sees
+    every decision's action and the env's full info of that decision before the step (benchmarks.audit)."""
     t0 = time.perf_counter()
     agent.reset(seed)
     obs, info = env.reset(seed=seed)
     while True:
-        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        action = agent.act(obs, info if agent.privileged else without_privileged(info))
+        if watch is not None:
+            watch(action, info)
+        obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
     row = dict(info["episode_metrics"])

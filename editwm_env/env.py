@@ -38,7 +38,7 @@ from editwm_env.core.scene import boxes_from_road, ego_state_of
 from editwm_env.core.tracker import PLAN_STEPS, SIM_DT, control, densify_plan, prepare
 
 __all__ = ["EditWMEnv", "EGO_FIELDS", "InvalidActionError", "HISTORY_FRAMES", "PRIVILEGED_INFO", "SCENARIO_DEFAULTS",
-           "validate_plan"]
+           "validate_plan", "without_privileged"]
 
 HISTORY_FRAMES = 4  # camera frames in the observation: t - 1.5 s ... t at 2 Hz
 HISTORY_STATES = 16  # ego states kept for comfort: t - 1.5 s ... t at 10 Hz
@@ -68,6 +68,11 @@ _MAX_HEADING = np.pi / 2  # [rad] relative to the current heading
 
 PRIVILEGED_INFO = ("candidate_scores", "candidate_scores_raw", "candidate_epdms", "expert_scores", "expert_epdms")
 """The keys ``info`` holds only with ``privileged_info=True``: every candidate's and the expert plan's true scores."""
+
+
+def without_privileged(info: dict) -> dict:
+    """``info`` as an env without ``privileged_info`` gives it (the :data:`PRIVILEGED_INFO` keys left out)."""
+    return {k: v for k, v in info.items() if k not in PRIVILEGED_INFO}
 
 
 class InvalidActionError(ValueError):

@@ -273,9 +273,8 @@ class SceneDataset(Dataset):
             item["has_future"] = has
         if self.load_images:
             item["images"] = read(s, "frames", slice(lo, hist + 1))  # (L, V, H, W, 3)
-            item["future_images"] = read(s, "frames", slice(fut, fut + 1) if has else slice(hist, hist + 1))[0]
-            if not has:
-                item["future_images"] = torch.zeros_like(item["future_images"])  # (V, H, W, 3)
+            item["future_images"] = (read(s, "frames", slice(fut, fut + 1))[0] if has
+                                     else torch.zeros_like(item["images"][-1]))  # (V, H, W, 3)
         if self.features is not None:
             item["z_hist"] = self.features.read(s, "z", slice(lo, hist + 1)).float()  # (L, N, d)
             item["z_future"] = (self.features.read(s, "z", slice(fut, fut + 1))[0].float() if has
