@@ -191,6 +191,12 @@ def test_dagger_rounds_retrain_on_the_aggregate(tmp_path, capsys):
                                                               if "_collect]" in line]
     with pytest.raises(SystemExit, match="--dagger-mix"):
         pipeline.main([*argv, "--dagger-mix", "2"])
+    # a fourth round in which the planner alone drives: only the last round's mix changes
+    pipeline.main([*argv, "--dagger-rounds", "4", "--dagger-final-mix", "0"])
+    mixes = [line.split("--expert-mix ")[1].split()[0] for line in _round_lines(capsys) if "_collect]" in line]
+    assert mixes == ["0.5", "0.25", "0.125", "0.0"]
+    with pytest.raises(SystemExit, match="--dagger-final-mix must be a probability"):
+        pipeline.main([*argv, "--dagger-final-mix", "-0.5"])
     with pytest.raises(SystemExit, match="--dagger-rounds must be >= 0"):
         pipeline.main([*argv, "--dagger-rounds", "-2"])
     with pytest.raises(SystemExit, match="--dagger-driver: unknown agent 'nofutre'"):

@@ -31,6 +31,7 @@ debug), run after the scorer stages and before the evaluations (the base data th
     round<r>_driver           python -m agents.train.snapshot --agent nofuture
                                                               -> <root>/rounds/round<r>_driver/ (what collects it)
     round<r>_collect          python -m agents.data.collect --driver nofuture --round r --expert-mix 0.5^r
+                                  (the last round: --dagger-final-mix where set; 0 lets the planner drive alone)
                                                               -> <data>_round<r>/manifest.json
     round<r>_features         python -m agents.train.encoder --data <data>,<data>_round1..r --cache-only
     round<r>_scorer_nofuture  the driver's scorer again (--fresh), on the aggregate: what round r + 1 drives with
@@ -155,6 +156,9 @@ class Args:
     """Fit episodes per scenario and round (0: a quarter of the preset's, at least 1)."""
     dagger_mix: float = 0.5
     """DAgger's beta: round r hands each decision to the expert with probability dagger_mix ** r."""
+    dagger_final_mix: float = -1.0
+    """The last round's expert mix instead of dagger_mix ** R (-1: that schedule, as in the shipped recipe; 0: the
+    planner alone drives the last round, into the states its own mistakes lead to: README, "A first such run")."""
     dagger_world_model: bool = False
     """Also retrain the world model (Normal, calibration, EditWM) on each round's aggregate, not only the scorers."""
     dagger_keep_unfinished: bool = False
@@ -331,6 +335,9 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
                              "need another driver (nofuture, normal_only, editwm, ...)")
     if not 0.0 <= args.dagger_mix <= 1.0:
         raise SystemExit(f"--dagger-mix must be a probability in [0, 1], got {args.dagger_mix}")
+    if not (0.0 <= args.dagger_final_mix <= 1.0 or args.dagger_final_mix == -1.0):
+        raise SystemExit(f"--dagger-final-mix must be a probability in [0, 1] (or -1: --dagger-mix's schedule), "
+                         f"got {args.dagger_final_mix}")
     episodes = args.dagger_episodes or max(1, get_preset(args.preset).episodes_per_scenario // 4)
     out = {}
     for r in range(1, dagger_rounds(args) + 1):
@@ -348,7 +355,7 @@ def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: s
             "agents.data.collect", ["--preset", args.preset, "--out", str(rdata), "--workers", str(args.workers),
                                     "--scenarios", scenarios, "--config", args.collect_config,
                                     "--driver", args.dagger_driver, "--checkpoints", str(driver), "--round", str(r),
-                                    "--expert-mix", repr(args.dagger_mix ** r), "--fit-episodes", str(episodes)]
+                                    "--expert-mix", repr(round_mix(args, r)), "--fit-episodes", str(episodes)]
             + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else [])
             + (["--keep-unfinished"] if args.dagger_keep_unfinished else []),
             rdata / "manifest.json")
@@ -404,6 +411,13 @@ def dagger_rounds(args: Args) -> int:
     if args.dagger_rounds == -1:
         return SETTINGS[args.preset].get("dagger_rounds", 0) if args.preset in SETTINGS else 0
     return args.dagger_rounds
+
+
+def round_mix(args: Args, r: int) -> float:
+    """Round ``r``'s expert mix: ``dagger_mix ** r``, the last round's ``--dagger-final-mix`` where one is set."""
+    if r == dagger_rounds(args) and args.dagger_final_mix != -1.0:
+        return args.dagger_final_mix
+    return args.dagger_mix ** r
 
 
 def _retrained(args: Args, r: int) -> list[str]:
