@@ -66,45 +66,12 @@ from pathlib import Path
 
 from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, parse_scenarios, run_cli
 from agents.train import marks as stage_marks
+from agents.train.recipe import (CLOSED_LOOP_AGENTS, COMPARE_AGENTS, COMPARE_PAIRS, GROUPS, ORDER, RECIPE_SCENARIOS,
+                                 SETTINGS)
+from agents.train.rounds import cache_argv, dagger_rounds, driver_needs, round_commands, round_stages
 from editwm_env.io import write_json
 
 __all__ = ["Args", "SETTINGS", "stage_commands", "main", "GROUPS"]
-
-# per preset: the budgets used for the shipped checkpoints (default) and for the fast end-to-end run (debug)
-SETTINGS = {
-    # debug: every stage on real data in seconds; stage 4 runs the world model on all 96 candidates of each scene
-    # (most of the debug pipeline's time), so it adapts on 8 fit and 5 val scenes
-    "debug": {"encoder_steps": 30, "encoder_stop_after": 0, "normal_epochs": 3, "editwm_epochs": 2,
-              "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 8,
-              "adapt_max_val_scenes": 5, "closed_loop_seeds": 1, "eval_max_scenes": 0, "dagger_rounds": 0},
-    # the default encoder is the 4000-step schedule stopped at 900 steps (val PSNR 33.0 dB; 25.9 for the mean
-    # image): a time box on 2 cores, recorded here so that the pipeline reproduces the shipped encoder
-    # stage-4 scorer adaptation runs the world model on all 96 candidates of every scene (~0.1 s a scene on 2
-    # cores), so the default adapts on a fixed 3000-scene subset of the fitting split
-    "default": {"encoder_steps": 4000, "encoder_stop_after": 900, "normal_epochs": 8, "editwm_epochs": 10,
-                "nofuture_epochs": 2, "nofuture_max_scenes": 0, "adapt_epochs": 2, "adapt_max_scenes": 3000,
-                "adapt_max_val_scenes": 500, "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 3,
-                "adapt_weights": "future"},
-    "paper": {"encoder_steps": 20000, "encoder_stop_after": 0, "normal_epochs": 30, "editwm_epochs": 10,
-              "nofuture_epochs": 10, "nofuture_max_scenes": 0, "adapt_epochs": 10, "adapt_max_scenes": 0,
-              "closed_loop_seeds": 20, "eval_max_scenes": 0, "dagger_rounds": 3, "adapt_weights": "future"},
-}
-
-# the scenarios the shipped checkpoints were collected on and evaluated in (the registry has more: cut_in,
-# sudden_brake, intersection, roundabout; --scenarios all trains and evaluates on every registered one)
-RECIPE_SCENARIOS = "highway,merge,two_way"
-
-GROUPS = {
-    "data": ["collect"],
-    "encoder": ["encoder"],
-    "world_model": ["normal", "calibrate", "editwm"],
-    "scorer": ["scorer_nofuture", "scorer_normal", "scorer_editwm"],
-    "eval": ["wm_eval", "open_loop", "closed_loop", "compare"],
-}
-ORDER = [s for g in GROUPS.values() for s in g]
-CLOSED_LOOP_AGENTS = "expert,nofuture,normal_only,editwm,constant_velocity,oracle"
-COMPARE_AGENTS = ("editwm", "normal_only", "nofuture", "constant_velocity", "oracle", "expert")
-COMPARE_PAIRS = ("editwm-normal_only", "editwm-nofuture", "normal_only-nofuture")
 
 
 @dataclass
@@ -312,129 +279,8 @@ def stage_commands(args: Args) -> dict[str, tuple[str, list[str], Path]]:
     elif s["encoder_stop_after"]:  # a time-boxed encoder: train to stop_after, then cache features
         cmds["encoder"] = ("agents.train.encoder", enc + ["--stop-after", str(s["encoder_stop_after"])],
                            root / "encoder" / "metrics.json")
-    cmds.update(_round_commands(args, cmds, data, root, scenarios))
+    cmds.update(round_commands(args, cmds, data, root, scenarios))
     return {k: cmds[k] for k in order(args)}
-
-
-def _round_commands(args: Args, cmds: dict, data: Path, root: Path, scenarios: str) -> dict:
-    """The on-policy rounds' stages: a collection driven by the current planner, the features of the aggregate,
-    and the training stages again on it (from scratch: ``--fresh``), each a documented command."""
-    from agents.editwm.presets import get_preset
-
-    if args.dagger_episodes < 0:
-        raise SystemExit(f"--dagger-episodes must be >= 0, got {args.dagger_episodes}")
-    if dagger_rounds(args):
-        from agents.registry import AgentError, agent_spec
-
-        try:  # an unknown driver is an error now, not hours later when round 1's collection starts
-            agent_spec(args.dagger_driver)
-        except AgentError as e:
-            raise SystemExit(f"--dagger-driver: {e}") from e
-        if args.dagger_driver == "expert":
-            raise SystemExit("--dagger-driver expert would collect the expert's own states again: on-policy rounds "
-                             "need another driver (nofuture, normal_only, editwm, ...)")
-    if not 0.0 <= args.dagger_mix <= 1.0:
-        raise SystemExit(f"--dagger-mix must be a probability in [0, 1], got {args.dagger_mix}")
-    if not (0.0 <= args.dagger_final_mix <= 1.0 or args.dagger_final_mix == -1.0):
-        raise SystemExit(f"--dagger-final-mix must be a probability in [0, 1] (or -1: --dagger-mix's schedule), "
-                         f"got {args.dagger_final_mix}")
-    episodes = args.dagger_episodes or max(1, get_preset(args.preset).episodes_per_scenario // 4)
-    out = {}
-    for r in range(1, dagger_rounds(args) + 1):
-        rdata = Path(f"{data}_round{r}")
-        aggregate = ",".join([str(data)] + [f"{data}_round{i}" for i in range(1, r + 1)])
-        driver = root
-        if _snapshots_driver(args):  # the round's driver copied first: training in place overwrites it later
-            from agents.train.snapshot import planner_files
-
-            driver = root / "rounds" / f"round{r}_driver"
-            out[f"round{r}_driver"] = ("agents.train.snapshot", ["--checkpoints", str(root), "--agent",
-                                                                 args.dagger_driver, "--out", str(driver)],
-                                       driver / planner_files(args.dagger_driver)[1])
-        out[f"round{r}_collect"] = (
-            "agents.data.collect", ["--preset", args.preset, "--out", str(rdata), "--workers", str(args.workers),
-                                    "--scenarios", scenarios, "--config", args.collect_config,
-                                    "--driver", args.dagger_driver, "--checkpoints", str(driver), "--round", str(r),
-                                    "--expert-mix", repr(round_mix(args, r)), "--fit-episodes", str(episodes)]
-            + (["--counterfactuals", str(args.counterfactuals)] if args.counterfactuals else [])
-            + (["--keep-unfinished"] if args.dagger_keep_unfinished else []),
-            rdata / "manifest.json")
-        out[f"round{r}_features"] = ("agents.train.encoder", _cache_argv(cmds, aggregate), cmds["encoder"][2])
-        for stage in _retrained(args, r):
-            module, argv, output = cmds[stage]
-            fresh = [] if stage == "calibrate" else ["--fresh"]
-            out[f"round{r}_{stage}"] = (module, _with_data(argv, aggregate) + fresh, output)
-    return out
-
-
-def _cache_argv(cmds: dict, data: str) -> list[str]:
-    """The encoder stage's command line caching the features of ``data`` with the trained encoder (no training)."""
-    enc = _without(_with_data(cmds["encoder"][1], data), "--stop-after")
-    return [a for a in enc if a != "--cache-only"] + ["--cache-only"]
-
-
-def _without(argv: list[str], flag: str) -> list[str]:
-    """``argv`` without ``flag`` and its value."""
-    if flag not in argv:
-        return list(argv)
-    i = argv.index(flag)
-    return argv[:i] + argv[i + 2:]
-
-
-def _with_data(argv: list[str], data: str) -> list[str]:
-    """``argv`` with its ``--data`` value replaced."""
-    out = list(argv)
-    out[out.index("--data") + 1] = data
-    return out
-
-
-# the training stages (or groups) a learned driver needs before the next round (what it loads); any other driver, none
-DRIVER_STAGES = {"nofuture": ("scorer_nofuture",), "normal_only": ("world_model", "scorer_nofuture", "scorer_normal"),
-                 "editwm": ("world_model", "scorer_nofuture", "scorer_editwm")}
-
-
-def _snapshots_driver(args: Args) -> bool:
-    """True where the rounds' driver is a learned planner the pipeline trains (:data:`DRIVER_STAGES`): each round
-    then collects with a snapshot of it (stage round<r>_driver, ``<root>/rounds/round<r>_driver``)."""
-    return args.dagger_driver in DRIVER_STAGES
-
-
-def _driver_needs(args: Args) -> set[str]:
-    """The stages the rounds' driver loads, groups expanded (:data:`DRIVER_STAGES`)."""
-    return {s for name in DRIVER_STAGES.get(args.dagger_driver, ()) for s in GROUPS.get(name, [name])}
-
-
-def dagger_rounds(args: Args) -> int:
-    """``--dagger-rounds`` resolved: -1 is the preset's setting; below -1 is a SystemExit."""
-    if args.dagger_rounds < -1:
-        raise SystemExit(f"--dagger-rounds must be >= 0 (or -1: the preset's), got {args.dagger_rounds}")
-    if args.dagger_rounds == -1:
-        return SETTINGS[args.preset].get("dagger_rounds", 0) if args.preset in SETTINGS else 0
-    return args.dagger_rounds
-
-
-def round_mix(args: Args, r: int) -> float:
-    """Round ``r``'s expert mix: ``dagger_mix ** r``, the last round's ``--dagger-final-mix`` where one is set."""
-    if r == dagger_rounds(args) and args.dagger_final_mix != -1.0:
-        return args.dagger_final_mix
-    return args.dagger_mix ** r
-
-
-def _retrained(args: Args, r: int) -> list[str]:
-    """The training stages round ``r`` reruns on its aggregate: every one in the last round, before it only those
-    the next round's driver loads (the world model only with ``--dagger-world-model``)."""
-    wm = GROUPS["world_model"] if args.dagger_world_model else []
-    every = [*wm, *GROUPS["scorer"]]
-    if r == dagger_rounds(args):
-        return every
-    return [s for s in every if s in _driver_needs(args)]
-
-
-def round_stages(args: Args) -> list[str]:
-    """The stages of the on-policy rounds, in order (none without ``--dagger-rounds``)."""
-    first = ["driver"] if _snapshots_driver(args) else []
-    return [f"round{r}_{name}" for r in range(1, dagger_rounds(args) + 1)
-            for name in [*first, "collect", "features", *_retrained(args, r)]]
 
 
 def order(args: Args) -> list[str]:
@@ -443,7 +289,7 @@ def order(args: Args) -> list[str]:
     evals = GROUPS["eval"]
     base = [s for g in _groups(args).values() for s in g if s not in evals]
     if dagger_rounds(args):
-        base = [s for s in base if s not in GROUPS["scorer"] or s in _driver_needs(args)]
+        base = [s for s in base if s not in GROUPS["scorer"] or s in driver_needs(args)]
     return base + round_stages(args) + evals
 
 
@@ -509,7 +355,7 @@ def main(argv=None) -> dict[str, float]:
                              f"rerun the stages from the one that wrote it with --force")
         t0 = time.perf_counter()
         if stage_marks.features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
-            _run("agents.train.encoder", _cache_argv(cmds, stage_argv[stage_argv.index("--data") + 1]))
+            _run("agents.train.encoder", cache_argv(cmds, stage_argv[stage_argv.index("--data") + 1]))
         _run(module, stage_marks.rerun_argv(stage, module, stage_argv, status))
         if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
             _run(module, stage_argv + ["--cache-only"])
