@@ -317,3 +317,52 @@ def test_a_stage_on_recollected_data_reruns_unless_accepted(tmp_path, capsys):
     assert json.loads(mark.read_text())["inputs"] == {str(data): data_digest(data)}
     pipeline.main(argv)
     assert "[encoder] done" in capsys.readouterr().out
+
+def test_a_stage_run_again_makes_every_later_stage_that_builds_on_it_rerun(tmp_path, capsys):
+    """Marks written as main() writes them for a whole default recipe (outputs faked): a training stage run again
+    makes every later stage stale, an evaluation only the ones that read it, a collection none by itself (its
+    digest is the readers' ``inputs``); marks from before upstream was recorded count as done until an earlier
+    stage runs again."""
+    from editwm_env.io import read_json, write_json
+
+    root = tmp_path / "c"
+    argv = ["--preset", "default", "--root", str(root), "--data", str(tmp_path / "d"), "--runs", str(tmp_path / "r"),
+            "--dry-run"]
+    args = pipeline.dataclass_cli(pipeline.Args, argv)
+    cmds, every, marks = pipeline.stage_commands(args), pipeline.order(args), root / "pipeline"
+
+    def finish(stage: str, content: str) -> None:  # the stage ran and wrote `content`
+        record = pipeline.stage_record(stage, cmds, every, marks)
+        out = cmds[stage][2]
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(content)
+        write_json(marks / f"{stage}.json", pipeline.finished_record(record, out))
+
+    def to_run() -> list[str]:
+        pipeline.main(argv)
+        lines = capsys.readouterr().out.splitlines()
+        return [line.split("]")[0][1:] for line in lines if line.startswith("[") and "] done (" not in line]
+
+    for stage in every:
+        finish(stage, "v1")
+    assert to_run() == []
+    assert not any(cmds[t][0] == "agents.data.collect" for s in every for t in pipeline.upstream_stages(s, every, cmds))
+    i = every.index("round1_scorer_nofuture")
+    finish("round1_scorer_nofuture", "v2")  # e.g. --force: round 2's driver, its collection, ... all build on it
+    assert to_run() == every[i + 1:]
+    pipeline.main(argv)
+    assert "  (round1_scorer_nofuture ran again since it ran: it would rerun)" in capsys.readouterr().out
+    for stage in every[i + 1:]:
+        finish(stage, "v2")
+    assert to_run() == []
+    finish("closed_loop", "v3")  # the comparison reads it; no other stage does
+    assert to_run() == ["compare"]
+    finish("compare", "v3")
+    finish("open_loop", "v3")
+    assert to_run() == []
+
+    for mark in marks.glob("*.json"):  # marks written before upstream was recorded: done by their command lines
+        write_json(mark, {k: v for k, v in read_json(mark).items() if k not in ("upstream", "output_digest")})
+    assert to_run() == []
+    finish("normal", "v4")  # a stage that ran since, with this code: every later stage builds on it
+    assert to_run() == every[every.index("normal") + 1:]

@@ -2,9 +2,12 @@
 (docs/DESIGN.md, "Resuming on another machine").
 
 A mark records the stage's module, command line and ``inputs`` (the content digest of every collection in its
-``--data``: :func:`agents.data.manifest.data_digest`), written only once the stage returned and wrote its output.
-A stage is done when its output exists and its mark matches the command line and the collections it would read
-now; a collection collected again to other bytes makes it "changed" (a training stage then reruns from scratch).
+``--data``: :func:`agents.data.manifest.data_digest`), written only once the stage returned and wrote its output,
+with ``output_digest`` (its output's digest then: :func:`output_digest`) and ``upstream`` (the ``output_digest``
+each earlier stage it builds on had recorded when it started: :func:`upstream`). A stage is done when its output
+exists and its mark matches the command line, the collections it would read now and the results it builds on; a
+collection collected again to other bytes makes it "changed", an earlier stage that has run again since makes it
+"stale" (a training stage then reruns from scratch either way).
 This module also holds the two checks made before a stage runs: features its collections lack on this machine,
 and a snapshot whose source a later stage has since overwritten.
 """
@@ -16,7 +19,8 @@ from pathlib import Path
 from agents.data.manifest import data_digest
 from editwm_env.io import JSONFileError, read_json
 
-__all__ = ["TRAINING", "finished", "inputs", "status", "rerun_argv", "features_missing", "superseded"]
+__all__ = ["TRAINING", "finished", "inputs", "output_digest", "upstream", "stale_upstream", "status", "rerun_argv",
+           "features_missing", "superseded"]
 
 TRAINING = ("agents.train.world_model", "agents.train.scorer")  # modules whose reruns on other data start --fresh
 
@@ -42,22 +46,56 @@ def inputs(module: str, argv: list[str]) -> dict[str, str | None]:
     return {r: data_digest(r) for r in _data(argv)}
 
 
+def output_digest(module: str, output: Path) -> str | None:
+    """What a finished stage's mark records of its output: a collection's :func:`data_digest` (its arrays, so that
+    one collected again to the same arrays is the same), any other output file's SHA-256; None where it is
+    missing."""
+    from agents.data.integrity import file_sha256
+
+    if module == "agents.data.collect":
+        return data_digest(output.parent)
+    return file_sha256(output) if output.is_file() else None
+
+
+def upstream(stages: list[str], marks: Path) -> dict[str, str | None]:
+    """``stage -> the output_digest its mark records`` (None: no mark, or one from before they were recorded) for
+    the earlier stages a stage builds on (``agents.train.pipeline`` says which)."""
+    return {t: (finished(marks / f"{t}.json") or {}).get("output_digest") for t in stages}
+
+
+def stale_upstream(record: dict, old: dict | None) -> list[str]:
+    """The earlier stages that have run again since the stage of mark ``old`` did: their recorded output differs
+    from the one it started from. A mark from before upstream was recorded: every earlier stage whose mark records
+    an output (it ran, with this code, after that mark was written)."""
+    now = record.get("upstream")
+    if old is None or now is None:
+        return []
+    if "upstream" not in old:
+        return [t for t, d in now.items() if d is not None]
+    return [t for t, d in now.items() if old["upstream"].get(t) != d]
+
+
 def status(record: dict, mark: Path, output: Path) -> str:
-    """'done', 'changed' (it ran with this command line on other data: the collections it read were collected
-    again to other bytes) or 'todo'. A mark from before the inputs were recorded counts by its command line."""
+    """'done', 'stale' (an earlier stage it builds on has run again since: :func:`stale_upstream`), 'changed' (it
+    ran with this command line on other data: the collections it read were collected again to other bytes) or
+    'todo'. A mark from before the inputs were recorded counts by its command line."""
     old = finished(mark)
     if not output.exists() or old is None or (old.get("module"), old.get("argv")) != (record["module"], record["argv"]):
         return "todo"
+    if stale_upstream(record, old):
+        return "stale"
     return "done" if old.get("inputs", record["inputs"]) == record["inputs"] else "changed"
 
 
-def rerun_argv(stage: str, module: str, argv: list[str], state: str) -> list[str]:
+def rerun_argv(stage: str, module: str, argv: list[str], state: str, why: str = "") -> list[str]:
     """The command line a stage runs with: its own, and ``--fresh`` for a training stage rerun because the
-    collections it read changed (its ``<stage>_last`` checkpoint continued other data)."""
-    if state != "changed":
+    collections it read changed or a result it builds on did (its ``<stage>_last`` checkpoint continued other
+    inputs); ``why`` names the stages of the latter."""
+    if state not in ("changed", "stale"):
         return argv
-    print(f"[{stage}] the collections it read were collected again to other bytes since it ran: rerunning"
-          + (" from scratch" if module in TRAINING else ""))
+    reason = (f"{why} ran again since it ran" if state == "stale" else
+              "the collections it read were collected again to other bytes since it ran")
+    print(f"[{stage}] {reason}: rerunning" + (" from scratch" if module in TRAINING else ""))
     return argv + ["--fresh"] if module in TRAINING and "--fresh" not in argv else argv
 
 

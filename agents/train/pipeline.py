@@ -1,7 +1,8 @@
 """Regenerate everything from scratch with the project's own commands: data, encoder, world model, scorers,
 evaluations. Every stage is one of the documented commands (printed before it runs, so any stage can be rerun by
-hand), every stage resumes, and a stage that finished with the same command line is skipped (``--force`` reruns it;
-``<root>/pipeline/<stage>.json`` records what finished: agents.train.marks).
+hand), every stage resumes, and a stage that finished with the same command line is skipped (``--force`` reruns
+it, and then every later stage that builds on it; ``<root>/pipeline/<stage>.json`` records what finished:
+agents.train.marks).
 
     python -m agents.train.pipeline --preset default --workers 2      # the shipped checkpoints/default (hours on 2 cores)
     python -m agents.train.pipeline --preset debug                    # the whole pipeline in minutes (tests use it)
@@ -66,8 +67,8 @@ from pathlib import Path
 
 from agents.cli import dataclass_cli, merge_nested, parse_config, parse_list, parse_scenarios, run_cli
 from agents.train import marks as stage_marks
-from agents.train.recipe import (CLOSED_LOOP_AGENTS, COMPARE_AGENTS, COMPARE_PAIRS, GROUPS, ORDER, RECIPE_SCENARIOS,
-                                 SETTINGS)
+from agents.train.recipe import (CLOSED_LOOP_AGENTS, COMPARE_AGENTS, COMPARE_PAIRS, EVAL_INPUTS, GROUPS, ORDER,
+                                 RECIPE_SCENARIOS, SETTINGS)
 from agents.train.rounds import cache_argv, dagger_rounds, driver_needs, round_commands, round_stages
 from editwm_env.io import write_json
 
@@ -321,6 +322,31 @@ def selected(stages: str, args: Args | None = None) -> list[str]:
     return [s for s in every if s in out]
 
 
+def upstream_stages(stage: str, every: list[str], cmds: dict) -> list[str]:
+    """The earlier stages of the recipe ``every`` whose results ``stage`` builds on (its mark records their
+    outputs: agents.train.marks.upstream): every earlier training and snapshot stage, and for an evaluation also
+    the evaluations it reads (:data:`EVAL_INPUTS`). Collections are not among them: a stage records the digests of
+    the ones it reads itself (``inputs``), which ``--accept-recollected`` may keep."""
+    earlier = every[:every.index(stage)]
+    return [t for t in earlier if (cmds[t][0] != "agents.data.collect" and t not in GROUPS["eval"])
+            or t in EVAL_INPUTS.get(stage, ())]
+
+
+def stage_record(stage: str, cmds: dict, every: list[str], marks: Path) -> dict:
+    """What a stage's mark must match for it to count as done (agents.train.marks.status): its module, command
+    line, the digests of the collections it reads and the recorded outputs of the stages it builds on."""
+    module, argv, _ = cmds[stage]
+    return {"module": module, "argv": argv, "inputs": stage_marks.inputs(module, argv),
+            "upstream": stage_marks.upstream(upstream_stages(stage, every, cmds), marks)}
+
+
+def finished_record(record: dict, output: Path) -> dict:
+    """The mark of a stage that has just written ``output``: its collections' digests as it read them, and its
+    output's, which the later stages record as their upstream."""
+    return {**record, "inputs": stage_marks.inputs(record["module"], record["argv"]),
+            "output_digest": stage_marks.output_digest(record["module"], output)}
+
+
 def _run(module: str, argv: list[str]) -> None:
     print(f"\n$ python -m {module} {shlex.join(argv)}", flush=True)
     importlib.import_module(module).main(argv)
@@ -335,18 +361,21 @@ def main(argv=None) -> dict[str, float]:
     for stage in selected(args.stages, args):
         module, stage_argv, output = cmds[stage]
         mark = marks / f"{stage}.json"
-        record = {"module": module, "argv": stage_argv, "inputs": stage_marks.inputs(module, stage_argv)}
+        record = stage_record(stage, cmds, every, marks)
         status = "todo" if args.force else stage_marks.status(record, mark, output)
+        why = ", ".join(stage_marks.stale_upstream(record, stage_marks.finished(mark))) if status == "stale" else ""
         if status == "changed" and args.accept_recollected and not args.dry_run:
             print(f"[{stage}] its collections were collected again to other bytes; kept (--accept-recollected), "
                   f"the new digests recorded")
-            write_json(mark, record, indent=1)
+            write_json(mark, {**record, "output_digest": stage_marks.finished(mark).get("output_digest")}, indent=1)
             continue
         if status == "done":
             print(f"[{stage}] done ({output}; --force reruns it)")
             continue
         if args.dry_run:
             print(f"[{stage}] python -m {module} {shlex.join(stage_argv)}")
+            if why:
+                print(f"  ({why} ran again since it ran: it would rerun)")
             continue
         later = stage_marks.superseded(stage, cmds, every, marks, timings)
         if later:
@@ -356,14 +385,14 @@ def main(argv=None) -> dict[str, float]:
         t0 = time.perf_counter()
         if stage_marks.features_missing(stage_argv):  # a fresh machine: the features of regenerated collections first
             _run("agents.train.encoder", cache_argv(cmds, stage_argv[stage_argv.index("--data") + 1]))
-        _run(module, stage_marks.rerun_argv(stage, module, stage_argv, status))
+        _run(module, stage_marks.rerun_argv(stage, module, stage_argv, status, why))
         if stage == "encoder" and not output.exists():  # a time-boxed encoder stops before caching its features
             _run(module, stage_argv + ["--cache-only"])
         if not output.exists():
             raise SystemExit(f"[{stage}] finished without writing {output}")
         timings[stage] = time.perf_counter() - t0
-        record["inputs"] = stage_marks.inputs(module, stage_argv)  # as it read them
-        write_json(mark, record, indent=1)  # the stage counts as done only once it returned and wrote its output
+        # the stage counts as done only once it returned and wrote its output
+        write_json(mark, finished_record(record, output), indent=1)
         print(f"[{stage}] {timings[stage]:.0f} s")
     if timings:
         print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()))

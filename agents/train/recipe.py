@@ -34,6 +34,8 @@ GROUPS = {
     "eval": ["wm_eval", "open_loop", "closed_loop", "compare"],
 }
 ORDER = [s for g in GROUPS.values() for s in g]
+# the evaluations build on the training stages and, besides, on these evaluations' results (the pipeline's upstream)
+EVAL_INPUTS = {"compare": ("closed_loop",)}
 CLOSED_LOOP_AGENTS = "expert,nofuture,normal_only,editwm,constant_velocity,oracle"
 COMPARE_AGENTS = ("editwm", "normal_only", "nofuture", "constant_velocity", "oracle", "expert")
 COMPARE_PAIRS = ("editwm-normal_only", "editwm-nofuture", "normal_only-nofuture")
