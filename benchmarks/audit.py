@@ -25,6 +25,7 @@ Writes ``<out>/audit.json`` (per-episode rows, each decision under ``trace``, th
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,6 +116,12 @@ def episode_verdict(decisions: list[dict], at_fault: bool) -> dict:
             "foreseen": foreseen, "avoidable": bool(first is not None and first["safe_on_offer"])}
 
 
+def _cell(value: float, spec: str, unit: str = "") -> str:
+    """``value`` formatted to ``spec`` (+ ``unit``), or n/a right-aligned to the same width where it is NaN."""
+    width = int(spec.split(".")[0]) + len(unit)
+    return f"{'n/a':>{width}s}" if math.isnan(value) else f"{value:{spec}}{unit}"
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """Per scenario (and 'all' over every row): episodes, at-fault rate, unsafe picks over all decisions, mean
     regret, the share of at-fault collisions that were avoidable, the median decisions foreseen, and the agent's
@@ -198,8 +205,9 @@ def main(argv=None) -> dict:
           f"{'avoidable':>9s} {'foreseen':>8s} {'own score at unsafe':>19s}")
     for s in summary:
         print(f"{s['scenario']:9s} {s['episodes']:>4d} {s['EPDMS']:6.3f} {100 * s['at_fault']:7.0f}% "
-              f"{100 * s['unsafe_picks']:11.1f}% {s['regret']:7.3f} {100 * s['avoidable']:8.0f}% "
-              f"{s['foreseen_median']:8.1f} {s['own_score_at_unsafe_picks']:19.3f}")
+              f"{100 * s['unsafe_picks']:11.1f}% {s['regret']:7.3f} {_cell(100 * s['avoidable'], '8.0f', '%')} "
+              f"{_cell(s['foreseen_median'], '8.1f')} {_cell(s['own_score_at_unsafe_picks'], '19.3f')}")
+    print("(n/a: no at-fault collision, or no unsafe pick, to measure it on)")
     write_json(out / "audit.json", {**provenance(config={"args": vars(args), "env": overrides}), "summary": summary,
                                     "episodes": rows})
     png = plot(rows, out / "audit.png", f"{args.agent} ({args.checkpoints})")
